@@ -1,0 +1,84 @@
+"""The project's exceptions: one base class, specific subclasses.
+
+Messages say what was expected and what arrived; where a name was wrong they list the valid names.
+Modules may define further subclasses of these next to the code that raises them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+__all__ = [
+    "HandoverSimError",
+    "InvalidInputError",
+    "ShapeError",
+    "UnknownNameError",
+    "NotFittedError",
+    "NumericalError",
+    "NotPositiveDefiniteError",
+    "FileFormatError",
+    "RenderError",
+    "GLUnavailableError",
+    "FrameSizeError",
+    "PhysicsError",
+    "UnreachableError",
+]
+
+
+class HandoverSimError(Exception):
+    """Base class of every error raised by handover_sim."""
+
+
+class InvalidInputError(HandoverSimError, ValueError):
+    """An argument has a bad value (NaN/inf where not allowed, dt <= 0, too few demos, ...)."""
+
+
+class ShapeError(InvalidInputError):
+    """An array has the wrong shape or number of dimensions."""
+
+
+class UnknownNameError(HandoverSimError, KeyError):
+    """A name (joint, site, camera, method, ...) is not one of the valid names."""
+
+    def __init__(self, kind: str, name: object, valid: Iterable[str]):
+        self.kind, self.name, self.valid = kind, name, sorted(str(v) for v in valid)
+        super().__init__(f"unknown {kind} {name!r}; valid names: {', '.join(self.valid)}")
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0])
+
+
+class NotFittedError(HandoverSimError, RuntimeError):
+    """A model was used before `fit` (or `load`)."""
+
+
+class NumericalError(HandoverSimError, ArithmeticError):
+    """A numerical procedure failed (non-finite values, no convergence)."""
+
+
+class NotPositiveDefiniteError(NumericalError):
+    """A covariance stayed non positive definite after the largest jitter."""
+
+
+class FileFormatError(HandoverSimError, OSError):
+    """A file is corrupt, foreign, or of an unsupported schema version."""
+
+
+class RenderError(HandoverSimError, RuntimeError):
+    """Offscreen rendering failed."""
+
+
+class GLUnavailableError(RenderError):
+    """No OpenGL context could be made (MUJOCO_GL unset or its library missing)."""
+
+
+class FrameSizeError(RenderError, ValueError):
+    """A requested frame is larger than the model's offscreen buffer."""
+
+
+class PhysicsError(HandoverSimError, RuntimeError):
+    """The simulation raised a MuJoCo warning or diverged."""
+
+
+class UnreachableError(HandoverSimError, ValueError):
+    """A target (handover place) cannot be reached by the arm."""
