@@ -1,0 +1,104 @@
+"""The ``handover-sim`` command. Thin: every subcommand parses its options and calls one function."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports mujoco
+
+
+def _cmd_render_scene(a: argparse.Namespace) -> None:
+    from handover_sim.sim.render import render_scene_image
+
+    path = render_scene_image(a.out, camera=a.camera, width=a.width, height=a.height)
+    print(f"wrote {path}")
+
+
+def _cmd_demos(a: argparse.Namespace) -> None:
+    from handover_sim.demos import make_demos
+
+    demos = make_demos(n=a.n, seed=a.seed, progress=not a.quiet)
+    demos.save(a.out)
+    print(demos.summary())
+    print(f"wrote {a.out}")
+
+
+def _cmd_letters(a: argparse.Namespace) -> None:
+    from handover_sim.experiments.letters import run_letters
+
+    run_letters(a.out, quick=a.quick, seed=a.seed, progress=not a.quiet)
+
+
+def _cmd_loocv(a: argparse.Namespace) -> None:
+    from handover_sim.experiments.loocv import run_loocv_cli
+
+    run_loocv_cli(out_dir=a.out, demos_path=a.demos, seed=a.seed, workers=a.workers,
+                  stress=a.stress, folds=a.folds, progress=not a.quiet)
+
+
+def _cmd_run(a: argparse.Namespace) -> None:
+    from handover_sim.experiments.loocv import run_main
+
+    run_main(out_dir=a.out, seed=a.seed, workers=a.workers, progress=not a.quiet)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="handover-sim", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("run", help="the main job: demos, LOOCV of all policies, figures, video")
+    s.add_argument("--out", default="results")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--workers", type=int, default=None, help="processes (default: CPU count)")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=_cmd_run)
+
+    s = sub.add_parser("render-scene", help="render the home scene to a PNG")
+    s.add_argument("--out", default="scene.png")
+    s.add_argument("--camera", default="overview")
+    s.add_argument("--width", type=int, default=1280)
+    s.add_argument("--height", type=int, default=720)
+    s.set_defaults(func=_cmd_render_scene)
+
+    s = sub.add_parser("demos", help="generate and validate handover demonstrations")
+    s.add_argument("--n", type=int, default=22)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--out", default="data/demos.npz")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=_cmd_demos)
+
+    s = sub.add_parser("letters", help="the paper's letter experiments (Sec. IV-A.1, IV-B, IV-C)")
+    s.add_argument("--out", default="results/letters")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--quick", action="store_true", help="fewer trajectories, for a smoke run")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=_cmd_letters)
+
+    s = sub.add_parser("loocv", help="leave-one-out closed-loop evaluation against baselines")
+    s.add_argument("--out", default="results/loocv")
+    s.add_argument("--demos", default=None, help="demo set .npz (default: make or reuse data/demos.npz)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--workers", type=int, default=None)
+    s.add_argument("--folds", type=int, nargs="*", default=None, help="only these fold indices")
+    s.add_argument("--stress", action="store_true", help="also run the stress conditions")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=_cmd_loocv)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from handover_sim.errors import HandoverSimError
+
+    try:
+        args.func(args)
+    except HandoverSimError as e:
+        print(f"handover-sim: error: {type(e).__name__}: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
