@@ -1,0 +1,270 @@
+"""Offscreen rendering of the handover scene, overlays, and mp4 video.
+
+Headless rendering uses ``MUJOCO_GL=egl`` (set in :mod:`handover_sim.sim` before mujoco is
+imported); Mesa's software EGL works without a GPU. Frames are ``(H, W, 3) uint8``.
+
+Example
+-------
+>>> from handover_sim.sim.scene import HandoverScene
+>>> from handover_sim.sim.render import Renderer, Overlay, VideoWriter
+>>> scene = HandoverScene()
+>>> with Renderer(scene, width=640, height=480) as r, VideoWriter("out.mp4", fps=25) as vid:
+...     for k in range(50):
+...         scene.step(20)
+...         vid.write(r.render("overview", overlays=[Overlay(points, (0, 1, 0, 0.6), 0.01)]))
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from handover_sim.errors import (
+    FrameSizeError,
+    GLUnavailableError,
+    InvalidInputError,
+    RenderError,
+    ShapeError,
+    UnknownNameError,
+)
+
+__all__ = ["Overlay", "Renderer", "VideoWriter", "render_scene_image"]
+
+_GL_HINT = (
+    "set MUJOCO_GL=egl (headless; on Debian install libegl1, libegl-mesa0 and libgl1-mesa-dri) or "
+    "MUJOCO_GL=osmesa (libosmesa6) before mujoco is first imported; MUJOCO_GL is now {!r}"
+)
+
+
+@dataclass(frozen=True)
+class Overlay:
+    """Points drawn as small spheres in the rendered scene.
+
+    Parameters
+    ----------
+    points : array (n, 3)
+        World positions (m). Rows with NaN (unobserved) are skipped.
+    rgba : sequence of 4 floats in [0, 1]
+        Colour and opacity.
+    radius : float
+        Sphere radius (m), > 0.
+    """
+
+    points: np.ndarray
+    rgba: tuple[float, float, float, float] = (0.1, 0.9, 0.1, 0.8)
+    radius: float = 0.01
+    _pts: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        try:
+            p = np.array(self.points, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise InvalidInputError(f"Overlay points: expected a float array (n, 3), got {self.points!r}") from exc
+        if p.ndim != 2 or p.shape[1] != 3:
+            raise ShapeError(f"Overlay points: expected shape (n, 3), got {p.shape}")
+        rgba = np.array(self.rgba, dtype=float)
+        if rgba.shape != (4,) or not np.all((rgba >= 0) & (rgba <= 1)):
+            raise InvalidInputError(f"Overlay rgba: expected 4 floats in [0, 1], got {self.rgba!r}")
+        r = float(self.radius)
+        if not (np.isfinite(r) and r > 0):
+            raise InvalidInputError(f"Overlay radius: expected a positive finite float (m), got {self.radius!r}")
+        object.__setattr__(self, "_pts", p[np.all(np.isfinite(p), axis=1)])
+        object.__setattr__(self, "rgba", tuple(float(v) for v in rgba))
+        object.__setattr__(self, "radius", r)
+
+
+class Renderer:
+    """Offscreen renderer of a :class:`~handover_sim.sim.scene.HandoverScene` (or any object with
+    ``model`` and ``data``).
+
+    Parameters
+    ----------
+    scene : HandoverScene
+    width, height : int
+        Frame size in pixels; must fit the model's offscreen buffer (``<visual><global offwidth
+        offheight>``, 1280 x 720 in ``assets/scene.xml``).
+    max_geom : int
+        Capacity of the abstract scene (model geoms plus overlay spheres).
+    """
+
+    def __init__(self, scene, *, width: int = 640, height: int = 480, max_geom: int = 4000):
+        self.scene = scene
+        model = scene.model
+        for name, v in (("width", width), ("height", height)):
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise InvalidInputError(f"{name}: expected a positive integer (pixels), got {v!r}")
+        ow, oh = int(model.vis.global_.offwidth), int(model.vis.global_.offheight)
+        if width > ow or height > oh:
+            raise FrameSizeError(
+                f"frame {width}x{height} exceeds the offscreen buffer {ow}x{oh}; raise it in the scene MJCF "
+                f'with <visual><global offwidth="{max(width, ow)}" offheight="{max(height, oh)}"/></visual>'
+            )
+        self.width, self.height = int(width), int(height)
+        try:
+            self._r = mujoco.Renderer(model, height=self.height, width=self.width, max_geom=max_geom)
+        except Exception as exc:  # the GL backends raise ImportError, RuntimeError, mujoco.FatalError, ...
+            raise GLUnavailableError(
+                f"could not create an OpenGL context ({type(exc).__name__}: {exc}); "
+                + _GL_HINT.format(os.environ.get("MUJOCO_GL"))
+            ) from exc
+        self._names = [model.camera(i).name for i in range(model.ncam)]
+
+    def camera_id(self, camera: str | int) -> int:
+        """Id of a named camera (or -1 for ``"free"``); unknown -> UnknownNameError."""
+        if camera == "free":
+            return -1
+        if isinstance(camera, (int, np.integer)) and not isinstance(camera, bool):
+            if 0 <= camera < len(self._names):
+                return int(camera)
+        elif camera in self._names:
+            return self._names.index(camera)
+        raise UnknownNameError("camera", camera, self._names + ["free"])
+
+    def render(self, camera: str | int = "overview", overlays: list[Overlay] | None = None) -> np.ndarray:
+        """Render the current state from a camera.
+
+        Parameters
+        ----------
+        camera : str or int
+            Camera name (``overview``, ``side``, ``handover``, ``robot_view``), index, or ``"free"``.
+        overlays : list of Overlay, optional
+            Spheres added to the scene (not physical).
+
+        Returns
+        -------
+        array (height, width, 3) uint8
+        """
+        cam = self.camera_id(camera)
+        r = self._r
+        r.update_scene(self.scene.data, camera=cam)
+        if overlays:
+            sc = r.scene
+            eye = np.eye(3).ravel()
+            for ov in overlays:
+                if not isinstance(ov, Overlay):
+                    raise InvalidInputError(f"overlays: expected Overlay objects, got {type(ov).__name__}")
+                size = np.array([ov.radius, 0.0, 0.0])
+                rgba = np.array(ov.rgba, dtype=np.float32)
+                for p in ov._pts:
+                    if sc.ngeom >= sc.maxgeom:
+                        raise RenderError(f"too many overlay spheres: the scene holds {sc.maxgeom} geoms "
+                                          "(raise Renderer(max_geom=...))")
+                    mujoco.mjv_initGeom(sc.geoms[sc.ngeom], int(mujoco.mjtGeom.mjGEOM_SPHERE), size, p, eye, rgba)
+                    sc.ngeom += 1
+        return r.render()
+
+    def close(self) -> None:
+        """Free the GL context."""
+        r = getattr(self, "_r", None)
+        if r is not None:
+            r.close()
+            self._r = None
+
+    def __enter__(self) -> "Renderer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _tmp_path(path: Path) -> Path:
+    return path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
+
+
+class VideoWriter:
+    """mp4 writer (imageio-ffmpeg, H.264); frames go to a temporary file renamed on success.
+
+    Parameters
+    ----------
+    path : path
+        Output ``.mp4`` file.
+    fps : float
+        Frames per second, > 0.
+
+    Use as a context manager; on an exception the temporary file is removed and ``path`` untouched.
+    """
+
+    def __init__(self, path: str | Path, fps: float = 25.0):
+        self.path = Path(path)
+        f = float(fps)
+        if not (np.isfinite(f) and f > 0):
+            raise InvalidInputError(f"fps: expected a positive number, got {fps!r}")
+        self.fps = f
+        self._tmp = _tmp_path(self.path)
+        self._w = None
+        self._shape = None
+        self.n_frames = 0
+
+    def __enter__(self) -> "VideoWriter":
+        import imageio.v2 as imageio
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._w = imageio.get_writer(str(self._tmp), fps=self.fps, codec="libx264", quality=7,
+                                     macro_block_size=16, ffmpeg_log_level="error")
+        return self
+
+    def write(self, frame: np.ndarray) -> None:
+        """Append one (H, W, 3) uint8 frame; every frame must have the size of the first."""
+        if self._w is None:
+            raise RenderError("VideoWriter.write outside its `with` block")
+        f = np.asarray(frame)
+        if f.ndim != 3 or f.shape[2] != 3 or f.dtype != np.uint8:
+            raise ShapeError(f"frame: expected (H, W, 3) uint8, got {f.shape} {f.dtype}")
+        if self._shape is None:
+            self._shape = f.shape
+        elif f.shape != self._shape:
+            raise ShapeError(f"frame: expected {self._shape} like the first frame, got {f.shape}")
+        self._w.append_data(f)
+        self.n_frames += 1
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        w, self._w = self._w, None
+        try:
+            if w is not None:
+                w.close()
+        finally:
+            if exc_type is None and self.n_frames > 0:
+                os.replace(self._tmp, self.path)
+            else:
+                self._tmp.unlink(missing_ok=True)
+        if exc_type is None and self.n_frames == 0:
+            raise RenderError(f"no frames written to {self.path}")
+
+
+def render_scene_image(out: str | Path, *, camera: str = "overview", width: int = 1280, height: int = 720) -> Path:
+    """Render the home scene (robot at ``home``, the person at the start pose) to a PNG.
+
+    Parameters
+    ----------
+    out : path
+        Output PNG file (written to a temporary name, then renamed).
+    camera : str
+        Camera name.
+    width, height : int
+        Frame size (pixels), at most 1280 x 720.
+
+    Returns
+    -------
+    Path
+        The written file.
+    """
+    import imageio.v2 as imageio
+
+    from handover_sim.sim.scene import HandoverScene
+
+    scene = HandoverScene()
+    with Renderer(scene, width=width, height=height) as r:
+        img = r.render(camera)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _tmp_path(out)
+    try:
+        imageio.imwrite(tmp, img, format="png")
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return out

@@ -1,0 +1,545 @@
+"""The MuJoCo handover scene: a KUKA iiwa 14 with a parallel-jaw gripper, a person holding a cup.
+
+The model is composed from the MJCF files in ``assets/`` with :mod:`dm_control.mjcf`:
+``iiwa14.xml`` gets ``gripper.xml`` attached at its ``flange`` site and is attached to ``scene.xml``
+at the robot mount (world (0, 0, 0.75)); ``cup.xml`` is attached with a free joint; ``human.xml``
+is attached and its mocap bodies are lifted to be direct children of the world (MuJoCo requires
+it; dm_control wraps every attached model in a frame body). An equality weld holds the cup in the
+human's hand until :meth:`HandoverScene.release_cup`.
+
+Layout (world frame, z up, metres): see ``assets/README.md``. Names used by :meth:`site_pos` and
+friends: ``flange``, ``grasp``, ``cup_grasp``, ``cup``, ``wrist`` (or any full site name of the
+compiled model, e.g. ``"iiwa14/gripper/grasp"``).
+
+Physics: ``timestep`` 0.002 s, ``implicitfast`` integrator, elliptic friction cones with
+``impratio`` 10; control at 100 Hz (:attr:`HandoverScene.control_dt` = 0.01 s, 5 substeps).
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from pathlib import Path
+from typing import NamedTuple
+
+import mujoco
+import numpy as np
+from dm_control import mjcf
+
+from handover_sim.errors import InvalidInputError, PhysicsError, ShapeError, UnknownNameError
+
+__all__ = [
+    "ASSETS_DIR",
+    "ARM_JOINTS",
+    "HOME_Q",
+    "WRIST_START",
+    "CUP_OFFSET_IN_WRIST",
+    "HANDOVER_BOX",
+    "CONTROL_DT",
+    "Pose",
+    "HumanPose",
+    "human_pose",
+    "build_model_xml",
+    "HandoverScene",
+]
+
+#: Directory of the MJCF files.
+ASSETS_DIR = Path(__file__).resolve().parents[2] / "assets"
+
+#: Arm joint names as in ``assets/iiwa14.xml`` (compiled names carry the prefix ``iiwa14/``).
+ARM_JOINTS: tuple[str, ...] = tuple(f"joint{i}" for i in range(1, 8))
+
+#: The ``home`` configuration (rad), from ``specs/arm.md``.
+HOME_Q = np.array([0.0, 0.785398, 0.0, -1.5708, 0.0, 0.0, 0.0])
+HOME_Q.setflags(write=False)
+
+#: Robot base frame in the world (m).
+ROBOT_BASE_WORLD = np.array([0.0, 0.0, 0.75])
+ROBOT_BASE_WORLD.setflags(write=False)
+
+#: The human's wrist at reset (world, m).
+WRIST_START = np.array([2.0, 0.3, 0.95])
+WRIST_START.setflags(write=False)
+
+#: Box of handover places (the cup's grasp point, world, m): rows x, y, z; columns low, high.
+HANDOVER_BOX = np.array([[0.55, 0.85], [-0.15, 0.15], [1.00, 1.20]])
+HANDOVER_BOX.setflags(write=False)
+
+#: Control period (s).
+CONTROL_DT = 0.01
+
+# Offset of the cup's centre (and of its grasp site) from the wrist, in the wrist frame (which is
+# aligned with the world): the hand grips the cup on its +x side, the robot comes from -x.
+_CUP_POS_IN_WRIST = np.array([-0.105, 0.0, 0.0])
+# cup_grasp frame in the cup frame: x = up, y = -y, z = +x (approach direction), see cup.xml.
+_CUP_GRASP_MAT_IN_CUP = np.array([[0.0, 0.0, 1.0], [0.0, -1.0, 0.0], [1.0, 0.0, 0.0]]).T
+
+# The human (human.xml): right shoulder in the torso frame, limb lengths, reach policy.
+_SHOULDER_IN_TORSO = np.array([0.0, 0.2, 1.40])
+_UPPER_ARM = 0.30
+_FOREARM = 0.27
+_TORSO_Y_OFFSET = -0.25  # torso y = wrist y - 0.25 (shoulder 5 cm inside the wrist)
+_REACH_TARGET = 0.50  # preferred shoulder-wrist distance (m); the torso steps to keep it
+_REACH_MAX = 0.55  # beyond this the person crouches (torso lowered)
+_TORSO_MIN_AHEAD = 0.25  # the torso stays at least this far behind the wrist in x (m)
+_ELBOW_POLE = np.array([0.0, 0.4, -1.0]) / np.linalg.norm([0.0, 0.4, -1.0])  # elbow down and out
+
+_SITE_ALIASES = {
+    "flange": "iiwa14/flange",
+    "grasp": "iiwa14/gripper/grasp",
+    "cup_grasp": "cup/cup_grasp",
+    "cup": "cup/cup",
+    "wrist": "human/wrist",
+}
+
+
+class Pose(NamedTuple):
+    """A rigid pose: position (3,) in m and rotation matrix (3, 3) (columns = frame axes)."""
+
+    pos: np.ndarray
+    mat: np.ndarray
+
+    @property
+    def quat(self) -> np.ndarray:
+        """(4,) unit quaternion w, x, y, z of :attr:`mat`."""
+        q = np.zeros(4)
+        mujoco.mju_mat2Quat(q, np.ascontiguousarray(self.mat).ravel())
+        return q
+
+    def apply(self, p: np.ndarray) -> np.ndarray:
+        """Transform points (..., 3) from this frame to the parent frame."""
+        return np.asarray(p) @ self.mat.T + self.pos
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+#: Pose of ``cup_grasp`` (and of the cup's centre) in the wrist frame while the hand holds the cup.
+CUP_OFFSET_IN_WRIST = Pose(_frozen(_CUP_POS_IN_WRIST), _frozen(_CUP_GRASP_MAT_IN_CUP))
+
+
+class HumanPose(NamedTuple):
+    """Positions (world, m) and quaternions (w x y z) of the human's mocap bodies for one wrist point."""
+
+    torso_pos: np.ndarray
+    shoulder: np.ndarray
+    elbow: np.ndarray
+    wrist: np.ndarray
+    upper_arm_pos: np.ndarray
+    upper_arm_quat: np.ndarray
+    forearm_pos: np.ndarray
+    forearm_quat: np.ndarray
+
+
+def _quat_z_to(v: np.ndarray) -> np.ndarray:
+    q = np.zeros(4)
+    mujoco.mju_quatZ2Vec(q, np.asarray(v, dtype=float))
+    return q
+
+
+def human_pose(p_wrist_world: np.ndarray) -> HumanPose:
+    """Place the person for a wrist position: torso steps, then a 2-link arm solution.
+
+    The torso keeps its y at ``wrist_y - 0.25`` and stands behind the wrist (+x) so that the
+    shoulder-wrist distance is 0.50 m where possible (at least 0.25 m ahead in x); if that is
+    still too far (a low wrist) the torso is lowered. The elbow is solved by the law of cosines
+    (upper arm 0.30 m, forearm 0.27 m) in the plane that contains the pole direction (down and
+    to the person's right).
+
+    Parameters
+    ----------
+    p_wrist_world : array (3,)
+        Wrist position (world, m).
+
+    Returns
+    -------
+    HumanPose
+    """
+    w = _as_vector(p_wrist_world, 3, "p_wrist_world")
+    sh_h = _SHOULDER_IN_TORSO[2]
+    dy = -_TORSO_Y_OFFSET - _SHOULDER_IN_TORSO[1]  # wrist y - shoulder y
+    dz = sh_h - w[2]
+    h2 = _REACH_TARGET**2 - dz**2 - dy**2
+    h = max(np.sqrt(h2) if h2 > 0 else 0.0, _TORSO_MIN_AHEAD)
+    # crouch if the shoulder is still out of comfortable reach
+    drop = 0.0
+    v2 = _REACH_MAX**2 - h**2 - dy**2
+    if dz > 0 and dz**2 > v2:
+        drop = dz - np.sqrt(max(v2, 0.0))
+    torso = np.array([w[0] + h, w[1] + _TORSO_Y_OFFSET, -drop])
+    s = torso + _SHOULDER_IN_TORSO
+    sw = w - s
+    d = float(np.linalg.norm(sw))
+    u = sw / d
+    a, b = _UPPER_ARM, _FOREARM
+    d_c = min(max(d, abs(a - b) + 1e-6), a + b - 1e-6)
+    x = (a * a - b * b + d_c * d_c) / (2.0 * d_c)
+    r = np.sqrt(max(a * a - x * x, 0.0))
+    n = _ELBOW_POLE - (_ELBOW_POLE @ u) * u
+    n /= np.linalg.norm(n)
+    e = s + x * u + r * n
+    # the forearm ends at the wrist even if clamping above moved the elbow
+    return HumanPose(
+        torso_pos=torso,
+        shoulder=s,
+        elbow=e,
+        wrist=w,
+        upper_arm_pos=0.5 * (s + e),
+        upper_arm_quat=_quat_z_to(e - s),
+        forearm_pos=0.5 * (e + w),
+        forearm_quat=_quat_z_to(w - e),
+    )
+
+
+def _as_vector(x: object, n: int, name: str) -> np.ndarray:
+    try:
+        a = np.array(x, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f"{name}: expected a float array of shape ({n},), got {x!r}") from exc
+    if a.shape != (n,):
+        raise ShapeError(f"{name}: expected shape ({n},), got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise InvalidInputError(f"{name}: expected finite values, got {a}")
+    return a
+
+
+def _hoist_frame(root: ET.Element, frame_name: str) -> None:
+    """Replace the identity attachment frame ``frame_name`` under worldbody by its children."""
+    wb = root.find("worldbody")
+    for i, el in enumerate(list(wb)):
+        if el.tag == "body" and el.get("name") == frame_name:
+            for attr in ("pos", "quat", "euler", "axisangle", "xyaxes", "zaxis"):
+                if attr in el.attrib:
+                    raise RuntimeError(f"attachment frame {frame_name!r} has a pose ({attr}); cannot hoist")
+            wb.remove(el)
+            for j, child in enumerate(list(el)):
+                wb.insert(i + j, child)
+            return
+    raise RuntimeError(f"attachment frame {frame_name!r} not found")
+
+
+def build_model_xml(*, assets_dir: Path | str | None = None) -> str:
+    """Compose the full scene by dm_control.mjcf and return the MJCF string (with the ``home`` key).
+
+    Parameters
+    ----------
+    assets_dir : path, optional
+        Folder with scene.xml, iiwa14.xml, gripper.xml, human.xml, cup.xml (default: ``assets/``).
+
+    Returns
+    -------
+    str
+        Flattened MJCF of the whole scene.
+    """
+    d = Path(assets_dir) if assets_dir is not None else ASSETS_DIR
+    scene = mjcf.from_path(str(d / "scene.xml"))
+    arm = mjcf.from_path(str(d / "iiwa14.xml"))
+    gripper = mjcf.from_path(str(d / "gripper.xml"))
+    human = mjcf.from_path(str(d / "human.xml"))
+    cup = mjcf.from_path(str(d / "cup.xml"))
+
+    # the sub-models' own keyframes do not fit the composed state vector; the scene has its own
+    for model in (arm, gripper, human, cup):
+        for key in list(model.keyframe.key):
+            key.remove()
+    # the scene file owns the physics options
+    arm.option.integrator = None
+    arm.option.timestep = None
+
+    arm.find("site", "flange").attach(gripper)
+    mount = scene.worldbody.add("site", name="robot_mount", pos=ROBOT_BASE_WORLD.tolist(), group=4)
+    mount.attach(arm)
+
+    cup_start = WRIST_START + _CUP_POS_IN_WRIST
+    cup_frame = scene.attach(cup)
+    cup_frame.pos = cup_start.tolist()
+    cup_frame.add("freejoint", name="cup_free")
+
+    scene.attach(human)
+    wrist_body = human.find("body", "wrist")
+    cup_body = cup.find("body", "cup")
+    scene.equality.add(
+        "weld",
+        name="cup_weld",
+        body1=wrist_body,
+        body2=cup_body,
+        relpose=np.r_[_CUP_POS_IN_WRIST, 1.0, 0.0, 0.0, 0.0].tolist(),
+        solref=[0.01, 1.0],
+        solimp=[0.95, 0.99, 0.001, 0.5, 2.0],
+    )
+
+    # home key: arm at HOME_Q, fingers open, cup at the start pose, human at the start pose
+    hp = human_pose(WRIST_START)
+    scene.keyframe.add(
+        "key",
+        name="home",
+        qpos=np.r_[HOME_Q, 0.0, 0.0, cup_start, 1.0, 0.0, 0.0, 0.0].tolist(),
+        ctrl=np.r_[HOME_Q, 0.0].tolist(),
+        mpos=np.r_[hp.torso_pos, hp.upper_arm_pos, hp.forearm_pos, hp.wrist].tolist(),
+        mquat=np.r_[[1.0, 0, 0, 0], hp.upper_arm_quat, hp.forearm_quat, [1.0, 0, 0, 0]].tolist(),
+    )
+
+    root = ET.fromstring(scene.to_xml_string())
+    _hoist_frame(root, "human/")  # mocap bodies must be direct children of the world
+    return ET.tostring(root, encoding="unicode")
+
+
+class HandoverScene:
+    """The compiled handover scene with named handles and the queries an episode needs.
+
+    Parameters
+    ----------
+    assets_dir : path, optional
+        Folder of the MJCF files (default ``assets/`` of the repository).
+
+    Attributes
+    ----------
+    model, data : mujoco.MjModel, mujoco.MjData
+    control_dt : float
+        Control period, 0.01 s.
+    n_substeps : int
+        Physics steps per control period (5 at the 0.002 s timestep).
+    joint_range : array (7, 2)
+        Arm joint limits (rad).
+    velocity_limits : array (7,)
+        Arm joint velocity limits (rad/s), from ``<custom><numeric name="velocity_limits">``.
+    torque_limits : array (7,)
+        Arm actuator force limits (N m).
+    cup_offset_in_wrist : Pose
+        Pose of ``cup_grasp`` in the wrist frame while the cup is welded to the hand.
+    """
+
+    def __init__(self, *, assets_dir: Path | str | None = None):
+        self.xml = build_model_xml(assets_dir=assets_dir)
+        self.model = mujoco.MjModel.from_xml_string(self.xml)
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        ts = float(m.opt.timestep)
+        self.control_dt = CONTROL_DT
+        self.n_substeps = int(round(CONTROL_DT / ts))
+        if abs(self.n_substeps * ts - CONTROL_DT) > 1e-12:
+            raise PhysicsError(f"timestep {ts} s does not divide the control period {CONTROL_DT} s")
+
+        def oid(kind: mujoco.mjtObj, name: str) -> int:
+            i = mujoco.mj_name2id(m, kind, name)
+            if i < 0:
+                raise RuntimeError(f"model lacks {kind.name} {name!r}")
+            return i
+
+        J, A, B, G = mujoco.mjtObj.mjOBJ_JOINT, mujoco.mjtObj.mjOBJ_ACTUATOR, mujoco.mjtObj.mjOBJ_BODY, mujoco.mjtObj.mjOBJ_GEOM
+        self.arm_joint_names = tuple(f"iiwa14/{j}" for j in ARM_JOINTS)
+        self.arm_joint_ids = np.array([oid(J, n) for n in self.arm_joint_names])
+        self.arm_qpos_adr = m.jnt_qposadr[self.arm_joint_ids].copy()
+        self.arm_dof_adr = m.jnt_dofadr[self.arm_joint_ids].copy()
+        self.arm_actuator_ids = np.array([oid(A, f"iiwa14/actuator{i}") for i in range(1, 8)])
+        self.gripper_actuator_id = oid(A, "iiwa14/gripper/fingers")
+        self.finger_joint_ids = np.array(
+            [oid(J, "iiwa14/gripper/left_finger_joint"), oid(J, "iiwa14/gripper/right_finger_joint")]
+        )
+        self.cup_weld_id = oid(mujoco.mjtObj.mjOBJ_EQUALITY, "cup_weld")
+        self.cup_body_id = oid(B, "cup/cup")
+        self.cup_joint_id = int(m.body_jntadr[oid(B, "cup/")])  # the free joint on the cup's frame
+        self.home_key_id = oid(mujoco.mjtObj.mjOBJ_KEY, "home")
+        self.wrist_mocap = int(m.body_mocapid[oid(B, "human/wrist")])
+        self.torso_mocap = int(m.body_mocapid[oid(B, "human/torso")])
+        self.upper_arm_mocap = int(m.body_mocapid[oid(B, "human/upper_arm")])
+        self.forearm_mocap = int(m.body_mocapid[oid(B, "human/forearm")])
+        self.camera_names = tuple(m.camera(i).name for i in range(m.ncam))
+
+        # geom groups by body
+        robot_root = oid(B, "iiwa14/")
+        robot_bodies = {b for b in range(m.nbody) if self._descends(b, robot_root)}
+        left_b, right_b = oid(B, "iiwa14/gripper/left_finger"), oid(B, "iiwa14/gripper/right_finger")
+        human_bodies = {oid(B, f"human/{n}") for n in ("torso", "upper_arm", "forearm", "wrist")}
+        gb = m.geom_bodyid
+        colliding = (m.geom_contype != 0) | (m.geom_conaffinity != 0)
+        self._robot_geoms = np.array([g for g in range(m.ngeom) if gb[g] in robot_bodies and colliding[g]])
+        self._left_geoms = np.array([g for g in range(m.ngeom) if gb[g] == left_b and colliding[g]])
+        self._right_geoms = np.array([g for g in range(m.ngeom) if gb[g] == right_b and colliding[g]])
+        self._human_geoms = np.array([g for g in range(m.ngeom) if gb[g] in human_bodies and colliding[g]])
+        self._cup_geoms = np.array([g for g in range(m.ngeom) if gb[g] == self.cup_body_id and colliding[g]])
+        self._table_geoms = np.array([oid(G, n) for n in ("floor", "pedestal")])
+
+        self.joint_range = m.jnt_range[self.arm_joint_ids].copy()
+        self.torque_limits = m.actuator_forcerange[self.arm_actuator_ids, 1].copy()
+        self.velocity_limits = np.array(m.numeric("iiwa14/velocity_limits").data, dtype=float)
+        self._ctrl_range = m.actuator_ctrlrange[self.arm_actuator_ids].copy()
+        self.cup_offset_in_wrist = CUP_OFFSET_IN_WRIST
+        self.reset()
+
+    def _descends(self, b: int, root: int) -> bool:
+        while b != 0:
+            if b == root:
+                return True
+            b = int(self.model.body_parentid[b])
+        return root == 0
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Home keyframe: arm at HOME_Q, gripper open, human at the start pose, cup welded to the hand."""
+        mujoco.mj_resetDataKeyframe(self.model, self.data, self.home_key_id)
+        mujoco.mj_forward(self.model, self.data)
+
+    def set_arm_target(self, q: np.ndarray) -> None:
+        """Set the 7 position-servo targets (rad), clipped to the joint range."""
+        q = _as_vector(q, 7, "q")
+        self.data.ctrl[self.arm_actuator_ids] = np.clip(q, self._ctrl_range[:, 0], self._ctrl_range[:, 1])
+
+    def set_gripper(self, cmd: float) -> None:
+        """Gripper command: 0 = open (13 cm between the pads), 1 = closed; clipped to [0, 1]."""
+        c = float(cmd)
+        if not np.isfinite(c):
+            raise InvalidInputError(f"gripper command: expected a finite number in [0, 1], got {cmd!r}")
+        self.data.ctrl[self.gripper_actuator_id] = min(max(c, 0.0), 1.0)
+
+    def set_wrist(self, p_wrist_world: np.ndarray) -> HumanPose:
+        """Move the human's wrist mocap body to ``p_wrist_world`` (3,); torso and arm follow.
+
+        Takes effect in the next :meth:`step` (the weld then pulls the cup along). Returns the pose.
+        """
+        hp = human_pose(p_wrist_world)
+        d = self.data
+        d.mocap_pos[self.wrist_mocap] = hp.wrist
+        d.mocap_pos[self.torso_mocap] = hp.torso_pos
+        d.mocap_pos[self.upper_arm_mocap] = hp.upper_arm_pos
+        d.mocap_quat[self.upper_arm_mocap] = hp.upper_arm_quat
+        d.mocap_pos[self.forearm_mocap] = hp.forearm_pos
+        d.mocap_quat[self.forearm_mocap] = hp.forearm_quat
+        return hp
+
+    def place_cup_in_hand(self) -> None:
+        """Teleport the cup (free joint) to its welded pose at the current wrist, zero velocity.
+
+        Use after a large :meth:`set_wrist` jump so the weld does not have to drag the cup.
+        """
+        adr = self.model.jnt_qposadr[self.cup_joint_id]
+        vadr = self.model.jnt_dofadr[self.cup_joint_id]
+        self.data.qpos[adr : adr + 3] = self.data.mocap_pos[self.wrist_mocap] + _CUP_POS_IN_WRIST
+        self.data.qpos[adr + 3 : adr + 7] = [1.0, 0.0, 0.0, 0.0]
+        self.data.qvel[vadr : vadr + 6] = 0.0
+        mujoco.mj_forward(self.model, self.data)
+
+    def release_cup(self) -> None:
+        """Switch the hand-cup weld off: from now on only the gripper (or gravity) holds the cup."""
+        self.data.eq_active[self.cup_weld_id] = 0
+
+    @property
+    def cup_attached(self) -> bool:
+        """Whether the hand-cup weld is active."""
+        return bool(self.data.eq_active[self.cup_weld_id])
+
+    def step(self, n: int = 1) -> None:
+        """Advance ``n`` physics steps (``n * model.opt.timestep`` s)."""
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise InvalidInputError(f"n: expected a positive integer, got {n!r}")
+        mujoco.mj_step(self.model, self.data, nstep=int(n))
+
+    def step_control(self) -> None:
+        """Advance one control period (``n_substeps`` physics steps, 0.01 s)."""
+        mujoco.mj_step(self.model, self.data, nstep=self.n_substeps)
+
+    # ---------------------------------------------------------------- queries
+    @property
+    def time(self) -> float:
+        """Simulation time (s)."""
+        return float(self.data.time)
+
+    def arm_qpos(self) -> np.ndarray:
+        """(7,) arm joint angles (rad), a copy."""
+        return self.data.qpos[self.arm_qpos_adr].copy()
+
+    def arm_qvel(self) -> np.ndarray:
+        """(7,) arm joint velocities (rad/s), a copy."""
+        return self.data.qvel[self.arm_dof_adr].copy()
+
+    def arm_torque(self) -> np.ndarray:
+        """(7,) arm actuator forces (N m) of the last step."""
+        return self.data.actuator_force[self.arm_actuator_ids].copy()
+
+    def gripper_opening(self) -> float:
+        """Distance between the finger pads (m): 0.13 open, 0.07 on the cup, 0.01 fully closed."""
+        q = self.data.qpos[self.model.jnt_qposadr[self.finger_joint_ids]]
+        return float(0.13 - q.sum())
+
+    def site_id(self, name: str) -> int:
+        """Site id of an alias (flange, grasp, cup_grasp, cup, wrist) or a full site name."""
+        full = _SITE_ALIASES.get(name, name)
+        i = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, str(full))
+        if i < 0:
+            valid = list(_SITE_ALIASES) + [self.model.site(k).name for k in range(self.model.nsite)]
+            raise UnknownNameError("site", name, valid)
+        return i
+
+    def site_pos(self, name: str) -> np.ndarray:
+        """(3,) world position of a site (m), a copy (as of the last step/forward)."""
+        return self.data.site_xpos[self.site_id(name)].copy()
+
+    def site_xmat(self, name: str) -> np.ndarray:
+        """(3, 3) world orientation of a site (columns = site axes), a copy."""
+        return self.data.site_xmat[self.site_id(name)].reshape(3, 3).copy()
+
+    def joint_id(self, name: str) -> int:
+        """Joint id of an arm joint name (``joint1``..``joint7``) or a full joint name."""
+        full = f"iiwa14/{name}" if name in ARM_JOINTS else name
+        i = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, str(full))
+        if i < 0:
+            valid = list(ARM_JOINTS) + [self.model.joint(k).name for k in range(self.model.njnt)]
+            raise UnknownNameError("joint", name, valid)
+        return i
+
+    def camera_id(self, name: str) -> int:
+        """Camera id; unknown name -> UnknownNameError listing the cameras."""
+        i = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, str(name))
+        if i < 0:
+            raise UnknownNameError("camera", name, self.camera_names)
+        return i
+
+    def _contact_pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        n = self.data.ncon
+        c = self.data.contact
+        return np.asarray(c.geom1[:n]), np.asarray(c.geom2[:n])
+
+    def _touching(self, ga: np.ndarray, gb: np.ndarray) -> bool:
+        g1, g2 = self._contact_pairs()
+        if g1.size == 0:
+            return False
+        return bool(np.any((np.isin(g1, ga) & np.isin(g2, gb)) | (np.isin(g1, gb) & np.isin(g2, ga))))
+
+    def finger_cup_contacts(self) -> tuple[bool, bool]:
+        """(left, right): whether each finger touches the cup."""
+        return self._touching(self._left_geoms, self._cup_geoms), self._touching(self._right_geoms, self._cup_geoms)
+
+    def robot_human_contact(self) -> bool:
+        """Whether any robot geom (arm or gripper) touches the person."""
+        return self._touching(self._robot_geoms, self._human_geoms)
+
+    def robot_table_contact(self) -> bool:
+        """Whether any robot geom touches the floor or the pedestal."""
+        return self._touching(self._robot_geoms, self._table_geoms)
+
+    def cup_height(self) -> float:
+        """Height of the cup's centre above the floor (m)."""
+        return float(self.data.xpos[self.cup_body_id][2])
+
+    def cup_in_gripper(self, *, tol: float = 0.03) -> bool:
+        """Both fingers touch the cup and its centre is within ``tol`` (m) of the grasp site."""
+        left, right = self.finger_cup_contacts()
+        near = np.linalg.norm(self.site_pos("cup") - self.site_pos("grasp")) < tol
+        return bool(left and right and near)
+
+    def warnings(self) -> dict[str, int]:
+        """Nonzero MuJoCo warning counters by name (``mjtWarning``), e.g. ``{"mjWARN_BADQACC": 1}``."""
+        out = {}
+        for i in range(len(self.data.warning)):
+            k = int(self.data.warning[i].number)
+            if k:
+                out[mujoco.mjtWarning(i).name] = k
+        return out
+
+    def check_warnings(self) -> None:
+        """Raise PhysicsError naming the warnings if any counter is nonzero."""
+        w = self.warnings()
+        if w:
+            raise PhysicsError(f"MuJoCo warnings (expected none): {w}")
