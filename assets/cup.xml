@@ -27,7 +27,7 @@
       <geom name="coffee_visual" class="visual" type="cylinder" size="0.03 0.001" pos="0 0 0.05" material="cup_coffee"/>
       <geom name="cup_collision" class="collision" type="cylinder" size="0.035 0.05"/>
       <site name="cup" size="0.008" rgba="0 0 1 1" group="4"/>
-      <site name="cup_grasp" xyaxes="0 0 1 0 -1 0" size="0.008" rgba="1 1 0 1" group="4"/>
+      <site name="cup_grasp" xyaxes="0 0 -1 0 1 0" size="0.008" rgba="1 1 0 1" group="4"/>
     </body>
   </worldbody>
 </mujoco>

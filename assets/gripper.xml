@@ -15,7 +15,7 @@
         <default class="pad">
           <!-- rubber pads: high sliding friction and torsional friction (condim 4) so a two-point
                grasp cannot pivot about the jaw axis -->
-          <geom condim="4" friction="1.2 0.02 0.0001" solref="0.01 1" solimp="0.95 0.99 0.001" priority="1"/>
+          <geom condim="4" friction="1.2 0.02 0.0001" solref="0.004 1" solimp="0.95 0.99 0.001" priority="1"/>
         </default>
       </default>
     </default>
@@ -28,25 +28,25 @@
 
   <worldbody>
     <body name="hand" childclass="gripper" gravcomp="1">
-      <inertial pos="0 0 0.025" mass="0.6" diaginertia="0.0015 0.0004 0.0015"/>
-      <geom name="palm_visual" class="visual" size="0.03 0.09 0.025" pos="0 0 0.025"/>
-      <geom name="palm_collision" class="collision" size="0.03 0.09 0.025" pos="0 0 0.025"/>
-      <site name="grasp" pos="0 0 0.11" size="0.008" rgba="0 1 0 1" group="4"/>
-      <body name="left_finger" pos="0 0 0.05" gravcomp="1">
-        <inertial pos="0 0.073 0.045" mass="0.1" diaginertia="0.00007 0.00007 0.00001"/>
+      <inertial pos="0 0 0.02" mass="0.6" diaginertia="0.0015 0.0004 0.0015"/>
+      <geom name="palm_visual" class="visual" size="0.03 0.09 0.02" pos="0 0 0.02"/>
+      <geom name="palm_collision" class="collision" size="0.03 0.09 0.02" pos="0 0 0.02"/>
+      <site name="grasp" pos="0 0 0.09" size="0.008" rgba="0 1 0 1" group="4"/>
+      <body name="left_finger" pos="0 0 0.04" gravcomp="1">
+        <inertial pos="0 0.073 0.04" mass="0.1" diaginertia="0.00007 0.00007 0.00001"/>
         <joint name="left_finger_joint" axis="0 -1 0"/>
-        <geom name="left_finger_visual" class="visual" size="0.014 0.008 0.045" pos="0 0.073 0.045"/>
-        <geom name="left_pad_visual" class="visual" size="0.012 0.002 0.035" pos="0 0.063 0.05" material="gripper_pad"/>
-        <geom name="left_finger_collision" class="collision" size="0.014 0.008 0.045" pos="0 0.073 0.045"/>
-        <geom name="left_pad_collision" class="pad" size="0.012 0.002 0.035" pos="0 0.063 0.05"/>
+        <geom name="left_finger_visual" class="visual" size="0.014 0.008 0.04" pos="0 0.073 0.04"/>
+        <geom name="left_pad_visual" class="visual" size="0.012 0.002 0.03" pos="0 0.063 0.05" material="gripper_pad"/>
+        <geom name="left_finger_collision" class="collision" size="0.014 0.008 0.04" pos="0 0.073 0.04"/>
+        <geom name="left_pad_collision" class="pad" size="0.012 0.002 0.03" pos="0 0.063 0.05"/>
       </body>
-      <body name="right_finger" pos="0 0 0.05" gravcomp="1">
-        <inertial pos="0 -0.073 0.045" mass="0.1" diaginertia="0.00007 0.00007 0.00001"/>
+      <body name="right_finger" pos="0 0 0.04" gravcomp="1">
+        <inertial pos="0 -0.073 0.04" mass="0.1" diaginertia="0.00007 0.00007 0.00001"/>
         <joint name="right_finger_joint" axis="0 1 0"/>
-        <geom name="right_finger_visual" class="visual" size="0.014 0.008 0.045" pos="0 -0.073 0.045"/>
-        <geom name="right_pad_visual" class="visual" size="0.012 0.002 0.035" pos="0 -0.063 0.05" material="gripper_pad"/>
-        <geom name="right_finger_collision" class="collision" size="0.014 0.008 0.045" pos="0 -0.073 0.045"/>
-        <geom name="right_pad_collision" class="pad" size="0.012 0.002 0.035" pos="0 -0.063 0.05"/>
+        <geom name="right_finger_visual" class="visual" size="0.014 0.008 0.04" pos="0 -0.073 0.04"/>
+        <geom name="right_pad_visual" class="visual" size="0.012 0.002 0.03" pos="0 -0.063 0.05" material="gripper_pad"/>
+        <geom name="right_finger_collision" class="collision" size="0.014 0.008 0.04" pos="0 -0.073 0.04"/>
+        <geom name="right_pad_collision" class="pad" size="0.012 0.002 0.03" pos="0 -0.063 0.05"/>
       </body>
     </body>
   </worldbody>

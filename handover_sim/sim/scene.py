@@ -61,7 +61,7 @@ WRIST_START = np.array([2.0, 0.3, 0.95])
 WRIST_START.setflags(write=False)
 
 #: Box of handover places (the cup's grasp point, world, m): rows x, y, z; columns low, high.
-HANDOVER_BOX = np.array([[0.55, 0.85], [-0.15, 0.15], [1.00, 1.20]])
+HANDOVER_BOX = np.array([[0.65, 0.95], [-0.15, 0.15], [1.00, 1.20]])
 HANDOVER_BOX.setflags(write=False)
 
 #: Control period (s).
@@ -70,8 +70,8 @@ CONTROL_DT = 0.01
 # Offset of the cup's centre (and of its grasp site) from the wrist, in the wrist frame (which is
 # aligned with the world): the hand grips the cup on its +x side, the robot comes from -x.
 _CUP_POS_IN_WRIST = np.array([-0.105, 0.0, 0.0])
-# cup_grasp frame in the cup frame: x = up, y = -y, z = +x (approach direction), see cup.xml.
-_CUP_GRASP_MAT_IN_CUP = np.array([[0.0, 0.0, 1.0], [0.0, -1.0, 0.0], [1.0, 0.0, 0.0]]).T
+# cup_grasp frame in the cup frame: x = down, y = +y (finger travel), z = +x (approach), see cup.xml.
+_CUP_GRASP_MAT_IN_CUP = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]]).T
 
 # The human (human.xml): right shoulder in the torso frame, limb lengths, reach policy.
 _SHOULDER_IN_TORSO = np.array([0.0, 0.2, 1.40])
@@ -388,7 +388,7 @@ class HandoverScene:
         self.data.ctrl[self.arm_actuator_ids] = np.clip(q, self._ctrl_range[:, 0], self._ctrl_range[:, 1])
 
     def set_gripper(self, cmd: float) -> None:
-        """Gripper command: 0 = open (13 cm between the pads), 1 = closed; clipped to [0, 1]."""
+        """Gripper command: 0 = open (12.2 cm between the pads), 1 = closed; clipped to [0, 1]."""
         c = float(cmd)
         if not np.isfinite(c):
             raise InvalidInputError(f"gripper command: expected a finite number in [0, 1], got {cmd!r}")
@@ -459,9 +459,9 @@ class HandoverScene:
         return self.data.actuator_force[self.arm_actuator_ids].copy()
 
     def gripper_opening(self) -> float:
-        """Distance between the finger pads (m): 0.13 open, 0.07 on the cup, 0.01 fully closed."""
+        """Distance between the finger pads (m): 0.122 open, 0.07 on the cup, 0.002 fully closed."""
         q = self.data.qpos[self.model.jnt_qposadr[self.finger_joint_ids]]
-        return float(0.13 - q.sum())
+        return float(0.122 - q.sum())
 
     def site_id(self, name: str) -> int:
         """Site id of an alias (flange, grasp, cup_grasp, cup, wrist) or a full site name."""
