@@ -52,12 +52,14 @@ __all__ = [
 #: Names of the speed profiles.
 PROFILES = ("minjerk", "slow-fast", "fast-slow")
 
-#: Default wrist start (world, m): in front of the human's hip, far on +x of the robot.
-DEFAULT_START = (2.0, 0.3, 0.95)
+#: Default wrist start (world, m): in front of the human's hip, far on +x of the robot; 2.35 m in x
+#: makes the paths about 1.5 m long (the paper's 150 cm) to the places of HANDOVER_BOX.
+DEFAULT_START = (2.35, 0.3, 0.95)
 
 #: Box of handover places of the cup grasp point (world, m): rows x, y, z; columns low, high.
-#: 30 x 30 x 20 cm in front of the robot (base at (0, 0, 0.75), facing +x).
-HANDOVER_BOX = ((0.55, 0.85), (-0.15, 0.15), (1.00, 1.20))
+#: 30 x 30 x 20 cm in front of the robot (base at (0, 0, 0.75), facing +x). Nearer than x = 0.65 the
+#: horizontal grasp needs joint 4 beyond its 120 degree limit (the elbow cannot fold that far).
+HANDOVER_BOX = ((0.65, 0.95), (-0.15, 0.15), (1.00, 1.20))
 
 #: Magnitude of the phase-rate change of the two-phase profiles: the rate runs from 0.5 to 1.5
 #: (slow-fast) or from 1.5 to 0.5 (fast-slow), a 3x speed-up or slow-down over the movement.
