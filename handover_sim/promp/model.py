@@ -1,0 +1,403 @@
+"""ProMP: a learned distribution over basis weights and phase parameters; fit, predict, save / load."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import zipfile
+
+import numpy as np
+
+from handover_sim.errors import (
+    FileFormatError, InvalidInputError, NotFittedError, ShapeError, UnknownNameError)
+from handover_sim.promp import learn
+from handover_sim.promp.basis import GaussianBasis
+from handover_sim.promp.gaussian import as_rng, sample_mvn, symmetrize
+from handover_sim.promp.infer import OnlinePredictor, Prediction, _Conditioner, _check_dims
+from handover_sim.promp.phase import LinearPhase, MultiPhase, phase_from_dict
+
+__all__ = ["ProMP", "FILE_FORMAT", "FILE_VERSION"]
+
+FILE_FORMAT = "handover_sim.promp.ProMP"
+FILE_VERSION = 1
+_METHODS = ("em", "lstsq")
+
+
+def _check_dt(dt) -> float:
+    try:
+        dt = float(dt)
+    except (TypeError, ValueError):
+        raise InvalidInputError(f"dt must be a float > 0 (s), got {dt!r}")
+    if not np.isfinite(dt) or dt <= 0:
+        raise InvalidInputError(f"dt must be a finite float > 0 (s), got {dt!r}")
+    return dt
+
+
+class ProMP:
+    """Probabilistic movement primitive with a phase model, learned from partial demos (Sec. III).
+
+    Parameters
+    ----------
+    n_dofs : int
+        Number D of degrees of freedom.
+    n_basis : int
+        Number N of normalized Gaussian basis functions per DoF (default 20, as in the paper).
+    phase : LinearPhase or MultiPhase, optional
+        Phase model (default `LinearPhase()`).
+    basis_width : float, optional
+        Std of each basis function in phase units (default: centre spacing 1 / (N - 1)).
+    noise_var : array_like (D,), optional
+        Fixed observation-noise variance per DoF (units^2). Default None: learned per DoF by the
+        EM's M-step (the DoFs have different units, so one sigma^2 for all would be wrong).
+    cov_prior : float
+        kappa >= 0, strength (in pseudo-demos) of the inverse-Wishart-type prior on Sigma_w:
+        Sigma_w = (K S + kappa T) / (K + kappa), T = block-diag(v_d I_N), v_d the mean weight variance
+        of DoF d in the initial least-squares fit. Default 1.0 keeps Sigma_w PD with K < D N and
+        inflates the predictive variance by about 1 / (K + 1) of its scale; 0 = plain eq. (10).
+    noise_floor : float
+        Learned sigma_d^2 is kept >= noise_floor * (variance of DoF d's observed values)
+        (default 1e-8), so that noise-free data cannot collapse the likelihood.
+    ridge : float
+        Relative ridge of the least-squares fits: lam = ridge * tr(Psi^T Psi) / N (default 1e-6).
+    n_phase_samples : int
+        Number S of alpha_j drawn per iteration by the MultiPhase EM (eq. 12-18), default 20.
+    alpha_init_spread : float
+        MultiPhase EM: initial Sigma_alpha = sample covariance of the demos' constant rates plus
+        (alpha_init_spread * mean rate)^2 I (default 0.1), so that the samples explore.
+
+    Attributes (after `fit` or `load`)
+    ----------------------------------
+    mu_w_ : (D N,), Sigma_w_ : (D N, D N) PD; weight order is DoF-major (w[d * N + n]).
+    noise_var_ : (D,), mu_alpha_ : (P,), Sigma_alpha_ : (P, P)
+    alphas_ : (K, P) per-demo phase parameters (eq. 1; posterior mean eq. 16 for MultiPhase)
+    durations_ : (K,) demo durations (T_i - 1) dt in s
+    log_likelihood_history_ : list of float, EM objective per iteration (eq. 2 plus log p(Sigma_w),
+        which is eq. 2 exactly when cov_prior = 0); it never decreases for LinearPhase.
+    data_log_likelihood_history_ : list of float, eq. (2) alone
+    n_iter_ : int, converged_ : bool, dt_ : float, method_ : str
+    """
+
+    def __init__(self, n_dofs: int, *, n_basis: int = 20, phase=None, basis_width: float | None = None,
+                 noise_var=None, cov_prior: float = 1.0, noise_floor: float = 1e-8,
+                 ridge: float = 1e-6, n_phase_samples: int = 20, alpha_init_spread: float = 0.1):
+        if not isinstance(n_dofs, (int, np.integer)) or n_dofs < 1:
+            raise InvalidInputError(f"n_dofs must be an int >= 1, got {n_dofs!r}")
+        self.n_dofs = int(n_dofs)
+        self.basis_ = GaussianBasis(n_basis, width=basis_width)
+        self.n_basis = self.basis_.n_basis
+        self.basis_width = basis_width
+        if phase is None:
+            phase = LinearPhase()
+        if not isinstance(phase, (LinearPhase, MultiPhase)):
+            raise InvalidInputError(f"phase must be a LinearPhase or MultiPhase, got {type(phase).__name__}")
+        self.phase = phase
+        self.phase_ = phase
+        if noise_var is not None:
+            nv = np.asarray(noise_var, dtype=float)
+            if nv.ndim == 0:
+                nv = np.full(self.n_dofs, float(nv))
+            if nv.shape != (self.n_dofs,):
+                raise ShapeError(f"noise_var must have shape ({self.n_dofs},), got {nv.shape}")
+            if not np.all(np.isfinite(nv)) or np.any(nv <= 0):
+                raise InvalidInputError(f"noise_var must be finite and > 0, got {nv}")
+            noise_var = nv.copy()
+        self.noise_var = noise_var
+        for name, v in (("cov_prior", cov_prior), ("noise_floor", noise_floor), ("ridge", ridge),
+                        ("alpha_init_spread", alpha_init_spread)):
+            if not np.isfinite(v) or v < 0:
+                raise InvalidInputError(f"{name} must be a finite float >= 0, got {v!r}")
+        self.cov_prior = float(cov_prior)
+        self.noise_floor = float(noise_floor)
+        self.ridge = float(ridge)
+        if not isinstance(n_phase_samples, (int, np.integer)) or n_phase_samples < 1:
+            raise InvalidInputError(f"n_phase_samples must be an int >= 1, got {n_phase_samples!r}")
+        self.n_phase_samples = int(n_phase_samples)
+        self.alpha_init_spread = float(alpha_init_spread)
+        self._cond_cache: dict = {}
+
+    # ------------------------------------------------------------------------------------------
+    @property
+    def is_fitted(self) -> bool:
+        return hasattr(self, "mu_w_")
+
+    def _require_fitted(self) -> None:
+        if not self.is_fitted:
+            raise NotFittedError("this ProMP is not fitted yet; call fit(demos, dt) or ProMP.load(path)")
+
+    @property
+    def max_duration_(self) -> float:
+        """Longest movement (s) the model allows: the phase's t_max, else 2 x the longest demo."""
+        self._require_fitted()
+        if self.phase_.t_max is not None:
+            return float(self.phase_.t_max)
+        return 2.0 * float(np.max(self.durations_))
+
+    def _max_steps(self, dt: float) -> int:
+        return int(np.floor(self.max_duration_ / dt + 1e-9)) + 1
+
+    def _conditioner(self, dims: tuple) -> _Conditioner:
+        if dims not in self._cond_cache:
+            self._cond_cache[dims] = _Conditioner(self.mu_w_, self.Sigma_w_, self.n_basis, dims)
+        return self._cond_cache[dims]
+
+    # ------------------------------------------------------------------------------------------
+    def _validate_demos(self, demos, dt: float) -> list:
+        if isinstance(demos, np.ndarray) and demos.ndim == 3:
+            demos = list(demos)
+        if not isinstance(demos, (list, tuple)):
+            raise InvalidInputError(f"demos must be a list of (T_i, {self.n_dofs}) arrays, got {type(demos).__name__}")
+        if len(demos) < 2:
+            raise InvalidInputError(f"fit needs at least 2 demos, got {len(demos)}")
+        out = []
+        for i, Y in enumerate(demos):
+            try:
+                Y = np.array(Y, dtype=float)  # a copy: the caller's array is never touched
+            except (TypeError, ValueError):
+                raise InvalidInputError(f"demo {i} is not a float array")
+            if Y.ndim != 2 or Y.shape[1] != self.n_dofs:
+                raise ShapeError(f"demo {i} must have shape (T_i, {self.n_dofs}), got {Y.shape}")
+            if Y.shape[0] < 2:
+                raise InvalidInputError(f"demo {i} needs >= 2 rows, got {Y.shape[0]}")
+            if np.any(np.isinf(Y)):
+                raise InvalidInputError(f"demo {i} contains inf (use NaN for unobserved entries)")
+            if np.all(np.isnan(Y)):
+                raise InvalidInputError(f"demo {i} is all NaN (no observed entry)")
+            if self.phase_.t_max is not None and (Y.shape[0] - 1) * dt > self.phase_.t_max + 1e-9:
+                raise InvalidInputError(
+                    f"demo {i} lasts {(Y.shape[0] - 1) * dt:.3f} s, longer than the phase's "
+                    f"t_max {self.phase_.t_max:.3f} s")
+            out.append(Y)
+        allnan = [d for d in range(self.n_dofs) if all(np.all(np.isnan(Y[:, d])) for Y in out)]
+        if allnan:
+            raise InvalidInputError(f"DoFs {allnan} are unobserved in every demo; nothing to learn")
+        return out
+
+    def fit(self, demos, dt: float, *, method: str = "em", max_iter: int = 100,
+            tol: float | None = 1e-7, rng=None) -> "ProMP":
+        """Learn mu_w, Sigma_w, sigma_d^2 and the phase distribution from demos.
+
+        Parameters
+        ----------
+        demos : list of (T_i, D) float arrays at step dt, NaN = unobserved (any pattern)
+        dt : float, time step (s)
+        method : "em" (eq. 7-10, or 12-18 with MultiPhase) or "lstsq" (ridge regression baseline)
+        max_iter : int, maximum EM iterations
+        tol : float or None, stop when the objective changes by <= tol * max(1, |objective|);
+            None runs max_iter iterations
+        rng : int, Generator or None; used by the MultiPhase EM's phase samples
+
+        Returns
+        -------
+        self
+        """
+        dt = _check_dt(dt)
+        if method not in _METHODS:
+            raise UnknownNameError("fit method", method, _METHODS)
+        if not isinstance(max_iter, (int, np.integer)) or max_iter < 0:
+            raise InvalidInputError(f"max_iter must be an int >= 0, got {max_iter!r}")
+        if tol is not None and (not np.isfinite(tol) or tol < 0):
+            raise InvalidInputError(f"tol must be None or a finite float >= 0, got {tol!r}")
+        Ys = self._validate_demos(demos, dt)
+        D, N = self.n_dofs, self.n_basis
+        phase = self.phase_
+        K = len(Ys)
+        alphas = np.stack([phase.alpha_from_demo(Y.shape[0], dt) for Y in Ys])  # eq. (1), (K, P)
+        stats = [learn.demo_stats(self.basis_(phase.z(a, Y.shape[0], dt)[0]), Y)
+                 for a, Y in zip(alphas, Ys)]
+        allv = np.concatenate([Y for Y in Ys])
+        data_var = np.nanvar(allv, axis=0)
+        floor = self.noise_floor * np.maximum(data_var, 1e-12)
+        fixed = self.noise_var
+        # initial estimate / lstsq baseline
+        if method == "lstsq":
+            W = learn.fit_lstsq(stats, ridge=self.ridge)
+        else:
+            W = learn.init_from_lstsq(stats, ridge=self.ridge)
+        mu0, Sigma0, target = learn.gaussian_from_weights(W, D, kappa=self.cov_prior)
+        if self.cov_prior == 0:
+            target = np.maximum(np.diag(Sigma0).reshape(D, N).mean(axis=1), 1e-12)
+        noise0 = fixed.copy() if fixed is not None else learn.residual_noise(stats, W, floor)
+        mu_a = alphas.mean(axis=0)
+        Sa = np.atleast_2d(np.cov(alphas.T, ddof=1)) if K > 1 else np.zeros((alphas.shape[1],) * 2)
+        a_floor = (1e-3 * float(np.mean(np.abs(mu_a)))) ** 2
+        Sigma_a = symmetrize(Sa) + a_floor * np.eye(alphas.shape[1])
+        if method == "lstsq":
+            _, _, ll = learn.e_step(stats, mu0, Sigma0, noise0, need_cov=False)
+            res = learn.EMResult(mu=mu0, Sigma=Sigma0, noise=noise0,
+                                 history=[float(np.sum(ll)) + learn.log_prior_sigma(Sigma0, target, self.cov_prior)],
+                                 data_history=[float(np.sum(ll))], n_iter=0, converged=True)
+        elif isinstance(phase, LinearPhase):
+            res = learn.em_single(stats, mu0, Sigma0, noise0, target_var=target, kappa=self.cov_prior,
+                                  noise_fixed=fixed, noise_floor=floor, max_iter=int(max_iter), tol=tol)
+        else:
+            Sigma_a0 = Sigma_a + (self.alpha_init_spread * np.mean(np.abs(mu_a))) ** 2 * np.eye(mu_a.shape[0])
+            res = learn.em_multi(Ys, dt, self.basis_, phase, mu0, Sigma0, noise0, mu_a, Sigma_a0,
+                                 target_var=target, kappa=self.cov_prior, noise_fixed=fixed,
+                                 noise_floor=floor, max_iter=int(max_iter), tol=tol,
+                                 n_phase_samples=self.n_phase_samples, rng=rng, alpha_var_floor=a_floor)
+            mu_a, Sigma_a, alphas = res.mu_alpha, res.Sigma_alpha, res.alphas
+        self.mu_w_ = res.mu
+        self.Sigma_w_ = res.Sigma
+        self.noise_var_ = res.noise
+        self.mu_alpha_ = np.asarray(mu_a, dtype=float)
+        self.Sigma_alpha_ = np.asarray(Sigma_a, dtype=float)
+        self.alphas_ = np.asarray(alphas, dtype=float)
+        self.durations_ = np.array([(Y.shape[0] - 1) * dt for Y in Ys])
+        self.log_likelihood_history_ = [float(v) for v in res.history]
+        self.data_log_likelihood_history_ = [float(v) for v in res.data_history]
+        self.n_iter_ = int(res.n_iter)
+        self.converged_ = bool(res.converged)
+        self.dt_ = dt
+        self.method_ = method
+        self.cov_prior_target_ = np.asarray(target, dtype=float)
+        self._cond_cache = {}
+        return self
+
+    # ------------------------------------------------------------------------------------------
+    def _phase_samples(self, n_samples, rng, alpha):
+        """(alphas (S, P), fixed) from the learned phase prior, or the given alpha."""
+        P = self.mu_alpha_.shape[0]
+        if alpha is not None:
+            a = np.atleast_1d(np.asarray(alpha, dtype=float))
+            if a.shape != (P,):
+                raise ShapeError(f"alpha must be a scalar or shape ({P},), got {np.shape(alpha)}")
+            if not np.all(np.isfinite(a)):
+                raise InvalidInputError(f"alpha must be finite, got {a}")
+            if isinstance(self.phase_, LinearPhase) and a[0] <= 0:
+                raise InvalidInputError(f"a linear phase needs alpha > 0 (1 / duration), got {a[0]}")
+            return a[None].copy(), True
+        if not isinstance(n_samples, (int, np.integer)) or n_samples < 1:
+            raise InvalidInputError(f"n_samples must be an int >= 1, got {n_samples!r}")
+        a = sample_mvn(self.mu_alpha_, self.Sigma_alpha_, int(n_samples), as_rng(rng))
+        return self.phase_.clip_samples(a, self.max_duration_), False
+
+    def online(self, *, dims=None, n_samples: int = 50, rng=None, alpha=None,
+               dt: float | None = None) -> OnlinePredictor:
+        """An incremental predictor at the model's dt (or `dt`), observing DoFs `dims`.
+
+        The phase samples are drawn exactly as `predict` draws them, so the same rng gives the
+        same samples and the same prediction.
+        """
+        self._require_fitted()
+        dims = _check_dims(dims, self.n_dofs)
+        dt = self.dt_ if dt is None else _check_dt(dt)
+        alphas, fixed = self._phase_samples(n_samples, rng, alpha)
+        return OnlinePredictor(self, dims, alphas, dt, fixed=fixed)
+
+    def predict(self, observed, dt: float, *, dims=None, n_samples: int = 50, rng=None, alpha=None,
+                horizon: int | None = None, via=None, out_dims=None,
+                return_cov: bool = False) -> Prediction:
+        """Phase posterior and moment-matched prediction from the first rows of a movement.
+
+        Parameters
+        ----------
+        observed : (m, len(dims)) float array, rows from the movement start at step dt, NaN allowed
+        dt : float, step (s)
+        dims : list of int, the observed DoFs (default: all)
+        n_samples : int, phase samples alpha_j ~ N(mu_alpha, Sigma_alpha) (eq. 19)
+        rng : seed or Generator for the samples
+        alpha : (P,) or scalar, condition with this phase only (one sample, weight 1)
+        horizon, via, out_dims, return_cov : see `OnlinePredictor.predict`
+
+        Returns
+        -------
+        Prediction
+        """
+        self._require_fitted()
+        dt = _check_dt(dt)
+        dims = _check_dims(dims, self.n_dofs)
+        Y = np.array(observed, dtype=float)
+        if Y.ndim != 2 or Y.shape[1] != len(dims):
+            raise ShapeError(f"observed must have shape (m, {len(dims)}) for dims {list(dims)}, got {Y.shape}")
+        alphas, fixed = self._phase_samples(n_samples, rng, alpha)
+        op = OnlinePredictor(self, dims, alphas, dt, fixed=fixed)
+        op._set_batch(Y)
+        return op.predict(horizon=horizon, via=via, out_dims=out_dims, return_cov=return_cov)
+
+    # ------------------------------------------------------------------------------------------
+    _ARRAYS = ("mu_w_", "Sigma_w_", "noise_var_", "mu_alpha_", "Sigma_alpha_", "alphas_", "durations_",
+               "cov_prior_target_")
+
+    def save(self, path) -> None:
+        """Write the model to an .npz file (atomic: temporary name, then rename)."""
+        self._require_fitted()
+        config = {
+            "n_dofs": self.n_dofs, "n_basis": self.n_basis, "basis_width": self.basis_width,
+            "phase": self.phase_.to_dict(),
+            "noise_var": None if self.noise_var is None else [float(v) for v in self.noise_var],
+            "cov_prior": self.cov_prior, "noise_floor": self.noise_floor, "ridge": self.ridge,
+            "n_phase_samples": self.n_phase_samples, "alpha_init_spread": self.alpha_init_spread,
+        }
+        fitted = {"log_likelihood_history_": self.log_likelihood_history_,
+                  "data_log_likelihood_history_": self.data_log_likelihood_history_,
+                  "n_iter_": self.n_iter_, "converged_": self.converged_, "dt_": self.dt_,
+                  "method_": self.method_}
+        arrays = {k: getattr(self, k) for k in self._ARRAYS}
+        path = os.fspath(path)
+        d = os.path.dirname(os.path.abspath(path))
+        fd, tmp = tempfile.mkstemp(prefix=".promp-", suffix=".npz.tmp", dir=d)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                np.savez(f, format=np.array(FILE_FORMAT), version=np.array(FILE_VERSION),
+                         config=np.array(json.dumps(config)), fitted=np.array(json.dumps(fitted)),
+                         **arrays)
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+
+    @classmethod
+    def load(cls, path) -> "ProMP":
+        """Read a model written by `save`; a corrupt or foreign file raises FileFormatError."""
+        path = os.fspath(path)
+        if not os.path.isfile(path):
+            raise FileFormatError(f"no ProMP file at {path!r}")
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                data = {k: z[k] for k in z.files}
+        except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as e:
+            raise FileFormatError(f"{path!r} is not a readable .npz file ({e})") from None
+        if "format" not in data or str(data["format"]) != FILE_FORMAT:
+            raise FileFormatError(f"{path!r} is not a ProMP file (expected format {FILE_FORMAT!r}, "
+                                  f"got {str(data['format']) if 'format' in data else 'none'!r})")
+        version = int(data["version"]) if "version" in data else -1
+        if version != FILE_VERSION:
+            raise FileFormatError(f"{path!r} has ProMP file version {version}; this code reads {FILE_VERSION}")
+        missing = [k for k in ("config", "fitted", *cls._ARRAYS) if k not in data]
+        if missing:
+            raise FileFormatError(f"{path!r} lacks entries {missing}")
+        try:
+            cfg = json.loads(str(data["config"]))
+            fit = json.loads(str(data["fitted"]))
+            m = cls(cfg["n_dofs"], n_basis=cfg["n_basis"], phase=phase_from_dict(cfg["phase"]),
+                    basis_width=cfg["basis_width"], noise_var=cfg["noise_var"],
+                    cov_prior=cfg["cov_prior"], noise_floor=cfg["noise_floor"], ridge=cfg["ridge"],
+                    n_phase_samples=cfg["n_phase_samples"], alpha_init_spread=cfg["alpha_init_spread"])
+            D, N = m.n_dofs, m.n_basis
+            P = m.phase_.n_params
+            shapes = {"mu_w_": (D * N,), "Sigma_w_": (D * N, D * N), "noise_var_": (D,),
+                      "mu_alpha_": (P,), "Sigma_alpha_": (P, P), "cov_prior_target_": (D,)}
+            for k in cls._ARRAYS:
+                a = np.asarray(data[k], dtype=float)
+                if k in shapes and a.shape != shapes[k]:
+                    raise FileFormatError(f"{path!r}: {k} has shape {a.shape}, expected {shapes[k]}")
+                if not np.all(np.isfinite(a)):
+                    raise FileFormatError(f"{path!r}: {k} has non-finite entries")
+                setattr(m, k, a)
+            m.log_likelihood_history_ = [float(v) for v in fit["log_likelihood_history_"]]
+            m.data_log_likelihood_history_ = [float(v) for v in fit["data_log_likelihood_history_"]]
+            m.n_iter_ = int(fit["n_iter_"])
+            m.converged_ = bool(fit["converged_"])
+            m.dt_ = float(fit["dt_"])
+            m.method_ = str(fit["method_"])
+        except FileFormatError:
+            raise
+        except (KeyError, TypeError, ValueError, json.JSONDecodeError) as e:
+            raise FileFormatError(f"{path!r} has a malformed ProMP record ({type(e).__name__}: {e})") from None
+        return m
+
+    def __repr__(self) -> str:
+        state = "fitted" if self.is_fitted else "unfitted"
+        return f"ProMP(n_dofs={self.n_dofs}, n_basis={self.n_basis}, phase={self.phase_!r}, {state})"

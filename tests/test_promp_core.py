@@ -1,0 +1,295 @@
+"""ProMP core: fast path == literal oracle, online == batch, EM monotone, save / load, bad input."""
+
+import os
+import sys
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, os.path.dirname(__file__))
+import oracle_promp as O  # noqa: E402
+
+from handover_sim.errors import (  # noqa: E402
+    FileFormatError, HandoverSimError, InvalidInputError, NotFittedError, ShapeError, UnknownNameError)
+from handover_sim.promp import LinearPhase, MultiPhase, ProMP  # noqa: E402
+
+DT = 0.02
+
+
+def small_data(seed=0, K=5, D=2, N=6, gaps=True):
+    rng = np.random.default_rng(seed)
+    mu, Sigma = O.smooth_prior(rng, D, N)
+    noise = np.linspace(1e-3, 3e-3, D)
+    demos, _ = O.sample_demos(rng, mu=mu, Sigma=Sigma, noise=noise,
+                              durations=rng.uniform(0.6, 1.0, K), dt=DT, N=N)
+    if gaps:
+        for i, Y in enumerate(demos):
+            a = rng.integers(3, Y.shape[0] // 2)
+            Y[a:a + Y.shape[0] // 4, i % D] = np.nan  # a gap in one DoF
+            Y[rng.integers(0, Y.shape[0], 3), :] = np.nan  # a few fully missing rows
+    return demos, mu, Sigma, noise
+
+
+def oracle_init(demos, N, ridge, kappa, noise_floor_rel=1e-8):
+    """The fast code's EM initialisation, literally: ridge toward 0, then toward the weighted mean."""
+    D = demos[0].shape[1]
+    Psis = [O.basis(np.linspace(0, 1, Y.shape[0]), N) for Y in demos]
+    W0 = np.array([O.lstsq_weights(P, Y, ridge) for P, Y in zip(Psis, demos)])
+    obs = np.array([np.concatenate([np.sum(P[~np.isnan(Y[:, d])] ** 2, axis=0) for d in range(D)])
+                    for P, Y in zip(Psis, demos)])
+    m0 = np.sum(obs * W0, axis=0) / np.sum(obs, axis=0)
+    W = np.array([O.lstsq_weights(P, Y, ridge, toward=m0) for P, Y in zip(Psis, demos)])
+    K = len(demos)
+    mu0 = W.mean(axis=0)
+    S = (W - mu0).T @ (W - mu0) / K
+    target = np.maximum(np.diag(S).reshape(D, N).mean(axis=1), 1e-12)
+    Sigma0 = (K * S + kappa * np.kron(np.diag(target), np.eye(N))) / (K + kappa)
+    allv = np.concatenate(demos)
+    floor = noise_floor_rel * np.nanvar(allv, axis=0)
+    num = np.zeros(D)
+    den = np.zeros(D)
+    for P, Y, w in zip(Psis, demos, W):
+        for d in range(D):
+            o = ~np.isnan(Y[:, d])
+            num[d] += np.sum((Y[o, d] - P[o] @ w[d * N:(d + 1) * N]) ** 2)
+            den[d] += o.sum()
+    return mu0, Sigma0, np.maximum(num / den, floor), target, floor, W
+
+
+def rel(a, b):
+    return np.max(np.abs(np.asarray(a) - np.asarray(b))) / max(1.0, np.max(np.abs(b)))
+
+
+# ---------------------------------------------------------------------------------------------
+def test_em_single_equals_literal_oracle():
+    demos, *_ = small_data(0)
+    N = 6
+    m = ProMP(2, n_basis=N).fit(demos, DT, method="em", max_iter=4, tol=None)
+    mu0, Sigma0, noise0, target, floor, _ = oracle_init(demos, N, m.ridge, m.cov_prior)
+    mu, Sigma, noise, hist = O.em_single(demos, DT, N, mu0=mu0, Sigma0=Sigma0, noise0=noise0,
+                                         kappa=m.cov_prior, target_var=target, noise_floor=floor, n_iter=4)
+    # agreement to ~1e-8 relative: both are exact; differences are rounding in different orders
+    assert rel(m.mu_w_, mu) < 1e-8
+    assert rel(m.Sigma_w_, Sigma) < 1e-8
+    assert rel(m.noise_var_, noise) < 1e-8
+    assert rel(m.log_likelihood_history_, hist) < 1e-8
+    assert m.n_iter_ == 4 and len(m.log_likelihood_history_) == 5
+
+
+def test_lstsq_equals_literal_ridge_regression():
+    demos, *_ = small_data(1)
+    N = 6
+    m = ProMP(2, n_basis=N).fit(demos, DT, method="lstsq")
+    Psis = [O.basis(np.linspace(0, 1, Y.shape[0]), N) for Y in demos]
+    W = np.array([O.lstsq_weights(P, Y, m.ridge) for P, Y in zip(Psis, demos)])
+    assert rel(m.mu_w_, W.mean(axis=0)) < 1e-10
+
+
+def test_predict_equals_literal_oracle_linear_and_fixed_alpha():
+    demos, *_ = small_data(2)
+    N, D = 6, 2
+    m = ProMP(D, n_basis=N).fit(demos, DT, max_iter=20)
+    Y = demos[0][:15].copy()
+    Y[4, 1] = np.nan
+    T = 60
+    for kw in ({"n_samples": 7, "rng": 3}, {"alpha": m.alphas_[1]}):
+        p = m.predict(Y, DT, horizon=T, return_cov=True, **kw)
+        a = p.phase_samples[:, 0]
+        zo = [O.z_linear(aj, Y.shape[0], DT) for aj in a]
+        zt = [O.z_linear(aj, T, DT) for aj in a]
+        mean, var, cov, w, log_ev = O.predict(m.mu_w_, m.Sigma_w_, m.noise_var_, N, zo, zt, Y, (0, 1))
+        assert rel(p.weights, w) < 1e-8
+        assert rel(p.mean, mean) < 1e-8
+        assert rel(p.var, var) < 1e-8
+        assert rel(p.cov, cov) < 1e-8
+        assert abs(p.log_evidence - log_ev) < 1e-8 * max(1, abs(log_ev))
+
+
+def test_predict_partial_dims_equals_oracle():
+    demos, *_ = small_data(3, D=3)
+    N = 6
+    m = ProMP(3, n_basis=N).fit(demos, DT, max_iter=10)
+    Y = demos[1][:20, [2, 0]]
+    T = 50
+    p = m.predict(Y, DT, dims=[2, 0], n_samples=5, rng=0, horizon=T)
+    a = p.phase_samples[:, 0]
+    zo = [O.z_linear(aj, Y.shape[0], DT) for aj in a]
+    zt = [O.z_linear(aj, T, DT) for aj in a]
+    mean, var, _, w, _ = O.predict(m.mu_w_, m.Sigma_w_, m.noise_var_, N, zo, zt, Y, (2, 0))
+    assert rel(p.mean, mean) < 1e-8
+    assert rel(p.var, var) < 1e-8
+
+
+def test_online_equals_batch_with_occlusions():
+    demos, *_ = small_data(4, D=3)
+    m = ProMP(3, n_basis=6).fit(demos, DT, max_iter=15)
+    Y = demos[2][:, [0, 1]].copy()
+    Y[5:9, 0] = np.nan
+    Y[12, :] = np.nan
+    op = m.online(dims=[0, 1], n_samples=20, rng=11)
+    for k in range(Y.shape[0]):
+        op.update(Y[k])
+        if k in (0, 7, 12, Y.shape[0] - 1):
+            q = op.predict(horizon=70)
+            p = m.predict(Y[:k + 1], DT, dims=[0, 1], n_samples=20, rng=11, horizon=70)
+            for f in ("mean", "var", "weights", "z_mean", "alpha_mean"):
+                assert np.max(np.abs(getattr(p, f) - getattr(q, f))) < 1e-8, f
+            assert abs(p.log_evidence - q.log_evidence) < 1e-8 * max(1, abs(p.log_evidence))
+            r = op.predict(horizon=70, out_dims=[2])
+            assert np.max(np.abs(r.mean[:, 2] - q.mean[:, 2])) < 1e-8
+            assert np.all(np.isnan(r.mean[:, :2]))
+
+
+def test_em_objective_never_decreases_and_sigma_pd_with_few_demos():
+    demos, *_ = small_data(5, K=4, D=3, N=10)
+    m = ProMP(3, n_basis=10).fit(demos, DT, max_iter=60, tol=None)  # K=4 << D N = 30
+    h = np.array(m.log_likelihood_history_)
+    # EM (MAP-EM) increases the penalised objective; allow only float rounding (1e-10 relative)
+    assert np.all(np.diff(h) >= -1e-10 * np.abs(h[1:]))
+    assert h[-1] > h[0]
+    assert np.min(np.linalg.eigvalsh(m.Sigma_w_)) > 0
+
+
+def test_determinism_and_no_mutation():
+    demos, *_ = small_data(6)
+    copies = [Y.copy() for Y in demos]
+    m1 = ProMP(2, n_basis=6).fit(demos, DT)
+    m2 = ProMP(2, n_basis=6).fit(demos, DT)
+    for Y, C in zip(demos, copies):
+        np.testing.assert_array_equal(Y, C)
+    obs = demos[0][:10].copy()
+    o2 = obs.copy()
+    p1 = m1.predict(obs, DT, rng=5)
+    p2 = m2.predict(obs, DT, rng=np.random.default_rng(5))
+    np.testing.assert_array_equal(obs, o2)
+    np.testing.assert_array_equal(p1.mean, p2.mean)
+    np.testing.assert_array_equal(p1.var, p2.var)
+    assert np.all(p1.var[~np.isnan(p1.var)] >= 0)
+
+
+def test_via_points_pin_the_prediction_without_changing_weights():
+    demos, *_ = small_data(7, D=3)
+    m = ProMP(3, n_basis=6).fit(demos, DT, max_iter=10)
+    obs = demos[0][:10, :1]
+    p0 = m.predict(obs, DT, dims=[0], rng=1, horizon=40)
+    p = m.predict(obs, DT, dims=[0], rng=1, horizon=40, via=[(0.2, [1, 2], [0.5, -0.3], 1e-8)])
+    np.testing.assert_array_equal(p.weights, p0.weights)
+    k = 10  # row of t = 0.2 s
+    # each sample is pinned to the value within sqrt(var) ~ 1e-4 (var 1e-8), so the mixture too
+    assert abs(p.mean[k, 1] - 0.5) < 1e-3 and abs(p.mean[k, 2] + 0.3) < 1e-3
+    assert p.var[k, 1] < p0.var[k, 1]
+
+
+def test_save_load_roundtrip_and_bad_files(tmp_path):
+    demos, *_ = small_data(8)
+    m = ProMP(2, n_basis=6).fit(demos, DT)
+    f = tmp_path / "m.npz"
+    m.save(f)
+    m2 = ProMP.load(f)
+    p1 = m.predict(demos[0][:10], DT, rng=2)
+    p2 = m2.predict(demos[0][:10], DT, rng=2)
+    np.testing.assert_array_equal(p1.mean, p2.mean)
+    assert m2.log_likelihood_history_ == m.log_likelihood_history_
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a zip file at all")
+    with pytest.raises(FileFormatError):
+        ProMP.load(bad)
+    foreign = tmp_path / "foreign.npz"
+    np.savez(foreign, x=np.zeros(3))
+    with pytest.raises(FileFormatError):
+        ProMP.load(foreign)
+    data = dict(np.load(f))
+    data["version"] = np.array(99)
+    v = tmp_path / "v99.npz"
+    np.savez(v, **data)
+    with pytest.raises(FileFormatError):
+        ProMP.load(v)
+    with pytest.raises(FileFormatError):
+        ProMP.load(tmp_path / "missing.npz")
+
+
+def test_bad_input_raises_named_errors():
+    demos, *_ = small_data(9)
+    m = ProMP(2, n_basis=6)
+    with pytest.raises(NotFittedError):
+        m.predict(demos[0][:5], DT)
+    cases = [
+        (ShapeError, lambda: m.fit([d[:, :1] for d in demos], DT)),  # wrong D
+        (ShapeError, lambda: m.fit([d.ravel() for d in demos], DT)),  # wrong ndim
+        (InvalidInputError, lambda: m.fit(demos[:1], DT)),  # fewer than 2 demos
+        (InvalidInputError, lambda: m.fit([np.full((10, 2), np.nan)] + demos, DT)),  # all NaN
+        (InvalidInputError, lambda: m.fit([np.zeros((0, 2))] + demos, DT)),  # empty
+        (InvalidInputError, lambda: m.fit([np.full((10, 2), np.inf)] + demos, DT)),  # inf
+        (InvalidInputError, lambda: m.fit(demos, 0.0)),  # dt <= 0
+        (InvalidInputError, lambda: m.fit(demos, -1.0)),
+        (UnknownNameError, lambda: m.fit(demos, DT, method="magic")),
+        (InvalidInputError, lambda: ProMP(0)),
+        (InvalidInputError, lambda: ProMP(2, n_basis=1)),
+        (ShapeError, lambda: ProMP(2, noise_var=[1.0, 1.0, 1.0])),
+    ]
+    for err, f in cases:
+        with pytest.raises(err):
+            f()
+    m.fit(demos, DT)
+    T_max = int(round(m.max_duration_ / DT)) + 1
+    cases = [
+        (InvalidInputError, lambda: m.predict(demos[0][:5], 0.0)),
+        (ShapeError, lambda: m.predict(demos[0][:5, :1], DT)),  # wrong width for dims
+        (InvalidInputError, lambda: m.predict(demos[0][:5, :1], DT, dims=[2])),  # out of range
+        (InvalidInputError, lambda: m.predict(demos[0][:5, :1], DT, dims=[-1])),
+        (InvalidInputError, lambda: m.predict(np.full((5, 2), np.inf), DT)),
+        (InvalidInputError, lambda: m.predict(np.zeros((T_max + 1, 2)), DT)),  # too long
+        (InvalidInputError, lambda: m.predict(demos[0][:5], DT, n_samples=0)),
+        (ShapeError, lambda: m.predict(demos[0][:5], DT, alpha=[1.0, 2.0])),
+        (InvalidInputError, lambda: m.predict(demos[0][:5], DT, horizon=0)),
+        (InvalidInputError, lambda: m.predict(demos[0][:5], DT, via=[(0.1, [0], [1.0])])),
+        (InvalidInputError, lambda: m.online(dims=[5])),
+    ]
+    for err, f in cases:
+        with pytest.raises(err):
+            f()
+    op = m.online(dims=[0], rng=0)
+    with pytest.raises(ShapeError):
+        op.update([1.0, 2.0])
+    with pytest.raises(InvalidInputError):
+        op.update([np.inf])
+    for _ in range(op.n_max):
+        op.update([0.0])
+    with pytest.raises(InvalidInputError):  # longer than any duration the model allows
+        op.update([0.0])
+    assert issubclass(InvalidInputError, HandoverSimError)
+
+
+def test_multiphase_fit_and_predict_equal_literal_oracle():
+    demos, *_ = small_data(10, K=4, gaps=False)
+    N, P, t_max = 6, 2, 1.2
+    ph = MultiPhase(P, t_max)
+    m = ProMP(2, n_basis=N, phase=ph, n_phase_samples=5).fit(demos, DT, max_iter=1, tol=None, rng=4)
+    # replicate the fast code's initial phase prior and first draw
+    mu0, Sigma0, noise0, target, floor, _ = oracle_init(demos, N, m.ridge, m.cov_prior)
+    A = np.array([np.full(P, 1.0 / ((Y.shape[0] - 1) * DT)) for Y in demos])
+    mu_a = A.mean(axis=0)
+    a_floor = (1e-3 * np.mean(np.abs(mu_a))) ** 2
+    Sa0 = np.cov(A.T, ddof=1) + a_floor * np.eye(P) + (m.alpha_init_spread * np.mean(mu_a)) ** 2 * np.eye(P)
+    rng = np.random.default_rng(4)
+    alphas = mu_a + rng.standard_normal((5, P)) @ np.linalg.cholesky(Sa0).T
+    mu, Sigma, noise, mu_a1, Sa1, Ea, obj = O.em_multi_step(
+        demos, DT, N, t_max, alphas, mu0, Sigma0, noise0, kappa=m.cov_prior, target_var=target,
+        noise_floor=floor)
+    assert rel(m.mu_w_, mu) < 1e-8
+    assert rel(m.Sigma_w_, Sigma) < 1e-8
+    assert rel(m.noise_var_, noise) < 1e-8
+    assert rel(m.mu_alpha_, mu_a1) < 1e-8
+    assert rel(m.Sigma_alpha_, Sa1 + a_floor * np.eye(P)) < 1e-8
+    assert rel(m.alphas_, Ea) < 1e-8
+    assert abs(m.data_log_likelihood_history_[0] - obj) < 1e-8 * abs(obj)
+    # prediction with MultiPhase samples
+    Y = demos[0][:12]
+    T = 55
+    p = m.predict(Y, DT, n_samples=4, rng=1, horizon=T)
+    zo = [O.z_multi(a, Y.shape[0], DT, t_max) for a in p.phase_samples]
+    zt = [O.z_multi(a, T, DT, t_max) for a in p.phase_samples]
+    mean, var, _, w, _ = O.predict(m.mu_w_, m.Sigma_w_, m.noise_var_, N, zo, zt, Y, (0, 1))
+    assert rel(p.weights, w) < 1e-8
+    assert rel(p.mean, mean) < 1e-8
+    assert rel(p.var, var) < 1e-8
