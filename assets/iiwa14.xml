@@ -11,7 +11,7 @@
 
   <default>
     <default class="iiwa">
-      <joint axis="0 0 1" damping="0.5"/>
+      <joint axis="0 0 1" damping="0.5" armature="0.1"/>
       <general gaintype="fixed" biastype="affine" gainprm="2000" biasprm="0 -2000 -200"/>
       <default class="visual">
         <geom type="capsule" contype="0" conaffinity="0" group="2" material="orange"/>

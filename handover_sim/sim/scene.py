@@ -31,6 +31,8 @@ __all__ = [
     "ASSETS_DIR",
     "ARM_JOINTS",
     "HOME_Q",
+    "GRASP_SEED_Q",
+    "ROBOT_BASE_WORLD",
     "WRIST_START",
     "CUP_OFFSET_IN_WRIST",
     "HANDOVER_BOX",
@@ -51,6 +53,11 @@ ARM_JOINTS: tuple[str, ...] = tuple(f"joint{i}" for i in range(1, 8))
 #: The ``home`` configuration (rad), from ``specs/arm.md``.
 HOME_Q = np.array([0.0, 0.785398, 0.0, -1.5708, 0.0, 0.0, 0.0])
 HOME_Q.setflags(write=False)
+
+#: A configuration with the grasp site in the grasp orientation (approach +x, jaws along y),
+#: at about (0.82, 0, 1.12) world: a good IK seed for handover places.
+GRASP_SEED_Q = np.array([0.0, 0.785398, 0.0, -1.5708, 0.0, -0.785398, 0.0])
+GRASP_SEED_Q.setflags(write=False)
 
 #: Robot base frame in the world (m).
 ROBOT_BASE_WORLD = np.array([0.0, 0.0, 0.75])
