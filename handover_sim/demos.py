@@ -414,8 +414,8 @@ def make_demos(
     default) and a handover cell that is the ``perm_x[j]``-th, ``perm_y[j]``-th and ``perm_z[j]``-th
     of n equal slices of the box along x, y and z (the permutations drawn from ``seed``). Candidate
     i (filling the next open slot; a rejected candidate's replacement fills the same slot) draws
-    its place within the cell, its via point and start jitter by
-    ``sample_motion(_demo_seed(seed, i), ...)``. Each candidate is taught (:func:`handover_sim.sim.teacher.teach`)
+    its place within the cell (a replacement: within the whole box, in case the cell is out of
+    reach), its via point and start jitter by ``sample_motion(_demo_seed(seed, i), ...)``. Each candidate is taught (:func:`handover_sim.sim.teacher.teach`)
     and played back in physics (:func:`handover_sim.sim.teacher.playback`); failures are recorded
     in ``DemoSet.rejected`` with the stage and reason.
 
@@ -486,6 +486,7 @@ def make_demos(
     kept: list[Demonstration] = []
     rejected: list[dict] = []
     i = 0
+    tries_in_slot = 0
     try:
         while len(kept) < n:
             if i >= max_attempts:
@@ -495,10 +496,13 @@ def make_demos(
             j = len(kept)  # the next slot to fill: a replacement redraws within the same slot
             prof = profile if profile != "mixed" else human.PROFILES[j % len(human.PROFILES)]
             cell = b[:, :1] + (b[:, 1:] - b[:, :1]) * (perm_xyz[:, j:j + 1] + np.array([[0.0, 1.0]])) / n
+            if tries_in_slot:  # a replacement may come from anywhere in the box (the cell may be unreachable)
+                cell = b
             s = _demo_seed(seed, i)
             i += 1
             motion = human.sample_motion(s, duration_range=(durations[j], durations[j]),
                                          box=cell, profile=prof, cup_offset=cup_offset)
+            tries_in_slot += 1
             try:
                 taught = teacher.teach(motion, scene=scene, dt=dt)
             except UnreachableError as e:
@@ -515,6 +519,7 @@ def make_demos(
                 place=motion.place, cup_place=taught.cup_place, duration=motion.duration,
                 profile=motion.profile, seed=s, motion=motion.to_dict(),
                 info={**taught.info, **result.info}))
+            tries_in_slot = 0
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(rejected=len(rejected))

@@ -400,6 +400,7 @@ def playback(demo: Any, scene: Any, *, release_after_s: float = 0.1, hold_check_
     k = 0
     info: dict = {}
     reason = ""
+    early = 0  # control steps with a finger touching the cup before the arrival
     while True:
         i = min(k, len(Q) - 1)
         if release_k is None:
@@ -423,6 +424,8 @@ def playback(demo: Any, scene: Any, *, release_after_s: float = 0.1, hold_check_
         if scene.robot_table_contact():
             reason = "robot-table contact"
             break
+        if k < T:
+            early += any(scene.finger_cup_contacts())
         if k == T - 1:
             info["arrival_grasp_error_m"] = float(np.linalg.norm(scene.site_pos("grasp") - scene.site_pos("cup_grasp")))
         if release_k is None:
@@ -444,4 +447,5 @@ def playback(demo: Any, scene: Any, *, release_after_s: float = 0.1, hold_check_
         k += 1
     info["peak_joint_speed_ratio_physics"] = peak_v
     info["controller_clips"] = int(ctrl.n_clipped_)
+    info["early_finger_cup_contact_steps"] = int(early)
     return PlaybackResult(reason == "", reason, info)
