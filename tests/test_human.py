@@ -86,12 +86,15 @@ def test_sample_motion_is_seeded_and_in_range():
 
 
 def test_paths_about_one_and_a_half_metres_and_human_speeds():
-    ms = [sample_motion(s) for s in range(40)]
+    off = (-0.105, 0.0, 0.0)  # the scene's cup grasp point relative to the wrist
+    ms = [sample_motion(s, cup_offset=off) for s in range(40)]
     lengths = np.array([m.path_length() for m in ms])
-    # the paper: "about 150 cm"; the box and start put every path between 1.2 and 1.7 m
-    assert lengths.min() > 1.2 and lengths.max() < 1.7
-    fastest = sample_motion(0, duration_range=(2.0, 2.0))
-    slowest = sample_motion(0, duration_range=(5.0, 5.0))
+    # the paper: "about 150 cm". The box corners, start jitter and largest bulge bound every path to
+    # 1.28-1.75 m (chord 1.28-1.70 m, arc at most 3 % longer); 40 seeded draws average near 1.5 m
+    assert lengths.min() > 1.25 and lengths.max() < 1.8
+    assert abs(lengths.mean() - 1.5) < 0.05
+    fastest = sample_motion(0, duration_range=(2.0, 2.0), cup_offset=off)
+    slowest = sample_motion(0, duration_range=(5.0, 5.0), cup_offset=off)
     assert 0.9 < fastest.peak_speed() < 1.6  # a brisk reach
     assert 0.3 < slowest.peak_speed() < 0.7
 
