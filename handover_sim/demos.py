@@ -261,11 +261,25 @@ class DemoSet(Sequence):
                              + f" (max {ratio.max():.2f})")
             else:
                 lines.append("  peak joint speed (rad/s): " + " ".join(f"{v:.2f}" for v in vmax))
-            keys = ("final_grasp_error_m", "cup_drop_m")
-            for k in keys:
+            phys = [d.info["peak_joint_speed_ratio_physics"] for d in self if "peak_joint_speed_ratio_physics" in d.info]
+            if phys:
+                lines.append(f"  peak joint speed / limit in physics playback: max {max(phys):.2f}")
+            acc = [d.info["peak_joint_accel_rad_s2"] for d in self if "peak_joint_accel_rad_s2" in d.info]
+            if acc:
+                lines.append(f"  peak joint acceleration {max(acc):.1f} rad/s^2")
+            T = np.array([d.n_steps for d in self])
+            H = np.array([d.hold_q.shape[0] for d in self])
+            lines.append(f"  approach rows T {T.min()}-{T.max()} (for the ProMP), hold rows {H.min()}-{H.max()}")
+            for k, label in (("final_grasp_error_m", "grasp error at arrival (IK)"),
+                             ("arrival_grasp_error_m", "grasp error at arrival (physics)"),
+                             ("cup_drop_m", "cup sag during the 1 s hold")):
                 v = [d.info[k] for d in self if k in d.info]
                 if v:
-                    lines.append(f"  {k}: max {max(v):.4f}")
+                    lines.append(f"  {label}: max {1000 * max(v):.1f} mm")
+            rel = [d.info["release_time_s"] - d.motion.get("duration", d.duration) for d in self
+                   if "release_time_s" in d.info and not d.motion.get("pause_at")]
+            if rel:
+                lines.append(f"  human lets go {min(rel):.2f}-{max(rel):.2f} s after the arrival")
         if self.elapsed_s is not None:
             lines.append(f"  made in {self.elapsed_s:.1f} s wall time")
         return "\n".join(lines)
@@ -307,6 +321,9 @@ class DemoSet(Sequence):
                         z.writestr(info, data)
                 f.flush()
                 os.fsync(f.fileno())
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file the usual mode
             os.replace(tmp, path)
         except BaseException:
             if os.path.exists(tmp):
