@@ -203,7 +203,6 @@ class _IK:
         m = scene.model
         self.scene, self.cfg, self.dt = scene, cfg, dt
         self.conf = mink.Configuration(m)
-        self.q0 = self.conf.q.copy()
         d = mujoco.MjData(m)
         mujoco.mj_resetDataKeyframe(m, d, scene.home_key_id)
         self.q0 = d.qpos.copy()
@@ -217,7 +216,6 @@ class _IK:
         self.tasks = [self.frame, self.posture]
         names = scene.arm_joint_names
         vmax = cfg.velocity_scale * np.asarray(scene.velocity_limits, dtype=float)
-        self.vmax = vmax
         self.limits = [mink.ConfigurationLimit(m, min_distance_from_limits=cfg.range_margin),
                        mink.VelocityLimit(m, {n: v for n, v in zip(names, vmax)})]
         self.free_limits = [mink.ConfigurationLimit(m, min_distance_from_limits=cfg.range_margin)]
