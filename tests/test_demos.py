@@ -9,6 +9,7 @@ import pytest
 from handover_sim.demos import SCHEMA_VERSION, Demonstration, DemoSet, make_demos
 from handover_sim.errors import FileFormatError, InvalidInputError, ShapeError, UnknownNameError
 from handover_sim.sim import teacher
+from handover_sim.sim.human import HumanMotion
 from handover_sim.sim.scene import HandoverScene
 
 
@@ -70,6 +71,8 @@ def test_roundtrip(demos, saved):
         for name in ("t", "wrist", "q", "gripper", "hold_q", "hold_gripper", "hold_wrist", "place", "cup_place"):
             np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
         assert (a.duration, a.profile, a.seed, a.motion, a.info) == (b.duration, b.profile, b.seed, b.motion, b.info)
+        # the stored motion rebuilds the human's wrist path exactly (the episode runner relies on it)
+        np.testing.assert_array_equal(HumanMotion(**b.motion).wrist(b.t), b.wrist)
     assert "4 kept, 0 rejected" in back.summary()
     assert list(saved.parent.iterdir()) == [saved]  # no temporary file left behind
 
