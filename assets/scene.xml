@@ -12,7 +12,8 @@
   <visual>
     <global offwidth="1280" offheight="720" azimuth="-60" elevation="-20"/>
     <headlight diffuse="0.5 0.5 0.5" ambient="0.25 0.25 0.25" specular="0 0 0"/>
-    <quality shadowsize="2048"/>
+    <!-- no multisampling: Mesa's software EGL renders 4x MSAA several times slower -->
+    <quality shadowsize="2048" offsamples="0"/>
     <rgba haze="0.15 0.25 0.35 1"/>
   </visual>
 

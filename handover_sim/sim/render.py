@@ -40,6 +40,21 @@ _GL_HINT = (
 )
 
 
+def _backend_in_use() -> str:
+    """The GL backend mujoco chose when it was first imported (it reads MUJOCO_GL only then)."""
+    try:
+        from mujoco.rendering.classic import gl_context
+    except ImportError:  # other mujoco layouts
+        return "unknown"
+    ctx = getattr(gl_context, "GLContext", None)
+    if ctx is None:
+        return "none (rendering disabled or its library failed to load)"
+    mod = ctx.__module__
+    gl = getattr(gl_context, "_MUJOCO_GL", "")
+    hint = " - mujoco was imported before MUJOCO_GL was set" if mod.endswith("glfw") and gl == "" else ""
+    return f"{mod}{hint}"
+
+
 @dataclass(frozen=True)
 class Overlay:
     """Points drawn as small spheres in the rendered scene.
@@ -89,9 +104,13 @@ class Renderer:
         offheight>``, 1280 x 720 in ``assets/scene.xml``).
     max_geom : int
         Capacity of the abstract scene (model geoms plus overlay spheres).
+    shadows, reflections : bool
+        Shadow maps and the floor reflection. Off by default: with Mesa's software renderer each
+        costs about half the frame rate (640x480: ~25 fps without, ~7 fps with both).
     """
 
-    def __init__(self, scene, *, width: int = 640, height: int = 480, max_geom: int = 4000):
+    def __init__(self, scene, *, width: int = 640, height: int = 480, max_geom: int = 4000,
+                 shadows: bool = False, reflections: bool = False):
         self.scene = scene
         model = scene.model
         for name, v in (("width", width), ("height", height)):
@@ -108,10 +127,12 @@ class Renderer:
             self._r = mujoco.Renderer(model, height=self.height, width=self.width, max_geom=max_geom)
         except Exception as exc:  # the GL backends raise ImportError, RuntimeError, mujoco.FatalError, ...
             raise GLUnavailableError(
-                f"could not create an OpenGL context ({type(exc).__name__}: {exc}); "
-                + _GL_HINT.format(os.environ.get("MUJOCO_GL"))
+                f"could not create an OpenGL context ({type(exc).__name__}: {exc}; backend in use: "
+                f"{_backend_in_use()}); " + _GL_HINT.format(os.environ.get("MUJOCO_GL"))
             ) from exc
         self._names = [model.camera(i).name for i in range(model.ncam)]
+        self._r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = bool(shadows)
+        self._r.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = bool(reflections)
 
     def camera_id(self, camera: str | int) -> int:
         """Id of a named camera (or -1 for ``"free"``); unknown -> UnknownNameError."""
@@ -235,7 +256,8 @@ class VideoWriter:
             raise RenderError(f"no frames written to {self.path}")
 
 
-def render_scene_image(out: str | Path, *, camera: str = "overview", width: int = 1280, height: int = 720) -> Path:
+def render_scene_image(out: str | Path, *, camera: str = "overview", width: int = 1280, height: int = 720,
+                       shadows: bool = True) -> Path:
     """Render the home scene (robot at ``home``, the person at the start pose) to a PNG.
 
     Parameters
@@ -246,6 +268,8 @@ def render_scene_image(out: str | Path, *, camera: str = "overview", width: int 
         Camera name.
     width, height : int
         Frame size (pixels), at most 1280 x 720.
+    shadows : bool
+        Shadows and floor reflection (a still image can afford them).
 
     Returns
     -------
@@ -257,7 +281,7 @@ def render_scene_image(out: str | Path, *, camera: str = "overview", width: int 
     from handover_sim.sim.scene import HandoverScene
 
     scene = HandoverScene()
-    with Renderer(scene, width=width, height=height) as r:
+    with Renderer(scene, width=width, height=height, shadows=shadows, reflections=shadows) as r:
         img = r.render(camera)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
