@@ -264,7 +264,8 @@ def test_multiphase_fit_and_predict_equal_literal_oracle():
     demos, *_ = small_data(10, K=4, gaps=False)
     N, P, t_max = 6, 2, 1.2
     ph = MultiPhase(P, t_max)
-    m = ProMP(2, n_basis=N, phase=ph, n_phase_samples=5).fit(demos, DT, max_iter=1, tol=None, rng=4)
+    m = ProMP(2, n_basis=N, phase=ph, n_phase_samples=5,
+              phase_proposal="prior").fit(demos, DT, max_iter=1, tol=None, rng=4)
     # replicate the fast code's initial phase prior and first draw
     mu0, Sigma0, noise0, target, floor, _ = oracle_init(demos, N, m.ridge, m.cov_prior)
     A = np.array([np.full(P, 1.0 / ((Y.shape[0] - 1) * DT)) for Y in demos])

@@ -310,60 +310,89 @@ def em_single(stats: list[DemoStats], mu0, Sigma0, noise0, *, target_var, kappa,
                     n_iter=it, converged=converged)
 
 
+def _log_mvn(X: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """log N(x; mean, cov) for rows of X (..., P)."""
+    L = chol(cov, what="phase covariance")
+    d = np.linalg.solve(L, (X - mean).reshape(-1, mean.shape[0]).T).T
+    P = mean.shape[0]
+    out = -0.5 * (np.sum(d * d, axis=1) + P * LOG2PI + float(logdet_from_chol(L)))
+    return out.reshape(X.shape[:-1])
+
+
 def em_multi(demos: list[np.ndarray], dt: float, basis, phase, mu0, Sigma0, noise0, mu_a0, Sigma_a0,
              *, target_var, kappa, noise_fixed, noise_floor, max_iter, tol, n_phase_samples, rng,
-             alpha_var_floor) -> EMResult:
+             alpha_var_floor, proposal: str = "posterior", proposal_scale: float = 0.5) -> EMResult:
     """EM of eq. (12)-(18): alternate an EM for {mu_w, Sigma_w} and one for {mu_alpha, Sigma_alpha}.
 
-    Each iteration draws S phase vectors alpha_j ~ N(mu_alpha, Sigma_alpha) (fresh each iteration,
-    as in the paper), so the objective sum_i log mean_j p(D_i | alpha_j) (history) is a Monte Carlo
-    estimate and is not guaranteed to increase.
+    Phase samples: S standard-normal draws eps_j are made once (common random numbers), so the
+    Monte Carlo objective changes smoothly with the parameters.
+    - proposal="prior" (the paper): alpha_j = mu_alpha + L_alpha eps_j for every demo, and
+      p(alpha_j | D_i) is proportional to p(D_i | alpha_j) (eq. 19, footnote 4).
+    - proposal="posterior" (default, beyond the paper): from the second iteration on, demo i gets
+      its own samples alpha_ij = E[alpha | D_i] + c L_alpha eps_j (c = proposal_scale) and the
+      self-normalised importance weights p(alpha_ij | D_i) ~ p(D_i | alpha_ij) N(alpha_ij; mu_alpha,
+      Sigma_alpha) / q_i(alpha_ij). With peaked likelihoods and few prior samples the paper's
+      version lets every demo choose the nearest of S shared samples, which biases mu_alpha and
+      shrinks Sigma_alpha; the per-demo proposal follows each demo's phase.
+    The objective (history) sum_i log mean_j [p(D_i | alpha_ij) p(alpha_ij) / q_i(alpha_ij)] is a
+    Monte Carlo estimate of eq. (2) and is not guaranteed to increase.
     """
     rng = as_rng(rng)
     mu, Sigma, noise = mu0, Sigma0, noise0
     mu_a, Sigma_a = mu_a0, Sigma_a0
     K = len(demos)
     S = int(n_phase_samples)
+    P = mu_a.shape[0]
     hist, dhist = [], []
     it = 0
     converged = False
     post_alpha = None
+    eps = rng.standard_normal((S, P))
 
-    def stats_for(alphas):
-        out = []  # index i * S + j
-        for Y in demos:
-            Z = phase.z(alphas, Y.shape[0], dt)  # (S, T_i)
+    def stats_for(alphas):  # alphas (K, S, P); index i * S + j
+        out = []
+        for i, Y in enumerate(demos):
+            Z = phase.z(alphas[i], Y.shape[0], dt)  # (S, T_i)
             Psi = basis(Z)  # (S, T_i, N)
             for j in range(S):
                 out.append(demo_stats(Psi[j], Y))
         return out
 
     while True:
-        alphas = phase.clip_samples(sample_mvn(mu_a, Sigma_a, S, rng), phase.t_max)
+        La = chol(Sigma_a, what="phase covariance Sigma_alpha")
+        if proposal == "prior" or post_alpha is None:
+            alphas = np.broadcast_to(mu_a + eps @ La.T, (K, S, P)).copy()
+            log_ratio = np.zeros((K, S))  # samples from the prior: p / q = 1
+        else:
+            scale = proposal_scale
+            alphas = post_alpha[:, None, :] + scale * (eps @ La.T)[None]
+            log_q = _log_mvn(alphas - post_alpha[:, None, :], np.zeros(P), scale ** 2 * Sigma_a)
+            log_ratio = _log_mvn(alphas, mu_a, Sigma_a) - log_q
+        alphas = phase.clip_samples(alphas, phase.t_max)
         st = stats_for(alphas)
         mus, covs, ll = e_step(st, mu, Sigma, noise, need_cov=True)  # eq. (12), (13)
-        ll = ll.reshape(K, S)
-        lse = logsumexp(ll, axis=1)
+        lw = ll.reshape(K, S) + log_ratio
+        lse = logsumexp(lw, axis=1)
         data_ll = float(np.sum(lse - np.log(S)))
         dhist.append(data_ll)
         hist.append(data_ll + log_prior_sigma(Sigma, target_var, kappa))
         if _converged(hist, tol) or it >= max_iter:
             converged = _converged(hist, tol)
-            if post_alpha is None:
-                post_alpha = np.exp(ll - lse[:, None]) @ alphas
+            if post_alpha is None:  # no alpha-EM step ran (max_iter = 0)
+                post_alpha = np.einsum("ij,ijp->ip", np.exp(lw - lse[:, None]), alphas)
             break
-        resp = np.exp(ll - lse[:, None])  # p(alpha_j | D_i), eq. (19)
+        resp = np.exp(lw - lse[:, None])  # p(alpha_j | D_i), eq. (19)
         mu, Sigma, noise = m_step(st, mus, covs, resp.ravel(), target_var=target_var, kappa=kappa,
                                   noise_fixed=noise_fixed, noise_floor=noise_floor, n_groups=K)  # (14), (15)
         # recompute p(alpha_j | D_i) under the new {mu_w, Sigma_w}, then the EM for alpha
         _, _, ll2 = e_step(st, mu, Sigma, noise, need_cov=False)
-        ll2 = ll2.reshape(K, S)
-        resp = np.exp(ll2 - logsumexp(ll2, axis=1)[:, None])
-        post_alpha = resp @ alphas  # eq. (16), (K, P)
+        lw2 = ll2.reshape(K, S) + log_ratio
+        resp = np.exp(lw2 - logsumexp(lw2, axis=1)[:, None])
+        post_alpha = np.einsum("ij,ijp->ip", resp, alphas)  # eq. (16), (K, P)
         mu_a = post_alpha.mean(axis=0)  # eq. (17)
-        dev = alphas - mu_a  # (S, P)
-        Sigma_a = np.einsum("ij,jp,jq->pq", resp, dev, dev) / K  # eq. (18)
-        Sigma_a = symmetrize(Sigma_a) + alpha_var_floor * np.eye(mu_a.shape[0])
+        dev = alphas - mu_a  # (K, S, P)
+        Sigma_a = np.einsum("ij,ijp,ijq->pq", resp, dev, dev) / K  # eq. (18)
+        Sigma_a = symmetrize(Sigma_a) + alpha_var_floor * np.eye(P)
         it += 1
     return EMResult(mu=mu, Sigma=Sigma, noise=noise, history=hist, data_history=dhist, n_iter=it,
                     converged=converged, mu_alpha=mu_a, Sigma_alpha=Sigma_a, alphas=post_alpha)

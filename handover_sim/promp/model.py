@@ -22,6 +22,7 @@ __all__ = ["ProMP", "FILE_FORMAT", "FILE_VERSION"]
 FILE_FORMAT = "handover_sim.promp.ProMP"
 FILE_VERSION = 1
 _METHODS = ("em", "lstsq")
+_PROPOSALS = ("posterior", "prior")
 
 
 def _check_dt(dt) -> float:
@@ -64,7 +65,14 @@ class ProMP:
         Number S of alpha_j drawn per iteration by the MultiPhase EM (eq. 12-18), default 20.
     alpha_init_spread : float
         MultiPhase EM: initial Sigma_alpha = sample covariance of the demos' constant rates plus
-        (alpha_init_spread * mean rate)^2 I (default 0.1), so that the samples explore.
+        (alpha_init_spread * mean rate)^2 I (default 0.3), so that the samples explore.
+    phase_proposal : "posterior" or "prior"
+        MultiPhase EM sampling (see `learn.em_multi`): "prior" is the paper's (every demo weighs the
+        same S draws from N(mu_alpha, Sigma_alpha)); "posterior" (default) draws each demo's samples
+        around its current E[alpha | D_i] and importance-weights them, which avoids the bias of
+        the paper's version when the likelihood is peaked.
+    phase_proposal_scale : float
+        Std of the per-demo proposal in units of Sigma_alpha's (default 0.5).
 
     Attributes (after `fit` or `load`)
     ----------------------------------
@@ -80,7 +88,8 @@ class ProMP:
 
     def __init__(self, n_dofs: int, *, n_basis: int = 20, phase=None, basis_width: float | None = None,
                  noise_var=None, cov_prior: float = 1.0, noise_floor: float = 1e-8,
-                 ridge: float = 1e-6, n_phase_samples: int = 20, alpha_init_spread: float = 0.1):
+                 ridge: float = 1e-6, n_phase_samples: int = 20, alpha_init_spread: float = 0.3,
+                 phase_proposal: str = "posterior", phase_proposal_scale: float = 0.5):
         if not isinstance(n_dofs, (int, np.integer)) or n_dofs < 1:
             raise InvalidInputError(f"n_dofs must be an int >= 1, got {n_dofs!r}")
         self.n_dofs = int(n_dofs)
@@ -114,6 +123,12 @@ class ProMP:
             raise InvalidInputError(f"n_phase_samples must be an int >= 1, got {n_phase_samples!r}")
         self.n_phase_samples = int(n_phase_samples)
         self.alpha_init_spread = float(alpha_init_spread)
+        if phase_proposal not in _PROPOSALS:
+            raise UnknownNameError("phase proposal", phase_proposal, _PROPOSALS)
+        self.phase_proposal = phase_proposal
+        if not np.isfinite(phase_proposal_scale) or phase_proposal_scale <= 0:
+            raise InvalidInputError(f"phase_proposal_scale must be a finite float > 0, got {phase_proposal_scale!r}")
+        self.phase_proposal_scale = float(phase_proposal_scale)
         self._cond_cache: dict = {}
 
     # ------------------------------------------------------------------------------------------
@@ -235,7 +250,8 @@ class ProMP:
             res = learn.em_multi(Ys, dt, self.basis_, phase, mu0, Sigma0, noise0, mu_a, Sigma_a0,
                                  target_var=target, kappa=self.cov_prior, noise_fixed=fixed,
                                  noise_floor=floor, max_iter=int(max_iter), tol=tol,
-                                 n_phase_samples=self.n_phase_samples, rng=rng, alpha_var_floor=a_floor)
+                                 n_phase_samples=self.n_phase_samples, rng=rng, alpha_var_floor=a_floor,
+                                 proposal=self.phase_proposal, proposal_scale=self.phase_proposal_scale)
             mu_a, Sigma_a, alphas = res.mu_alpha, res.Sigma_alpha, res.alphas
         self.mu_w_ = res.mu
         self.Sigma_w_ = res.Sigma
@@ -328,6 +344,7 @@ class ProMP:
             "noise_var": None if self.noise_var is None else [float(v) for v in self.noise_var],
             "cov_prior": self.cov_prior, "noise_floor": self.noise_floor, "ridge": self.ridge,
             "n_phase_samples": self.n_phase_samples, "alpha_init_spread": self.alpha_init_spread,
+            "phase_proposal": self.phase_proposal, "phase_proposal_scale": self.phase_proposal_scale,
         }
         fitted = {"log_likelihood_history_": self.log_likelihood_history_,
                   "data_log_likelihood_history_": self.data_log_likelihood_history_,
@@ -374,7 +391,8 @@ class ProMP:
             m = cls(cfg["n_dofs"], n_basis=cfg["n_basis"], phase=phase_from_dict(cfg["phase"]),
                     basis_width=cfg["basis_width"], noise_var=cfg["noise_var"],
                     cov_prior=cfg["cov_prior"], noise_floor=cfg["noise_floor"], ridge=cfg["ridge"],
-                    n_phase_samples=cfg["n_phase_samples"], alpha_init_spread=cfg["alpha_init_spread"])
+                    n_phase_samples=cfg["n_phase_samples"], alpha_init_spread=cfg["alpha_init_spread"],
+                    phase_proposal=cfg["phase_proposal"], phase_proposal_scale=cfg["phase_proposal_scale"])
             D, N = m.n_dofs, m.n_basis
             P = m.phase_.n_params
             shapes = {"mu_w_": (D * N,), "Sigma_w_": (D * N, D * N), "noise_var_": (D,),
