@@ -1,11 +1,15 @@
 """Speed of the handover scene: physics real-time factor and render frames per second.
 
-    python scripts/bench_sim.py [--repeats 5]
+    python scripts/bench_sim.py [--repeats 5] [--physics]
+
+With ``--physics`` it also prints the physics figures of issue 3: flange drift at home over 5 s,
+0.2 rad joint-step tracking errors after 1 s, grasp slip at three handover places, and the
+warnings of 10 s under random bounded control.
 
 Prints medians over repeats of (a) the full scene stepped under a servo hold with the cup welded
 to the hand (physics only; real-time factor = simulated seconds per wall second), (b) the same
 while holding the cup in the closed gripper, and (c) offscreen frames per second at 640x480 from
-the overview camera (update_scene + render + read-back). Figures only; nothing is asserted.
+the overview camera (update_scene + render + read-back; default Renderer: no shadows, no MSAA). Figures only; nothing is asserted.
 """
 
 from __future__ import annotations
@@ -27,12 +31,92 @@ def _physics_rtf(scene, seconds: float) -> float:
     return seconds / wall
 
 
+def physics_figures() -> None:
+    """Print drift, tracking, grasp slip and warnings (the scenarios of tests/test_scene.py)."""
+    from handover_sim.sim.scene import (CUP_OFFSET_IN_WRIST, GRASP_SEED_Q, HANDOVER_BOX, HOME_Q,
+                                        WRIST_START, HandoverScene, solve_site_ik)
+
+    s = HandoverScene()
+    p0 = s.site_pos("flange")
+    s.step_control()
+    for _ in range(499):
+        s.step_control()
+    print(f"home drift at the flange after 5 s: {np.linalg.norm(s.site_pos('flange') - p0) * 1e3:.4f} mm")
+    errs, peaks = [], []
+    for j in range(7):
+        s.reset()
+        q_t = HOME_Q.copy()
+        q_t[j] += 0.2
+        s.set_arm_target(q_t)
+        pk = 0.0
+        for _ in range(100):
+            s.step_control()
+            pk = max(pk, abs(s.arm_torque()[j]))
+        errs.append(abs(s.arm_qpos()[j] - q_t[j]))
+        peaks.append(pk / s.torque_limits[j])
+    print("0.2 rad step, |error| after 1 s (rad): " + " ".join(f"{e:.2e}" for e in errs))
+    print("  peak torque / limit:                 " + " ".join(f"{p:.2f}" for p in peaks))
+
+    def drive(qa, qb, n):
+        for k in range(n):
+            a = (k + 1) / n
+            a = a * a * (3 - 2 * a)
+            s.set_arm_target(qa + a * (qb - qa))
+            s.step_control()
+
+    for place in (HANDOVER_BOX.mean(axis=1), np.array([0.67, 0.13, 1.02]), np.array([0.93, -0.13, 1.18])):
+        s.reset()
+        s.set_wrist(place - CUP_OFFSET_IN_WRIST.pos)
+        s.place_cup_in_hand()
+        R, p = s.site_xmat("cup_grasp"), s.site_pos("cup_grasp")
+        up = 1.0 if p[2] >= 1.11 else -1.0
+        q_pre = solve_site_ik(s, p - 0.06 * R[:, 2] + [0, 0, 0.1 * up], R, GRASP_SEED_Q).q
+        q_g = solve_site_ik(s, p, R, q_pre).q
+        q_up = solve_site_ik(s, p + [0, 0, 0.2], R, q_g).q
+        drive(HOME_Q, q_pre, 150)
+        drive(q_pre, q_g, 100)
+        for _ in range(30):
+            s.step_control()
+        track = np.linalg.norm(s.site_pos("grasp") - p)
+        s.set_gripper(1.0)
+        for _ in range(50):
+            s.step_control()
+        s.release_cup()
+        rel = lambda: s.site_xmat("grasp").T @ (s.site_pos("cup") - s.site_pos("grasp"))  # noqa: E731
+        r0, slip = rel(), 0.0
+        for k in range(200):
+            a = min(1.0, (k + 1) / 100)
+            a = a * a * (3 - 2 * a)
+            s.set_arm_target(q_g + a * (q_up - q_g))
+            s.step_control()
+            slip = max(slip, float(np.linalg.norm(rel() - r0)))
+        print(f"grasp at {np.round(place, 2)}: grasp-site error before closing {track * 1e3:.2f} mm, jaw opening "
+              f"{s.gripper_opening() * 1e3:.1f} mm, max slip over 2 s (arm 20 cm up) {slip * 1e3:.2f} mm, "
+              f"final slip {np.linalg.norm(rel() - r0) * 1e3:.2f} mm, in gripper {s.cup_in_gripper()}, "
+              f"warnings {s.warnings() or 'none'}")
+    s.reset()
+    rng = np.random.default_rng(3)
+    lo, hi = s.joint_range[:, 0], s.joint_range[:, 1]
+    for k in range(20):
+        s.set_arm_target(rng.uniform(lo, hi))
+        s.set_gripper(rng.uniform(0, 1))
+        s.set_wrist(WRIST_START + rng.uniform([-1.2, -0.4, -0.1], [0.0, 0.4, 0.3]))
+        if k == 10:
+            s.release_cup()
+        for _ in range(50):
+            s.step_control()
+    print(f"10 s of random bounded control: warnings {s.warnings() or 'none'}")
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--sim-seconds", type=float, default=5.0)
     p.add_argument("--frames", type=int, default=60)
+    p.add_argument("--physics", action="store_true", help="also print drift, tracking, slip, warnings")
     a = p.parse_args(argv)
+    if a.physics:
+        physics_figures()
 
     import mujoco
 
@@ -65,18 +149,20 @@ def main(argv: list[str] | None = None) -> None:
     with Renderer(scene, width=640, height=480) as r:
         r.render("overview")  # warm-up
         for _ in range(a.repeats):
-            t0 = time.perf_counter()
+            wall = 0.0
             for _ in range(a.frames):
-                scene.step(20)
+                scene.step(20)  # 25 fps video: 0.04 s of physics per frame (not timed)
+                t0 = time.perf_counter()
                 r.render("overview")
-            fps.append(a.frames / (time.perf_counter() - t0))
+                wall += time.perf_counter() - t0
+            fps.append(a.frames / wall)
     print(f"model: nq={scene.model.nq} nv={scene.model.nv} ngeom={scene.model.ngeom} "
           f"timestep={scene.model.opt.timestep} s, {scene.n_substeps} substeps per 0.01 s control step")
     print(f"physics real-time factor (cup in hand, arm holding home): median {np.median(rtf_free):.0f}x "
           f"(min {min(rtf_free):.0f}, max {max(rtf_free):.0f}, {a.repeats} x {a.sim_seconds} s)")
     print(f"physics real-time factor (cup held in the closed gripper): median {np.median(rtf_grasp):.0f}x "
           f"(min {min(rtf_grasp):.0f}, max {max(rtf_grasp):.0f}; cup still in gripper: {held})")
-    print(f"render 640x480 overview (incl. 20 physics steps per frame): median {np.median(fps):.1f} fps "
+    print(f"render 640x480 overview (update_scene + render + read-back): median {np.median(fps):.1f} fps "
           f"(min {min(fps):.1f}, max {max(fps):.1f}, {a.repeats} x {a.frames} frames)")
     print(f"warnings: {scene.warnings() or 'none'}")
 

@@ -20,49 +20,15 @@ from handover_sim.sim.scene import (
     WRIST_START,
     HandoverScene,
     human_pose,
+    solve_site_ik,
 )
 
 # ---------------------------------------------------------------------------------------- helpers
 
 
-def _rot_err(R_target: np.ndarray, R: np.ndarray) -> np.ndarray:
-    q = np.zeros(4)
-    mujoco.mju_mat2Quat(q, (R_target @ R.T).ravel())
-    v = np.zeros(3)
-    mujoco.mju_quat2Vel(v, q, 1.0)
-    return v
-
-
-def ik_grasp(s: HandoverScene, p_target, R_target, q0, *, iters: int = 400):
-    """Damped least-squares IK of the grasp site (position and orientation) on a scratch MjData.
-
-    Returns (q (7,), residual norm). The live ``s.data`` is not touched.
-    """
-    m = s.model
-    d = mujoco.MjData(m)
-    d.qpos[:] = s.data.qpos
-    d.mocap_pos[:] = s.data.mocap_pos
-    d.mocap_quat[:] = s.data.mocap_quat
-    sid = s.site_id("grasp")
-    q = np.array(q0, dtype=float)
-    lo, hi = s.joint_range[:, 0], s.joint_range[:, 1]
-    jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
-    err = np.inf
-    for _ in range(iters):
-        d.qpos[s.arm_qpos_adr] = q
-        mujoco.mj_fwdPosition(m, d)
-        e = np.r_[p_target - d.site_xpos[sid], _rot_err(R_target, d.site_xmat[sid].reshape(3, 3))]
-        err = float(np.linalg.norm(e))
-        if err < 1e-7:
-            break
-        mujoco.mj_jacSite(m, d, jp, jr, sid)
-        J = np.vstack([jp, jr])[:, s.arm_dof_adr]
-        dq = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(6), e)
-        big = np.abs(dq).max()
-        if big > 0.1:
-            dq *= 0.1 / big
-        q = np.clip(q + dq, lo, hi)
-    return q, err
+def ik_grasp(s: HandoverScene, p_target, R_target, q0):
+    r = solve_site_ik(s, p_target, R_target, q0)
+    return r.q, r.error
 
 
 def drive(s: HandoverScene, qa, qb, duration: float) -> None:
@@ -358,3 +324,19 @@ def test_bad_inputs(s):
     assert np.all(q == 10.0)  # caller's array untouched
     s.set_gripper(3.0)
     assert s.data.ctrl[s.gripper_actuator_id] == 1.0
+
+
+def test_solve_site_ik_bad_input_and_unreachable(s):
+    with pytest.raises(ShapeError):
+        solve_site_ik(s, np.zeros(3), np.eye(2), GRASP_SEED_Q)
+    with pytest.raises(ShapeError):
+        solve_site_ik(s, np.zeros(3), np.eye(3), np.zeros(6))
+    with pytest.raises(UnknownNameError):
+        solve_site_ik(s, np.zeros(3), np.eye(3), GRASP_SEED_Q, site="nose")
+    # 3 m away: out of reach, the residual says so
+    far = solve_site_ik(s, np.array([3.0, 0.0, 1.0]), CUP_OFFSET_IN_WRIST.mat, GRASP_SEED_Q, iters=100)
+    assert far.error > 1.0
+    q0 = GRASP_SEED_Q.copy()
+    qpos0 = s.data.qpos.copy()
+    solve_site_ik(s, np.array([0.8, 0.0, 1.1]), CUP_OFFSET_IN_WRIST.mat, q0)
+    assert np.array_equal(q0, GRASP_SEED_Q) and np.array_equal(s.data.qpos, qpos0)  # nothing mutated
