@@ -51,8 +51,9 @@ def oracle_init(demos, N, ridge, kappa, noise_floor_rel=1e-8):
     for P, Y, w in zip(Psis, demos, W):
         for d in range(D):
             o = ~np.isnan(Y[:, d])
-            num[d] += np.sum((Y[o, d] - P[o] @ w[d * N:(d + 1) * N]) ** 2)
-            den[d] += o.sum()
+            if o.sum() > N:  # unbiased: n - N degrees of freedom per demo-DoF
+                num[d] += np.sum((Y[o, d] - P[o] @ w[d * N:(d + 1) * N]) ** 2)
+                den[d] += o.sum() - N
     return mu0, Sigma0, np.maximum(num / den, floor), target, floor, W
 
 

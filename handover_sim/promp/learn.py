@@ -250,14 +250,19 @@ def gaussian_from_weights(W: np.ndarray, D: int, *, kappa: float, target_var=Non
 
 
 def residual_noise(stats: list[DemoStats], W: np.ndarray, floor: np.ndarray) -> np.ndarray:
-    """Per-DoF residual variance of weight vectors W (K, D N), floored."""
+    """Per-DoF residual variance of least-squares weights W (K, D N), floored.
+
+    Unbiased for regression: each demo-DoF with n_d > N observed rows contributes n_d - N degrees
+    of freedom (a fit of N weights absorbs N of the residuals' dimensions).
+    """
     D, N = stats[0].A.shape[0], stats[0].A.shape[1]
     num = np.zeros(D)
     den = np.zeros(D)
     for st, w in zip(stats, W):
         r, _ = _residual_terms(st, w.reshape(D, N))
-        num += r
-        den += st.n
+        ok = st.n > N
+        num += np.where(ok, r, 0.0)
+        den += np.where(ok, st.n - N, 0.0)
     return np.maximum(num / np.maximum(den, 1e-300), floor)
 
 
