@@ -275,7 +275,7 @@ def build_model_xml(*, assets_dir: Path | str | None = None) -> str:
         body1=wrist_body,
         body2=cup_body,
         relpose=np.r_[_CUP_POS_IN_WRIST, 1.0, 0.0, 0.0, 0.0].tolist(),
-        solref=[0.01, 1.0],
+        solref=[0.004, 1.0],  # stiffest advisable (2 timesteps): the cup lags a moving hand less
         solimp=[0.95, 0.99, 0.001, 0.5, 2.0],
     )
 
