@@ -79,6 +79,7 @@ class _Conditioner:
         self.mu = mu
         self.mu_o = mu[oi]
         S_oo = Sigma[np.ix_(oi, oi)]
+        self.S_oo = S_oo
         L = chol(S_oo, what="observed block of Sigma_w")
         self.Lam_oo = inv_from_chol(L)
         self.logdet_oo = float(logdet_from_chol(L))
@@ -193,11 +194,11 @@ class OnlinePredictor:
         self.n_max = model._max_steps(dt)
         self._grid = _Grid(model.phase_, model.basis_, alphas, dt, self.n_max)
         self.durations = model.phase_.durations(alphas, dt)
-        S, o = alphas.shape[0], len(dims)
-        self._A = np.zeros((S, o, N, N))
-        self._b = np.zeros((S, o, N))
-        self._c = np.zeros(o)
-        self._n = np.zeros(o)
+        S = alphas.shape[0]
+        # per-sample Gaussian posterior over the observed DoFs' weights w_o, and log p(D | alpha_j)
+        self._m = np.broadcast_to(self._cond.mu_o, (S, self._cond.mu_o.shape[0])).copy()
+        self._C = np.broadcast_to(self._cond.S_oo, (S,) + self._cond.S_oo.shape).copy()
+        self._ll = np.zeros(S)
         self.n_observed = 0
         self._post = None
 
@@ -226,12 +227,18 @@ class OnlinePredictor:
         mask = ~np.isnan(y)
         if mask.any():
             psi = self._grid.Psi[:, k]  # (S, N)
-            outer = psi[:, :, None] * psi[:, None, :]
-            idx = np.flatnonzero(mask)
-            self._A[:, idx] += outer[:, None]
-            self._b[:, idx] += psi[:, None, :] * y[idx][None, :, None]
-            self._c[idx] += y[idx] ** 2
-            self._n[idx] += 1
+            N = self._N
+            for i in np.flatnonzero(mask):
+                # one scalar observation y_i = psi^T w_i + eps: exact sequential Gaussian update of
+                # every sample's posterior (eq. 12-13) and of log p(D | alpha_j) (eq. 20-22) by the
+                # chain rule p(D) = prod_k p(y_k | y_<k)
+                sl = slice(i * N, (i + 1) * N)
+                Cu = np.matmul(self._C[:, :, sl], psi[:, :, None])[:, :, 0]  # (S, oN)
+                s_ = np.einsum("sn,sn->s", Cu[:, sl], psi) + self._noise_o[i]
+                e = y[i] - np.einsum("sn,sn->s", self._m[:, sl], psi)
+                self._ll += -0.5 * (LOG2PI + np.log(s_) + e * e / s_)
+                self._m += Cu * (e / s_)[:, None]
+                self._C -= (Cu[:, :, None] * Cu[:, None, :]) / s_[:, None, None]
         self.n_observed = k + 1
         self._post = None
 
@@ -246,31 +253,33 @@ class OnlinePredictor:
         mask = ~np.isnan(Y)
         Y0 = np.where(mask, Y, 0.0)
         Psi = self._grid.Psi[:, :m]  # (S, m, N)
+        S, o, N = Psi.shape[0], Y.shape[1], self._N
+        A = np.empty((S, o, N, N))
         cache = {}
-        for i in range(Y.shape[1]):
+        for i in range(o):
             key = mask[:, i].tobytes()
             if key not in cache:
                 Pm = Psi[:, mask[:, i]]
                 cache[key] = np.matmul(np.swapaxes(Pm, 1, 2), Pm)
-            self._A[:, i] = cache[key]
-        self._b[:] = np.einsum("smn,mi->sin", Psi, Y0)
-        self._c[:] = np.sum(Y0 * Y0, axis=0)
-        self._n[:] = mask.sum(axis=0)
+            A[:, i] = cache[key]
+        b = np.einsum("smn,mi->sin", Psi, Y0)
+        c = np.sum(Y0 * Y0, axis=0)
+        n = mask.sum(axis=0).astype(float)
+        ll, m_post, Linv = _phase_posterior(self._cond, A, b, c, n, self._noise_o)
+        self._ll = ll
+        self._m = m_post
+        self._C = np.matmul(np.swapaxes(Linv, 1, 2), Linv)
         self.n_observed = m
         self._post = None
 
     # -- inference --------------------------------------------------------------------------
     def _posterior(self):
         if self._post is None:
-            ll, m_post, Linv = _phase_posterior(self._cond, self._A, self._b, self._c, self._n,
-                                                self._noise_o)
+            ll = self._ll
             S = ll.shape[0]
-            if self._fixed:
-                logw = np.zeros(1)
-            else:
-                logw = ll - logsumexp(ll)  # eq. (19)
+            logw = np.zeros(1) if self._fixed else ll - logsumexp(ll)  # eq. (19)
             log_ev = float(logsumexp(ll) - np.log(S))
-            self._post = (ll, logw, log_ev, m_post, Linv)
+            self._post = (ll, logw, log_ev)
         return self._post
 
     def predict(self, *, horizon: int | None = None, via=None, out_dims=None,
@@ -294,7 +303,7 @@ class OnlinePredictor:
         D, N = model.n_dofs, self._N
         out = _check_dims(out_dims, D, "out_dims")
         vias = _parse_via(via, D)
-        ll, logw, log_ev, m_post, Linv = self._posterior()
+        ll, logw, log_ev = self._posterior()
         w_all = np.exp(logw)
         act = np.flatnonzero(w_all >= WEIGHT_SKIP)
         w = w_all[act] / np.sum(w_all[act])
@@ -310,23 +319,27 @@ class OnlinePredictor:
         cond = self._cond
         U = list(out) + sorted({d for _, d, _, _ in vias} - set(out))
         Ui = _block_idx(U, N)
-        dm = m_post[act] - cond.mu_o  # (Sa, oN)
-        mu_U = cond.mu[Ui] + dm @ cond.J[Ui].T  # (Sa, UN)
-        G = np.einsum("ik,sjk->sij", cond.J[Ui], Linv[act])  # J_U Linv^T, (Sa, UN, oN)
+        dm = self._m[act] - cond.mu_o  # (Sa, oN)
+        mu_U = cond.mu[Ui] + dm @ cond.J[Ui].T  # w = mu + J (w_o - mu_o), (Sa, UN)
+        JC = np.matmul(cond.J[Ui], self._C[act])  # (Sa, UN, oN)
         nu = len(U)
+        no = len(out)
         if vias or return_cov:
-            Sig = cond.S_cond[np.ix_(Ui, Ui)] + np.matmul(G, np.swapaxes(G, 1, 2))  # (Sa, UN, UN)
+            Sig = symmetrize(cond.S_cond[np.ix_(Ui, Ui)] + np.matmul(JC, cond.J[Ui].T))  # (Sa, UN, UN)
             if vias:
                 mu_U, Sig = self._apply_via(vias, U, act, mu_U, Sig)
             Sig4 = Sig.reshape(-1, nu, N, nu, N)
-            blocks = np.stack([Sig4[:, p, :, p, :] for p in range(len(out))], axis=1)
+            blocks = np.stack([Sig4[:, p, :, p, :] for p in range(no)], axis=1)
         else:
-            Gb = G.reshape(G.shape[0], nu, N, -1)
-            blocks = cond.S_cond_blocks[list(out)][None] + np.matmul(Gb, np.swapaxes(Gb, 2, 3))
-        mu_out = mu_U.reshape(-1, nu, N)[:, :len(out)]  # (Sa, U_out, N)
-        means = np.einsum("stn,sdn->std", Psi, mu_out)  # eq. (25), (Sa, T, U_out)
-        Y = np.matmul(Psi[:, None], blocks)  # (Sa, U_out, T, N)
-        vars_ = np.maximum(np.einsum("sdtn,stn->std", Y, Psi), 0.0)  # eq. (26) without noise
+            blocks = np.empty((len(act), no, N, N))
+            for p in range(no):
+                Jp = cond.J[Ui[p * N:(p + 1) * N]]  # (N, oN)
+                blocks[:, p] = cond.S_cond_blocks[out[p]] + np.matmul(JC[:, p * N:(p + 1) * N], Jp.T)
+        mu_out = mu_U.reshape(-1, nu, N)[:, :no]  # (Sa, no, N)
+        means = np.matmul(Psi, np.swapaxes(mu_out, 1, 2))  # eq. (25), (Sa, T, no)
+        # psi^T Sigma_dd psi for every row and DoF: one batched product, then a row-wise dot
+        Y = np.matmul(Psi[:, None], blocks)  # (Sa, no, T, N)
+        vars_ = np.maximum(np.einsum("sptn,stn->stp", Y, Psi), 0.0)  # eq. (26) without the noise
         mean = np.einsum("s,std->td", w, means)  # eq. (23)
         dev = means - mean[None]
         noise_out = model.noise_var_[list(out)]
