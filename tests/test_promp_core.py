@@ -295,3 +295,34 @@ def test_multiphase_fit_and_predict_equal_literal_oracle():
     assert rel(p.weights, w) < 1e-8
     assert rel(p.mean, mean) < 1e-8
     assert rel(p.var, var) < 1e-8
+
+
+def test_mean_only_prediction_and_held_tail():
+    demos, *_ = small_data(11)
+    m = ProMP(2, n_basis=6).fit(demos, DT, max_iter=10)
+    obs = demos[0][:10]
+    full = m.predict(obs, DT, rng=3, horizon=200)  # far past every sample's duration: z held at 1
+    fast = m.predict(obs, DT, rng=3, horizon=200, return_var=False)
+    np.testing.assert_array_equal(full.mean, fast.mean)
+    assert np.all(np.isnan(fast.var))
+    np.testing.assert_allclose(full.mean[-1], full.mean[-50])  # held final value
+    a = full.phase_samples[:, 0]
+    zo = [O.z_linear(x, 10, DT) for x in a]
+    zt = [O.z_linear(x, 200, DT) for x in a]
+    mean, var, _, _, _ = O.predict(m.mu_w_, m.Sigma_w_, m.noise_var_, 6, zo, zt, obs, (0, 1))
+    assert rel(full.mean, mean) < 1e-8 and rel(full.var, var) < 1e-8
+
+
+def test_multiphase_z_matches_literal_euler_and_durations():
+    ph = MultiPhase(3, 2.0, width=0.5)
+    a = np.array([[0.4, 0.9, 0.6], [1.0, 0.2, 0.5]])
+    z = ph.z(a, 150, 0.02)
+    for j in range(2):
+        np.testing.assert_allclose(z[j], O.z_multi(a[j], 150, 0.02, 2.0), atol=1e-12)
+    d = ph.durations(a, 0.02)
+    for j in range(2):
+        k = int(np.argmax(z[j] >= 1.0))
+        assert (k - 1) * 0.02 <= d[j] <= k * 0.02 + 1e-12  # reaches 1 between rows k-1 and k
+    lp = LinearPhase()
+    np.testing.assert_allclose(lp.z([[0.5]], 5, 0.5)[0], [0, 0.25, 0.5, 0.75, 1.0])
+    assert lp.durations([[0.25]], 0.01)[0] == 4.0

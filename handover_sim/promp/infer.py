@@ -283,7 +283,7 @@ class OnlinePredictor:
         return self._post
 
     def predict(self, *, horizon: int | None = None, via=None, out_dims=None,
-                return_cov: bool = False) -> Prediction:
+                return_cov: bool = False, return_var: bool = True) -> Prediction:
         """Moment-matched prediction (eq. 23-26) from the rows seen so far.
 
         Parameters
@@ -298,6 +298,8 @@ class OnlinePredictor:
             DoFs to compute (default all); the others are NaN in mean / var / cov.
         return_cov : bool
             Also return the (T, D, D) per-step covariance across the output DoFs.
+        return_var : bool
+            False skips the variance (var is then all NaN): the mean alone is much cheaper.
         """
         model = self._model
         D, N = model.n_dofs, self._N
@@ -316,21 +318,30 @@ class OnlinePredictor:
                 raise InvalidInputError(f"horizon must be an int >= 1 rows, got {horizon!r}")
             T = int(horizon)
         Z, Psi = self._grid.rows(act, T)  # (Sa, T), (Sa, T, N)
+        # rows after every active sample's phase stopped changing (held at 1) are all equal to the
+        # last changing row: compute T_eff rows and repeat the last one (exact, saves the tail)
+        changing = np.flatnonzero(np.any(Z[:, 1:] != Z[:, :-1], axis=0))
+        T_eff = int(changing[-1]) + 2 if changing.size else 1
+        rep = np.minimum(np.arange(T), T_eff - 1)
+        Psi = Psi[:, :T_eff]
         cond = self._cond
         U = list(out) + sorted({d for _, d, _, _ in vias} - set(out))
         Ui = _block_idx(U, N)
         dm = self._m[act] - cond.mu_o  # (Sa, oN)
         mu_U = cond.mu[Ui] + dm @ cond.J[Ui].T  # w = mu + J (w_o - mu_o), (Sa, UN)
-        JC = np.matmul(cond.J[Ui], self._C[act])  # (Sa, UN, oN)
         nu = len(U)
         no = len(out)
-        if vias or return_cov:
+        if not (return_var or return_cov or vias):
+            blocks = None
+        elif vias or return_cov:
+            JC = np.matmul(cond.J[Ui], self._C[act])  # J C, (Sa, UN, oN)
             Sig = symmetrize(cond.S_cond[np.ix_(Ui, Ui)] + np.matmul(JC, cond.J[Ui].T))  # (Sa, UN, UN)
             if vias:
                 mu_U, Sig = self._apply_via(vias, U, act, mu_U, Sig)
             Sig4 = Sig.reshape(-1, nu, N, nu, N)
             blocks = np.stack([Sig4[:, p, :, p, :] for p in range(no)], axis=1)
         else:
+            JC = np.matmul(cond.J[Ui], self._C[act])  # J C, (Sa, UN, oN)
             blocks = np.empty((len(act), no, N, N))
             for p in range(no):
                 Jp = cond.J[Ui[p * N:(p + 1) * N]]  # (N, oN)
@@ -338,23 +349,27 @@ class OnlinePredictor:
         mu_out = mu_U.reshape(-1, nu, N)[:, :no]  # (Sa, no, N)
         means = np.matmul(Psi, np.swapaxes(mu_out, 1, 2))  # eq. (25), (Sa, T, no)
         # psi^T Sigma_dd psi for every row and DoF: one batched product, then a row-wise dot
-        Y = np.matmul(Psi[:, None], blocks)  # (Sa, no, T, N)
-        vars_ = np.maximum(np.einsum("sptn,stn->stp", Y, Psi), 0.0)  # eq. (26) without the noise
         mean = np.einsum("s,std->td", w, means)  # eq. (23)
         dev = means - mean[None]
         noise_out = model.noise_var_[list(out)]
-        var = np.einsum("s,std->td", w, vars_ + dev * dev) + noise_out  # eq. (24) diagonal
+        if return_var or return_cov:
+            Y = np.matmul(Psi[:, None], blocks)  # (Sa, no, T, N)
+            vars_ = np.maximum(np.einsum("sptn,stn->stp", Y, Psi), 0.0)  # eq. (26) without the noise
+            var = np.einsum("s,std->td", w, vars_ + dev * dev) + noise_out  # eq. (24) diagonal
+        else:
+            var = np.full_like(mean, np.nan)
+        mean, var = mean[rep], var[rep]
         mean_full = np.full((T, D), np.nan)
         var_full = np.full((T, D), np.nan)
         mean_full[:, list(out)] = mean
-        var_full[:, list(out)] = np.maximum(var, 0.0)
+        var_full[:, list(out)] = var if not return_var and not return_cov else np.maximum(var, 0.0)
         cov_full = None
         if return_cov:
             no = len(out)
             Sig_oo = Sig4[:, :no, :, :no, :]  # (Sa, no, N, no, N)
             C = np.einsum("stn,sdnem,stm->stde", Psi, Sig_oo, Psi)
             C = np.einsum("s,stde->tde", w, C + dev[:, :, :, None] * dev[:, :, None, :])
-            C = symmetrize(C) + np.diag(noise_out)[None]
+            C = (symmetrize(C) + np.diag(noise_out)[None])[rep]
             cov_full = np.full((T, D, D), np.nan)
             cov_full[np.ix_(np.arange(T), list(out), list(out))] = C
         return Prediction(
