@@ -326,3 +326,18 @@ def test_multiphase_z_matches_literal_euler_and_durations():
     lp = LinearPhase()
     np.testing.assert_allclose(lp.z([[0.5]], 5, 0.5)[0], [0, 0.25, 0.5, 0.75, 1.0])
     assert lp.durations([[0.25]], 0.01)[0] == 4.0
+
+
+def test_multiphase_em_runs_with_default_proposal():
+    demos, *_ = small_data(12, K=5, gaps=True)
+    m = ProMP(2, n_basis=6, phase=MultiPhase(2, 1.2), n_phase_samples=8).fit(demos, DT, max_iter=5, rng=0)
+    assert m.alphas_.shape == (5, 2) and m.n_iter_ <= 5
+    assert np.min(np.linalg.eigvalsh(m.Sigma_alpha_)) > 0
+    assert np.min(np.linalg.eigvalsh(m.Sigma_w_)) > 0
+    assert np.all(np.isfinite(m.log_likelihood_history_))
+    m2 = ProMP(2, n_basis=6, phase=MultiPhase(2, 1.2), n_phase_samples=8).fit(demos, DT, max_iter=5, rng=0)
+    np.testing.assert_array_equal(m.mu_w_, m2.mu_w_)  # same seed, same result, bit for bit
+    p = m.predict(demos[0][:10], DT, rng=0)
+    assert p.mean.shape[0] <= int(round(1.2 / DT)) + 1  # default horizon within t_max
+    with pytest.raises(InvalidInputError):  # a demo longer than t_max
+        ProMP(2, n_basis=6, phase=MultiPhase(2, 0.5)).fit(demos, DT)

@@ -77,7 +77,9 @@ class ProMP:
     Attributes (after `fit` or `load`)
     ----------------------------------
     mu_w_ : (D N,), Sigma_w_ : (D N, D N) PD; weight order is DoF-major (w[d * N + n]).
-    noise_var_ : (D,), mu_alpha_ : (P,), Sigma_alpha_ : (P, P)
+    noise_var_ : (D,), mu_alpha_ : (P,), Sigma_alpha_ : (P, P); for LinearPhase (and lstsq) the mean
+        and sample variance (ddof 1) of the demos' alpha_i = 1 / T_i (eq. 1) plus (1e-3 mean)^2,
+        for MultiPhase EM eq. (17)-(18)
     alphas_ : (K, P) per-demo phase parameters (eq. 1; posterior mean eq. 16 for MultiPhase)
     durations_ : (K,) demo durations (T_i - 1) dt in s
     log_likelihood_history_ : list of float, EM objective per iteration (eq. 2 plus log p(Sigma_w),
