@@ -92,7 +92,9 @@ def _chol_inv(P: np.ndarray, what: str):
     inv, info = lapack.dpotri(c, lower=1)
     if info != 0:
         raise NumericalError(f"inverting the {what} failed (LAPACK info {info})")
-    inv = np.tril(inv) + np.tril(inv, -1).T
+    # potri fills the lower triangle; the upper one holds potrf's zeros (clean=1): mirror it
+    inv = inv + inv.T
+    inv[np.diag_indices_from(inv)] *= 0.5
     return c, inv
 
 
