@@ -1,0 +1,210 @@
+"""Figures and video of the handover LOOCV: the paper's Fig. 7 analog, the phase posterior, an mp4.
+
+- :func:`plot_fig7`: for one fold, the wrist x, y, z and four robot joints over time: the training
+  demonstrations (grey), the observed part of the test movement, the prediction mean +- 2 sigma at
+  the decision (50 cm observed) and the ground truth; time-aligned oracle (left) vs online phase
+  estimation (right), as in the paper's Fig. 7(a) and 7(b).
+- :func:`plot_phase_posterior`: the continuous-mode posterior p(alpha | D) over time, with its
+  mean +- std and the true alpha.
+- :func:`render_fold_video`: an mp4 of one fold's closed-loop episode from the overview camera, the
+  observed wrist path and the predicted grasp-site path drawn in the scene.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["plot_fig7", "plot_phase_posterior", "render_fold_video", "make_all", "choose_folds"]
+
+JOINTS_SHOWN = (0, 1, 3, 5)  # q1, q2, q4, q6
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
+    fig.savefig(tmp, dpi=110)
+    os.replace(tmp, path)
+    return path
+
+
+def choose_folds(demos) -> dict[str, int]:
+    """The fastest, the slowest and the median-duration demonstration's fold indices."""
+    d = np.array([x.duration for x in demos])
+    order = np.argsort(d, kind="stable")
+    return {"fastest": int(order[0]), "median": int(order[len(order) // 2]), "slowest": int(order[-1])}
+
+
+def plot_fig7(fold_out: dict, path: Path, *, methods=("time-aligned", "online-paper")) -> Path:
+    """The paper's Fig. 7 for one fold (``run_fold(..., keep_artifacts=True)`` output)."""
+    plt = _plt()
+    art = fold_out["artifacts"]
+    test = art["test_demo"]
+    truth = test.trajectory()
+    train = art["train_trajectories"]
+    dims = [0, 1, 2] + [3 + j for j in JOINTS_SHOWN]
+    labels = ["wrist x (m)", "wrist y (m)", "wrist z (m)"] + [f"q{j + 1} (rad)" for j in JOINTS_SHOWN]
+    fig, axes = plt.subplots(len(dims), len(methods), figsize=(5.2 * len(methods), 1.7 * len(dims)),
+                             sharex=True, squeeze=False)
+    for c, m in enumerate(methods):
+        dec = art[m]["decision"]
+        res = art[m]["result"]
+        title = {"time-aligned": "(a) time-aligned (oracle: true phase)",
+                 "online-paper": "(b) online phase estimation (paper mode)",
+                 "online-continuous": "online phase estimation (continuous)",
+                 "fixed-phase": "fixed mean phase"}.get(m, m)
+        axes[0, c].set_title(title, fontsize=9)
+        for r, d in enumerate(dims):
+            ax = axes[r, c]
+            for x in train:
+                ax.plot(np.arange(x.shape[0]) * test.dt, x[:, d], color="0.8", lw=0.6)
+            ax.plot(test.t, truth[:, d], "k--", lw=1.2, label="ground truth")
+            if dec is not None:
+                pred = dec["prediction"]
+                mu, sd = pred.mean[:, d], np.sqrt(pred.var[:, d])
+                ax.fill_between(pred.t, mu - 2 * sd, mu + 2 * sd, color="tab:red", alpha=0.25, lw=0)
+                ax.plot(pred.t, mu, color="tab:red", lw=1.2, label="prediction (mean +- 2 sd)")
+                k = dec["step"] + 1
+                if d < 3:
+                    ax.plot(res.t[:k], res.wrist_obs[:k, d], color="tab:blue", lw=1.5, label="observed")
+                ax.axvline(dec["t"], color="tab:blue", lw=0.8, ls=":")
+            ax.set_ylabel(labels[r], fontsize=8)
+            ax.tick_params(labelsize=7)
+        axes[-1, c].set_xlabel("time (s)", fontsize=8)
+    axes[0, -1].legend(fontsize=6, loc="best")
+    fig.suptitle(f"fold {fold_out['fold']}: demo duration {test.duration:.2f} s", fontsize=10)
+    fig.tight_layout()
+    out = _save(fig, path)
+    plt.close(fig)
+    return out
+
+
+def plot_phase_posterior(fold_out: dict, path: Path, *, method: str = "online-continuous") -> Path:
+    """p(alpha | D) over time for the continuous online policy of one fold."""
+    plt = _plt()
+    art = fold_out["artifacts"]
+    hist = art[method]["history"]
+    test = art["test_demo"]
+    alpha_true = 1.0 / test.duration
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(10, 3.6))
+    if hist:
+        t = np.array([h[0] for h in hist])
+        a = hist[0][1]
+        order = np.argsort(a)
+        W = np.array([h[2][order] for h in hist])
+        mean = np.array([np.sum(h[1] * h[2]) for h in hist])
+        sd = np.sqrt(np.maximum(0, np.array([np.sum(h[1] ** 2 * h[2]) for h in hist]) - mean ** 2))
+        ax0.plot(t, mean, color="tab:red", label="posterior mean")
+        ax0.fill_between(t, mean - sd, mean + sd, color="tab:red", alpha=0.25, lw=0, label="+- 1 sd")
+        ax0.axhline(alpha_true, color="k", ls="--", label="true alpha")
+        ax0.set_xlabel("time (s)")
+        ax0.set_ylabel("alpha (1/s)")
+        ax0.legend(fontsize=7)
+        for frac, shade in zip((0.1, 0.2, 0.4, 0.6, 0.8), (0.8, 0.6, 0.45, 0.3, 0.0)):
+            k = int(np.argmin(np.abs(t - frac * test.duration)))
+            ax1.plot(a[order], W[k], color=str(shade), marker=".", lw=1,
+                     label=f"{int(frac * 100)}% of the movement")
+        ax1.axvline(alpha_true, color="tab:red", lw=1.5)
+        ax1.set_xlabel("alpha sample (1/s)")
+        ax1.set_ylabel("p(alpha_j | D)")
+        ax1.legend(fontsize=7)
+    fig.suptitle(f"phase posterior, fold {fold_out['fold']} ({method}), {len(hist)} updates", fontsize=10)
+    fig.tight_layout()
+    out = _save(fig, path)
+    plt.close(fig)
+    return out
+
+
+def render_fold_video(demos, fold: int, path: Path, *, config=None, method: str = "online-continuous",
+                      width: int = 640, height: int = 480, camera: str = "overview", every: int = 4) -> Path:
+    """Re-run one fold's episode of ``method`` and write an mp4 with the predicted path drawn."""
+    import mujoco
+
+    from handover_sim.experiments.loocv import LoocvConfig, _fold_seed, _test_motion
+    from handover_sim.policy import ROBOT_DIMS, fit_interaction_model, make_policy
+    from handover_sim.sim.episode import EpisodeConfig, run_episode
+    from handover_sim.sim.render import Overlay, Renderer, VideoWriter
+    from handover_sim.sim.scene import HandoverScene
+
+    config = config or LoocvConfig()
+    train = [d for i, d in enumerate(demos) if i != fold]
+    test = demos[fold]
+    model = fit_interaction_model(
+        [d.trajectory() for d in train], test.dt, cup_offsets=np.array([d.cup_place - d.place for d in train]),
+        n_basis=config.n_basis, method=config.method, observe_distance=config.observe_distance,
+        rng=_fold_seed(config.seed, fold, 99))
+    motion, occlusion = _test_motion(test, "nominal", np.array([d.duration for d in demos]), fold)
+    j = config.methods.index(method) if method in config.methods else 0
+    n_samples = config.continuous_samples if method == "online-continuous" else config.paper_samples
+    policy = make_policy(method, model, alpha_true=1.0 / motion.t_end, rng=_fold_seed(config.seed, fold, j),
+                         observe_distance=config.observe_distance, n_samples=n_samples)
+    scene = HandoverScene()
+    fk = mujoco.MjData(scene.model)
+    grasp_site = scene.site_id("grasp")
+    observed: list[np.ndarray] = []
+    cache: dict[int, np.ndarray] = {}
+
+    def predicted_path() -> np.ndarray | None:
+        plan = policy.plan
+        if plan is None:
+            return None
+        key = id(plan)
+        if key not in cache:
+            cache.clear()
+            pts = []
+            for q in plan.mean[::5][:, list(ROBOT_DIMS)]:
+                fk.qpos[:] = scene.data.qpos
+                fk.qpos[scene.arm_qpos_adr] = q
+                mujoco.mj_kinematics(scene.model, fk)
+                pts.append(fk.site_xpos[grasp_site].copy())
+            cache[key] = np.array(pts)
+        return cache[key]
+
+    with Renderer(scene, width=width, height=height) as r, VideoWriter(path, fps=1.0 / (scene.control_dt * every)) as vw:
+        def on_step(sc, obs):
+            observed.append(obs.wrist)
+            if obs.step % every:
+                return
+            overlays = [Overlay(np.array(observed), rgba=(0.1, 0.4, 1.0, 0.9), radius=0.008)]
+            p = predicted_path()
+            if p is not None:
+                overlays.append(Overlay(p, rgba=(1.0, 0.2, 0.1, 0.8), radius=0.008))
+            vw.write(r.render(camera=camera, overlays=overlays))
+
+        res = run_episode(scene, motion, policy, config=EpisodeConfig(obs_noise_std=config.obs_noise_std),
+                          rng=_fold_seed(config.seed, fold, 50 + j), on_step=on_step)
+    print(f"video fold {fold} ({method}): {res.outcome} {res.detail}")
+    return Path(path)
+
+
+def make_all(demos_path, nominal_result: dict, out_dir, *, seed: int = 0, video: bool = True) -> list[Path]:
+    """Fig. 7 analogs for the fastest, median and slowest folds, the phase posterior, one video."""
+    from handover_sim.demos import DemoSet
+    from handover_sim.experiments.loocv import LoocvConfig, run_fold
+
+    out = Path(out_dir)
+    demos = DemoSet.load(demos_path)
+    cfg = LoocvConfig(**{k: (tuple(v) if isinstance(v, list) else v)
+                         for k, v in nominal_result["config"].items()})
+    paths = []
+    for label, fold in choose_folds(demos).items():
+        fo = run_fold(demos, fold, cfg, keep_artifacts=True)
+        paths.append(plot_fig7(fo, out / f"fig7_fold{fold:02d}_{label}.png"))
+        if label == "median":
+            paths.append(plot_phase_posterior(fo, out / f"phase_posterior_fold{fold:02d}.png"))
+    if video:
+        fold = choose_folds(demos)["median"]
+        paths.append(render_fold_video(demos, fold, out / f"handover_fold{fold:02d}.mp4", config=cfg))
+    return paths

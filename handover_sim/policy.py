@@ -1,0 +1,438 @@
+"""The bridge between the ProMP core and the simulator: interaction-ProMP handover policies.
+
+An interaction ProMP is a ProMP over the handover DoFs in the house order: human wrist x, y, z
+(world, m), then robot joints q1..q7 (rad), learned by EM from the demonstrations (Sec. IV-A.2 of
+the paper; Maeda et al. 2014 for interaction ProMPs). During a handover the wrist is observed, the
+phase of the movement is inferred from it (eq. 19-22), and the robot's joints are predicted as the
+moment-matched mixture over phase samples (eq. 23-26).
+
+Policies (all implement :class:`handover_sim.sim.episode.Policy`):
+
+``OnlinePhasePolicy(mode="paper")``
+    The paper's protocol: observe the wrist until it has moved ``observe_distance`` (50 cm), sample
+    15 phases from p(alpha), predict once, execute.
+``OnlinePhasePolicy(mode="continuous")``
+    Predict again at every control step from the first ``start_distance`` (3 cm) of motion on, with
+    the incremental online predictor; the robot tracks the newest prediction.
+``TimeAlignedPolicy``
+    The comparison of the paper's Fig. 7(a) (Maeda et al. [2]): conditioning with the test
+    movement's *true* phase, which in reality needs the whole movement first. Run as an oracle
+    upper bound, with the same 50 cm observation window as the paper mode.
+``FixedPhasePolicy``
+    The same ProMP conditioned with the mean training phase: what ignoring speed costs.
+
+Every plan starts where the robot is: the robot DoFs are conditioned on the last joint command at
+the current time (a via point, which does not change the phase weights), so a start or re-plan
+never makes the command jump. The gripper closes when the predicted phase has reached the handover
+(posterior-mean phase >= ``close_phase``) and the grasp site is within ``close_tol`` of the cup as
+estimated from the observed wrist (the wrist-to-cup offset is learned from the demonstrations).
+After the human lets go, the robot carries the cup back toward its home posture.
+
+A movement whose log evidence per observed coordinate is below the threshold calibrated on the
+training demonstrations fits no learned phase: the policy declines and the robot stays at home.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from handover_sim.errors import HandoverSimError, InvalidInputError, UnknownNameError
+from handover_sim.promp import ProMP
+from handover_sim.sim.episode import Action, Observation
+
+__all__ = [
+    "WRIST_DIMS",
+    "ROBOT_DIMS",
+    "InteractionModel",
+    "fit_interaction_model",
+    "OnlinePhasePolicy",
+    "TimeAlignedPolicy",
+    "FixedPhasePolicy",
+    "make_policy",
+    "POLICY_NAMES",
+]
+
+WRIST_DIMS = (0, 1, 2)
+ROBOT_DIMS = (3, 4, 5, 6, 7, 8, 9)
+POLICY_NAMES = ("online-paper", "online-continuous", "time-aligned", "fixed-phase")
+
+
+@dataclass
+class InteractionModel:
+    """An interaction ProMP plus what a policy needs to use it.
+
+    Attributes
+    ----------
+    promp : ProMP
+        Fitted over (wrist xyz, q1..q7).
+    dt : float
+        Time step of the demonstrations, s.
+    cup_offset : ndarray, shape (3,)
+        Mean (grasp point - wrist) at the end of the demonstrations, m: where the cup is, given the
+        observed wrist.
+    evidence_threshold : float
+        Log evidence per observed coordinate below which a movement fits no learned phase.
+    train_evidence : ndarray, shape (K,)
+        The per-coordinate log evidence of each training demo's first ``observe_distance`` of
+        wrist motion, from which the threshold was calibrated.
+    observe_distance : float
+        The observation window used in the calibration, m.
+    """
+
+    promp: ProMP
+    dt: float
+    cup_offset: np.ndarray
+    evidence_threshold: float
+    train_evidence: np.ndarray
+    observe_distance: float
+
+    @property
+    def mean_alpha(self) -> float:
+        """Mean training phase parameter alpha (1/s)."""
+        return float(np.mean(self.promp.alphas_[:, 0]))
+
+
+def window_length(wrist: np.ndarray, distance: float) -> int | None:
+    """Number of rows until the wrist is ``distance`` (m) from its first observed position.
+
+    Parameters
+    ----------
+    wrist : ndarray, shape (T, 3)
+        Observed wrist positions, NaN rows allowed.
+    distance : float
+        Displacement from the first observed row, m.
+
+    Returns
+    -------
+    int or None
+        The smallest m such that row m-1 is at least ``distance`` away, or None if never.
+    """
+    ok = np.all(np.isfinite(wrist), axis=1)
+    if not ok.any():
+        return None
+    p0 = wrist[np.argmax(ok)]
+    d = np.linalg.norm(wrist - p0, axis=1)
+    hit = np.nonzero(ok & (d >= distance))[0]
+    return int(hit[0]) + 1 if hit.size else None
+
+
+def fit_interaction_model(
+    trajectories: Sequence[np.ndarray],
+    dt: float,
+    *,
+    cup_offsets: np.ndarray,
+    n_basis: int = 20,
+    method: str = "em",
+    observe_distance: float = 0.5,
+    evidence_margin: float = 3.0,
+    n_samples: int = 50,
+    rng: int | np.random.Generator = 0,
+    **promp_kwargs,
+) -> InteractionModel:
+    """Learn the interaction ProMP from demonstrations.
+
+    Parameters
+    ----------
+    trajectories : sequence of ndarray, each (T_i, 10)
+        Wrist xyz then q1..q7, sampled at ``dt`` from the human's start to the handover.
+    dt : float
+        Time step, s.
+    cup_offsets : ndarray, shape (K, 3)
+        Per demonstration, the cup grasp point minus the wrist at the handover, m.
+    n_basis : int
+        Basis functions per DoF.
+    method : {"em", "lstsq"}
+        Learning method of the ProMP core.
+    observe_distance : float
+        Wrist displacement (m) of the window used to calibrate the evidence threshold.
+    evidence_margin : float
+        The threshold is the lowest training value minus this many nats per coordinate. A training
+        demo's own evidence is optimistic (it is in the training set); the margin leaves room for
+        new movements of the same kind.
+    n_samples : int
+        Phase samples used in the calibration.
+    rng : int or Generator
+        Seed for the phase samples of the calibration.
+    **promp_kwargs
+        Passed to :class:`ProMP`.
+    """
+    trajectories = [np.asarray(x, dtype=float) for x in trajectories]
+    for i, x in enumerate(trajectories):
+        if x.ndim != 2 or x.shape[1] != 10:
+            raise InvalidInputError(f"trajectory {i} must have shape (T, 10), got {x.shape}")
+    cup_offsets = np.asarray(cup_offsets, dtype=float)
+    if cup_offsets.shape != (len(trajectories), 3):
+        raise InvalidInputError(f"cup_offsets must have shape ({len(trajectories)}, 3), got {cup_offsets.shape}")
+    rng = np.random.default_rng(rng)
+    promp = ProMP(10, n_basis=n_basis, **promp_kwargs).fit(trajectories, dt, method=method)
+    ev = []
+    for x in trajectories:
+        m = window_length(x[:, :3], observe_distance) or x.shape[0]
+        pred = promp.predict(x[:m, :3], dt, dims=list(WRIST_DIMS), n_samples=n_samples, rng=rng)
+        ev.append(pred.log_evidence / (3 * m))
+    ev = np.asarray(ev)
+    return InteractionModel(
+        promp=promp, dt=float(dt), cup_offset=cup_offsets.mean(axis=0),
+        evidence_threshold=float(ev.min() - evidence_margin), train_evidence=ev,
+        observe_distance=float(observe_distance),
+    )
+
+
+class _ProMPPolicy:
+    """Shared machinery: observe, decide, execute a plan, close, carry the cup away.
+
+    Subclasses decide when and how to plan (:meth:`_maybe_plan`).
+    """
+
+    name = "promp"
+
+    def __init__(
+        self,
+        model: InteractionModel,
+        *,
+        observe_distance: float = 0.5,
+        n_samples: int = 15,
+        close_phase: float = 0.99,
+        close_tol: float = 0.02,
+        via_var: float = 1e-6,
+        retreat_time: float = 2.0,
+        hold_after_release: float = 0.3,
+        rng: int | np.random.Generator = 0,
+    ):
+        self.model = model
+        self.observe_distance = float(observe_distance)
+        self.n_samples = int(n_samples)
+        self.close_phase = float(close_phase)
+        self.close_tol = float(close_tol)
+        self.via_var = float(via_var)
+        self.retreat_time = float(retreat_time)
+        self.hold_after_release = float(hold_after_release)
+        self._seed = rng
+        self._declined = False
+
+    # --- Policy protocol ------------------------------------------------------------------
+    def reset(self, *, q0: np.ndarray, dt: float) -> None:
+        if abs(dt - self.model.dt) > 1e-12:
+            raise InvalidInputError(f"control dt {dt} s differs from the model's dt {self.model.dt} s")
+        self.rng = np.random.default_rng(self._seed)
+        self.q0 = np.array(q0, dtype=float)
+        self.dt = float(dt)
+        self.q_last = self.q0.copy()
+        self.wrist_rows: list[np.ndarray] = []
+        self.plan = None  # Prediction
+        self.plan_step = 0  # step index at which the plan was made
+        self.decision = None  # dict written at the first plan
+        self.closed = False
+        self.t_release = None
+        self.q_release = None
+        self._declined = False
+        self.n_plans = 0
+        self.history: list[tuple[float, np.ndarray, np.ndarray]] = []  # (t, phase_samples, weights)
+
+    @property
+    def declined(self) -> bool:
+        return self._declined
+
+    def act(self, obs: Observation) -> Action:
+        self.wrist_rows.append(np.asarray(obs.wrist, dtype=float))
+        if obs.cup_released:
+            return self._carry(obs)
+        if not self._declined and not self.closed:
+            self._maybe_plan(obs)
+        if self.plan is None or self._declined:
+            q = self.q0
+        else:
+            k = min(obs.step + 1, self.plan.mean.shape[0] - 1)
+            q = self.plan.mean[k, 3:10]
+            if not self.closed and self._ready_to_close(obs, k):
+                self.closed = True
+            if self.closed:
+                q = self.q_last  # hold where the gripper closed
+        self.q_last = np.array(q, dtype=float)
+        return Action(q_target=self.q_last.copy(), gripper=1.0 if self.closed else 0.0)
+
+    # --- pieces ---------------------------------------------------------------------------
+    def _observed(self) -> np.ndarray:
+        return np.asarray(self.wrist_rows)
+
+    def _displacement_reached(self, distance: float) -> int | None:
+        return window_length(self._observed(), distance)
+
+    def _via(self, obs: Observation):
+        return [(obs.t, list(ROBOT_DIMS), self.q_last, self.via_var)]
+
+    def _cup_estimate(self) -> np.ndarray | None:
+        rows = self._observed()
+        ok = np.all(np.isfinite(rows), axis=1)
+        if not ok.any():
+            return None
+        return rows[np.nonzero(ok)[0][-1]] + self.model.cup_offset
+
+    def _ready_to_close(self, obs: Observation, k: int) -> bool:
+        if self.plan.z_mean[k] < self.close_phase:
+            return False
+        cup = self._cup_estimate()
+        return cup is not None and float(np.linalg.norm(obs.grasp_pos - cup)) <= self.close_tol
+
+    def _record_decision(self, obs: Observation, pred) -> None:
+        if self.decision is None:
+            self.decision = {
+                "t": obs.t,
+                "step": obs.step,
+                "alpha_mean": float(pred.alpha_mean[0]),
+                "log_evidence_per_coord": float(pred.log_evidence / max(1, 3 * pred.n_observed)),
+                "prediction": pred,
+            }
+
+    def _accept(self, obs: Observation, pred) -> None:
+        self.plan = pred
+        self.n_plans += 1
+        self.history.append((obs.t, pred.phase_samples[:, 0].copy(), pred.weights.copy()))
+
+    def _check_evidence(self, pred) -> bool:
+        per = pred.log_evidence / max(1, 3 * pred.n_observed)
+        if per < self.model.evidence_threshold:
+            self._declined = True
+        return not self._declined
+
+    def _carry(self, obs: Observation) -> Action:
+        if self.t_release is None:
+            self.t_release = obs.t
+            self.q_release = self.q_last.copy()
+        s = (obs.t - self.t_release - self.hold_after_release) / self.retreat_time
+        s = float(np.clip(s, 0.0, 1.0))
+        s = s * s * s * (10 - 15 * s + 6 * s * s)  # minimum jerk
+        self.q_last = self.q_release + s * (self.q0 - self.q_release)
+        return Action(q_target=self.q_last.copy(), gripper=1.0)
+
+    def _maybe_plan(self, obs: Observation) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+class _PlanOncePolicy(_ProMPPolicy):
+    """Observe ``observe_distance`` of wrist motion, predict once (with ``alpha`` if given)."""
+
+    def _alpha(self):
+        return None
+
+    def _maybe_plan(self, obs: Observation) -> None:
+        if self.plan is not None:
+            return
+        m = self._displacement_reached(self.observe_distance)
+        if m is None:
+            return
+        pred = self.model.promp.predict(
+            self._observed(), self.dt, dims=list(WRIST_DIMS), n_samples=self.n_samples,
+            rng=self.rng, alpha=self._alpha(), via=self._via(obs),
+        )
+        self._record_decision(obs, pred)
+        if self._alpha() is None and not self._check_evidence(pred):
+            return
+        self._accept(obs, pred)
+
+
+class OnlinePhasePolicy(_PlanOncePolicy):
+    """Online phase estimation from the wrist (the paper's method).
+
+    Parameters
+    ----------
+    model : InteractionModel
+    mode : {"paper", "continuous"}
+        ``paper``: observe ``observe_distance`` (0.5 m), sample ``n_samples`` (15) phases, predict
+        once. ``continuous``: from ``start_distance`` (0.03 m) on, update the online predictor and
+        predict again at every control step.
+    start_distance : float
+        Continuous mode: wrist displacement (m) after which the robot starts to move.
+    **kwargs
+        See :class:`_ProMPPolicy` (``observe_distance``, ``n_samples``, ``close_phase``,
+        ``close_tol``, ``via_var``, ``rng``).
+    """
+
+    MODES = ("paper", "continuous")
+
+    def __init__(self, model: InteractionModel, *, mode: str = "paper", start_distance: float = 0.03,
+                 **kwargs):
+        if mode not in self.MODES:
+            raise UnknownNameError("policy mode", mode, self.MODES)
+        if mode == "continuous":
+            kwargs.setdefault("n_samples", 50)
+        super().__init__(model, **kwargs)
+        self.mode = mode
+        self.start_distance = float(start_distance)
+        self.name = f"online-{mode}"
+
+    def reset(self, *, q0: np.ndarray, dt: float) -> None:
+        super().reset(q0=q0, dt=dt)
+        self.online = None
+        self._frozen = False
+        if self.mode == "continuous":
+            self.online = self.model.promp.online(dims=list(WRIST_DIMS), n_samples=self.n_samples,
+                                                  rng=self.rng)
+
+    def _maybe_plan(self, obs: Observation) -> None:
+        if self.mode == "paper":
+            return super()._maybe_plan(obs)
+        if self._frozen:
+            return
+        try:
+            self.online.update(np.asarray(obs.wrist, dtype=float))
+        except HandoverSimError:
+            # the observation outlasts every sampled duration: the movement is over, keep the plan
+            self._frozen = True
+            return
+        if self.plan is None and self._displacement_reached(self.start_distance) is None:
+            return
+        pred = self.online.predict(via=self._via(obs), out_dims=list(ROBOT_DIMS))
+        if self.plan is None and not self._check_evidence(pred):
+            return
+        m50 = self._displacement_reached(self.observe_distance)
+        if m50 is not None and self.decision is None:
+            self._record_decision(obs, pred)
+        self._accept(obs, pred)
+        if pred.z_mean[min(obs.step, pred.z_mean.shape[0] - 1)] >= 1.0 - 1e-9:
+            self._frozen = True
+
+
+class TimeAlignedPolicy(_PlanOncePolicy):
+    """Oracle: conditions with the test movement's true phase ``alpha_true`` (1/s).
+
+    The time-aligned conditioning of Maeda et al. [2] needs the whole movement to align it; here
+    the true phase is simply handed over, which is an upper bound of what alignment can give.
+    """
+
+    name = "time-aligned"
+
+    def __init__(self, model: InteractionModel, *, alpha_true: float, **kwargs):
+        super().__init__(model, **kwargs)
+        self.alpha_true = float(alpha_true)
+
+    def _alpha(self):
+        return self.alpha_true
+
+
+class FixedPhasePolicy(_PlanOncePolicy):
+    """Conditions with the mean training phase, ignoring the speed of the test movement."""
+
+    name = "fixed-phase"
+
+    def _alpha(self):
+        return self.model.mean_alpha
+
+
+def make_policy(name: str, model: InteractionModel, *, alpha_true: float | None = None,
+                rng: int | np.random.Generator = 0, **kwargs) -> _ProMPPolicy:
+    """A policy by name (one of :data:`POLICY_NAMES`); ``alpha_true`` is needed by "time-aligned"."""
+    if name == "online-paper":
+        return OnlinePhasePolicy(model, mode="paper", rng=rng, **kwargs)
+    if name == "online-continuous":
+        return OnlinePhasePolicy(model, mode="continuous", rng=rng, **kwargs)
+    if name == "time-aligned":
+        if alpha_true is None:
+            raise InvalidInputError("the time-aligned oracle needs alpha_true (1 / true duration)")
+        return TimeAlignedPolicy(model, alpha_true=alpha_true, rng=rng, **kwargs)
+    if name == "fixed-phase":
+        return FixedPhasePolicy(model, rng=rng, **kwargs)
+    raise UnknownNameError("policy", name, POLICY_NAMES)
