@@ -7,9 +7,14 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
-from handover_sim.experiments.letters import run_letters
+# One BLAS thread: the EM and the predictor factor many small (40 x 40) matrices, for which
+# multi-threaded OpenBLAS is up to ~75x slower on a loaded 2-core machine. Must precede numpy.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from handover_sim.experiments.letters import run_letters  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -6,14 +6,21 @@ stays well under a minute; the full-size figures come from ``handover-sim letter
 
 from __future__ import annotations
 
-import dataclasses
-import json
+import os
 
-import numpy as np
-import pytest
+# One BLAS thread when this file runs alone (numpy not yet imported): the ProMP core factors many
+# 40 x 40 matrices, for which multi-threaded OpenBLAS is ~75x slower on a loaded 2-core machine.
+# In a full-suite run numpy is already loaded and this has no effect (tests/conftest.py should set it).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import dataclasses  # noqa: E402
+import json  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 
 from handover_sim.errors import HandoverSimError, InvalidInputError, ShapeError, UnknownNameError
-from handover_sim.experiments import letters as L
+from handover_sim.experiments import letters as L  # noqa: E402
 
 
 # --------------------------------------------------------------------------------------------------
@@ -153,7 +160,9 @@ def missing_run(tmp_path_factory):
 @pytest.fixture(scope="module")
 def params_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("pp")
-    cfg = L.PhaseParamsConfig(data=L.TwoPhaseDataConfig(letters=SMALL), percents=(), em_max_iter=30)
+    # 12 training letters, 20 EM iterations (the costly part), 20 test letters (cheap: one 30% sweep)
+    d = L.LetterDataConfig(n_trajectories=32, n_train=12)
+    cfg = L.PhaseParamsConfig(data=L.TwoPhaseDataConfig(letters=d), percents=(), em_max_iter=20)
     return out, L.run_phase_params(cfg, out, rng=0, progress=False)
 
 
@@ -161,26 +170,30 @@ def test_phase_estimation_rms_falls_and_posterior_sharpens(phase_run):
     _, r = phase_run
     mu = np.array(r["rms_mean"])
     rms = np.array(r["rms"])
-    # RMS falls as the observed part grows: compare 5% with 40% and 40% with 100% per test letter.
-    # Full runs give ratios of several times; requiring it for every one of the 6 tests at 5 -> 100%
-    # and for the mean at each step of (5, 20, 60, 100) is a strict but not fragile check.
+    # RMS falls as the observed part grows (percents 5, 10, 20, 40, 60, 100). In 5 seeds of this
+    # config the mean fell 0.17-0.29 -> 0.08-0.12 (20%) -> 0.05-0.06 (60%) -> 0.003 (100%), and every
+    # single test letter had a lower RMS at 100% than at 5%; the checks below hold with wide margins.
     assert np.all(rms[:, 0] > rms[:, -1])
     assert mu[0] > mu[2] > mu[4] > mu[5]
     ent = np.array(r["entropy"])
-    # phase posterior gets sharper: mean entropy after 60% below that after 5% (paper's Fig. 3)
+    # the phase posterior gets sharper (Fig. 3): mean entropy after 60% is below that after 5%
+    # (seen: 2.2-3.0 nats at 5%, 0.1-0.3 at 60%; log(50) = 3.9 is a flat posterior)
     assert ent[:, 4].mean() < ent[:, 0].mean()
-    # the posterior-mean alpha after 40% is within 5% of the truth on average (issue's criterion)
+    # the posterior-mean alpha after 40% is within 5% of the truth on average (seen: 1.5-2.3%)
     assert r["alpha_rel_error_mean"][3] < 0.05
 
 
 def test_missing_data_em_beats_regression_early(missing_run):
     _, r = missing_run
     em, ls = np.array(r["rms_mean"]["em"]), np.array(r["rms_mean"]["lstsq"])
-    # at small observed parts (5, 10, 20 %) the prior matters most: EM's learned prior is better
-    assert np.all(em[:3] < ls[:3])
-    # and EM reconstructs the removed parts of the training letters better (Fig. 9)
+    # at small observed parts the prior matters most, and EM's is learned from all demos' observed
+    # parts (Fig. 10). In 5 seeds the EM / regression ratio at 10% and 20% was 0.56-0.87; at 5%
+    # the full run shows near parity (0.20 vs 0.20), so 5% is not asserted.
+    assert em[1] < ls[1] and em[2] < ls[2]
+    # and EM reconstructs the removed parts of the training letters better (Fig. 9; seen 0.03-0.04
+    # vs 0.23-0.30 letter units)
     g = r["summary"]["gap_reconstruction_rms"]
-    assert g["em"]["mean"] < g["lstsq"]["mean"]
+    assert g["em"]["mean"] < 0.5 * g["lstsq"]["mean"]
     f = r["gaps"]["fraction_missing"]
     assert min(f) >= 180 / 1129 - 1e-12 and max(f) <= 180 / 355 + 1e-12
 
@@ -188,20 +201,60 @@ def test_missing_data_em_beats_regression_early(missing_run):
 def test_two_parameters_beat_one_on_two_phase_data(params_run):
     _, r = params_run
     s = r["summary"]
+    # Fig. 11 effect: the mean RMS after 30% over the 20 test letters. With this config, 6 of 7
+    # seeds gave two < one (ratios 0.64-0.92); the 7th a tie (0.197 vs 0.192) after an EM that kept
+    # Sigma_alpha narrow. Seed 0 is fixed, so this is deterministic; it fails if the effect is lost.
     assert s["two"]["mean"] < s["one"]["mean"]
+    assert s["two_better_fraction"] > 0.5
+
+
+def test_same_seed_same_numbers():
+    d = L.LetterDataConfig(n_trajectories=8, n_train=5)
+    cfg = L.PhaseEstimationConfig(data=d, percents=(10, 50), posterior_percents=(10,),
+                                  prediction_percents=(50,), summary_percents=(10, 50))
+    a = L.run_phase_estimation(cfg, None, rng=11, progress=False)
+    b = L.run_phase_estimation(cfg, None, rng=11, progress=False)
+    c = L.run_phase_estimation(cfg, None, rng=12, progress=False)
+    for k in ("rms", "entropy", "alpha_mean"):
+        assert a[k] == b[k]  # bit for bit (JSON-ready lists of floats)
+    assert a["rms"] != c["rms"]
+
+
+def test_run_letters_writes_summary(tmp_path, monkeypatch):
+    # the wiring of run_letters (three experiments, summary JSON, printed table) with tiny configs
+    d = L.LetterDataConfig(n_trajectories=8, n_train=5)
+    tiny = (
+        L.PhaseEstimationConfig(data=d, percents=(5, 10, 20, 40, 60), n_samples=10),
+        L.MissingDataConfig(data=d, percents=(5, 10, 20, 40, 60), em_max_iter=5, n_samples=10),
+        L.PhaseParamsConfig(data=L.TwoPhaseDataConfig(letters=d), percents=(), em_max_iter=3,
+                            em_phase_samples=5, n_samples=10),
+    )
+    monkeypatch.setattr(L, "quick_configs", lambda: tiny)
+    s = L.run_letters(tmp_path, quick=True, seed=5, progress=False)
+    with open(tmp_path / "letters_summary.json") as f:
+        j = json.load(f)
+    assert j == s
+    assert set(j) == {"schema", "seed", "quick", "phase_estimation", "missing_data", "phase_params",
+                      "wall_time_s"}
+    for name in ("phase_estimation.json", "missing_data.json", "phase_params.json"):
+        assert (tmp_path / name).is_file()
+    text = L.format_summary(s)
+    assert "IV-A.1" in text and "IV-B" in text and "IV-C" in text
 
 
 KEYS = {
     "phase_estimation.json": {"schema", "experiment", "config", "data", "rms_definition", "percents", "rms",
                               "rms_unobserved", "rms_mean", "rms_std", "entropy", "entropy_mean",
-                              "alpha_true", "alpha_mean", "alpha_rel_error_mean", "example", "model",
+                              "alpha_true", "alpha_mean", "alpha_rel_error_mean", "example", "model", "refused",
                               "summary", "figures", "wall_time_s", "seed"},
     "missing_data.json": {"schema", "experiment", "config", "data", "rms_definition", "gaps", "percents",
                           "rms", "rms_unobserved", "rms_mean", "rms_std", "em_better_fraction",
-                          "gap_reconstruction_rms", "model", "summary", "figures", "wall_time_s", "seed"},
+                          "gap_reconstruction_rms", "model", "summary", "figures", "wall_time_s", "seed",
+                          "refused"},
     "phase_params.json": {"schema", "experiment", "config", "data", "t_max", "rms_definition",
                           "observed_percent", "rms_at_observed", "rms_unobserved_at_observed", "percents",
-                          "rms", "rms_mean", "rms_std", "model", "summary", "figures", "wall_time_s", "seed"},
+                          "rms", "rms_mean", "rms_std", "model", "summary", "figures", "wall_time_s", "seed",
+                          "refused"},
 }
 
 

@@ -607,10 +607,20 @@ class PhaseParamsConfig:
     data : the two-phase letter data set.
     n_basis, n_samples : as in :class:`PhaseEstimationConfig`.
     n_phase_params : phase parameters of the multi-parameter model (eq. 11; the paper: 2).
-    t_max : time limit of the multi-parameter phase, s; None -> 1.25 x the longest training movement.
+    t_max : time limit of the multi-parameter phase, s; None -> ``t_max_factor`` x the longest training
+        movement (the same rule as LinearPhase's default limit, 2 x).
+    t_max_factor : see ``t_max``.
     observed_percent : observed part of every test trajectory (the paper's Fig. 11: 30 %).
     percents : further observed parts at which both models are evaluated (a curve; may be empty).
     em_max_iter : EM iterations at most, both models.
+    em_phase_samples : phase samples alpha_j per iteration of the two-parameter EM (eq. 12-18; the
+        core's ``n_phase_samples``). 50 rather than the core's default 20: with 20 the EM sometimes
+        settles with a too narrow Sigma_alpha and a lower likelihood (seen for 1 of 5 seeds).
+    em_alpha_init_spread : the core's ``alpha_init_spread`` for the two-parameter EM (initial
+        Sigma_alpha = covariance of the demos' constant rates + (spread * mean rate)^2 I); None = the
+        core's default (0.3). 1.0 here: the constant-rate start has no spread in the slow-fast
+        direction, and with 0.3 the sampling EM often ends with Sigma_alpha 10-100x too narrow in it
+        (then two parameters predict no better than one); with 1.0 it did so in 1 of 7 seeds.
     example_test : which test trajectory Fig. 11 shows.
     """
 
@@ -619,18 +629,28 @@ class PhaseParamsConfig:
     n_samples: int = 50
     n_phase_params: int = 2
     t_max: float | None = None
+    t_max_factor: float = 2.0
     observed_percent: float = 30.0
     percents: tuple[float, ...] = (10, 20, 30, 40, 50, 60, 70, 80, 90)
     em_max_iter: int = 100
+    em_phase_samples: int = 50
+    em_alpha_init_spread: float | None = 1.0
     example_test: int = 0
 
     def __post_init__(self) -> None:
+        if self.em_phase_samples < 1:
+            raise InvalidInputError(f"em_phase_samples must be >= 1, got {self.em_phase_samples}")
+        if self.em_alpha_init_spread is not None and not (
+                self.em_alpha_init_spread >= 0 and math.isfinite(self.em_alpha_init_spread)):
+            raise InvalidInputError(f"em_alpha_init_spread must be None or finite >= 0, got {self.em_alpha_init_spread}")
         if self.n_basis < 2 or self.n_samples < 1 or self.n_phase_params < 2:
             raise InvalidInputError(
                 f"need n_basis >= 2, n_samples >= 1, n_phase_params >= 2, got {self.n_basis}, "
                 f"{self.n_samples}, {self.n_phase_params}")
         if self.t_max is not None and not (self.t_max > 0 and math.isfinite(self.t_max)):
             raise InvalidInputError(f"t_max must be None or > 0 s, got {self.t_max}")
+        if not (self.t_max_factor >= 1 and math.isfinite(self.t_max_factor)):
+            raise InvalidInputError(f"t_max_factor must be finite and >= 1, got {self.t_max_factor}")
         _check_percents("observed_percent", (self.observed_percent,))
         if self.percents:
             _check_percents("percents", self.percents)
@@ -733,6 +753,7 @@ class _Sweep:
     duration: np.ndarray
     log_evidence: np.ndarray
     kept: dict[float, Any]  # percent -> Prediction for the requested percents
+    refused: int = 0  # checkpoints the model refused (observation longer than its longest duration)
 
 
 def _sweep(model: Any, y_obs: np.ndarray, y_true: np.ndarray, dt: float, percents: Sequence[float],
@@ -741,16 +762,21 @@ def _sweep(model: Any, y_obs: np.ndarray, y_true: np.ndarray, dt: float, percent
 
     Uses the core's online predictor (incremental, eq. 19-26); the prediction is evaluated on the true
     grid (``horizon = T``) and compared with ``y_true``. The phase samples come from ``seed``, so every
-    call with the same seed uses the same S samples.
+    call with the same seed uses the same S samples. If the model refuses an observation (a movement
+    longer than the longest duration it allows), that checkpoint and all later ones are NaN and
+    counted in ``refused``.
     """
     T = len(y_true)
-    rows = sorted({_n_rows(p, T): None for p in percents})
+    # the model's longest movement (s): observations beyond it are refused by the core
+    max_rows = int(math.floor(float(getattr(model, "max_duration_", math.inf)) / dt + 1e-9)) + 1 \
+        if math.isfinite(float(getattr(model, "max_duration_", math.inf))) else T
+    rows = sorted({_n_rows(p, T): None for p in percents if _n_rows(p, T) <= max_rows})
     by_rows: dict[int, Any] = {}
     online = getattr(model, "online", None)
     if online is not None:
         op = online(n_samples=n_samples, rng=seed)
         want = set(rows)
-        for k in range(T):
+        for k in range(max(rows, default=0)):
             op.update(y_obs[k])
             if k + 1 in want:
                 by_rows[k + 1] = op.predict(horizon=T)
@@ -762,7 +788,13 @@ def _sweep(model: Any, y_obs: np.ndarray, y_true: np.ndarray, dt: float, percent
     alphas = []
     for i, p in enumerate(percents):
         m = _n_rows(p, T)
-        pr = by_rows[m]
+        pr = by_rows.get(m)
+        if pr is None:
+            out.rms[i] = out.rms_unobserved[i] = out.entropy[i] = np.nan
+            out.duration[i] = out.log_evidence[i] = np.nan
+            alphas.append(np.full(np.shape(getattr(model, "mu_alpha_", [0.0])), np.nan))
+            out.refused += 1
+            continue
         mean = np.asarray(pr.mean)[:T]
         out.rms[i] = rms_error(mean, y_true)
         out.rms_unobserved[i] = rms_error(mean, y_true, slice(m, T))
@@ -835,7 +867,9 @@ def run_phase_estimation(config: PhaseEstimationConfig | None = None, out_dir: s
     ``rms_definition``, ``percents`` (P,), ``rms`` (n_test, P), ``rms_unobserved`` (n_test, P),
     ``rms_mean``/``rms_std`` (P,), ``entropy`` (n_test, P) nats, ``entropy_mean`` (P,),
     ``alpha_mean`` (n_test, P) posterior-mean alpha 1/s, ``alpha_true`` (n_test,),
-    ``alpha_rel_error_mean`` (P,), ``example`` (Fig. 3 weights and samples), ``model``,
+    ``alpha_rel_error_mean`` (P,), ``refused`` (number of (test, percent) predictions the model refused
+    because the observation was longer than it allows; their entries are null), ``example`` (Fig. 3
+    weights and samples), ``model``,
     ``summary`` ({"rms": {percent: {mean, std}}, "entropy": ...}), ``figures``, ``wall_time_s``.
     """
     cfg = config or PhaseEstimationConfig()
@@ -852,10 +886,12 @@ def run_phase_estimation(config: PhaseEstimationConfig | None = None, out_dir: s
     a_mean = np.empty((n_test, P))
     keep = set(cfg.posterior_percents) | set(cfg.prediction_percents)
     example: dict[str, Any] = {}
+    refused = 0
     with _progress(n_test, "IV-A.1 phase estimation", progress) as bar:
         for j in range(n_test):
             sw = _sweep(model, test_obs[j], test_true[j], data.dt, cfg.percents, n_samples=cfg.n_samples,
                         seed=s_pred, keep=keep if j == cfg.example_test else ())
+            refused += sw.refused
             rms[j], rms_u[j], ent[j], a_mean[j] = sw.rms, sw.rms_unobserved, sw.entropy, sw.alpha_mean[:, 0]
             if j == cfg.example_test:
                 example = {"kept": sw.kept}
@@ -883,6 +919,7 @@ def run_phase_estimation(config: PhaseEstimationConfig | None = None, out_dir: s
         "rms": rms, "rms_unobserved": rms_u, "rms_mean": mu, "rms_std": sd,
         "entropy": ent, "entropy_mean": _stats(ent)[0],
         "alpha_true": a_true, "alpha_mean": a_mean, "alpha_rel_error_mean": _stats(rel)[0],
+        "refused": refused,
         "example": example,
         "model": _model_summary(model),
         "summary": {
@@ -932,14 +969,37 @@ def _model_summary(model: Any) -> dict[str, Any]:
 # IV-B: missing data, EM versus linear regression
 # ---------------------------------------------------------------------------------------------------
 def _approximation(model: Any, gapped: np.ndarray, alpha: float, dt: float) -> np.ndarray:
-    """(T, 2) approximation of a gapped training trajectory by a fitted model (Fig. 9).
+    """(T, 2) EM approximation of a gapped training trajectory (Fig. 9(b)).
 
-    The posterior mean of the weights given the observed rows and the demo's own phase parameter,
-    mapped back to the trajectory: for the EM model this is the E-step of eq. (8) at convergence.
+    The posterior mean of the weights given the observed rows and the demo's own phase parameter
+    (``predict(..., alpha=alpha)``) mapped back to the trajectory: for the EM model this is the E-step
+    of eq. (8) at convergence.
     """
     T = len(gapped)
     pr = model.predict(gapped, dt, alpha=alpha, horizon=T)
     return np.asarray(pr.mean, float)[:T].copy()
+
+
+def _regression_approximation(model: Any, gapped: np.ndarray, alpha: float, dt: float) -> np.ndarray:
+    """(T, 2) linear-regression approximation of a gapped training trajectory (Fig. 9(a)).
+
+    Eq. (3) solved for this demo alone, per DoF on its observed rows, with the model's basis
+    (public ``GaussianBasis``) and the core's documented ridge ``lam = ridge * tr(Psi^T Psi) / N``:
+    the per-demo weights the "lstsq" fit builds its Gaussian from (the core does not store them).
+    """
+    from handover_sim.promp import GaussianBasis
+
+    T = len(gapped)
+    basis = GaussianBasis(model.n_basis, width=model.basis_width)
+    Psi = basis(np.clip(alpha * np.arange(T) * dt, 0.0, 1.0))  # eq. (4), z = alpha t (eq. 1)
+    out = np.empty((T, gapped.shape[1]))
+    for d in range(gapped.shape[1]):
+        ok = ~np.isnan(gapped[:, d])
+        A = Psi[ok].T @ Psi[ok]
+        lam = model.ridge * max(np.trace(A) / model.n_basis, 1e-12)
+        w = np.linalg.solve(A + lam * np.eye(model.n_basis), Psi[ok].T @ gapped[ok, d])
+        out[:, d] = Psi @ w
+    return out
 
 
 def run_missing_data(config: MissingDataConfig | None = None, out_dir: str | os.PathLike | None = None,
@@ -963,7 +1023,8 @@ def run_missing_data(config: MissingDataConfig | None = None, out_dir: str | os.
     ``percents``, and per method m in {"em", "lstsq"}: ``rms[m]`` (n_test, P), ``rms_mean[m]``,
     ``rms_std[m]`` (P,), ``rms_unobserved[m]``; ``gap_reconstruction_rms[m]`` (n_train,) RMS of the
     approximation (Fig. 9) over the removed rows against the truth; ``em_better_fraction`` (P,) share of
-    tests where EM's RMS is below regression's; ``model``; ``summary``; ``figures``; ``wall_time_s``.
+    tests where EM's RMS is below regression's; ``refused`` {m: int} (see :func:`run_phase_estimation`);
+    ``model``; ``summary``; ``figures``; ``wall_time_s``.
     """
     cfg = config or MissingDataConfig()
     t0 = time.perf_counter()
@@ -983,19 +1044,23 @@ def run_missing_data(config: MissingDataConfig | None = None, out_dir: str | os.
         "lstsq": ProMP(2, n_basis=cfg.n_basis).fit(gapped, data.dt, method="lstsq", rng=s_ls),
     }
     a_train = data.alphas[data.train_idx, 0]
-    approx = {m: [_approximation(mod, gapped[i], a_train[i], data.dt) for i in range(len(gapped))]
-              for m, mod in models.items()}
+    approx = {
+        "em": [_approximation(models["em"], y, a, data.dt) for y, a in zip(gapped, a_train)],
+        "lstsq": [_regression_approximation(models["lstsq"], y, a, data.dt) for y, a in zip(gapped, a_train)],
+    }
     gap_rms = {m: np.array([rms_error(ap[i], train_true[i], slice(starts[i], starts[i] + cfg.n_missing))
                             for i in range(len(gapped))]) for m, ap in approx.items()}
     test_obs, test_true = data.test(), [data.truth[i] for i in data.test_idx]
     P, n_test = len(cfg.percents), len(test_obs)
     rms = {m: np.empty((n_test, P)) for m in models}
     rms_u = {m: np.empty((n_test, P)) for m in models}
+    refused = {m: 0 for m in models}
     with _progress(n_test * len(models), "IV-B missing data (EM vs lstsq)", progress) as bar:
         for m, mod in models.items():
             for j in range(n_test):
                 sw = _sweep(mod, test_obs[j], test_true[j], data.dt, cfg.percents,
                             n_samples=cfg.n_samples, seed=s_pred)
+                refused[m] += sw.refused
                 rms[m][j], rms_u[m][j] = sw.rms, sw.rms_unobserved
                 bar.update(1)
     stats = {m: _stats(rms[m]) for m in models}
@@ -1012,6 +1077,7 @@ def run_missing_data(config: MissingDataConfig | None = None, out_dir: str | os.
         "rms": rms, "rms_unobserved": rms_u,
         "rms_mean": {m: s[0] for m, s in stats.items()}, "rms_std": {m: s[1] for m, s in stats.items()},
         "em_better_fraction": (rms["em"] < rms["lstsq"]).mean(axis=0),
+        "refused": refused,
         "gap_reconstruction_rms": gap_rms,
         "model": {m: _model_summary(mod) for m, mod in models.items()},
         "summary": {
@@ -1066,7 +1132,8 @@ def run_phase_params(config: PhaseParamsConfig | None = None, out_dir: str | os.
     dict, the JSON's content. Keys: ``schema``, ``experiment``, ``config``, ``data``, ``t_max``,
     ``rms_definition``, ``observed_percent``, ``rms_at_observed`` {"one", "two"} (n_test,),
     ``summary`` {"one": {mean, std}, "two": {mean, std}, "two_better_fraction"}, ``percents``,
-    ``rms_mean``/``rms_std`` {"one", "two"} (P,), ``model``, ``figures``, ``wall_time_s``.
+    ``rms_mean``/``rms_std`` {"one", "two"} (P,), ``rms`` {"one", "two"} (n_test, P),
+    ``rms_unobserved_at_observed``, ``refused`` {"one", "two"}, ``model``, ``figures``, ``wall_time_s``.
     """
     cfg = config or PhaseParamsConfig()
     t0 = time.perf_counter()
@@ -1075,12 +1142,14 @@ def run_phase_params(config: PhaseParamsConfig | None = None, out_dir: str | os.
     ProMP, MultiPhase = _promp()
     train = data.train()
     longest = max(len(y) for y in train) * data.dt
-    t_max = cfg.t_max if cfg.t_max is not None else 1.25 * longest
+    t_max = cfg.t_max if cfg.t_max is not None else cfg.t_max_factor * longest
     with _progress(2, "IV-C fitting one- and two-parameter models", progress) as bar:
         one = ProMP(2, n_basis=cfg.n_basis).fit(train, data.dt, method="em", max_iter=cfg.em_max_iter,
                                                 rng=s_one)
         bar.update(1)
-        two = ProMP(2, n_basis=cfg.n_basis, phase=MultiPhase(cfg.n_phase_params, t_max)).fit(
+        opts = {} if cfg.em_alpha_init_spread is None else {"alpha_init_spread": cfg.em_alpha_init_spread}
+        two = ProMP(2, n_basis=cfg.n_basis, phase=MultiPhase(cfg.n_phase_params, t_max),
+                    n_phase_samples=cfg.em_phase_samples, **opts).fit(
             train, data.dt, method="em", max_iter=cfg.em_max_iter, rng=s_two)
         bar.update(1)
     models = {"one": one, "two": two}
@@ -1091,11 +1160,13 @@ def run_phase_params(config: PhaseParamsConfig | None = None, out_dir: str | os.
     rms = {m: np.empty((n_test, len(percents))) for m in models}
     rms_u = {m: np.empty((n_test, len(percents))) for m in models}
     kept: dict[str, Any] = {}
+    refused = {m: 0 for m in models}
     with _progress(n_test * 2, "IV-C one vs two phase parameters", progress) as bar:
         for m, mod in models.items():
             for j in range(n_test):
                 sw = _sweep(mod, test_obs[j], test_true[j], data.dt, percents, n_samples=cfg.n_samples,
                             seed=s_pred, keep=(cfg.observed_percent,) if j == cfg.example_test else ())
+                refused[m] += sw.refused
                 rms[m][j], rms_u[m][j] = sw.rms, sw.rms_unobserved
                 if j == cfg.example_test:
                     kept[m] = sw.kept[cfg.observed_percent]
@@ -1115,9 +1186,10 @@ def run_phase_params(config: PhaseParamsConfig | None = None, out_dir: str | os.
         "rms_unobserved_at_observed": {m: rms_u[m][:, i_obs] for m in models},
         "percents": percents,
         "rms": rms, "rms_mean": {m: s[0] for m, s in stats.items()}, "rms_std": {m: s[1] for m, s in stats.items()},
+        "refused": refused,
         "model": {m: _model_summary(mod) for m, mod in models.items()},
         "summary": {
-            **{m: {"mean": float(v.mean()), "std": float(v.std())} for m, v in at.items()},
+            **{m: {"mean": float(np.nanmean(v)), "std": float(np.nanstd(v))} for m, v in at.items()},
             "two_better_fraction": float((at["two"] < at["one"]).mean()),
             "paper_golf_cm": {"two": {"mean": 18.93, "std": 8.23}, "one": {"mean": 24.69, "std": 13.52}},
         },
@@ -1139,7 +1211,7 @@ def run_phase_params(config: PhaseParamsConfig | None = None, out_dir: str | os.
             out / "fig_rms_one_vs_two.png", percents,
             {"two phase parameters": tuple(map(np.array, stats["two"])),
              "one phase parameter": tuple(map(np.array, stats["one"]))},
-            title=f"Two-phase letters: RMS over {n_test} tests")))
+            title=f"Two-phase letters: RMS over {n_test} tests", colors=("red", "green"))))
     res["figures"] = figs
     res["wall_time_s"] = time.perf_counter() - t0
     if out_dir is not None:
@@ -1157,7 +1229,7 @@ def quick_configs() -> tuple[PhaseEstimationConfig, MissingDataConfig, PhasePara
     return (
         PhaseEstimationConfig(data=d, percents=ps),
         MissingDataConfig(data=d, percents=ps, em_max_iter=50),
-        PhaseParamsConfig(data=TwoPhaseDataConfig(letters=d), percents=(10, 50, 90), em_max_iter=30),
+        PhaseParamsConfig(data=TwoPhaseDataConfig(letters=d), percents=(10, 50, 90), em_max_iter=20),
     )
 
 

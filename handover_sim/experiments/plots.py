@@ -124,14 +124,15 @@ def plot_letter_predictions(path: str | os.PathLike, truth: np.ndarray, dt: floa
 
 def plot_rms_curves(path: str | os.PathLike, percents: Sequence[float],
                     curves: Mapping[str, tuple[np.ndarray, np.ndarray]], *, title: str,
-                    ylabel: str = "RMS error (letter units)") -> Path:
+                    ylabel: str = "RMS error (letter units)",
+                    colors: Sequence[str] = ("C0", "C3", "C2", "C1")) -> Path:
     """Fig. 5 / Fig. 10: RMS error vs observed part, mean with a +- 1 std band per curve.
 
-    percents : (P,); curves : {label: (mean (P,), std (P,))}.
+    percents : (P,); curves : {label: (mean (P,), std (P,))}; colors : one per curve, in order.
     """
     x = np.asarray(percents, float)
     fig, ax = plt.subplots(figsize=(7, 4))
-    for (label, (mu, sd)), col in zip(curves.items(), ("C0", "C3", "C2", "C1")):
+    for (label, (mu, sd)), col in zip(curves.items(), colors):
         mu, sd = np.asarray(mu, float), np.asarray(sd, float)
         ax.plot(x, mu, color=col, lw=1.5, label=label)
         ax.fill_between(x, mu - sd, mu + sd, color=col, alpha=0.2)
