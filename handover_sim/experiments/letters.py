@@ -57,6 +57,7 @@ __all__ = [
     "letter_template",
     "make_letters",
     "make_two_phase_letters",
+    "two_phase_profile",
     "remove_random_run",
     "rms_error",
     "phase_entropy",
@@ -64,6 +65,9 @@ __all__ = [
     "run_missing_data",
     "run_phase_params",
     "run_letters",
+    "quick_configs",
+    "format_summary",
+    "RMS_DEFINITION",
     "SCHEMA_VERSION",
 ]
 
@@ -1204,8 +1208,8 @@ def run_phase_params(config: PhaseParamsConfig | None = None, out_dir: str | os.
         T_ex = len(test_true[cfg.example_test])
         figs.append(str(plots.plot_phase_model_comparison(
             out / "fig11_one_vs_two.png", test_true[cfg.example_test], _n_rows(cfg.observed_percent, T_ex),
-            {f"two phase parameters": _pred_arrays(kept["two"], T_ex),
-             f"one phase parameter": _pred_arrays(kept["one"], T_ex)}, data.dt, train=train,
+            {"two phase parameters": _pred_arrays(kept["two"], T_ex),
+             "one phase parameter": _pred_arrays(kept["one"], T_ex)}, data.dt, train=train,
             title=f"Prediction (mean +- 2 sigma) after observing {cfg.observed_percent:g}% (Fig. 11)")))
         figs.append(str(plots.plot_rms_curves(
             out / "fig_rms_one_vs_two.png", percents,
