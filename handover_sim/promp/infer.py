@@ -132,6 +132,13 @@ def _phase_posterior(cond: _Conditioner, A, b, c, n, noise_o):
     ll = -0.5 * (float(np.sum(n)) * LOG2PI + logdet + quad)  # log N(D; mu_D, Sigma_D), eq. (21)-(22)
     return ll, m_post, Linv
 
+def _logsumexp1(a: np.ndarray) -> float:
+    """log(sum(exp(a))) of a 1-D array (max-shifted; -inf if every entry is -inf)."""
+    mx = float(np.max(a))
+    if not np.isfinite(mx):
+        return mx
+    return mx + float(np.log(np.sum(np.exp(a - mx))))
+
 
 def _check_dims(dims, D: int, what: str = "dims") -> tuple:
     if dims is None:
@@ -201,6 +208,10 @@ class OnlinePredictor:
         self._ll = np.zeros(S)
         self.n_observed = 0
         self._post = None
+        self._tmp = None
+        self._last_change = None
+        self._PsiT = None
+        self._cache: dict = {}
 
     # -- observations -----------------------------------------------------------------------
     def _check_rows(self, Y: np.ndarray, what: str) -> None:
@@ -226,19 +237,40 @@ class OnlinePredictor:
                 f"({self._model.max_duration_:.3f} s = {self.n_max} rows at dt {self.dt})")
         mask = ~np.isnan(y)
         if mask.any():
+            # all observed scalars of this row at once: y_obs = H w_o + eps, H = rows psi^T on the
+            # observed DoFs' blocks; exact Gaussian update of every sample's posterior (eq. 12-13,
+            # covariance form) and of log p(D | alpha_j) (eq. 20-22) by the chain rule
+            # p(D) = prod_k p(y_k | y_<k): a rank-|obs| update, one batched product per step
             psi = self._grid.Psi[:, k]  # (S, N)
             N = self._N
-            for i in np.flatnonzero(mask):
-                # one scalar observation y_i = psi^T w_i + eps: exact sequential Gaussian update of
-                # every sample's posterior (eq. 12-13) and of log p(D | alpha_j) (eq. 20-22) by the
-                # chain rule p(D) = prod_k p(y_k | y_<k)
-                sl = slice(i * N, (i + 1) * N)
-                Cu = np.matmul(self._C[:, :, sl], psi[:, :, None])[:, :, 0]  # (S, oN)
-                s_ = np.einsum("sn,sn->s", Cu[:, sl], psi) + self._noise_o[i]
-                e = y[i] - np.einsum("sn,sn->s", self._m[:, sl], psi)
-                self._ll += -0.5 * (LOG2PI + np.log(s_) + e * e / s_)
-                self._m += Cu * (e / s_)[:, None]
-                self._C -= (Cu[:, :, None] * Cu[:, None, :]) / s_[:, None, None]
+            C, m = self._C, self._m
+            S, oN = m.shape
+            o = oN // N
+            obs = np.flatnonzero(mask)
+            no = obs.shape[0]
+            # Cu[s, a, i] = (C_s h_i)_a with h_i = psi_s on block i
+            Cu = np.matmul(C.reshape(S, oN * o, N), psi[:, :, None]).reshape(S, oN, o)
+            # BE[s, j] = [C_s h_j, e_sj] for the observed j: gains and innovations, whitened together
+            BE = np.empty((S, no, oN + 1))
+            BE[:, :, :oN] = np.swapaxes(Cu if no == o else Cu[:, :, obs], 1, 2)
+            BE[:, :, oN] = y[obs][None, :] - np.einsum("sin,sn->si", m.reshape(S, o, N), psi)[:, obs]
+            # innovation covariance H C H^T + R (S, no, no)
+            Sv = np.matmul(BE[:, :, :oN].reshape(S, no * o, N), psi[:, :, None]).reshape(S, no, o)
+            if no < o:
+                Sv = Sv[:, :, obs]
+            Sv += np.diag(self._noise_o[obs])
+            try:
+                L = np.linalg.cholesky(Sv)
+            except np.linalg.LinAlgError:
+                L = chol_batched(symmetrize(Sv), what="innovation covariance of an observation")
+            X = np.matmul(np.linalg.inv(L), BE)  # L^-1 [C H^T, e]^T... rows: whitened gains, innovations
+            Vt, z = X[:, :, :oN], X[:, :, oN]
+            self._ll -= 0.5 * (no * LOG2PI + logdet_from_chol(L) + np.einsum("si,si->s", z, z))
+            m += np.einsum("si,sia->sa", z, Vt)
+            if self._tmp is None:
+                self._tmp = np.empty_like(C)
+            np.matmul(np.ascontiguousarray(np.swapaxes(Vt, 1, 2)), Vt, out=self._tmp)
+            C -= self._tmp
         self.n_observed = k + 1
         self._post = None
 
@@ -277,13 +309,37 @@ class OnlinePredictor:
         if self._post is None:
             ll = self._ll
             S = ll.shape[0]
-            logw = np.zeros(1) if self._fixed else ll - logsumexp(ll)  # eq. (19)
-            log_ev = float(logsumexp(ll) - np.log(S))
+            lse = _logsumexp1(ll)
+            logw = np.zeros(1) if self._fixed else ll - lse  # eq. (19)
+            log_ev = float(lse - np.log(S))
             self._post = (ll, logw, log_ev)
         return self._post
 
+    def _t_eff(self, act: np.ndarray, T: int) -> int:
+        """Rows 0..T_eff-1 hold every change of z among samples `act` in rows 0..T-1; later rows
+        equal row T_eff - 1 (all active phases held at 1)."""
+        if self._last_change is None:
+            Z = self._grid.Z
+            if Z.shape[1] < 2:
+                self._last_change = np.full((Z.shape[0], 1), -1)
+            else:
+                ch = Z[:, 1:] != Z[:, :-1]
+                idx = np.where(ch, np.arange(ch.shape[1])[None, :], -1)
+                self._last_change = np.maximum.accumulate(idx, axis=1)  # last change at or before k
+        lc = self._last_change
+        if T < 2:
+            return 1
+        c = int(np.max(lc[act, min(T - 2, lc.shape[1] - 1)]))
+        return c + 2 if c >= 0 else 1
+
+    def _blocks(self, key: tuple, make):
+        v = self._cache.get(key)
+        if v is None:
+            v = self._cache[key] = make()
+        return v
+
     def predict(self, *, horizon: int | None = None, via=None, out_dims=None,
-                return_cov: bool = False, return_var: bool = True) -> Prediction:
+                return_cov: bool = False, return_var: bool = True, steps=None) -> Prediction:
         """Moment-matched prediction (eq. 23-26) from the rows seen so far.
 
         Parameters
@@ -300,6 +356,10 @@ class OnlinePredictor:
             Also return the (T, D, D) per-step covariance across the output DoFs.
         return_var : bool
             False skips the variance (var is then all NaN): the mean alone is much cheaper.
+        steps : array_like of int, optional
+            Row indices (in [0, T)) at which to evaluate mean / var / cov; the other rows are NaN
+            (shapes, t, z_mean and the weights are unchanged). The values at these rows equal the
+            full prediction's up to rounding; the cost no longer grows with T. Default: all rows.
         """
         model = self._model
         D, N = model.n_dofs, self._N
@@ -317,67 +377,210 @@ class OnlinePredictor:
             if not isinstance(horizon, (int, np.integer)) or horizon < 1:
                 raise InvalidInputError(f"horizon must be an int >= 1 rows, got {horizon!r}")
             T = int(horizon)
-        Z, Psi = self._grid.rows(act, T)  # (Sa, T), (Sa, T, N)
+        if steps is None:
+            rows = None
+        else:
+            try:
+                st = np.asarray(steps)
+                ok = st.ndim <= 1 and st.size > 0 and np.all(st == np.round(st))
+            except (TypeError, ValueError):
+                ok = False
+            if not ok or np.any(st < 0) or np.any(st >= T):
+                raise InvalidInputError(f"steps must be a non-empty list of int rows in [0, {T}), got {steps!r}")
+            rows = np.unique(np.atleast_1d(st).astype(int))
         # rows after every active sample's phase stopped changing (held at 1) are all equal to the
         # last changing row: compute T_eff rows and repeat the last one (exact, saves the tail)
-        changing = np.flatnonzero(np.any(Z[:, 1:] != Z[:, :-1], axis=0))
-        T_eff = int(changing[-1]) + 2 if changing.size else 1
+        T_eff = self._t_eff(act, T)
         rep = np.minimum(np.arange(T), T_eff - 1)
-        Psi = Psi[:, :T_eff]
+        nz = min(T, self.n_max)
+        z_mean = w @ self._grid.Z[act, :nz]
+        if T > nz:
+            z_mean = np.concatenate([z_mean, np.full(T - nz, z_mean[-1])])
+        if return_cov:
+            mean, var, C = self._moments_cov(vias, out, act, w, T_eff)
+        else:
+            mean, var = self._moments(vias, out, act, w, T_eff, None if rows is None else rep[rows],
+                                      return_var)
+            C = None
+        # computed rows -> output rows (rows past T_eff repeat row T_eff - 1)
+        if rows is None:
+            src, dst = rep, np.arange(T)
+        else:
+            src, dst = (rep[rows] if return_cov else np.arange(rows.shape[0])), rows
+        oi = list(out)
+        mean_full = np.full((T, D), np.nan)
+        var_full = np.full((T, D), np.nan)
+        mean_full[np.ix_(dst, oi)] = mean[src]
+        if return_var or return_cov:
+            var_full[np.ix_(dst, oi)] = np.maximum(var[src], 0.0)
+        cov_full = None
+        if return_cov:
+            cov_full = np.full((T, D, D), np.nan)
+            cov_full[np.ix_(dst, oi, oi)] = C[src]
+        return Prediction(
+            t=np.arange(T) * self.dt, dt=self.dt, mean=mean_full, var=var_full, cov=cov_full,
+            duration=float(np.sum(w * durs[act])), durations=durs.copy(),
+            phase_samples=self.alphas.copy(), weights=w_all, log_weights=logw.copy(),
+            log_evidence=log_ev, alpha_mean=w @ self.alphas[act], z_mean=z_mean,
+            n_observed=int(self.n_observed))
+
+    # -- per-sample weight posteriors over the output (and via) DoFs --------------------------
+    def _cond_U(self, U: tuple):
+        """mu_w and J rows of the DoFs U (cached per U)."""
+        def make():
+            Ui = _block_idx(U, self._N)
+            return Ui, self._cond.mu[Ui], np.ascontiguousarray(self._cond.J[Ui].T)  # (oN, UN)
+        return self._blocks(("U", U), make)
+
+    def _via_terms(self, vias, U: tuple, act):
+        """H rows of the via observations for samples `act`, and their products with the prior.
+
+        Returns pos (ne,), psi_e (Sa, ne, N), G = H J (Sa, ne, oN), SH = H S_cond[:, U]
+        (Sa, ne, UN), yv (ne,), rv (ne,).
+        """
+        N = self._N
+        D = self._model.n_dofs
         cond = self._cond
+        de = tuple(d for _, d, _, _ in vias)
+        pos = np.array([U.index(d) for d in de])
+        kv = np.array([min(int(round(t / self.dt)), self.n_max - 1) for t, _, _, _ in vias])
+        yv = np.array([v for _, _, v, _ in vias])
+        rv = np.array([s for _, _, _, s in vias])
+        oN = cond.mu_o.shape[0]
+        Ui = self._cond_U(U)[0]
+
+        def make():
+            Jv = cond.J.reshape(D, N, oN)[list(de)]  # (ne, N, oN)
+            Scv = cond.S_cond.reshape(D, N, D * N)[list(de)][:, :, Ui]  # (ne, N, UN)
+            return (Jv, Scv, np.ascontiguousarray(Jv.transpose(1, 0, 2)).reshape(N, -1),
+                    np.ascontiguousarray(Scv.transpose(1, 0, 2)).reshape(N, -1))
+        Jv, Scv, Jv_f, Scv_f = self._blocks(("via", de, U), make)
+        Sa = act.shape[0]
+        ne = len(de)
+        if np.all(kv == kv[0]):  # one row for every entry: two plain matrix products
+            psi1 = self._grid.Psi[act, kv[0]]  # (Sa, N)
+            psi_e = np.broadcast_to(psi1[:, None, :], (Sa, ne, N))
+            G = (psi1 @ Jv_f).reshape(Sa, ne, oN)
+            SH = (psi1 @ Scv_f).reshape(Sa, ne, Ui.shape[0])
+        else:
+            psi_e = self._grid.Psi[act[:, None], kv[None, :]]  # (Sa, ne, N)
+            G = np.einsum("sen,eno->seo", psi_e, Jv)
+            SH = np.einsum("sen,enu->seu", psi_e, Scv)
+        return pos, psi_e, G, SH, yv, rv
+
+    def _posterior_U(self, vias, out: tuple, act, need_cov: bool):
+        """Per active sample, mean (Sa, no, N) of the output DoFs' weights given the observations
+        (eq. 12-13 on w_o, then w = mu + J (w_o - mu_o) + eps) and the via points (Kalman update);
+        with need_cov also their diagonal blocks (Sa, no, N, N) of the covariance."""
+        N = self._N
+        cond = self._cond
+        U = tuple(out) + tuple(sorted({d for _, d, _, _ in vias} - set(out)))
+        Ui, mu_Ui, JUt = self._cond_U(U)
+        nu, no, Sa = len(U), len(out), act.shape[0]
+        S = self._m.shape[0]
+        m_act = self._m if Sa == S else self._m[act]
+        dm = m_act - cond.mu_o  # (Sa, oN)
+        mu_U = mu_Ui + dm @ JUt  # (Sa, UN)
+        Cact = None
+        if need_cov:
+            Cact = self._C if Sa == S else self._C[act]
+        if vias:
+            pos, psi_e, G, SH, yv, rv = self._via_terms(vias, U, act)
+            ne = pos.shape[0]
+            if Cact is None:
+                Cact = self._C if Sa == S else self._C[act]
+            CG = np.matmul(Cact, np.swapaxes(G, 1, 2))  # C H'^T with H' = H J, (Sa, oN, ne)
+            # innovation covariance H Sigma_U H^T + R = H S_cond H^T + G C G^T + R
+            HSH = np.einsum("sefn,sfn->sef", SH.reshape(Sa, ne, nu, N)[:, :, pos], psi_e)
+            Sv = symmetrize(HSH + np.matmul(G, CG)) + np.diag(rv)[None]
+            innov = yv[None] - np.einsum("sen,sen->se", psi_e, mu_U.reshape(Sa, nu, N)[:, pos])
+            L = chol_batched(Sv, what="via innovation covariance")
+            Linv = np.linalg.inv(L)
+            a = np.einsum("sfe,sf->se", Linv, np.einsum("sef,sf->se", Linv, innov))  # Sv^-1 innov
+            # mu + Sigma H^T a, Sigma H^T = S_cond[U] H^T + J C G^T
+            mu_U = mu_U + np.einsum("soe,se->so", CG, a) @ JUt + np.einsum("seu,se->su", SH, a)
+        mu_out = mu_U.reshape(Sa, nu, N)[:, :no]
+        if not need_cov:
+            return mu_out, None
+        # diagonal blocks of Sigma_U = S_cond + J C J^T (- the via's B Sv^-1 B^T)
+        Jo = JUt[:, :no * N]  # (oN, noN)
+        JC = np.matmul(Jo.T, Cact)  # (Sa, noN, oN)
+        Jb = np.ascontiguousarray(Jo.T.reshape(no, N, -1).transpose(0, 2, 1))  # (no, oN, N)
+        blocks = np.matmul(JC.reshape(Sa, no, N, -1), Jb[None])  # (Sa, no, N, N)
+        blocks += cond.S_cond_blocks[list(out)][None]
+        if vias:
+            B = np.swapaxes(SH[:, :, :no * N], 1, 2) + np.matmul(Jo.T, CG)  # Sigma H^T, (Sa, noN, ne)
+            K = np.matmul(B, np.swapaxes(Linv, 1, 2)).reshape(Sa, no, N, ne)
+            blocks -= np.matmul(K, np.swapaxes(K, 2, 3))
+        return mu_out, symmetrize(blocks)
+
+    def _moments(self, vias, out, act, w, T_eff, rows, return_var):
+        """Mixture mean (R, no) and variance (R, no) (eq. 23-26, diagonal) at rows 0..T_eff-1
+        (or the given rows), without forming per-row covariances across DoFs."""
+        mu_out, blocks = self._posterior_U(vias, out, act, return_var)
+        Sa, no, N = mu_out.shape
+        Psi = self._grid.Psi
+        S = Psi.shape[0]
+        if rows is not None:
+            P = Psi[act[:, None], rows[None, :]]  # (Sa, R, N)
+        Y = np.ascontiguousarray((w[:, None, None] * mu_out).transpose(0, 2, 1))  # (Sa, N, no)
+        if rows is not None:
+            mean = np.einsum("srn,snd->rd", P, Y)  # eq. (23) with (25)
+        elif Sa > 0.65 * S:  # one product over all samples (the skipped ones with weight 0)
+            if self._PsiT is None:
+                self._PsiT = np.ascontiguousarray(Psi.transpose(1, 0, 2))  # (n_max, S, N)
+            Yf = np.zeros((S, N, no))
+            Yf[act] = Y
+            mean = self._PsiT[:T_eff].reshape(T_eff, S * N) @ Yf.reshape(S * N, no)
+        else:
+            mean = Psi[act[0], :T_eff] @ Y[0]
+            for i in range(1, Sa):
+                mean += Psi[act[i], :T_eff] @ Y[i]
+        noise_out = self._model.noise_var_[list(out)]
+        if not return_var:
+            return mean, np.full_like(mean, np.nan)
+        if rows is None:
+            P = Psi[act, :T_eff]  # (Sa, T_eff, N)
+        means = np.matmul(P, np.swapaxes(mu_out, 1, 2))  # eq. (25), (Sa, R, no)
+        dev = means - mean[None]
+        R = P.shape[1]
+        # psi^T Sigma_dd psi for every row and DoF: one batched product, then a row-wise dot
+        Q = np.matmul(P, blocks.transpose(0, 2, 1, 3).reshape(Sa, N, no * N)).reshape(Sa, R, no, N)
+        vars_ = np.maximum(np.einsum("srpn,srn->srp", Q, P), 0.0)  # eq. (26) without the noise
+        var = np.einsum("s,srd->rd", w, vars_ + dev * dev) + noise_out  # eq. (24) diagonal
+        return mean, var
+
+    def _moments_cov(self, vias, out, act, w, T_eff):
+        """Mean, variance and per-row covariance across the output DoFs (rows 0..T_eff-1)."""
+        model = self._model
+        N = self._N
+        cond = self._cond
+        _, Psi = self._grid.rows(act, T_eff)
         U = list(out) + sorted({d for _, d, _, _ in vias} - set(out))
         Ui = _block_idx(U, N)
         dm = self._m[act] - cond.mu_o  # (Sa, oN)
         mu_U = cond.mu[Ui] + dm @ cond.J[Ui].T  # w = mu + J (w_o - mu_o), (Sa, UN)
         nu = len(U)
         no = len(out)
-        if not (return_var or return_cov or vias):
-            blocks = None
-        elif vias or return_cov:
-            JC = np.matmul(cond.J[Ui], self._C[act])  # J C, (Sa, UN, oN)
-            Sig = symmetrize(cond.S_cond[np.ix_(Ui, Ui)] + np.matmul(JC, cond.J[Ui].T))  # (Sa, UN, UN)
-            if vias:
-                mu_U, Sig = self._apply_via(vias, U, act, mu_U, Sig)
-            Sig4 = Sig.reshape(-1, nu, N, nu, N)
-            blocks = np.stack([Sig4[:, p, :, p, :] for p in range(no)], axis=1)
-        else:
-            JC = np.matmul(cond.J[Ui], self._C[act])  # J C, (Sa, UN, oN)
-            blocks = np.empty((len(act), no, N, N))
-            for p in range(no):
-                Jp = cond.J[Ui[p * N:(p + 1) * N]]  # (N, oN)
-                blocks[:, p] = cond.S_cond_blocks[out[p]] + np.matmul(JC[:, p * N:(p + 1) * N], Jp.T)
+        JC = np.matmul(cond.J[Ui], self._C[act])  # J C, (Sa, UN, oN)
+        Sig = symmetrize(cond.S_cond[np.ix_(Ui, Ui)] + np.matmul(JC, cond.J[Ui].T))  # (Sa, UN, UN)
+        if vias:
+            mu_U, Sig = self._apply_via(vias, U, act, mu_U, Sig)
+        Sig4 = Sig.reshape(-1, nu, N, nu, N)
+        blocks = np.stack([Sig4[:, p, :, p, :] for p in range(no)], axis=1)
         mu_out = mu_U.reshape(-1, nu, N)[:, :no]  # (Sa, no, N)
         means = np.matmul(Psi, np.swapaxes(mu_out, 1, 2))  # eq. (25), (Sa, T, no)
-        # psi^T Sigma_dd psi for every row and DoF: one batched product, then a row-wise dot
         mean = np.einsum("s,std->td", w, means)  # eq. (23)
         dev = means - mean[None]
         noise_out = model.noise_var_[list(out)]
-        if return_var or return_cov:
-            Y = np.matmul(Psi[:, None], blocks)  # (Sa, no, T, N)
-            vars_ = np.maximum(np.einsum("sptn,stn->stp", Y, Psi), 0.0)  # eq. (26) without the noise
-            var = np.einsum("s,std->td", w, vars_ + dev * dev) + noise_out  # eq. (24) diagonal
-        else:
-            var = np.full_like(mean, np.nan)
-        mean, var = mean[rep], var[rep]
-        mean_full = np.full((T, D), np.nan)
-        var_full = np.full((T, D), np.nan)
-        mean_full[:, list(out)] = mean
-        var_full[:, list(out)] = var if not return_var and not return_cov else np.maximum(var, 0.0)
-        cov_full = None
-        if return_cov:
-            no = len(out)
-            Sig_oo = Sig4[:, :no, :, :no, :]  # (Sa, no, N, no, N)
-            C = np.einsum("stn,sdnem,stm->stde", Psi, Sig_oo, Psi)
-            C = np.einsum("s,stde->tde", w, C + dev[:, :, :, None] * dev[:, :, None, :])
-            C = (symmetrize(C) + np.diag(noise_out)[None])[rep]
-            cov_full = np.full((T, D, D), np.nan)
-            cov_full[np.ix_(np.arange(T), list(out), list(out))] = C
-        return Prediction(
-            t=np.arange(T) * self.dt, dt=self.dt, mean=mean_full, var=var_full, cov=cov_full,
-            duration=float(np.sum(w * durs[act])), durations=durs.copy(),
-            phase_samples=self.alphas.copy(), weights=w_all, log_weights=logw.copy(),
-            log_evidence=log_ev, alpha_mean=w @ self.alphas[act], z_mean=w @ Z,
-            n_observed=int(self.n_observed))
+        Y = np.matmul(Psi[:, None], blocks)  # (Sa, no, T, N)
+        vars_ = np.maximum(np.einsum("sptn,stn->stp", Y, Psi), 0.0)  # eq. (26) without the noise
+        var = np.einsum("s,std->td", w, vars_ + dev * dev) + noise_out  # eq. (24) diagonal
+        Sig_oo = Sig4[:, :no, :, :no, :]  # (Sa, no, N, no, N)
+        C = np.einsum("stn,sdnem,stm->stde", Psi, Sig_oo, Psi)
+        C = np.einsum("s,stde->tde", w, C + dev[:, :, :, None] * dev[:, :, None, :])
+        C = symmetrize(C) + np.diag(noise_out)[None]
+        return mean, var, C
 
     def _apply_via(self, vias, U, act, mu_U, Sig):
         """Kalman update of each sample's Gaussian over w_U with the via observations."""
