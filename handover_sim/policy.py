@@ -21,9 +21,12 @@ Policies (all implement :class:`handover_sim.sim.episode.Policy`):
 ``FixedPhasePolicy``
     The same ProMP conditioned with the mean training phase: what ignoring speed costs.
 
-Every plan starts where the robot is: the robot DoFs are conditioned on the last joint command at
-the current time (a via point, which does not change the phase weights), so a start or re-plan
-never makes the command jump. The gripper closes when the predicted phase has reached the handover
+Every plan starts where the robot is: the commanded trajectory is the prediction plus the offset
+(last command - prediction now), faded out by a minimum-jerk profile over ``blend_fraction`` (0.8)
+of the predicted time to go (at least ``min_blend`` = 0.5 s), so a start or re-plan never makes the
+command jump and the robot still arrives on the prediction. (Conditioning the robot DoFs on the
+robot's state instead would tell the ProMP "this is a demo in which the robot has not moved yet",
+which no demonstration shows, and distorts the predicted handover pose.) The gripper closes when the predicted phase has reached the handover
 (posterior-mean phase >= ``close_phase``) and the grasp site is within ``close_tol`` of the cup as
 estimated from the observed wrist (the wrist-to-cup offset is learned from the demonstrations).
 After the human lets go, the robot carries the cup back toward its home posture.
@@ -130,6 +133,9 @@ def fit_interaction_model(
     evidence_margin: float = 3.0,
     n_samples: int = 50,
     rng: int | np.random.Generator = 0,
+    cov_prior: float = 1e-3,
+    noise_std: tuple[float, float] | None = (0.003, 0.003),
+    max_iter: int = 100,
     **promp_kwargs,
 ) -> InteractionModel:
     """Learn the interaction ProMP from demonstrations.
@@ -156,6 +162,19 @@ def fit_interaction_model(
         Phase samples used in the calibration.
     rng : int or Generator
         Seed for the phase samples of the calibration.
+    cov_prior : float
+        Strength (pseudo-demos) of the isotropic prior on Sigma_w (see :class:`ProMP`). With 21
+        demos and 200 weights the prior's isotropic part lets the observed wrist be explained by
+        components uncorrelated with the robot, which blurs the robot's prediction: the core's
+        default of 1 gave 3x the joint error of 1e-3 on a development demo set (seed 1; the
+        LOOCV runs on seed 0).
+    noise_std : (float, float) or None
+        Fixed observation noise std of the wrist (m) and of the joints (rad); None learns it by EM.
+        3 mm / 3 mrad instead of the 1 mm motion-capture noise: with a rank-deficient Sigma_w the
+        exact noise over-fits the observed part; on the development set this gave +- 2 sigma
+        coverage 0.93 (vs 0.57 with learned noise) at 0.06 rad joint RMS (vs 0.04).
+    max_iter : int
+        EM iterations at most.
     **promp_kwargs
         Passed to :class:`ProMP`.
     """
@@ -167,7 +186,9 @@ def fit_interaction_model(
     if cup_offsets.shape != (len(trajectories), 3):
         raise InvalidInputError(f"cup_offsets must have shape ({len(trajectories)}, 3), got {cup_offsets.shape}")
     rng = np.random.default_rng(rng)
-    promp = ProMP(10, n_basis=n_basis, **promp_kwargs).fit(trajectories, dt, method=method)
+    noise_var = None if noise_std is None else np.r_[[noise_std[0] ** 2] * 3, [noise_std[1] ** 2] * 7]
+    promp = ProMP(10, n_basis=n_basis, cov_prior=cov_prior, noise_var=noise_var,
+                  **promp_kwargs).fit(trajectories, dt, method=method, max_iter=max_iter)
     ev = []
     for x in trajectories:
         m = window_length(x[:, :3], observe_distance) or x.shape[0]
@@ -197,7 +218,8 @@ class _ProMPPolicy:
         n_samples: int = 15,
         close_phase: float = 0.99,
         close_tol: float = 0.02,
-        via_var: float = 1e-6,
+        min_blend: float = 0.5,
+        blend_fraction: float = 0.8,
         retreat_time: float = 2.0,
         hold_after_release: float = 0.3,
         rng: int | np.random.Generator = 0,
@@ -207,7 +229,8 @@ class _ProMPPolicy:
         self.n_samples = int(n_samples)
         self.close_phase = float(close_phase)
         self.close_tol = float(close_tol)
-        self.via_var = float(via_var)
+        self.min_blend = float(min_blend)
+        self.blend_fraction = float(blend_fraction)
         self.retreat_time = float(retreat_time)
         self.hold_after_release = float(hold_after_release)
         self._seed = rng
@@ -246,7 +269,7 @@ class _ProMPPolicy:
             q = self.q0
         else:
             k = min(obs.step + 1, self.plan.mean.shape[0] - 1)
-            q = self.plan.mean[k, 3:10]
+            q = self.plan.mean[k, 3:10] + self._blend(obs.t + self.dt) * self.plan_offset
             if not self.closed and self._ready_to_close(obs, k):
                 self.closed = True
             if self.closed:
@@ -260,9 +283,6 @@ class _ProMPPolicy:
 
     def _displacement_reached(self, distance: float) -> int | None:
         return window_length(self._observed(), distance)
-
-    def _via(self, obs: Observation):
-        return [(obs.t, list(ROBOT_DIMS), self.q_last, self.via_var)]
 
     def _cup_estimate(self) -> np.ndarray | None:
         rows = self._observed()
@@ -288,9 +308,21 @@ class _ProMPPolicy:
             }
 
     def _accept(self, obs: Observation, pred) -> None:
+        # start from the robot's command: the plan is offset by (last command - plan now), and the
+        # offset fades out with a minimum-jerk profile until the predicted arrival, so a start or
+        # re-plan never makes the command jump.
+        k = min(obs.step, pred.mean.shape[0] - 1)
+        self.plan_offset = self.q_last - pred.mean[k, 3:10]
+        self.plan_t0 = obs.t
+        self.plan_t1 = obs.t + max(self.min_blend, self.blend_fraction * (pred.duration - obs.t))
         self.plan = pred
         self.n_plans += 1
         self.history.append((obs.t, pred.phase_samples[:, 0].copy(), pred.weights.copy()))
+
+    def _blend(self, t: float) -> float:
+        """Weight of the start offset at time t: 1 at the plan's start, 0 from ``plan_t1`` on."""
+        s = float(np.clip((t - self.plan_t0) / (self.plan_t1 - self.plan_t0), 0.0, 1.0))
+        return 1.0 - s * s * s * (10 - 15 * s + 6 * s * s)
 
     def _check_evidence(self, pred) -> bool:
         per = pred.log_evidence / max(1, 3 * pred.n_observed)
@@ -326,7 +358,7 @@ class _PlanOncePolicy(_ProMPPolicy):
             return
         pred = self.model.promp.predict(
             self._observed(), self.dt, dims=list(WRIST_DIMS), n_samples=self.n_samples,
-            rng=self.rng, alpha=self._alpha(), via=self._via(obs),
+            rng=self.rng, alpha=self._alpha(),
         )
         self._record_decision(obs, pred)
         if self._alpha() is None and not self._check_evidence(pred):
@@ -348,7 +380,7 @@ class OnlinePhasePolicy(_PlanOncePolicy):
         Continuous mode: wrist displacement (m) after which the robot starts to move.
     **kwargs
         See :class:`_ProMPPolicy` (``observe_distance``, ``n_samples``, ``close_phase``,
-        ``close_tol``, ``via_var``, ``rng``).
+        ``close_tol``, ``min_blend``, ``blend_fraction``, ``rng``).
     """
 
     MODES = ("paper", "continuous")
@@ -385,11 +417,12 @@ class OnlinePhasePolicy(_PlanOncePolicy):
             return
         if self.plan is None and self._displacement_reached(self.start_distance) is None:
             return
-        pred = self.online.predict(via=self._via(obs), out_dims=list(ROBOT_DIMS))
+        at_decision = self.decision is None and self._displacement_reached(self.observe_distance) is not None
+        pred = self.online.predict(out_dims=None if at_decision else list(ROBOT_DIMS),
+                                   return_var=at_decision or self.plan is None)
         if self.plan is None and not self._check_evidence(pred):
             return
-        m50 = self._displacement_reached(self.observe_distance)
-        if m50 is not None and self.decision is None:
+        if at_decision:
             self._record_decision(obs, pred)
         self._accept(obs, pred)
         if pred.z_mean[min(obs.step, pred.z_mean.shape[0] - 1)] >= 1.0 - 1e-9:

@@ -221,6 +221,8 @@ def run_episode(
 
     rng = np.random.default_rng(rng)
     scene.reset()
+    scene.set_wrist(np.asarray(motion.wrist(np.array([0.0]))[0], dtype=float))
+    scene.place_cup_in_hand()  # the cup starts at rest in the hand at the motion's start
     dt = float(scene.control_dt)
     if controller is None:
         controller = JointTrajectoryController.from_scene(scene)
