@@ -341,3 +341,87 @@ def test_multiphase_em_runs_with_default_proposal():
     assert p.mean.shape[0] <= int(round(1.2 / DT)) + 1  # default horizon within t_max
     with pytest.raises(InvalidInputError):  # a demo longer than t_max
         ProMP(2, n_basis=6, phase=MultiPhase(2, 0.5)).fit(demos, DT)
+
+
+def literal_predict_with_via(m, Y, dims, alphas, T, via):
+    """eq. (19)-(26) for given linear-phase samples, with via points as extra Gaussian observations
+    (eq. 3 rows with their own variance) applied to each sample's full weight posterior AFTER the
+    phase weighting, literally: explicit D N x D N posteriors and an explicit Kalman update."""
+    D, N = m.n_dofs, m.n_basis
+    n = Y.shape[0]
+    Yfull = np.full((n, D), np.nan)
+    Yfull[:, list(dims)] = Y
+    mask = ~np.isnan(Yfull)
+    Dvec = O.observed_vector(Yfull)
+    lls, mus, covs = [], [], []
+    for a in alphas:
+        Psi_ij, dof = O.psi_matrix(O.basis(O.z_linear(a, n, DT), N), mask)
+        lls.append(O.loglik(Psi_ij, Dvec, dof, m.mu_w_, m.Sigma_w_, m.noise_var_))  # eq. (20)-(22)
+        mw, Sw = O.posterior(Psi_ij, Dvec, dof, m.mu_w_, m.Sigma_w_, m.noise_var_)  # eq. (12)-(13)
+        B = O.basis(O.z_linear(a, T, DT), N)
+        rows = [(int(round(t / DT)), d, v, s) for t, ds, vs, s in via for d, v in zip(ds, vs)]
+        Hv = np.zeros((len(rows), D * N))
+        for e, (k, d, _, _) in enumerate(rows):
+            Hv[e, d * N:(d + 1) * N] = B[k]
+        yv = np.array([v for _, _, v, _ in rows])
+        Sv = Hv @ Sw @ Hv.T + np.diag([s for _, _, _, s in rows])
+        K = Sw @ Hv.T @ np.linalg.inv(Sv)
+        mw = mw + K @ (yv - Hv @ mw)
+        Sw = Sw - K @ Hv @ Sw
+        Psi_j, dof_out = O.psi_matrix(B, np.ones((T, D), bool))
+        mus.append(Psi_j @ mw)  # eq. (25)
+        covs.append(np.diag(m.noise_var_[dof_out]) + Psi_j @ Sw @ Psi_j.T)  # eq. (26)
+    lls = np.array(lls)
+    w = np.exp(lls - lls.max())
+    w /= w.sum()  # eq. (19)
+    mu = sum(wj * mj for wj, mj in zip(w, mus))  # eq. (23)
+    var = sum(wj * (np.diag(Cj) + mj * mj) for wj, mj, Cj in zip(w, mus, covs)) - mu * mu  # eq. (24)
+    return mu.reshape(D, T).T, var.reshape(D, T).T, w
+
+
+def test_fast_via_prediction_equals_literal_reference_batch_and_online():
+    demos, *_ = small_data(13, D=4, N=6)
+    m = ProMP(4, n_basis=6).fit(demos, DT, max_iter=10)
+    dims, robot = [0, 1], [2, 3]
+    Y = demos[3][:, dims].copy()
+    Y[6:9, 1] = np.nan  # occluded rows: single-scalar updates
+    Y[11, :] = np.nan
+    T = 60
+    op = m.online(dims=dims, n_samples=9, rng=5)
+    for k in range(26):
+        op.update(Y[k])
+        if k not in (0, 8, 17, 25):
+            continue
+        q = np.array([0.4, -0.1]) + 0.01 * k  # via values (any finite values are legal)
+        cases = [
+            # the policy's call: via on the output DoFs at the current row (one shared basis row)
+            ([(k * DT, robot, q, 1e-6)], robot),
+            # entries at different rows, on an observed DoF and on a DoF not in out_dims
+            ([(k * DT, [2], q[:1], 1e-4), ((k + 20) * DT, [0, 3], [0.3, -0.2], 1e-3)], [3, 1]),
+        ]
+        for via, out in cases:
+            p_on = op.predict(horizon=T, via=via, out_dims=out)
+            p_b = m.predict(Y[:k + 1], DT, dims=dims, n_samples=9, rng=5, horizon=T, via=via, out_dims=out)
+            mean, var, w = literal_predict_with_via(m, Y[:k + 1], dims, p_on.phase_samples[:, 0], T, via)
+            for p in (p_on, p_b):
+                assert rel(p.weights, w) < 1e-8
+                assert rel(p.mean[:, out], mean[:, out]) < 1e-8
+                assert rel(p.var[:, out], var[:, out]) < 1e-8
+                others = [d for d in range(4) if d not in out]
+                assert np.all(np.isnan(p.mean[:, others])) and np.all(np.isnan(p.var[:, others]))
+            # mean-only path: the same mean, bit for bit, and NaN variance
+            p_m = op.predict(horizon=T, via=via, out_dims=out, return_var=False)
+            np.testing.assert_array_equal(p_m.mean, p_on.mean)
+            assert np.all(np.isnan(p_m.var))
+            # steps=: the same values at the requested rows, NaN elsewhere, same shapes
+            st = [k, k + 1, T - 1]
+            p_s = op.predict(horizon=T, via=via, out_dims=out, steps=st)
+            assert p_s.mean.shape == p_on.mean.shape
+            np.testing.assert_allclose(p_s.mean[st][:, out], p_on.mean[st][:, out], rtol=0, atol=1e-10)
+            np.testing.assert_allclose(p_s.var[st][:, out], p_on.var[st][:, out], rtol=0, atol=1e-10)
+            np.testing.assert_array_equal(p_s.z_mean, p_on.z_mean)
+            assert np.all(np.isnan(np.delete(p_s.mean, st, axis=0)))
+    with pytest.raises(InvalidInputError):
+        op.predict(horizon=T, steps=[T])
+    with pytest.raises(InvalidInputError):
+        op.predict(horizon=T, steps=[0.5])
