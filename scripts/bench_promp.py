@@ -1,6 +1,13 @@
 """Speed of the ProMP core at the handover's problem size, fast path vs the literal oracle.
 
-Usage:  python scripts/bench_promp.py [--quick]
+Usage:  python scripts/bench_promp.py [--quick] [--demos PATH] [--hot-only]
+
+``--demos PATH`` (a DemoSet .npz) runs the closed-loop hot-call benchmark on real handover demos
+(fit on demos 1.., replay demo 0) instead of the synthetic ones; ``--hot-only`` skips the EM and
+batch sections. The hot call is the one the online policy makes at every 10 ms control step:
+``op.update(wrist); op.predict(via=[(t_now, robot, q_now, 1e-6)], out_dims=robot, return_var=False)``;
+its "before" figure is the online predictor of git revision 8e7b916 (loaded with ``git show``,
+skipped if git or the revision is unavailable), run on the same model, samples and rows.
 
 Prints medians (ms or s) and fast/literal ratios measured in this one run, on one core
 (OPENBLAS_NUM_THREADS=1 is set before numpy loads). Problem: D = 10 (3 observed wrist DoFs + 7
@@ -18,8 +25,10 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
+import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
+import types  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -29,6 +38,9 @@ import oracle_promp as O  # noqa: E402
 from handover_sim.promp import MultiPhase, ProMP  # noqa: E402
 
 D, N, DT = 10, 20, 0.01
+ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
+OLD_REV = "8e7b916"  # the online predictor before the hot-call work (sequential scalar updates)
+ROBOT = list(range(3, 10))
 
 
 def data(seed=0, K=22):
@@ -50,12 +62,81 @@ def timed(f, reps):
     return float(np.median(ts)), out
 
 
+def old_online_class():
+    """OnlinePredictor of git revision OLD_REV, or None if it cannot be loaded."""
+    try:
+        src = subprocess.run(["git", "-C", ROOT, "show", f"{OLD_REV}:handover_sim/promp/infer.py"],
+                             capture_output=True, text=True, check=True, timeout=30).stdout
+        mod = types.ModuleType("_infer_old")
+        sys.modules[mod.__name__] = mod  # dataclasses look their module up
+        exec(compile(src, f"{OLD_REV}:infer.py", "exec"), mod.__dict__)
+        return mod.OnlinePredictor
+    except (OSError, subprocess.SubprocessError, SyntaxError, AttributeError, ImportError, TypeError) as e:
+        print(f"  (old code of {OLD_REV} not available: {type(e).__name__}: {e})")
+        return None
+
+
+def hot_call(m, wrist, q, S, n_steps, reps, *, cls=None, return_var=False, steps=False):
+    """Median / 90th-percentile / mean time (ms) of update + predict, one closed-loop replay per rep."""
+    ts = []
+    for rep in range(reps):
+        op = m.online(dims=[0, 1, 2], n_samples=S, rng=rep)
+        if cls is not None:
+            op = cls(m, op.dims, op.alphas, op.dt)
+        for k in range(n_steps):
+            kw = {"steps": [k, k + 1]} if steps else {}
+            t0 = time.perf_counter()
+            op.update(wrist[k])
+            pred = op.predict(via=[(k * DT, ROBOT, q[k], 1e-6)], out_dims=ROBOT, return_var=return_var, **kw)
+            _ = pred.mean[k + 1, 3:10], pred.z_mean[k]
+            ts.append(time.perf_counter() - t0)
+    ts = np.array(ts) * 1e3
+    return float(np.median(ts)), float(np.percentile(ts, 90)), float(np.mean(ts))
+
+
+def hot_section(m, test, reps, label):
+    n_steps = min(test.shape[0] - 2, 300)
+    wrist, q = test[:, :3], test[:, 3:10]
+    old = old_online_class()
+    print(f"hot call, {label}: update(wrist) + predict(via=[(t, robot, q, 1e-6)], out_dims=robot), "
+          f"median over {n_steps} steps x {reps} replays (p90, mean in brackets)  (issue target <= 0.5 ms)")
+    for S in (50, 15):
+        new = hot_call(m, wrist, q, S, n_steps, reps)
+        line = f"  S={S}, return_var=False: {new[0]:.3f} ms ({new[1]:.3f}, {new[2]:.3f})"
+        if old is not None:
+            o = hot_call(m, wrist, q, S, n_steps, reps, cls=old)
+            line += f"   old code ({OLD_REV}): {o[0]:.3f} ms ({o[1]:.3f}, {o[2]:.3f}), x{o[0] / new[0]:.1f}"
+        print(line)
+        st = hot_call(m, wrist, q, S, n_steps, reps, steps=True)
+        print(f"  S={S}, return_var=False, steps=[k, k+1]: {st[0]:.3f} ms ({st[1]:.3f}, {st[2]:.3f})")
+        v = hot_call(m, wrist, q, S, n_steps, reps, return_var=True)
+        line = f"  S={S}, return_var=True: {v[0]:.3f} ms ({v[1]:.3f}, {v[2]:.3f})"
+        if old is not None:
+            o = hot_call(m, wrist, q, S, n_steps, reps, cls=old, return_var=True)
+            line += f"   old code: {o[0]:.3f} ms ({o[1]:.3f}, {o[2]:.3f}), x{o[0] / v[0]:.1f}"
+        print(line)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repetitions")
+    ap.add_argument("--demos", default=None, help="DemoSet .npz for the hot-call benchmark (real demos)")
+    ap.add_argument("--hot-only", action="store_true", help="only the closed-loop hot-call benchmark")
     args = ap.parse_args(argv)
     reps = 1 if args.quick else 3
+    if args.demos is not None:
+        from handover_sim.demos import DemoSet
+        tr = [d.trajectory() for d in DemoSet.load(args.demos)]
+        mr = ProMP(D, cov_prior=1e-3, noise_var=np.full(D, 9e-6)).fit(tr[1:], DT)
+        print(f"problem: {len(tr)} demos from {args.demos}, {min(len(t) for t in tr)}-"
+              f"{max(len(t) for t in tr)} steps; fit on demos 1.. ({mr.n_iter_} EM iterations)")
+        hot_section(mr, tr[0], reps, f"real demos, replaying demo 0 ({tr[0].shape[0]} rows)")
     demos = data()
+    if args.hot_only:
+        if args.demos is None:
+            m = ProMP(D, n_basis=N).fit(demos[:21], DT)
+            hot_section(m, demos[21], reps, "synthetic demos, replaying demo 21")
+        return
     train, test = demos[:21], demos[21]
     print(f"problem: D={D} N={N} K={len(demos)} demos of {min(len(d) for d in demos)}-"
           f"{max(len(d) for d in demos)} steps, dt={DT}")
@@ -92,6 +173,8 @@ def main(argv=None):
 
     # ---- online update + prediction of the robot DoFs ---------------------------------------
     m = ProMP(D, n_basis=N).fit(train, DT)
+    if args.demos is None:
+        hot_section(m, test, reps, "synthetic demos, replaying demo 21")
     Y = test[:200, :3]
     robot = list(range(3, 10))
     for S in (50, 15):

@@ -143,13 +143,16 @@ def _logsumexp1(a: np.ndarray) -> float:
 def _check_dims(dims, D: int, what: str = "dims") -> tuple:
     if dims is None:
         return tuple(range(D))
-    try:
-        dl = [int(d) for d in np.atleast_1d(np.asarray(dims))]
-        ok = all(float(d) == int(d) for d in np.atleast_1d(np.asarray(dims)))
-    except (TypeError, ValueError):
-        raise InvalidInputError(f"{what} must be a list of DoF indices in [0, {D}), got {dims!r}")
-    if not ok or not dl:
-        raise InvalidInputError(f"{what} must be a non-empty list of int DoF indices, got {dims!r}")
+    if type(dims) in (list, tuple) and dims and all(type(d) is int for d in dims):
+        dl = list(dims)  # fast path for the common call; same checks below
+    else:
+        try:
+            dl = [int(d) for d in np.atleast_1d(np.asarray(dims))]
+            ok = all(float(d) == int(d) for d in np.atleast_1d(np.asarray(dims)))
+        except (TypeError, ValueError):
+            raise InvalidInputError(f"{what} must be a list of DoF indices in [0, {D}), got {dims!r}")
+        if not ok or not dl:
+            raise InvalidInputError(f"{what} must be a non-empty list of int DoF indices, got {dims!r}")
     if any(d < 0 or d >= D for d in dl):
         raise InvalidInputError(f"{what} must lie in [0, {D}) for a {D}-DoF model, got {dl}")
     if len(set(dl)) != len(dl):
@@ -167,16 +170,23 @@ def _parse_via(via, D: int):
             raise InvalidInputError(f"each via entry must be (t_seconds, dims, values, var), got {item!r}")
         t, dv, vals, var = item
         dv = _check_dims(dv, D, "via dims")
-        vals = np.atleast_1d(np.asarray(vals, dtype=float))
-        var = np.broadcast_to(np.asarray(var, dtype=float), (len(dv),)) if np.ndim(var) == 0 \
-            else np.asarray(var, dtype=float)
+        try:
+            t = float(t)
+            vals = np.asarray(vals, dtype=float)
+            var = np.asarray(var, dtype=float)
+        except (TypeError, ValueError):
+            raise InvalidInputError(f"via entry needs a float t, float values and var, got {item!r}")
+        if vals.ndim == 0:
+            vals = vals.reshape(1)
+        if var.ndim == 0:
+            var = np.full(len(dv), float(var))
         if vals.shape != (len(dv),) or var.shape != (len(dv),):
             raise ShapeError(f"via values and var must have shape ({len(dv)},), got {vals.shape}, {var.shape}")
-        if not np.isfinite(t) or t < 0 or not np.all(np.isfinite(vals)) or not np.all(np.isfinite(var)) \
-                or np.any(var < 0):
+        if not (np.isfinite(t) and t >= 0 and np.isfinite(vals).all() and np.isfinite(var).all()
+                and (var >= 0).all()):
             raise InvalidInputError(f"via entry needs finite t >= 0, finite values and var >= 0, got {item!r}")
-        for d, v, s in zip(dv, vals, var):
-            out.append((float(t), d, float(v), float(s)))
+        for d, v, s in zip(dv, vals.tolist(), var.tolist()):
+            out.append((t, d, v, s))
     return out
 
 
@@ -201,6 +211,8 @@ class OnlinePredictor:
         self.n_max = model._max_steps(dt)
         self._grid = _Grid(model.phase_, model.basis_, alphas, dt, self.n_max)
         self.durations = model.phase_.durations(alphas, dt)
+        with np.errstate(invalid="ignore"):
+            self._dur_rows = np.ceil(self.durations / self.dt - 1e-9)  # rows covering each duration
         S = alphas.shape[0]
         # per-sample Gaussian posterior over the observed DoFs' weights w_o, and log p(D | alpha_j)
         self._m = np.broadcast_to(self._cond.mu_o, (S, self._cond.mu_o.shape[0])).copy()
@@ -371,7 +383,7 @@ class OnlinePredictor:
         w = w_all[act] / np.sum(w_all[act])
         durs = self.durations
         if horizon is None:
-            T = int(np.max(np.ceil(durs[act] / self.dt - 1e-9))) + 1
+            T = int(np.max(self._dur_rows[act])) + 1
             T = max(min(T, self.n_max), self.n_observed, 1)
         else:
             if not isinstance(horizon, (int, np.integer)) or horizon < 1:
@@ -391,7 +403,7 @@ class OnlinePredictor:
         # rows after every active sample's phase stopped changing (held at 1) are all equal to the
         # last changing row: compute T_eff rows and repeat the last one (exact, saves the tail)
         T_eff = self._t_eff(act, T)
-        rep = np.minimum(np.arange(T), T_eff - 1)
+        rep = np.minimum(np.arange(T), T_eff - 1) if rows is not None or return_cov else None
         nz = min(T, self.n_max)
         z_mean = w @ self._grid.Z[act, :nz]
         if T > nz:
@@ -403,20 +415,29 @@ class OnlinePredictor:
                                       return_var)
             C = None
         # computed rows -> output rows (rows past T_eff repeat row T_eff - 1)
-        if rows is None:
-            src, dst = rep, np.arange(T)
-        else:
-            src, dst = (rep[rows] if return_cov else np.arange(rows.shape[0])), rows
         oi = list(out)
+        cols = slice(oi[0], oi[-1] + 1) if oi == list(range(oi[0], oi[-1] + 1)) else oi
         mean_full = np.full((T, D), np.nan)
         var_full = np.full((T, D), np.nan)
-        mean_full[np.ix_(dst, oi)] = mean[src]
-        if return_var or return_cov:
-            var_full[np.ix_(dst, oi)] = np.maximum(var[src], 0.0)
         cov_full = None
-        if return_cov:
-            cov_full = np.full((T, D, D), np.nan)
-            cov_full[np.ix_(dst, oi, oi)] = C[src]
+        if rows is None:
+            mean_full[:T_eff, cols] = mean
+            mean_full[T_eff:, cols] = mean[-1]
+            if return_var or return_cov:
+                v = np.maximum(var, 0.0)
+                var_full[:T_eff, cols] = v
+                var_full[T_eff:, cols] = v[-1]
+            if return_cov:
+                cov_full = np.full((T, D, D), np.nan)
+                cov_full[np.ix_(np.arange(T), oi, oi)] = C[rep]
+        else:
+            src = rep[rows] if return_cov else np.arange(rows.shape[0])
+            mean_full[np.ix_(rows, oi)] = mean[src]
+            if return_var or return_cov:
+                var_full[np.ix_(rows, oi)] = np.maximum(var[src], 0.0)
+            if return_cov:
+                cov_full = np.full((T, D, D), np.nan)
+                cov_full[np.ix_(rows, oi, oi)] = C[src]
         return Prediction(
             t=np.arange(T) * self.dt, dt=self.dt, mean=mean_full, var=var_full, cov=cov_full,
             duration=float(np.sum(w * durs[act])), durations=durs.copy(),
@@ -435,38 +456,41 @@ class OnlinePredictor:
     def _via_terms(self, vias, U: tuple, act):
         """H rows of the via observations for samples `act`, and their products with the prior.
 
-        Returns pos (ne,), psi_e (Sa, ne, N), G = H J (Sa, ne, oN), SH = H S_cond[:, U]
-        (Sa, ne, UN), yv (ne,), rv (ne,).
+        Returns psi1 (Sa, N) if every entry is on one row (else None), psi_e (Sa, ne, N),
+        pos (ne,) block of each entry in U (None when pos == 0..ne-1), G = H J (Sa, ne, oN),
+        SH = H S_cond[:, U] (Sa, ne, UN), yv (ne,), Rv (ne, ne).
         """
         N = self._N
         D = self._model.n_dofs
         cond = self._cond
         de = tuple(d for _, d, _, _ in vias)
-        pos = np.array([U.index(d) for d in de])
-        kv = np.array([min(int(round(t / self.dt)), self.n_max - 1) for t, _, _, _ in vias])
-        yv = np.array([v for _, _, v, _ in vias])
-        rv = np.array([s for _, _, _, s in vias])
+        kv = [min(int(round(t / self.dt)), self.n_max - 1) for t, _, _, _ in vias]
         oN = cond.mu_o.shape[0]
         Ui = self._cond_U(U)[0]
 
         def make():
             Jv = cond.J.reshape(D, N, oN)[list(de)]  # (ne, N, oN)
             Scv = cond.S_cond.reshape(D, N, D * N)[list(de)][:, :, Ui]  # (ne, N, UN)
+            pos = [U.index(d) for d in de]
             return (Jv, Scv, np.ascontiguousarray(Jv.transpose(1, 0, 2)).reshape(N, -1),
-                    np.ascontiguousarray(Scv.transpose(1, 0, 2)).reshape(N, -1))
-        Jv, Scv, Jv_f, Scv_f = self._blocks(("via", de, U), make)
+                    np.ascontiguousarray(Scv.transpose(1, 0, 2)).reshape(N, -1),
+                    None if pos == list(range(len(de))) else np.array(pos))
+        Jv, Scv, Jv_f, Scv_f, pos = self._blocks(("via", de, U), make)
+        yv = np.array([v for _, _, v, _ in vias])
+        Rv = np.diag([s for _, _, _, s in vias])
         Sa = act.shape[0]
         ne = len(de)
-        if np.all(kv == kv[0]):  # one row for every entry: two plain matrix products
+        if all(k == kv[0] for k in kv):  # one row for every entry: two plain matrix products
             psi1 = self._grid.Psi[act, kv[0]]  # (Sa, N)
             psi_e = np.broadcast_to(psi1[:, None, :], (Sa, ne, N))
             G = (psi1 @ Jv_f).reshape(Sa, ne, oN)
             SH = (psi1 @ Scv_f).reshape(Sa, ne, Ui.shape[0])
         else:
-            psi_e = self._grid.Psi[act[:, None], kv[None, :]]  # (Sa, ne, N)
+            psi1 = None
+            psi_e = self._grid.Psi[act[:, None], np.array(kv)[None, :]]  # (Sa, ne, N)
             G = np.einsum("sen,eno->seo", psi_e, Jv)
             SH = np.einsum("sen,enu->seu", psi_e, Scv)
-        return pos, psi_e, G, SH, yv, rv
+        return psi1, psi_e, pos, G, SH, yv, Rv
 
     def _posterior_U(self, vias, out: tuple, act, need_cov: bool):
         """Per active sample, mean (Sa, no, N) of the output DoFs' weights given the observations
@@ -480,25 +504,43 @@ class OnlinePredictor:
         S = self._m.shape[0]
         m_act = self._m if Sa == S else self._m[act]
         dm = m_act - cond.mu_o  # (Sa, oN)
-        mu_U = mu_Ui + dm @ JUt  # (Sa, UN)
+        mu_U = dm @ JUt
+        mu_U += mu_Ui  # (Sa, UN)
         Cact = None
-        if need_cov:
+        if need_cov or vias:
             Cact = self._C if Sa == S else self._C[act]
         if vias:
-            pos, psi_e, G, SH, yv, rv = self._via_terms(vias, U, act)
-            ne = pos.shape[0]
-            if Cact is None:
-                Cact = self._C if Sa == S else self._C[act]
+            psi1, psi_e, pos, G, SH, yv, Rv = self._via_terms(vias, U, act)
+            ne = G.shape[1]
             CG = np.matmul(Cact, np.swapaxes(G, 1, 2))  # C H'^T with H' = H J, (Sa, oN, ne)
-            # innovation covariance H Sigma_U H^T + R = H S_cond H^T + G C G^T + R
-            HSH = np.einsum("sefn,sfn->sef", SH.reshape(Sa, ne, nu, N)[:, :, pos], psi_e)
-            Sv = symmetrize(HSH + np.matmul(G, CG)) + np.diag(rv)[None]
-            innov = yv[None] - np.einsum("sen,sen->se", psi_e, mu_U.reshape(Sa, nu, N)[:, pos])
-            L = chol_batched(Sv, what="via innovation covariance")
-            Linv = np.linalg.inv(L)
-            a = np.einsum("sfe,sf->se", Linv, np.einsum("sef,sf->se", Linv, innov))  # Sv^-1 innov
+            # innovation covariance H Sigma_U H^T + R = H S_cond H^T + G C G^T + R, innovation
+            SH4 = SH.reshape(Sa, ne, nu, N)
+            mu4 = mu_U.reshape(Sa, nu, N)
+            if psi1 is not None and pos is None:
+                HSH = np.einsum("sefn,sn->sef", SH4[:, :, :ne], psi1)
+                Hmu = np.einsum("sen,sn->se", mu4[:, :ne], psi1)
+            else:
+                p_ = np.arange(ne) if pos is None else pos
+                HSH = np.einsum("sefn,sfn->sef", SH4[:, :, p_], psi_e)
+                Hmu = np.einsum("sen,sen->se", mu4[:, p_], psi_e)
+            Sv = np.matmul(G, CG)
+            Sv += HSH
+            Sv = symmetrize(Sv)
+            Sv += Rv
+            innov = yv - Hmu
+            # a = Sv^-1 innov by one batched solve (the same in the mean-only and variance paths,
+            # so that their means agree bit for bit); a non-PD Sv gets the jittered factorisation
+            try:
+                L = np.linalg.cholesky(Sv)
+                a = np.linalg.solve(Sv, innov[:, :, None])[:, :, 0]
+            except np.linalg.LinAlgError:
+                L = chol_batched(Sv, what="via innovation covariance")
+                Sv = np.matmul(L, np.swapaxes(L, 1, 2))
+                a = np.linalg.solve(Sv, innov[:, :, None])[:, :, 0]
+            Linv = np.linalg.inv(L) if need_cov else None
             # mu + Sigma H^T a, Sigma H^T = S_cond[U] H^T + J C G^T
-            mu_U = mu_U + np.einsum("soe,se->so", CG, a) @ JUt + np.einsum("seu,se->su", SH, a)
+            mu_U += np.einsum("soe,se->so", CG, a) @ JUt
+            mu_U += np.einsum("seu,se->su", SH, a)
         mu_out = mu_U.reshape(Sa, nu, N)[:, :no]
         if not need_cov:
             return mu_out, None
