@@ -421,6 +421,14 @@ def test_fast_via_prediction_equals_literal_reference_batch_and_online():
             np.testing.assert_allclose(p_s.var[st][:, out], p_on.var[st][:, out], rtol=0, atol=1e-10)
             np.testing.assert_array_equal(p_s.z_mean, p_on.z_mean)
             assert np.all(np.isnan(np.delete(p_s.mean, st, axis=0)))
+            if k == 17:  # batch, with the per-row covariance, at the same rows
+                kw = dict(dims=dims, n_samples=9, rng=5, horizon=T, via=via, out_dims=out, return_cov=True)
+                c_all = m.predict(Y[:k + 1], DT, **kw)
+                c_st = m.predict(Y[:k + 1], DT, steps=st, **kw)
+                assert rel(c_all.mean[:, out], mean[:, out]) < 1e-8
+                np.testing.assert_array_equal(c_st.cov[st], c_all.cov[st])
+                np.testing.assert_array_equal(c_st.mean[st], c_all.mean[st])
+                assert np.all(np.isnan(np.delete(c_st.cov, st, axis=0)))
     with pytest.raises(InvalidInputError):
         op.predict(horizon=T, steps=[T])
     with pytest.raises(InvalidInputError):

@@ -5,10 +5,17 @@ For each phase sample alpha_j the observed DoFs' rows give sufficient statistics
 the evidence p(D | alpha_j) (eq. 20-22) and the weight posterior (eq. 12-13) are computed in
 information form on the observed DoFs' weight block o only (|o| = len(dims) * N), and the other
 DoFs follow linearly from the Gaussian prior: w = mu + J (w_o - mu_o) + eps, J = Sigma_{:,o} Sigma_oo^{-1}.
-`OnlinePredictor.update` adds one row to the statistics (cost independent of the number of rows so
+`OnlinePredictor.update` adds one row to every sample's covariance-form posterior over w_o by one
+rank-(observed scalars) Kalman step (cost O(S (|dims| N)^2), independent of the number of rows so
 far); `ProMP.predict` builds the same statistics in one pass and runs the same posterior code.
 Samples whose normalised weight is below `WEIGHT_SKIP` (1e-12) are skipped in the mixture (eq. 23-24);
 the error this makes is below 1e-12 times the spread of the per-sample means.
+
+Prediction never forms a per-sample covariance over all output weights unless `return_cov` asks
+for it: via points are applied through the gain Sigma_U H^T = S_cond[U] H^T + J (C G^T), G = H J
+(|via| columns), the mean is sum_j w_j Psi_j mu_j over the active samples' rows, and the variance
+uses only the N x N diagonal blocks of each output DoF. Rows after every active phase reached 1
+are copies of the last changing row; `steps=` evaluates only the rows asked for.
 """
 
 from __future__ import annotations
@@ -193,9 +200,9 @@ def _parse_via(via, D: int):
 class OnlinePredictor:
     """Incremental phase estimation and prediction (Sec. III-C), created by `ProMP.online`.
 
-    Keeps, per phase sample, the sufficient statistics of the observed DoFs; `update` costs
-    O(S |dims| N^2) whatever the number of rows so far. `predict` equals `ProMP.predict` on the
-    same rows and samples.
+    Keeps, per phase sample, the Gaussian posterior over the observed DoFs' weights and
+    log p(D | alpha_j); `update` costs O(S (|dims| N)^2) whatever the number of rows so far.
+    `predict` equals `ProMP.predict` on the same rows and samples (to rounding, ~1e-12).
     """
 
     def __init__(self, model, dims: tuple, alphas: np.ndarray, dt: float, *, fixed: bool = False):
@@ -208,6 +215,8 @@ class OnlinePredictor:
         self._N = N
         self._cond = model._conditioner(dims)
         self._noise_o = model.noise_var_[list(dims)]
+        self._all_obs = np.arange(len(dims))
+        self._R_all = np.diag(self._noise_o)
         self.n_max = model._max_steps(dt)
         self._grid = _Grid(model.phase_, model.basis_, alphas, dt, self.n_max)
         self.durations = model.phase_.durations(alphas, dt)
@@ -227,7 +236,7 @@ class OnlinePredictor:
 
     # -- observations -----------------------------------------------------------------------
     def _check_rows(self, Y: np.ndarray, what: str) -> None:
-        if not np.all(np.isfinite(Y) | np.isnan(Y)):
+        if np.isinf(Y).any():
             raise InvalidInputError(f"{what} must be finite or NaN (unobserved); got inf")
 
     def update(self, y) -> None:
@@ -247,8 +256,8 @@ class OnlinePredictor:
             raise InvalidInputError(
                 f"observation row {k} is past the longest duration the model allows "
                 f"({self._model.max_duration_:.3f} s = {self.n_max} rows at dt {self.dt})")
-        mask = ~np.isnan(y)
-        if mask.any():
+        nanm = np.isnan(y)
+        if not nanm.all():
             # all observed scalars of this row at once: y_obs = H w_o + eps, H = rows psi^T on the
             # observed DoFs' blocks; exact Gaussian update of every sample's posterior (eq. 12-13,
             # covariance form) and of log p(D | alpha_j) (eq. 20-22) by the chain rule
@@ -258,7 +267,7 @@ class OnlinePredictor:
             C, m = self._C, self._m
             S, oN = m.shape
             o = oN // N
-            obs = np.flatnonzero(mask)
+            obs = np.flatnonzero(~nanm) if nanm.any() else self._all_obs
             no = obs.shape[0]
             # Cu[s, a, i] = (C_s h_i)_a with h_i = psi_s on block i
             Cu = np.matmul(C.reshape(S, oN * o, N), psi[:, :, None]).reshape(S, oN, o)
@@ -270,7 +279,7 @@ class OnlinePredictor:
             Sv = np.matmul(BE[:, :, :oN].reshape(S, no * o, N), psi[:, :, None]).reshape(S, no, o)
             if no < o:
                 Sv = Sv[:, :, obs]
-            Sv += np.diag(self._noise_o[obs])
+            Sv += self._R_all if no == o else np.diag(self._noise_o[obs])
             try:
                 L = np.linalg.cholesky(Sv)
             except np.linalg.LinAlgError:

@@ -305,7 +305,7 @@ class ProMP:
 
     def predict(self, observed, dt: float, *, dims=None, n_samples: int = 50, rng=None, alpha=None,
                 horizon: int | None = None, via=None, out_dims=None,
-                return_cov: bool = False, return_var: bool = True) -> Prediction:
+                return_cov: bool = False, return_var: bool = True, steps=None) -> Prediction:
         """Phase posterior and moment-matched prediction from the first rows of a movement.
 
         Parameters
@@ -316,7 +316,7 @@ class ProMP:
         n_samples : int, phase samples alpha_j ~ N(mu_alpha, Sigma_alpha) (eq. 19)
         rng : seed or Generator for the samples
         alpha : (P,) or scalar, condition with this phase only (one sample, weight 1)
-        horizon, via, out_dims, return_cov, return_var : see `OnlinePredictor.predict`
+        horizon, via, out_dims, return_cov, return_var, steps : see `OnlinePredictor.predict`
 
         Returns
         -------
@@ -332,7 +332,7 @@ class ProMP:
         op = OnlinePredictor(self, dims, alphas, dt, fixed=fixed)
         op._set_batch(Y)
         return op.predict(horizon=horizon, via=via, out_dims=out_dims, return_cov=return_cov,
-                          return_var=return_var)
+                          return_var=return_var, steps=steps)
 
     # ------------------------------------------------------------------------------------------
     _ARRAYS = ("mu_w_", "Sigma_w_", "noise_var_", "mu_alpha_", "Sigma_alpha_", "alphas_", "durations_",
