@@ -231,7 +231,6 @@ class OnlinePredictor:
         self._post = None
         self._tmp = None
         self._last_change = None
-        self._PsiT = None
         self._cache: dict = {}
 
     # -- observations -----------------------------------------------------------------------
@@ -465,7 +464,8 @@ class OnlinePredictor:
     def _via_terms(self, vias, U: tuple, act):
         """H rows of the via observations for samples `act`, and their products with the prior.
 
-        Returns psi1 (Sa, N) if every entry is on one row (else None), psi_e (Sa, ne, N),
+        Returns psi1 (Sa, N) if every entry is on one row (else None), psi_e (Sa, ne, N) (None if
+        psi1 is given and pos is None),
         pos (ne,) block of each entry in U (None when pos == 0..ne-1), G = H J (Sa, ne, oN),
         SH = H S_cond[:, U] (Sa, ne, UN), yv (ne,), Rv (ne, ne).
         """
@@ -491,7 +491,7 @@ class OnlinePredictor:
         ne = len(de)
         if all(k == kv[0] for k in kv):  # one row for every entry: two plain matrix products
             psi1 = self._grid.Psi[act, kv[0]]  # (Sa, N)
-            psi_e = np.broadcast_to(psi1[:, None, :], (Sa, ne, N))
+            psi_e = None if pos is None else np.broadcast_to(psi1[:, None, :], (Sa, ne, N))
             G = (psi1 @ Jv_f).reshape(Sa, ne, oN)
             SH = (psi1 @ Scv_f).reshape(Sa, ne, Ui.shape[0])
         else:
@@ -534,8 +534,7 @@ class OnlinePredictor:
                 Hmu = np.einsum("sen,sen->se", mu4[:, p_], psi_e)
             Sv = np.matmul(G, CG)
             Sv += HSH
-            Sv = symmetrize(Sv)
-            Sv += Rv
+            Sv += Rv  # symmetric up to rounding; cholesky reads its lower triangle
             innov = yv - Hmu
             # a = Sv^-1 innov by one batched solve (the same in the mean-only and variance paths,
             # so that their means agree bit for bit); a non-PD Sv gets the jittered factorisation
@@ -577,13 +576,7 @@ class OnlinePredictor:
         Y = np.ascontiguousarray((w[:, None, None] * mu_out).transpose(0, 2, 1))  # (Sa, N, no)
         if rows is not None:
             mean = np.einsum("srn,snd->rd", P, Y)  # eq. (23) with (25)
-        elif Sa > 0.65 * S:  # one product over all samples (the skipped ones with weight 0)
-            if self._PsiT is None:
-                self._PsiT = np.ascontiguousarray(Psi.transpose(1, 0, 2))  # (n_max, S, N)
-            Yf = np.zeros((S, N, no))
-            Yf[act] = Y
-            mean = self._PsiT[:T_eff].reshape(T_eff, S * N) @ Yf.reshape(S * N, no)
-        else:
+        else:  # one product per active sample (as fast as one gathered product here)
             mean = Psi[act[0], :T_eff] @ Y[0]
             for i in range(1, Sa):
                 mean += Psi[act[i], :T_eff] @ Y[i]
