@@ -26,7 +26,7 @@ import numpy as np
 
 from handover_sim.errors import InvalidInputError, ShapeError
 from handover_sim.promp.gaussian import (
-    chol, chol_batched, inv_from_chol, logdet_from_chol, logsumexp, symmetrize)
+    chol, chol_batched, inv_from_chol, logdet_from_chol, symmetrize)
 
 __all__ = ["Prediction", "OnlinePredictor", "WEIGHT_SKIP"]
 
@@ -570,7 +570,6 @@ class OnlinePredictor:
         mu_out, blocks = self._posterior_U(vias, out, act, return_var)
         Sa, no, N = mu_out.shape
         Psi = self._grid.Psi
-        S = Psi.shape[0]
         if rows is not None:
             P = Psi[act[:, None], rows[None, :]]  # (Sa, R, N)
         Y = np.ascontiguousarray((w[:, None, None] * mu_out).transpose(0, 2, 1))  # (Sa, N, no)
