@@ -20,6 +20,7 @@ are copies of the last changing row; `steps=` evaluates only the rows asked for.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -141,10 +142,10 @@ def _phase_posterior(cond: _Conditioner, A, b, c, n, noise_o):
 
 def _logsumexp1(a: np.ndarray) -> float:
     """log(sum(exp(a))) of a 1-D array (max-shifted; -inf if every entry is -inf)."""
-    mx = float(np.max(a))
-    if not np.isfinite(mx):
+    mx = float(a.max())
+    if not math.isfinite(mx):
         return mx
-    return mx + float(np.log(np.sum(np.exp(a - mx))))
+    return mx + math.log(float(np.exp(a - mx).sum()))
 
 
 def _check_dims(dims, D: int, what: str = "dims") -> tuple:
@@ -249,14 +250,16 @@ class OnlinePredictor:
         y = np.asarray(y, dtype=float)
         if y.shape != (len(self.dims),):
             raise ShapeError(f"update expects shape ({len(self.dims)},) for dims {list(self.dims)}, got {y.shape}")
-        self._check_rows(y, "observation")
+        full = math.isfinite(float(y.sum()))  # no NaN and no inf: the common case, one check
+        if not full:
+            self._check_rows(y, "observation")
         k = self.n_observed
         if k >= self.n_max:
             raise InvalidInputError(
                 f"observation row {k} is past the longest duration the model allows "
                 f"({self._model.max_duration_:.3f} s = {self.n_max} rows at dt {self.dt})")
-        nanm = np.isnan(y)
-        if not nanm.all():
+        obs = self._all_obs if full else np.flatnonzero(~np.isnan(y))
+        if obs.shape[0]:
             # all observed scalars of this row at once: y_obs = H w_o + eps, H = rows psi^T on the
             # observed DoFs' blocks; exact Gaussian update of every sample's posterior (eq. 12-13,
             # covariance form) and of log p(D | alpha_j) (eq. 20-22) by the chain rule
@@ -266,14 +269,14 @@ class OnlinePredictor:
             C, m = self._C, self._m
             S, oN = m.shape
             o = oN // N
-            obs = np.flatnonzero(~nanm) if nanm.any() else self._all_obs
             no = obs.shape[0]
             # Cu[s, a, i] = (C_s h_i)_a with h_i = psi_s on block i
             Cu = np.matmul(C.reshape(S, oN * o, N), psi[:, :, None]).reshape(S, oN, o)
             # BE[s, j] = [C_s h_j, e_sj] for the observed j: gains and innovations, whitened together
             BE = np.empty((S, no, oN + 1))
             BE[:, :, :oN] = np.swapaxes(Cu if no == o else Cu[:, :, obs], 1, 2)
-            BE[:, :, oN] = y[obs][None, :] - np.einsum("sin,sn->si", m.reshape(S, o, N), psi)[:, obs]
+            Hm = np.einsum("sin,sn->si", m.reshape(S, o, N), psi)
+            BE[:, :, oN] = y - Hm if no == o else y[obs] - Hm[:, obs]
             # innovation covariance H C H^T + R (S, no, no)
             Sv = np.matmul(BE[:, :, :oN].reshape(S, no * o, N), psi[:, :, None]).reshape(S, no, o)
             if no < o:
@@ -388,10 +391,11 @@ class OnlinePredictor:
         ll, logw, log_ev = self._posterior()
         w_all = np.exp(logw)
         act = np.flatnonzero(w_all >= WEIGHT_SKIP)
-        w = w_all[act] / np.sum(w_all[act])
+        w = w_all[act]
+        w = w / w.sum()
         durs = self.durations
         if horizon is None:
-            T = int(np.max(self._dur_rows[act])) + 1
+            T = int(self._dur_rows[act].max()) + 1
             T = max(min(T, self.n_max), self.n_observed, 1)
         else:
             if not isinstance(horizon, (int, np.integer)) or horizon < 1:
@@ -448,7 +452,7 @@ class OnlinePredictor:
                 cov_full[np.ix_(rows, oi, oi)] = C[src]
         return Prediction(
             t=np.arange(T) * self.dt, dt=self.dt, mean=mean_full, var=var_full, cov=cov_full,
-            duration=float(np.sum(w * durs[act])), durations=durs.copy(),
+            duration=float(w @ durs[act]), durations=durs.copy(),
             phase_samples=self.alphas.copy(), weights=w_all, log_weights=logw.copy(),
             log_evidence=log_ev, alpha_mean=w @ self.alphas[act], z_mean=z_mean,
             n_observed=int(self.n_observed))
@@ -481,10 +485,10 @@ class OnlinePredictor:
             Jv = cond.J.reshape(D, N, oN)[list(de)]  # (ne, N, oN)
             Scv = cond.S_cond.reshape(D, N, D * N)[list(de)][:, :, Ui]  # (ne, N, UN)
             pos = [U.index(d) for d in de]
-            return (Jv, Scv, np.ascontiguousarray(Jv.transpose(1, 0, 2)).reshape(N, -1),
-                    np.ascontiguousarray(Scv.transpose(1, 0, 2)).reshape(N, -1),
-                    None if pos == list(range(len(de))) else np.array(pos))
-        Jv, Scv, Jv_f, Scv_f, pos = self._blocks(("via", de, U), make)
+            JS_f = np.concatenate([Jv.transpose(1, 0, 2).reshape(N, -1),
+                                   Scv.transpose(1, 0, 2).reshape(N, -1)], axis=1)  # (N, ne (oN + UN))
+            return Jv, Scv, JS_f, None if pos == list(range(len(de))) else np.array(pos)
+        Jv, Scv, JS_f, pos = self._blocks(("via", de, U), make)
         yv = np.array([v for _, _, v, _ in vias])
         Rv = np.diag([s for _, _, _, s in vias])
         Sa = act.shape[0]
@@ -492,8 +496,9 @@ class OnlinePredictor:
         if all(k == kv[0] for k in kv):  # one row for every entry: two plain matrix products
             psi1 = self._grid.Psi[act, kv[0]]  # (Sa, N)
             psi_e = None if pos is None else np.broadcast_to(psi1[:, None, :], (Sa, ne, N))
-            G = (psi1 @ Jv_f).reshape(Sa, ne, oN)
-            SH = (psi1 @ Scv_f).reshape(Sa, ne, Ui.shape[0])
+            GS = psi1 @ JS_f
+            G = GS[:, :ne * oN].reshape(Sa, ne, oN)
+            SH = GS[:, ne * oN:].reshape(Sa, ne, Ui.shape[0])
         else:
             psi1 = None
             psi_e = self._grid.Psi[act[:, None], np.array(kv)[None, :]]  # (Sa, ne, N)
@@ -537,9 +542,11 @@ class OnlinePredictor:
             Sv += Rv  # symmetric up to rounding; cholesky reads its lower triangle
             innov = yv - Hmu
             # a = Sv^-1 innov by one batched solve (the same in the mean-only and variance paths,
-            # so that their means agree bit for bit); a non-PD Sv gets the jittered factorisation
+            # so that their means agree bit for bit); if Sv is singular, or (variance path) not
+            # PD, the jittered factorisation is used instead
             try:
-                L = np.linalg.cholesky(Sv)
+                if need_cov:
+                    L = np.linalg.cholesky(Sv)
                 a = np.linalg.solve(Sv, innov[:, :, None])[:, :, 0]
             except np.linalg.LinAlgError:
                 L = chol_batched(Sv, what="via innovation covariance")
