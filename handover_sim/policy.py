@@ -23,13 +23,20 @@ Policies (all implement :class:`handover_sim.sim.episode.Policy`):
 
 Every plan starts where the robot is: the commanded trajectory is the prediction plus the offset
 (last command - prediction now), faded out by a minimum-jerk profile over ``blend_fraction`` (0.8)
-of the predicted time to go (at least ``min_blend`` = 0.5 s), so a start or re-plan never makes the
-command jump and the robot still arrives on the prediction. (Conditioning the robot DoFs on the
+of the predicted time to go (at least ``min_blend`` = 0.5 s); in continuous mode every re-plan's
+offset decays exponentially (time constant ``replan_tau`` = 0.2 s). A start or re-plan never makes
+the command jump, and the robot still converges onto the prediction. (Conditioning the robot DoFs on the
 robot's state instead would tell the ProMP "this is a demo in which the robot has not moved yet",
 which no demonstration shows, and distorts the predicted handover pose.) The gripper closes when the predicted phase has reached the handover
 (posterior-mean phase >= ``close_phase``) and the grasp site is within ``close_tol`` of the cup as
 estimated from the observed wrist (the wrist-to-cup offset is learned from the demonstrations).
-After the human lets go, the robot carries the cup back toward its home posture.
+Terminal correction (all policies alike, ``terminal_correction=True``): from the predicted phase
+``correct_phase`` (0.85) on, the last centimetres between the grasp site and the cup estimate are
+closed at up to ``correct_speed`` (0.15 m/s) by damped least squares on the grasp-site Jacobian, as a
+practical handover controller would. The ProMP gives the reach, its timing and the approach
+posture; with 21 demonstrations its predicted handover pose is a few centimetres off (the metrics
+report it), which is more than the gripper tolerates. ``terminal_correction=False`` runs the pure
+ProMP. After the human lets go, the robot carries the cup back toward its home posture.
 
 A movement whose log evidence per observed coordinate is below the threshold calibrated on the
 training demonstrations fits no learned phase: the policy declines and the robot stays at home.
@@ -61,6 +68,10 @@ __all__ = [
 WRIST_DIMS = (0, 1, 2)
 ROBOT_DIMS = (3, 4, 5, 6, 7, 8, 9)
 POLICY_NAMES = ("online-paper", "online-continuous", "time-aligned", "fixed-phase")
+#: joint ranges of the KUKA iiwa 14 (rad), as in assets/iiwa14.xml; the terminal correction keeps
+#: 0.05 rad away from them
+IIWA_JOINT_RANGE = np.array([[-2.96706, 2.96706], [-2.0944, 2.0944], [-2.96706, 2.96706], [-2.0944, 2.0944],
+                             [-2.96706, 2.96706], [-2.0944, 2.0944], [-3.05433, 3.05433]])
 
 
 @dataclass
@@ -220,8 +231,17 @@ class _ProMPPolicy:
         close_tol: float = 0.02,
         min_blend: float = 0.5,
         blend_fraction: float = 0.8,
+        replan_tau: float = 0.2,
         retreat_time: float = 2.0,
         hold_after_release: float = 0.3,
+        terminal_correction: bool = True,
+        correct_phase: float = 0.85,
+        correct_speed: float = 0.15,
+        approach_axis: tuple[float, float, float] = (1.0, 0.0, 0.0),
+        approach_back: float = 0.06,
+        max_correction: float = 1.5,
+        joint_range: np.ndarray | None = None,
+        blocked_tol: float = 0.05,
         rng: int | np.random.Generator = 0,
     ):
         self.model = model
@@ -231,8 +251,18 @@ class _ProMPPolicy:
         self.close_tol = float(close_tol)
         self.min_blend = float(min_blend)
         self.blend_fraction = float(blend_fraction)
+        self.replan_tau = float(replan_tau)
         self.retreat_time = float(retreat_time)
         self.hold_after_release = float(hold_after_release)
+        self.terminal_correction = bool(terminal_correction)
+        self.correct_phase = float(correct_phase)
+        self.correct_speed = float(correct_speed)
+        ax = np.asarray(approach_axis, dtype=float)
+        self.approach_axis = ax / np.linalg.norm(ax)
+        self.approach_back = float(approach_back)
+        self.max_correction = float(max_correction)
+        self.joint_range = IIWA_JOINT_RANGE if joint_range is None else np.asarray(joint_range, dtype=float)
+        self.blocked_tol = float(blocked_tol)
         self._seed = rng
         self._declined = False
 
@@ -246,6 +276,7 @@ class _ProMPPolicy:
         self.q_last = self.q0.copy()
         self.wrist_rows: list[np.ndarray] = []
         self.plan = None  # Prediction
+        self.replanning = False
         self.plan_step = 0  # step index at which the plan was made
         self.decision = None  # dict written at the first plan
         self.closed = False
@@ -253,6 +284,8 @@ class _ProMPPolicy:
         self.q_release = None
         self._declined = False
         self.n_plans = 0
+        self.q_corr = np.zeros_like(self.q0)
+        self.correction_start_error = None  # |cup - grasp| (m) when the terminal correction began
         self.history: list[tuple[float, np.ndarray, np.ndarray]] = []  # (t, phase_samples, weights)
 
     @property
@@ -270,6 +303,9 @@ class _ProMPPolicy:
         else:
             k = min(obs.step + 1, self.plan.mean.shape[0] - 1)
             q = self.plan.mean[k, 3:10] + self._blend(obs.t + self.dt) * self.plan_offset
+            if self.terminal_correction and not self.closed:
+                self._correct(obs, k)
+            q = q + self.q_corr
             if not self.closed and self._ready_to_close(obs, k):
                 self.closed = True
             if self.closed:
@@ -291,6 +327,52 @@ class _ProMPPolicy:
             return None
         return rows[np.nonzero(ok)[0][-1]] + self.model.cup_offset
 
+    def _correct(self, obs: Observation, k: int) -> None:
+        """Terminal correction: near the handover, move the grasp site toward the observed cup.
+
+        From the predicted phase ``correct_phase`` on, the remaining Cartesian error (cup estimate
+        - grasp site) is closed at most ``correct_speed`` m/s by damped least squares on the grasp
+        Jacobian; the joint correction accumulates on top of the ProMP plan (at most
+        ``max_correction`` rad per joint). While the lateral error is large the target lies up to
+        ``approach_back`` (6 cm, the demonstrations' pre-grasp) behind the cup along
+        ``approach_axis`` (world +x, the robot-to-human direction). While an open finger touches
+        the cup (tactile) or a joint lags its command by more than ``blocked_tol`` rad, the
+        correction backs off along the approach axis instead.
+        """
+        if self.plan.z_mean[k] < self.correct_phase:
+            return
+        cup = self._cup_estimate()
+        if cup is None:
+            return
+        err = cup - np.asarray(obs.grasp_pos, dtype=float)
+        if self.correction_start_error is None:
+            self.correction_start_error = float(np.linalg.norm(err))
+        ax = self.approach_axis
+        step_max = self.correct_speed * self.dt
+        blocked = (np.max(np.abs(np.asarray(obs.q) - self.q_last)) > self.blocked_tol
+                   or any(obs.fingers_on_cup))
+        if blocked:
+            # an open finger pressing on the cup (or the arm held back): back off along the
+            # approach axis instead of pushing, and re-align from there
+            err = -step_max * ax
+        else:
+            # aim behind the cup along the approach axis while the lateral error is large, so the
+            # fingers slide around the cup instead of pushing it
+            lateral = err - (err @ ax) * ax
+            err = err - min(self.approach_back, 3.0 * float(np.linalg.norm(lateral))) * ax
+            n = float(np.linalg.norm(err))
+            if n > step_max:
+                err = err * (step_max / n)
+        J = np.asarray(obs.grasp_jac, dtype=float).copy()
+        dq = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(3), err)
+        lo, hi = self.joint_range[:, 0] + 0.05, self.joint_range[:, 1] - 0.05
+        q_new = self.q_last + dq
+        stuck = ((q_new < lo) & (dq < 0)) | ((q_new > hi) & (dq > 0))
+        if stuck.any():  # leave joints at their limits out of the correction
+            J[:, stuck] = 0.0
+            dq = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(3), err)
+        self.q_corr = np.clip(self.q_corr + dq, -self.max_correction, self.max_correction)
+
     def _ready_to_close(self, obs: Observation, k: int) -> bool:
         if self.plan.z_mean[k] < self.close_phase:
             return False
@@ -308,19 +390,25 @@ class _ProMPPolicy:
             }
 
     def _accept(self, obs: Observation, pred) -> None:
-        # start from the robot's command: the plan is offset by (last command - plan now), and the
+        # start from the robot's command: the plan is offset by (last command without the terminal
+        # correction, which is added separately - plan now), and the
         # offset fades out with a minimum-jerk profile until the predicted arrival, so a start or
         # re-plan never makes the command jump.
         k = min(obs.step, pred.mean.shape[0] - 1)
-        self.plan_offset = self.q_last - pred.mean[k, 3:10]
+        self.plan_offset = (self.q_last - self.q_corr) - pred.mean[k, 3:10]
         self.plan_t0 = obs.t
         self.plan_t1 = obs.t + max(self.min_blend, self.blend_fraction * (pred.duration - obs.t))
+        # a re-plan (continuous mode) fades its offset exponentially instead: restarting the
+        # minimum-jerk fade at every step would never let the offset decay
+        self.replanning = self.plan is not None
         self.plan = pred
         self.n_plans += 1
         self.history.append((obs.t, pred.phase_samples[:, 0].copy(), pred.weights.copy()))
 
     def _blend(self, t: float) -> float:
         """Weight of the start offset at time t: 1 at the plan's start, 0 from ``plan_t1`` on."""
+        if self.replanning:
+            return float(np.exp(-(t - self.plan_t0) / self.replan_tau))
         s = float(np.clip((t - self.plan_t0) / (self.plan_t1 - self.plan_t0), 0.0, 1.0))
         return 1.0 - s * s * s * (10 - 15 * s + 6 * s * s)
 

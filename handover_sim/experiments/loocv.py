@@ -125,12 +125,23 @@ def _test_motion(demo, condition: str, durations: np.ndarray, fold: int):
 def run_fold(demos, fold: int, config: LoocvConfig, *, keep_artifacts: bool = False) -> dict[str, Any]:
     """Train on all demos but ``fold``, run every method on the held-out one.
 
+    Runs with one BLAS thread (threadpoolctl, restored afterwards): the ProMP core works on many
+    small matrices, for which OpenBLAS's threads cost more than they give, and folds run in
+    parallel processes.
+
     Returns
     -------
     dict
         ``records`` (list of per-method metric dicts, JSON-ready), ``timing`` (per-method median
         policy ms) and, with ``keep_artifacts``, ``artifacts`` (predictions and logs for figures).
     """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):
+        return _run_fold(demos, fold, config, keep_artifacts=keep_artifacts)
+
+
+def _run_fold(demos, fold: int, config: LoocvConfig, *, keep_artifacts: bool) -> dict[str, Any]:
     from handover_sim.policy import ROBOT_DIMS, fit_interaction_model, make_policy
     from handover_sim.sim.episode import EpisodeConfig, run_episode
     from handover_sim.sim.scene import HandoverScene
@@ -223,8 +234,7 @@ def _fold_job(args):
     from handover_sim.demos import DemoSet
 
     demos = DemoSet.load(demos_path)
-    r = run_fold(demos, fold, config)
-    return r
+    return run_fold(demos, fold, config)
 
 
 def run_loocv(demos_path: str | os.PathLike, config: LoocvConfig = LoocvConfig(), *,

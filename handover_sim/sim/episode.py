@@ -7,8 +7,9 @@ noisy, NaN while occluded; the robot's own joint state and grasp-site position) 
 :class:`Action` (joint targets, gripper command), the controller turns it into servo targets within
 the joint-position and -velocity limits, and physics advances ``scene.n_substeps`` steps.
 
-The human lets go of the cup once both fingers have touched it continuously for
-``EpisodeConfig.release_hold`` (0.1 s, as in NVlabs handover-sim), then withdraws the hand. The
+The human lets go of the cup once both fingers have held it (touching it, gripper closing)
+continuously for ``EpisodeConfig.release_hold`` (0.1 s, as in NVlabs handover-sim), then withdraws
+the hand. Open fingers pressed against the cup do not count as holding it. The
 episode succeeds if the cup is still in the gripper ``EpisodeConfig.settle`` seconds after the
 release while the robot carries it away.
 
@@ -72,6 +73,8 @@ class Observation:
         Measured robot joint positions (rad) and velocities (rad/s).
     grasp_pos : ndarray, shape (3,)
         The robot's grasp-site position from its own forward kinematics, m.
+    grasp_jac : ndarray, shape (3, 7)
+        Translational Jacobian of the grasp site w.r.t. the arm joints (m/rad).
     fingers_on_cup : tuple of bool
         (left, right) finger touching the cup (tactile sensing).
     cup_released : bool
@@ -84,6 +87,7 @@ class Observation:
     q: np.ndarray
     qd: np.ndarray
     grasp_pos: np.ndarray
+    grasp_jac: np.ndarray
     fingers_on_cup: tuple[bool, bool]
     cup_released: bool
 
@@ -204,7 +208,7 @@ def run_episode(
     rng : int or Generator
         Seed of the observation noise.
     controller : JointTrajectoryController, optional
-        Made from the scene's limits if not given.
+        Default: from the scene's limits, commands at most 85% of the velocity limits.
     on_step : callable, optional
         ``on_step(scene, obs)`` after every physics advance (e.g. to record video frames); it must
         not change the simulation state.
@@ -225,7 +229,8 @@ def run_episode(
     scene.place_cup_in_hand()  # the cup starts at rest in the hand at the motion's start
     dt = float(scene.control_dt)
     if controller is None:
-        controller = JointTrajectoryController.from_scene(scene)
+        # 85% of the velocity limits: the servos overshoot a rate-limited command by a few percent
+        controller = JointTrajectoryController.from_scene(scene, velocity_scale=0.85)
     q0 = scene.arm_qpos().copy()
     controller.reset(q0, 0.0)
     policy.reset(q0=q0, dt=dt)
@@ -263,7 +268,8 @@ def run_episode(
         left, right = scene.finger_cup_contacts()
         obs = Observation(
             t=t, step=k, wrist=y, q=scene.arm_qpos().copy(), qd=scene.arm_qvel().copy(),
-            grasp_pos=scene.site_pos("grasp").copy(), fingers_on_cup=(bool(left), bool(right)),
+            grasp_pos=scene.site_pos("grasp").copy(), grasp_jac=scene.site_jacobian("grasp"),
+            fingers_on_cup=(bool(left), bool(right)),
             cup_released=t_release is not None,
         )
         tic = time.perf_counter()
@@ -315,7 +321,7 @@ def run_episode(
         t_next = t + dt
         if t_release is None:
             left, right = scene.finger_cup_contacts()
-            if left and right:
+            if left and right and g >= 0.5:  # held: both fingers on the cup, gripper closing
                 both_since = t_next if both_since is None else both_since
                 if t_next - both_since >= config.release_hold - 1e-9:
                     scene.release_cup()

@@ -489,6 +489,13 @@ class HandoverScene:
         """(3, 3) world orientation of a site (columns = site axes), a copy."""
         return self.data.site_xmat[self.site_id(name)].reshape(3, 3).copy()
 
+    def site_jacobian(self, name: str = "grasp") -> np.ndarray:
+        """(3, 7) translational Jacobian of a site's world position w.r.t. the arm joints (m/rad),
+        at the current state (the robot's own kinematics, as a real controller would know them)."""
+        jacp = np.zeros((3, self.model.nv))
+        mujoco.mj_jacSite(self.model, self.data, jacp, None, self.site_id(name))
+        return jacp[:, self.arm_dof_adr].copy()
+
     def joint_id(self, name: str) -> int:
         """Joint id of an arm joint name (``joint1``..``joint7``) or a full joint name."""
         full = f"iiwa14/{name}" if name in ARM_JOINTS else name
@@ -510,11 +517,22 @@ class HandoverScene:
         c = self.data.contact
         return np.asarray(c.geom1[:n]), np.asarray(c.geom2[:n])
 
+    def _mask(self, geoms: np.ndarray) -> np.ndarray:
+        """Boolean (ngeom,) membership table of a geom group, cached (contact checks run every step)."""
+        key = id(geoms)
+        cache = self.__dict__.setdefault("_mask_cache", {})
+        if key not in cache:
+            m = np.zeros(self.model.ngeom, dtype=bool)
+            m[np.asarray(geoms, dtype=int)] = True
+            cache[key] = (geoms, m)  # keep `geoms` alive so its id stays unique
+        return cache[key][1]
+
     def _touching(self, ga: np.ndarray, gb: np.ndarray) -> bool:
         g1, g2 = self._contact_pairs()
         if g1.size == 0:
             return False
-        return bool(np.any((np.isin(g1, ga) & np.isin(g2, gb)) | (np.isin(g1, gb) & np.isin(g2, ga))))
+        ma, mb = self._mask(ga), self._mask(gb)
+        return bool(np.any((ma[g1] & mb[g2]) | (mb[g1] & ma[g2])))
 
     def finger_cup_contacts(self) -> tuple[bool, bool]:
         """(left, right): whether each finger touches the cup."""

@@ -1,0 +1,29 @@
+"""An mp4 of one LOOCV fold's closed-loop handover, with the observed wrist path (blue) and the
+predicted grasp-site path (red) drawn in the scene.
+
+Usage:  python scripts/render_video.py [--demos data/demos.npz] [--fold 10] [--method online-continuous]
+                                        [--out results/handover.mp4] [--camera overview]
+"""
+
+import argparse
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from handover_sim.demos import DemoSet  # noqa: E402
+from handover_sim.experiments.handover_figures import render_fold_video  # noqa: E402
+from handover_sim.experiments.loocv import ensure_demos  # noqa: E402
+from handover_sim.policy import POLICY_NAMES  # noqa: E402
+
+p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+p.add_argument("--demos", default="data/demos.npz")
+p.add_argument("--fold", type=int, default=10)
+p.add_argument("--method", default="online-continuous", choices=POLICY_NAMES)
+p.add_argument("--out", default="results/handover.mp4")
+p.add_argument("--camera", default="overview")
+p.add_argument("--width", type=int, default=640)
+p.add_argument("--height", type=int, default=480)
+a = p.parse_args()
+demos = DemoSet.load(ensure_demos(a.demos))
+path = render_fold_video(demos, a.fold, a.out, method=a.method, camera=a.camera, width=a.width, height=a.height)
+print(f"wrote {path}")

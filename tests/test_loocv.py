@@ -1,0 +1,80 @@
+"""A reduced leave-one-out evaluation in physics: the online policy takes the cup, the fixed-phase
+baseline loses at the extreme speeds, a fold is deterministic, the JSON has its schema."""
+
+import json
+
+import numpy as np
+import pytest
+
+from handover_sim.demos import make_demos
+from handover_sim.experiments.loocv import SCHEMA, LoocvConfig, run_fold, run_loocv, write_results
+
+
+@pytest.fixture(scope="module")
+def demos_path(tmp_path_factory):
+    # 12 demos span the same 2-5 s durations and handover box as the default 22 (Latin hypercube)
+    path = tmp_path_factory.mktemp("demos") / "demos.npz"
+    make_demos(n=12, seed=0, progress=False).save(path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def extreme_folds(demos_path):
+    from handover_sim.demos import DemoSet
+
+    ds = DemoSet.load(demos_path)
+    d = np.array([x.duration for x in ds])
+    return ds, int(np.argmin(d)), int(np.argmax(d))
+
+
+CFG = LoocvConfig(methods=("online-continuous", "fixed-phase"))
+
+
+@pytest.fixture(scope="module")
+def fold_results(extreme_folds):
+    ds, fast, slow = extreme_folds
+    return {f: run_fold(ds, f, CFG) for f in (fast, slow)}
+
+
+def _rec(res, method):
+    return next(r for r in res["records"] if r["method"] == method)
+
+
+def test_online_policy_takes_the_cup_at_both_extreme_speeds(fold_results):
+    for fold, res in fold_results.items():
+        r = _rec(res, "online-continuous")
+        assert r["outcome"] == "success", (fold, r["outcome"], r["detail"])
+        assert r["max_velocity_ratio"] <= 1.0
+
+
+def test_online_beats_fixed_phase_on_the_fastest_and_slowest_demo(fold_results):
+    for fold, res in fold_results.items():
+        on, fx = _rec(res, "online-continuous"), _rec(res, "fixed-phase")
+        # the fixed phase's decision prediction is conditioned with the wrong speed
+        assert on["pred_joint_rms"] < fx["pred_joint_rms"], fold
+        assert on["alpha_rel_error"] < fx["alpha_rel_error"], fold
+
+
+def test_a_fold_is_deterministic(extreme_folds, fold_results):
+    ds, fast, _ = extreme_folds
+    again = run_fold(ds, fast, CFG)
+    assert again["records"] == fold_results[fast]["records"]
+
+
+def test_json_schema_and_worker_independence(demos_path, tmp_path):
+    cfg = LoocvConfig(methods=("time-aligned",))
+    a = run_loocv(demos_path, cfg, folds=[1, 2], workers=1, progress=False)
+    b = run_loocv(demos_path, cfg, folds=[1, 2], workers=2, progress=False)
+    paths = write_results(a, tmp_path)
+    paths_b = write_results(b, tmp_path / "b")
+    assert paths["json"].read_bytes() == paths_b["json"].read_bytes()
+    doc = json.loads(paths["json"].read_text())
+    assert doc["schema"] == SCHEMA
+    assert set(doc) == {"schema", "config", "demos", "folds", "summary"}
+    assert doc["config"]["methods"] == ["time-aligned"]
+    rec = doc["folds"][0]
+    for key in ("fold", "method", "outcome", "success", "joint_rms", "grasp_error", "timing_error",
+                "alpha_rel_error", "coverage", "pred_joint_rms", "max_velocity_ratio"):
+        assert key in rec
+    assert doc["summary"]["time-aligned"]["n"] == 2
+    assert paths["csv"].read_text().splitlines()[0].startswith("fold,method")
