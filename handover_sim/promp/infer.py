@@ -168,8 +168,8 @@ def _check_dims(dims, D: int, what: str = "dims") -> tuple:
     return tuple(dl)
 
 
-def _parse_via(via, D: int):
-    """[(t, dims, values, var)] -> list of (t, dim, value, var) scalars."""
+def _parse_via_items(via, D: int) -> list:
+    """[(t, dims, values, var)] -> validated list of (t float, dims tuple, values (n,), var (n,))."""
     out = []
     if via is None:
         return out
@@ -180,8 +180,8 @@ def _parse_via(via, D: int):
         dv = _check_dims(dv, D, "via dims")
         try:
             t = float(t)
-            vals = np.asarray(vals, dtype=float)
-            var = np.asarray(var, dtype=float)
+            vals = np.array(vals, dtype=float)  # copies: the caller's arrays are never kept
+            var = np.array(var, dtype=float)
         except (TypeError, ValueError):
             raise InvalidInputError(f"via entry needs a float t, float values and var, got {item!r}")
         if vals.ndim == 0:
@@ -193,9 +193,13 @@ def _parse_via(via, D: int):
         if not (np.isfinite(t) and t >= 0 and np.isfinite(vals).all() and np.isfinite(var).all()
                 and (var >= 0).all()):
             raise InvalidInputError(f"via entry needs finite t >= 0, finite values and var >= 0, got {item!r}")
-        for d, v, s in zip(dv, vals.tolist(), var.tolist()):
-            out.append((t, d, v, s))
+        out.append((t, dv, vals, var))
     return out
+
+
+def _flat_via(items) -> list:
+    """Items of `_parse_via_items` -> list of (t, dim, value, var) scalars."""
+    return [(t, d, v, s) for t, dv, vals, var in items for d, v, s in zip(dv, vals.tolist(), var.tolist())]
 
 
 class OnlinePredictor:
@@ -387,7 +391,7 @@ class OnlinePredictor:
         model = self._model
         D, N = model.n_dofs, self._N
         out = _check_dims(out_dims, D, "out_dims")
-        vias = _parse_via(via, D)
+        vias = _parse_via_items(via, D)
         ll, logw, log_ev = self._posterior()
         w_all = np.exp(logw)
         act = np.flatnonzero(w_all >= WEIGHT_SKIP)
@@ -421,7 +425,7 @@ class OnlinePredictor:
         if T > nz:
             z_mean = np.concatenate([z_mean, np.full(T - nz, z_mean[-1])])
         if return_cov:
-            mean, var, C = self._moments_cov(vias, out, act, w, T_eff)
+            mean, var, C = self._moments_cov(_flat_via(vias), out, act, w, T_eff)
         else:
             mean, var = self._moments(vias, out, act, w, T_eff, None if rows is None else rep[rows],
                                       return_var)
@@ -476,8 +480,8 @@ class OnlinePredictor:
         N = self._N
         D = self._model.n_dofs
         cond = self._cond
-        de = tuple(d for _, d, _, _ in vias)
-        kv = [min(int(round(t / self.dt)), self.n_max - 1) for t, _, _, _ in vias]
+        de = vias[0][1] if len(vias) == 1 else sum((dv for _, dv, _, _ in vias), ())
+        kr = [min(int(round(t / self.dt)), self.n_max - 1) for t, _, _, _ in vias]  # row per item
         oN = cond.mu_o.shape[0]
         Ui = self._cond_U(U)[0]
 
@@ -489,19 +493,23 @@ class OnlinePredictor:
                                    Scv.transpose(1, 0, 2).reshape(N, -1)], axis=1)  # (N, ne (oN + UN))
             return Jv, Scv, JS_f, None if pos == list(range(len(de))) else np.array(pos)
         Jv, Scv, JS_f, pos = self._blocks(("via", de, U), make)
-        yv = np.array([v for _, _, v, _ in vias])
-        Rv = np.diag([s for _, _, _, s in vias])
+        if len(vias) == 1:
+            yv, Rv = vias[0][2], np.diag(vias[0][3])
+        else:
+            yv = np.concatenate([v for _, _, v, _ in vias])
+            Rv = np.diag(np.concatenate([r for _, _, _, r in vias]))
         Sa = act.shape[0]
         ne = len(de)
-        if all(k == kv[0] for k in kv):  # one row for every entry: two plain matrix products
-            psi1 = self._grid.Psi[act, kv[0]]  # (Sa, N)
+        if all(k == kr[0] for k in kr):  # one row for every entry: one plain matrix product
+            psi1 = self._grid.Psi[act, kr[0]]  # (Sa, N)
             psi_e = None if pos is None else np.broadcast_to(psi1[:, None, :], (Sa, ne, N))
             GS = psi1 @ JS_f
             G = GS[:, :ne * oN].reshape(Sa, ne, oN)
             SH = GS[:, ne * oN:].reshape(Sa, ne, Ui.shape[0])
         else:
             psi1 = None
-            psi_e = self._grid.Psi[act[:, None], np.array(kv)[None, :]]  # (Sa, ne, N)
+            kv = np.repeat(kr, [len(dv) for _, dv, _, _ in vias])  # row per entry
+            psi_e = self._grid.Psi[act[:, None], kv[None, :]]  # (Sa, ne, N)
             G = np.einsum("sen,eno->seo", psi_e, Jv)
             SH = np.einsum("sen,enu->seu", psi_e, Scv)
         return psi1, psi_e, pos, G, SH, yv, Rv
@@ -512,7 +520,7 @@ class OnlinePredictor:
         with need_cov also their diagonal blocks (Sa, no, N, N) of the covariance."""
         N = self._N
         cond = self._cond
-        U = tuple(out) + tuple(sorted({d for _, d, _, _ in vias} - set(out)))
+        U = tuple(out) + tuple(sorted({d for _, dv, _, _ in vias for d in dv} - set(out)))
         Ui, mu_Ui, JUt = self._cond_U(U)
         nu, no, Sa = len(U), len(out), act.shape[0]
         S = self._m.shape[0]
