@@ -292,7 +292,9 @@ class OnlinePredictor:
                 L = chol_batched(symmetrize(Sv), what="innovation covariance of an observation")
             X = np.matmul(np.linalg.inv(L), BE)  # L^-1 [C H^T, e]^T... rows: whitened gains, innovations
             Vt, z = X[:, :, :oN], X[:, :, oN]
-            self._ll -= 0.5 * (no * LOG2PI + logdet_from_chol(L) + np.einsum("si,si->s", z, z))
+            # log N(e; 0, L L^T) = -(n/2) log 2 pi - sum log diag L - |L^-1 e|^2 / 2
+            self._ll -= np.log(L.reshape(S, no * no)[:, ::no + 1]).sum(axis=1) + 0.5 * (z * z).sum(axis=1) \
+                + 0.5 * no * LOG2PI
             m += np.einsum("si,sia->sa", z, Vt)
             if self._tmp is None:
                 self._tmp = np.empty_like(C)
