@@ -76,7 +76,7 @@ def old_online_class():
         return None
 
 
-def hot_call(m, wrist, q, S, n_steps, reps, *, cls=None, return_var=False, steps=False):
+def hot_call(m, wrist, q, S, n_steps, reps, *, cls=None, return_var=False, steps=False, via=True):
     """Median / 90th-percentile / mean time (ms) of update + predict, one closed-loop replay per rep."""
     ts = []
     for rep in range(reps):
@@ -87,7 +87,9 @@ def hot_call(m, wrist, q, S, n_steps, reps, *, cls=None, return_var=False, steps
             kw = {"steps": [k, k + 1]} if steps else {}
             t0 = time.perf_counter()
             op.update(wrist[k])
-            pred = op.predict(via=[(k * DT, ROBOT, q[k], 1e-6)], out_dims=ROBOT, return_var=return_var, **kw)
+            if via:
+                kw["via"] = [(k * DT, ROBOT, q[k], 1e-6)]
+            pred = op.predict(out_dims=ROBOT, return_var=return_var, **kw)
             _ = pred.mean[k + 1, 3:10], pred.z_mean[k]
             ts.append(time.perf_counter() - t0)
     ts = np.array(ts) * 1e3
@@ -109,6 +111,12 @@ def hot_section(m, test, reps, label):
         print(line)
         st = hot_call(m, wrist, q, S, n_steps, reps, steps=True)
         print(f"  S={S}, return_var=False, steps=[k, k+1]: {st[0]:.3f} ms ({st[1]:.3f}, {st[2]:.3f})")
+        nv = hot_call(m, wrist, q, S, n_steps, reps, via=False)
+        line = f"  S={S}, return_var=False, no via: {nv[0]:.3f} ms ({nv[1]:.3f}, {nv[2]:.3f})"
+        if old is not None:
+            o = hot_call(m, wrist, q, S, n_steps, reps, cls=old, via=False)
+            line += f"   old code: {o[0]:.3f} ms ({o[1]:.3f}, {o[2]:.3f}), x{o[0] / nv[0]:.1f}"
+        print(line)
         v = hot_call(m, wrist, q, S, n_steps, reps, return_var=True)
         line = f"  S={S}, return_var=True: {v[0]:.3f} ms ({v[1]:.3f}, {v[2]:.3f})"
         if old is not None:
