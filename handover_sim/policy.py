@@ -141,7 +141,7 @@ def fit_interaction_model(
     n_basis: int = 20,
     method: str = "em",
     observe_distance: float = 0.5,
-    evidence_margin: float = 3.0,
+    evidence_margin: float = 1.0,
     n_samples: int = 50,
     rng: int | np.random.Generator = 0,
     cov_prior: float = 1e-3,
@@ -168,7 +168,9 @@ def fit_interaction_model(
     evidence_margin : float
         The threshold is the lowest training value minus this many nats per coordinate. A training
         demo's own evidence is optimistic (it is in the training set); the margin leaves room for
-        new movements of the same kind.
+        new movements of the same kind. With 1 nat, held-out handovers (about 0.1-0.2 nats below
+        the training minimum) pass and a person walking sideways (about 2 nats below) is declined
+        (tests/test_policy.py).
     n_samples : int
         Phase samples used in the calibration.
     rng : int or Generator

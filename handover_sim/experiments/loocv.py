@@ -21,8 +21,12 @@ Per fold and method (``folds`` in the JSON):
   prediction's mean +- 2 sigma;
 - ``max_velocity_ratio``, ``limit_clips``: peak |qd| / limit, control steps rate-limited.
 
-Wall-clock figures (policy time per update) go to ``timing.json``, not to ``loocv.json``, so that
-``loocv.json`` is identical for a fixed seed whatever the number of worker processes.
+Wall-clock figures (policy time per update) go to ``loocv_timing.json``, not to ``loocv.json``.
+The metrics in ``loocv.json`` are rounded to 6 significant digits. The last bits (~1e-12 relative)
+of a fold's floating-point results vary with the process it runs in (cause not pinned down; one
+episode repeated in one process is bit-identical), and a contact event in the closed loop can
+amplify that to ~1e-5 in a metric, so the file is the same for any number of workers up to that
+(outcomes have never differed).
 """
 
 from __future__ import annotations
@@ -345,6 +349,17 @@ def format_table(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _rounded(obj, sig: int = 6):
+    """Floats rounded to ``sig`` significant digits, recursively (for the results JSON)."""
+    if isinstance(obj, float):
+        return float(f"{obj:.{sig}g}") if np.isfinite(obj) else obj
+    if isinstance(obj, dict):
+        return {k: _rounded(v, sig) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_rounded(v, sig) for v in obj]
+    return obj
+
+
 def _atomic_write(path: Path, text: str) -> None:
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     tmp.write_text(text)
@@ -355,7 +370,10 @@ def write_results(result: dict[str, Any], out_dir: str | os.PathLike, *, stem: s
     """Write ``<stem>.json`` (deterministic), ``<stem>_timing.json``, ``<stem>.csv``, ``<stem>.txt``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    det = {k: v for k, v in result.items() if k != "timing"}
+    # Metrics are rounded to 6 significant digits: the last bits of a fold's floating-point results
+    # (about 1e-12 relative) vary with the process it runs in (BLAS kernels), and the closed loop
+    # carries them into every metric; discrete outcomes are unaffected.
+    det = {k: (_rounded(v) if k in ("folds", "summary") else v) for k, v in result.items() if k != "timing"}
     paths = {"json": out / f"{stem}.json", "timing": out / f"{stem}_timing.json",
              "csv": out / f"{stem}.csv", "table": out / f"{stem}.txt"}
     _atomic_write(paths["json"], json.dumps(det, indent=1, sort_keys=True))

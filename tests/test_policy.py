@@ -1,0 +1,89 @@
+"""Interaction-ProMP policies driven by synthetic observations (no physics)."""
+
+import numpy as np
+import pytest
+
+from handover_sim.demos import make_demos
+from handover_sim.errors import InvalidInputError, UnknownNameError
+from handover_sim.policy import fit_interaction_model, make_policy, window_length
+from handover_sim.sim.episode import Observation
+from handover_sim.sim.human import HumanMotion
+
+
+@pytest.fixture(scope="module")
+def demos():
+    return make_demos(n=10, seed=2, progress=False)
+
+
+@pytest.fixture(scope="module")
+def model(demos):
+    train = list(demos)[1:]
+    return fit_interaction_model([d.trajectory() for d in train], demos.dt,
+                                 cup_offsets=np.array([d.cup_place - d.place for d in train]),
+                                 noise_std=(0.003, 0.003), max_iter=3)
+
+
+def _obs(k, dt, wrist, q):
+    return Observation(t=k * dt, step=k, wrist=wrist, q=q, qd=np.zeros(7), grasp_pos=np.zeros(3),
+                       grasp_jac=np.zeros((3, 7)), fingers_on_cup=(False, False), cup_released=False)
+
+
+def _drive(policy, wrist_path, q0, dt):
+    policy.reset(q0=q0, dt=dt)
+    cmds = []
+    for k, w in enumerate(wrist_path):
+        cmds.append(policy.act(_obs(k, dt, w, cmds[-1] if cmds else q0)).q_target)
+    return np.array(cmds)
+
+
+def test_window_length_counts_rows_to_the_distance():
+    w = np.c_[np.linspace(0, 1, 11), np.zeros(11), np.zeros(11)]
+    w[3] = np.nan
+    assert window_length(w, 0.5) == 6  # row 5 is 0.5 m from row 0
+    assert window_length(w, 2.0) is None
+
+
+@pytest.mark.parametrize("name", ["online-paper", "online-continuous", "fixed-phase"])
+def test_plan_starts_where_the_robot_is(model, demos, name):
+    d = demos[0]
+    pol = make_policy(name, model, rng=0)
+    pol.reset(q0=d.q[0], dt=d.dt)
+    q_prev, k = d.q[0], 0
+    while pol.plan is None:
+        q_prev = pol.act(_obs(k, d.dt, d.wrist[k], q_prev)).q_target
+        k += 1
+    # at the step the first plan was made the command moved by the plan's own step, not by the
+    # offset between home and the plan at that time (~0.1 rad here)
+    j = k - 1
+    plan_step = np.abs(pol.plan.mean[j + 1, 3:10] - pol.plan.mean[j, 3:10]).max()
+    offset = np.abs(pol.plan_offset).max()
+    assert np.abs(q_prev - d.q[0]).max() <= plan_step + 1e-3
+    assert offset > 10 * (plan_step + 1e-3)  # the test would see a jump if there were one
+
+
+def test_a_foreign_movement_is_declined(model, demos):
+    # the person walks sideways instead of toward the robot: no learned phase explains it
+    d = demos[0]
+    foreign = HumanMotion(place=d.wrist[0] + [0.0, 1.4, 0.3], duration=3.0, start=d.wrist[0])
+    path = foreign.wrist(np.arange(0, 3.0, d.dt))
+    pol = make_policy("online-paper", model, rng=0)
+    cmds = _drive(pol, path, d.q[0], d.dt)
+    assert pol.declined
+    np.testing.assert_array_equal(cmds, np.repeat(d.q[0][None], len(cmds), 0))
+
+
+def test_a_familiar_movement_is_not_declined(model, demos):
+    d = demos[0]  # held out of the training set
+    pol = make_policy("online-paper", model, rng=0)
+    _drive(pol, d.wrist, d.q[0], d.dt)
+    assert not pol.declined and pol.plan is not None
+    assert pol.decision["log_evidence_per_coord"] > model.evidence_threshold
+
+
+def test_bad_names_and_inputs(model):
+    with pytest.raises(UnknownNameError, match="online-paper"):
+        make_policy("online", model)
+    with pytest.raises(InvalidInputError, match="alpha_true"):
+        make_policy("time-aligned", model)
+    with pytest.raises(InvalidInputError, match=r"\(T, 10\)"):
+        fit_interaction_model([np.zeros((10, 3))] * 3, 0.01, cup_offsets=np.zeros((3, 3)))
