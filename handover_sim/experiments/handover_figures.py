@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -132,24 +133,16 @@ def render_fold_video(demos, fold: int, path: Path, *, config=None, method: str 
     """Re-run one fold's episode of ``method`` and write an mp4 with the predicted path drawn."""
     import mujoco
 
-    from handover_sim.experiments.loocv import LoocvConfig, _fold_seed, _test_motion, recorded_trajectories
-    from handover_sim.policy import ROBOT_DIMS, fit_interaction_model, make_policy
+    from handover_sim.experiments.loocv import LoocvConfig, _fold_seed, fold_policy, fold_setup
+    from handover_sim.policy import ROBOT_DIMS
     from handover_sim.sim.episode import EpisodeConfig, run_episode
     from handover_sim.sim.render import Overlay, Renderer, VideoWriter
     from handover_sim.sim.scene import HandoverScene
 
     config = config or LoocvConfig()
-    train = [d for i, d in enumerate(demos) if i != fold]
-    test = demos[fold]
-    model = fit_interaction_model(
-        recorded_trajectories(train, config, fold), test.dt, cup_offsets=np.array([d.cup_place - d.place for d in train]),
-        n_basis=config.n_basis, method=config.method, max_iter=config.em_iters,
-        observe_distance=config.observe_distance, rng=_fold_seed(config.seed, fold, 99))
-    motion, occlusion = _test_motion(test, "nominal", np.array([d.duration for d in demos]), fold)
-    j = config.methods.index(method) if method in config.methods else 0
-    n_samples = config.continuous_samples if method == "online-continuous" else config.paper_samples
-    policy = make_policy(method, model, alpha_true=1.0 / motion.t_end, rng=_fold_seed(config.seed, fold, j),
-                         observe_distance=config.observe_distance, n_samples=n_samples)
+    _, _, model, motion, _ = fold_setup(demos, fold, replace(config, condition="nominal"))
+    j = config.methods.index(method) if method in config.methods else len(config.methods)
+    policy = fold_policy(method, model, motion, config, fold)
     scene = HandoverScene()
     fk = mujoco.MjData(scene.model)
     grasp_site = scene.site_id("grasp")

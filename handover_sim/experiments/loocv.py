@@ -146,21 +146,11 @@ def run_fold(demos, fold: int, config: LoocvConfig, *, keep_artifacts: bool = Fa
 
 
 def _run_fold(demos, fold: int, config: LoocvConfig, *, keep_artifacts: bool) -> dict[str, Any]:
-    from handover_sim.policy import ROBOT_DIMS, fit_interaction_model, make_policy
+    from handover_sim.policy import ROBOT_DIMS
     from handover_sim.sim.episode import EpisodeConfig, run_episode
     from handover_sim.sim.scene import HandoverScene
 
-    if not 0 <= fold < len(demos):
-        raise InvalidInputError(f"fold must be in [0, {len(demos)}), got {fold}")
-    train = [d for i, d in enumerate(demos) if i != fold]
-    test = demos[fold]
-    model = fit_interaction_model(
-        recorded_trajectories(train, config, fold), test.dt,
-        cup_offsets=np.array([d.cup_place - d.place for d in train]),
-        n_basis=config.n_basis, method=config.method, max_iter=config.em_iters,
-        observe_distance=config.observe_distance, rng=_fold_seed(config.seed, fold, 99),
-    )
-    motion, occlusion = _test_motion(test, config.condition, np.array([d.duration for d in demos]), fold)
+    train, test, model, motion, occlusion = fold_setup(demos, fold, config)
     noise = 0.01 if config.condition == "noise_1cm" else config.obs_noise_std
     ep_cfg = EpisodeConfig(obs_noise_std=noise, occlusion=occlusion)
     alpha_true = 1.0 / motion.t_end
@@ -171,9 +161,7 @@ def _run_fold(demos, fold: int, config: LoocvConfig, *, keep_artifacts: bool) ->
     scene = HandoverScene()
     records, timing, artifacts = [], {}, {}
     for j, name in enumerate(config.methods):
-        n_samples = config.continuous_samples if name == "online-continuous" else config.paper_samples
-        policy = make_policy(name, model, alpha_true=alpha_true, rng=_fold_seed(config.seed, fold, j),
-                             observe_distance=config.observe_distance, n_samples=n_samples)
+        policy = fold_policy(name, model, motion, config, fold)
         res = run_episode(scene, motion, policy, config=ep_cfg, rng=_fold_seed(config.seed, fold, 50 + j))
         rec: dict[str, Any] = {
             "fold": fold, "method": name, "condition": config.condition, "outcome": res.outcome,
@@ -210,6 +198,35 @@ def _run_fold(demos, fold: int, config: LoocvConfig, *, keep_artifacts: bool) ->
         artifacts["model"] = model
         out["artifacts"] = artifacts
     return out
+
+
+def fold_setup(demos, fold: int, config: LoocvConfig):
+    """Fold ``fold``: (train demos, test demo, interaction model learned on train, test motion under
+    ``config.condition``, its occlusion window or None)."""
+    from handover_sim.policy import fit_interaction_model
+
+    if not 0 <= fold < len(demos):
+        raise InvalidInputError(f"fold must be in [0, {len(demos)}), got {fold}")
+    train = [d for i, d in enumerate(demos) if i != fold]
+    test = demos[fold]
+    model = fit_interaction_model(
+        recorded_trajectories(train, config, fold), test.dt,
+        cup_offsets=np.array([d.cup_place - d.place for d in train]),
+        n_basis=config.n_basis, method=config.method, max_iter=config.em_iters,
+        observe_distance=config.observe_distance, rng=_fold_seed(config.seed, fold, 99),
+    )
+    motion, occlusion = _test_motion(test, config.condition, np.array([d.duration for d in demos]), fold)
+    return train, test, model, motion, occlusion
+
+
+def fold_policy(name: str, model, motion, config: LoocvConfig, fold: int):
+    """The policy ``name`` of fold ``fold``, seeded as in the LOOCV."""
+    from handover_sim.policy import make_policy
+
+    j = config.methods.index(name) if name in config.methods else len(config.methods)
+    n_samples = config.continuous_samples if name == "online-continuous" else config.paper_samples
+    return make_policy(name, model, alpha_true=1.0 / motion.t_end, rng=_fold_seed(config.seed, fold, j),
+                       observe_distance=config.observe_distance, n_samples=n_samples)
 
 
 def recorded_trajectories(train, config: LoocvConfig, fold: int) -> list[np.ndarray]:
