@@ -243,6 +243,7 @@ class _ProMPPolicy:
         approach_back: float = 0.06,
         max_correction: float = 1.5,
         joint_range: np.ndarray | None = None,
+        cup_window: int = 10,
         blocked_tol: float = 0.05,
         rng: int | np.random.Generator = 0,
     ):
@@ -263,6 +264,7 @@ class _ProMPPolicy:
         self.approach_axis = ax / np.linalg.norm(ax)
         self.approach_back = float(approach_back)
         self.max_correction = float(max_correction)
+        self.cup_window = int(cup_window)
         self.joint_range = IIWA_JOINT_RANGE if joint_range is None else np.asarray(joint_range, dtype=float)
         self.blocked_tol = float(blocked_tol)
         self._seed = rng
@@ -279,7 +281,6 @@ class _ProMPPolicy:
         self.wrist_rows: list[np.ndarray] = []
         self.plan = None  # Prediction
         self.replanning = False
-        self.plan_step = 0  # step index at which the plan was made
         self.decision = None  # dict written at the first plan
         self.closed = False
         self.t_release = None
@@ -323,11 +324,14 @@ class _ProMPPolicy:
         return window_length(self._observed(), distance)
 
     def _cup_estimate(self) -> np.ndarray | None:
-        rows = self._observed()
+        """Cup position from the observed wrist: the mean of the last ``cup_window`` observed rows
+        (0.1 s: near the handover the wrist is almost still, and averaging divides the sensor noise
+        by about 3) plus the learned wrist-to-cup offset."""
+        rows = self._observed()[-self.cup_window:]
         ok = np.all(np.isfinite(rows), axis=1)
         if not ok.any():
             return None
-        return rows[np.nonzero(ok)[0][-1]] + self.model.cup_offset
+        return rows[ok].mean(axis=0) + self.model.cup_offset
 
     def _correct(self, obs: Observation, k: int) -> None:
         """Terminal correction: near the handover, move the grasp site toward the observed cup.
@@ -387,7 +391,7 @@ class _ProMPPolicy:
                 "t": obs.t,
                 "step": obs.step,
                 "alpha_mean": float(pred.alpha_mean[0]),
-                "log_evidence_per_coord": float(pred.log_evidence / max(1, 3 * pred.n_observed)),
+                "log_evidence_per_coord": self._evidence_per_coord(pred),
                 "prediction": pred,
             }
 
@@ -414,8 +418,13 @@ class _ProMPPolicy:
         s = float(np.clip((t - self.plan_t0) / (self.plan_t1 - self.plan_t0), 0.0, 1.0))
         return 1.0 - s * s * s * (10 - 15 * s + 6 * s * s)
 
+    def _evidence_per_coord(self, pred) -> float:
+        """Log evidence per observed (finite) wrist coordinate: occluded rows do not count."""
+        n = int(np.isfinite(self._observed()[: pred.n_observed]).sum())
+        return float(pred.log_evidence / max(1, n))
+
     def _check_evidence(self, pred) -> bool:
-        per = pred.log_evidence / max(1, 3 * pred.n_observed)
+        per = self._evidence_per_coord(pred)
         if per < self.model.evidence_threshold:
             self._declined = True
         return not self._declined

@@ -87,3 +87,16 @@ def test_bad_names_and_inputs(model):
         make_policy("time-aligned", model)
     with pytest.raises(InvalidInputError, match=r"\(T, 10\)"):
         fit_interaction_model([np.zeros((10, 3))] * 3, 0.01, cup_offsets=np.zeros((3, 3)))
+
+
+def test_occlusion_does_not_dilute_the_evidence(model, demos):
+    # 30 % of the observation window hidden: the evidence per observed coordinate stays the same
+    # kind of number as without occlusion, so a familiar movement is still accepted
+    d = demos[0]
+    m = window_length(d.wrist, 0.5)
+    occluded = d.wrist.copy()
+    occluded[int(0.35 * m): int(0.65 * m)] = np.nan
+    pol = make_policy("online-paper", model, rng=0)
+    _drive(pol, occluded, d.q[0], d.dt)
+    assert not pol.declined
+    assert pol.decision["log_evidence_per_coord"] > model.evidence_threshold

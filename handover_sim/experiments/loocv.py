@@ -19,7 +19,9 @@ Per fold and method (``folds`` in the JSON):
   prediction with 50 cm of wrist motion observed);
 - ``coverage``: fraction of the taught joint values (all joints, t in [0, T_i]) inside the decision
   prediction's mean +- 2 sigma;
-- ``max_velocity_ratio``, ``limit_clips``: peak |qd| / limit, control steps rate-limited.
+- ``max_velocity_ratio``, ``limit_clips``: peak |qd| / limit, control steps rate-limited;
+- ``correction_start_distance``: grasp site to cup estimate (m) when the terminal correction
+  began (predicted phase 0.85): how far the ProMP alone brought the gripper.
 
 Wall-clock figures (policy time per update) go to ``loocv_timing.json``, not to ``loocv.json``.
 The metrics in ``loocv.json`` are rounded to 6 significant digits. The last bits (~1e-12 relative)
@@ -84,7 +86,11 @@ class LoocvConfig:
     paper_samples, continuous_samples : int
         Phase samples of the paper mode (15, as in the paper) and of the continuous mode.
     obs_noise_std : float
-        Motion-capture noise of the wrist observation, m.
+        Motion-capture noise of the wrist observation, m (the "noise_1cm" condition uses 0.01).
+    model_wrist_noise : float
+        Wrist observation noise std the interaction ProMP assumes, m; the model uses
+        ``max(model_wrist_noise, sensor noise)``: the robot knows its sensor's noise, so under 1 cm
+        noise its model (and the evidence threshold calibrated with it) assumes 1 cm.
     condition : str
         One of :data:`STRESS_CONDITIONS` ("nominal" is the plain LOOCV).
     """
@@ -98,6 +104,7 @@ class LoocvConfig:
     paper_samples: int = 15
     continuous_samples: int = 50
     obs_noise_std: float = 0.001
+    model_wrist_noise: float = 0.003
     condition: str = "nominal"
 
 
@@ -151,8 +158,7 @@ def _run_fold(demos, fold: int, config: LoocvConfig, *, keep_artifacts: bool) ->
     from handover_sim.sim.scene import HandoverScene
 
     train, test, model, motion, occlusion = fold_setup(demos, fold, config)
-    noise = 0.01 if config.condition == "noise_1cm" else config.obs_noise_std
-    ep_cfg = EpisodeConfig(obs_noise_std=noise, occlusion=occlusion)
+    ep_cfg = EpisodeConfig(obs_noise_std=sensor_noise(config), occlusion=occlusion)
     alpha_true = 1.0 / motion.t_end
     nominal = config.condition == "nominal"
     q_true = test.q  # (T, 7)
@@ -170,6 +176,7 @@ def _run_fold(demos, fold: int, config: LoocvConfig, *, keep_artifacts: bool) ->
             "timing_error": None if res.t_close is None else float(res.t_close - motion.t_end),
             "max_velocity_ratio": float(res.max_velocity_ratio), "limit_clips": res.limit_clips,
             "n_plans": int(policy.n_plans),
+            "correction_start_distance": policy.correction_start_error,
         }
         n = min(T, res.q.shape[0])
         rec["joint_rms"] = float(np.sqrt(np.mean((res.q[:n] - q_true[:n]) ** 2))) if nominal and n == T else None
@@ -214,9 +221,15 @@ def fold_setup(demos, fold: int, config: LoocvConfig):
         cup_offsets=np.array([d.cup_place - d.place for d in train]),
         n_basis=config.n_basis, method=config.method, max_iter=config.em_iters,
         observe_distance=config.observe_distance, rng=_fold_seed(config.seed, fold, 99),
+        noise_std=(max(config.model_wrist_noise, sensor_noise(config)), 0.003),
     )
     motion, occlusion = _test_motion(test, config.condition, np.array([d.duration for d in demos]), fold)
     return train, test, model, motion, occlusion
+
+
+def sensor_noise(config: LoocvConfig) -> float:
+    """Std of the wrist observation noise under ``config.condition``, m."""
+    return 0.01 if config.condition == "noise_1cm" else config.obs_noise_std
 
 
 def fold_policy(name: str, model, motion, config: LoocvConfig, fold: int):
@@ -321,7 +334,7 @@ def _stats(values) -> dict[str, float | None]:
 
 
 METRICS = ("joint_rms", "pred_joint_rms", "grasp_error", "timing_error", "alpha_rel_error", "coverage",
-           "max_velocity_ratio")
+           "max_velocity_ratio", "correction_start_distance")
 
 
 def summarize(records: list[dict], methods) -> dict[str, Any]:
