@@ -219,6 +219,32 @@ class _ProMPPolicy:
     """Shared machinery: observe, decide, execute a plan, close, carry the cup away.
 
     Subclasses decide when and how to plan (:meth:`_maybe_plan`).
+
+    Parameters
+    ----------
+    model : InteractionModel
+    observe_distance : float
+        Wrist displacement (m) at which a plan-once policy decides (the paper's 50 cm).
+    n_samples : int
+        Phase samples alpha_j drawn from p(alpha) (15 in the paper).
+    close_phase, close_tol : float
+        The gripper closes once the posterior-mean phase is >= ``close_phase`` and the grasp site
+        is within ``close_tol`` (m) of the cup estimate.
+    min_blend, blend_fraction, replan_tau : float
+        Start blending: the offset between the robot's command and a new plan fades out by
+        minimum jerk over max(``min_blend``, ``blend_fraction`` x time to go) s; at re-plans it
+        decays exponentially with time constant ``replan_tau`` s.
+    retreat_time, hold_after_release : float
+        After the release: hold ``hold_after_release`` s, then carry the cup back to the home
+        posture in ``retreat_time`` s.
+    terminal_correction, correct_phase, correct_speed, approach_axis, approach_back,
+    max_correction, blocked_tol : see :meth:`_correct`.
+    joint_range : ndarray (7, 2), optional
+        Joint ranges (rad) the correction keeps 0.05 rad away from; default the iiwa's.
+    cup_window : int
+        Observed rows averaged for the cup estimate.
+    rng : int or Generator
+        Seed of the phase samples.
     """
 
     name = "promp"
