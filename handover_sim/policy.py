@@ -147,6 +147,7 @@ def fit_interaction_model(
     cov_prior: float = 1e-3,
     noise_std: tuple[float, float] | None = (0.003, 0.003),
     max_iter: int = 100,
+    phase_prior_scale: float = 1.0,
     **promp_kwargs,
 ) -> InteractionModel:
     """Learn the interaction ProMP from demonstrations.
@@ -188,6 +189,11 @@ def fit_interaction_model(
         coverage 0.93 (vs 0.57 with learned noise) at 0.06 rad joint RMS (vs 0.04).
     max_iter : int
         EM iterations at most.
+    phase_prior_scale : float
+        The learned phase prior's standard deviation is multiplied by this before phase samples
+        are drawn from it (1 = the paper). The samples carry no prior weight (eq. 19, footnote 4),
+        so a wider prior only spreads the samples: in leave-one-out the fastest and slowest
+        demonstration lie outside the others' range of phases.
     **promp_kwargs
         Passed to :class:`ProMP`.
     """
@@ -202,6 +208,9 @@ def fit_interaction_model(
     noise_var = None if noise_std is None else np.r_[[noise_std[0] ** 2] * 3, [noise_std[1] ** 2] * 7]
     promp = ProMP(10, n_basis=n_basis, cov_prior=cov_prior, noise_var=noise_var,
                   **promp_kwargs).fit(trajectories, dt, method=method, max_iter=max_iter)
+    if phase_prior_scale <= 0:
+        raise InvalidInputError(f"phase_prior_scale must be > 0, got {phase_prior_scale!r}")
+    promp.Sigma_alpha_ = promp.Sigma_alpha_ * float(phase_prior_scale) ** 2
     ev = []
     for x in trajectories:
         m = window_length(x[:, :3], observe_distance) or x.shape[0]

@@ -91,6 +91,8 @@ class LoocvConfig:
         Wrist observation noise std the interaction ProMP assumes, m; the model uses
         ``max(model_wrist_noise, sensor noise)``: the robot knows its sensor's noise, so under 1 cm
         noise its model (and the evidence threshold calibrated with it) assumes 1 cm.
+    phase_prior_scale : float
+        Factor on the phase prior's std before sampling (see ``fit_interaction_model``).
     condition : str
         One of :data:`STRESS_CONDITIONS` ("nominal" is the plain LOOCV).
     """
@@ -105,6 +107,7 @@ class LoocvConfig:
     continuous_samples: int = 50
     obs_noise_std: float = 0.001
     model_wrist_noise: float = 0.003
+    phase_prior_scale: float = 1.0
     condition: str = "nominal"
 
 
@@ -222,6 +225,7 @@ def fold_setup(demos, fold: int, config: LoocvConfig):
         n_basis=config.n_basis, method=config.method, max_iter=config.em_iters,
         observe_distance=config.observe_distance, rng=_fold_seed(config.seed, fold, 99),
         noise_std=(max(config.model_wrist_noise, sensor_noise(config)), 0.003),
+        phase_prior_scale=config.phase_prior_scale,
     )
     motion, occlusion = _test_motion(test, config.condition, np.array([d.duration for d in demos]), fold)
     return train, test, model, motion, occlusion
