@@ -35,7 +35,8 @@ def _cmd_loocv(a: argparse.Namespace) -> None:
     from handover_sim.experiments.loocv import run_loocv_cli
 
     run_loocv_cli(out_dir=a.out, demos_path=a.demos, seed=a.seed, workers=a.workers,
-                  stress=a.stress, folds=a.folds, progress=not a.quiet)
+                  stress=a.stress, folds=a.folds, progress=not a.quiet,
+                  phase_prior_scale=a.phase_prior_scale)
 
 
 def _cmd_run(a: argparse.Namespace) -> None:
@@ -83,6 +84,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", type=int, default=None)
     s.add_argument("--folds", type=int, nargs="*", default=None, help="only these fold indices")
     s.add_argument("--stress", action="store_true", help="also run the stress conditions")
+    s.add_argument("--phase-prior-scale", type=float, default=1.0,
+                   help="factor on the phase prior's std before sampling (1 = the paper)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=_cmd_loocv)
     return p

@@ -444,13 +444,13 @@ def ensure_demos(path: str | os.PathLike, *, n: int = 22, seed: int = 0, progres
 
 
 def run_loocv_cli(*, out_dir="results/loocv", demos_path=None, seed=0, workers=None, stress=False,
-                  folds=None, progress=True) -> dict[str, Any]:
+                  folds=None, progress=True, phase_prior_scale: float = 1.0) -> dict[str, Any]:
     """``handover-sim loocv``: nominal LOOCV (and the stress conditions), tables printed and written."""
     demos_path = demos_path or ensure_demos("data/demos.npz", progress=progress)
     conditions = STRESS_CONDITIONS if stress else ("nominal",)
     results = {}
     for cond in conditions:
-        cfg = LoocvConfig(seed=seed, condition=cond)
+        cfg = LoocvConfig(seed=seed, condition=cond, phase_prior_scale=phase_prior_scale)
         t0 = time.perf_counter()
         res = run_loocv(demos_path, cfg, folds=folds, workers=workers, progress=progress)
         wall = time.perf_counter() - t0
