@@ -247,7 +247,7 @@ class _ProMPPolicy:
         After the release: hold ``hold_after_release`` s, then carry the cup back to the home
         posture in ``retreat_time`` s.
     terminal_correction, correct_phase, correct_speed, approach_axis, approach_back,
-    max_correction, blocked_tol : see :meth:`_correct`.
+    max_correction : see :meth:`_correct`.
     joint_range : ndarray (7, 2), optional
         Joint ranges (rad) the correction keeps 0.05 rad away from; default the iiwa's.
     cup_window : int
@@ -279,7 +279,6 @@ class _ProMPPolicy:
         max_correction: float = 1.5,
         joint_range: np.ndarray | None = None,
         cup_window: int = 10,
-        blocked_tol: float = 0.05,
         rng: int | np.random.Generator = 0,
     ):
         self.model = model
@@ -301,7 +300,6 @@ class _ProMPPolicy:
         self.max_correction = float(max_correction)
         self.cup_window = int(cup_window)
         self.joint_range = IIWA_JOINT_RANGE if joint_range is None else np.asarray(joint_range, dtype=float)
-        self.blocked_tol = float(blocked_tol)
         self._seed = rng
         self._declined = False
 
@@ -348,7 +346,10 @@ class _ProMPPolicy:
                 self.closed = True
             if self.closed:
                 q = self.q_last  # hold where the gripper closed
-        self.q_last = np.array(q, dtype=float)
+        # a plan may leave the joint range (the controller would clip it); keep the command, and
+        # so the terminal correction's reference, feasible
+        self.q_last = np.clip(np.asarray(q, dtype=float), self.joint_range[:, 0] + 0.01,
+                              self.joint_range[:, 1] - 0.01)
         return Action(q_target=self.q_last.copy(), gripper=1.0 if self.closed else 0.0)
 
     # --- pieces ---------------------------------------------------------------------------
@@ -377,8 +378,7 @@ class _ProMPPolicy:
         ``max_correction`` rad per joint). While the lateral error is large the target lies up to
         ``approach_back`` (6 cm, the demonstrations' pre-grasp) behind the cup along
         ``approach_axis`` (world +x, the robot-to-human direction). While an open finger touches
-        the cup (tactile) or a joint lags its command by more than ``blocked_tol`` rad, the
-        correction backs off along the approach axis instead.
+        the cup (tactile), the correction backs off along the approach axis instead.
         """
         if self.plan.z_mean[k] < self.correct_phase:
             return
@@ -390,11 +390,10 @@ class _ProMPPolicy:
             self.correction_start_error = float(np.linalg.norm(err))
         ax = self.approach_axis
         step_max = self.correct_speed * self.dt
-        blocked = (np.max(np.abs(np.asarray(obs.q) - self.q_last)) > self.blocked_tol
-                   or any(obs.fingers_on_cup))
+        blocked = any(obs.fingers_on_cup)
         if blocked:
-            # an open finger pressing on the cup (or the arm held back): back off along the
-            # approach axis instead of pushing, and re-align from there
+            # an open finger pressing on the cup: back off along the approach axis instead of
+            # pushing, and re-align from there
             err = -step_max * ax
         else:
             # aim behind the cup along the approach axis while the lateral error is large, so the
