@@ -100,3 +100,48 @@ def test_occlusion_does_not_dilute_the_evidence(model, demos):
     _drive(pol, occluded, d.q[0], d.dt)
     assert not pol.declined
     assert pol.decision["log_evidence_per_coord"] > model.evidence_threshold
+
+
+def _corrector(model, q0):
+    pol = make_policy("online-paper", model, rng=0)
+    pol.reset(q0=q0, dt=model.dt)
+    pol.wrist_rows = [np.array([1.0, 0.0, 1.1])]  # the cup is then at this + model.cup_offset
+
+    class _Plan:  # the correction only reads the predicted phase
+        z_mean = np.ones(10)
+
+    pol.plan = _Plan()
+    return pol
+
+
+def _obs_at(q, grasp, J, touching=False):
+    return Observation(t=0.0, step=0, wrist=np.array([1.0, 0.0, 1.1]), q=q, qd=np.zeros(7),
+                       grasp_pos=grasp, grasp_jac=J, fingers_on_cup=(touching, False), cup_released=False)
+
+
+def test_terminal_correction_moves_toward_the_cup_and_backs_off_on_touch(model):
+    rng = np.random.default_rng(0)
+    J = rng.standard_normal((3, 7)) * 0.3
+    q0 = np.zeros(7)
+    cup = np.array([1.0, 0.0, 1.1]) + model.cup_offset
+    grasp = cup + np.array([-0.1, 0.0, 0.0])  # straight behind the cup: no lateral error
+    pol = _corrector(model, q0)
+    pol._correct(_obs_at(q0, grasp, J), 0)
+    step = J @ pol.q_corr
+    # one control step toward the cup, at most correct_speed * dt (DLS damping shortens it a bit)
+    assert step[0] > 0 and np.linalg.norm(step) <= pol.correct_speed * pol.dt + 1e-9
+    pol = _corrector(model, q0)
+    pol._correct(_obs_at(q0, grasp, J, touching=True), 0)
+    assert (J @ pol.q_corr)[0] < 0  # an open finger on the cup: back off along -x
+
+
+def test_terminal_correction_leaves_joints_at_their_limits_alone(model):
+    J = np.zeros((3, 7))
+    J[0, 3] = 1.0  # only joint 4 moves the grasp site in x ...
+    J[0, 1] = 0.5  # ... and joint 2 does too
+    q0 = np.zeros(7)
+    q0[3] = 2.0944 - 0.02  # joint 4 within 0.05 rad of its upper limit
+    cup = np.array([1.0, 0.0, 1.1]) + model.cup_offset
+    pol = _corrector(model, q0)
+    pol._correct(_obs_at(q0, cup - [0.1, 0, 0], J), 0)
+    assert pol.q_corr[3] == 0.0 and pol.q_corr[1] > 0
