@@ -22,7 +22,6 @@ from __future__ import annotations
 import io
 import json
 import os
-import tempfile
 import time
 import zipfile
 from collections.abc import Iterator, Sequence
@@ -32,6 +31,7 @@ from typing import Any, overload
 
 import numpy as np
 
+from handover_sim._io import atomic_path
 from handover_sim.errors import FileFormatError, InvalidInputError, ShapeError, UnknownNameError
 
 __all__ = ["Demonstration", "DemoSet", "make_demos", "SCHEMA_VERSION", "FORMAT_NAME", "N_JOINTS"]
@@ -310,25 +310,14 @@ class DemoSet(Sequence):
         for i, d in enumerate(self):
             for name in _ARRAYS:
                 entries.append((f"d{i:03d}_{name}.npy", _npy_bytes(getattr(d, name))))
-        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as f:
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as f:
                 with zipfile.ZipFile(f, "w", compression=zipfile.ZIP_DEFLATED) as z:
                     for name, data in entries:
                         info = zipfile.ZipInfo(name, date_time=_ZIP_DATE)
                         info.compress_type = zipfile.ZIP_DEFLATED
                         info.external_attr = 0o644 << 16
                         z.writestr(info, data)
-                f.flush()
-                os.fsync(f.fileno())
-            umask = os.umask(0)
-            os.umask(umask)
-            os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file the usual mode
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
         return path
 
     @classmethod

@@ -312,6 +312,10 @@ class _ProMPPolicy:
         self.dt = float(dt)
         self.q_last = self.q0.copy()
         self.wrist_rows: list[np.ndarray] = []
+        self._p0: np.ndarray | None = None  # first observed wrist position
+        self._max_disp = 0.0  # largest displacement from it so far, m
+        self._reached: dict[float, int] = {}  # distance -> rows observed when first reached
+        self._n_finite = 0  # finite wrist coordinates observed so far
         self.plan = None  # Prediction
         self.replanning = False
         self.decision = None  # dict written at the first plan
@@ -329,7 +333,7 @@ class _ProMPPolicy:
         return self._declined
 
     def act(self, obs: Observation) -> Action:
-        self.wrist_rows.append(np.asarray(obs.wrist, dtype=float))
+        self._observe(np.asarray(obs.wrist, dtype=float))
         if obs.cup_released:
             return self._carry(obs)
         if not self._declined and not self.closed:
@@ -356,14 +360,28 @@ class _ProMPPolicy:
     def _observed(self) -> np.ndarray:
         return np.asarray(self.wrist_rows)
 
+    def _observe(self, y: np.ndarray) -> None:
+        """Append one wrist row and update the running displacement (O(1) per step)."""
+        self.wrist_rows.append(y)
+        finite = np.isfinite(y)
+        self._n_finite += int(finite.sum())
+        if finite.all():
+            if self._p0 is None:
+                self._p0 = y
+            self._max_disp = max(self._max_disp, float(np.linalg.norm(y - self._p0)))
+
     def _displacement_reached(self, distance: float) -> int | None:
-        return window_length(self._observed(), distance)
+        """Rows observed when the wrist first was ``distance`` (m) from its first observed position
+        (as :func:`window_length` of all rows so far), or None."""
+        if distance not in self._reached and self._max_disp >= distance:
+            self._reached[distance] = len(self.wrist_rows)
+        return self._reached.get(distance)
 
     def _cup_estimate(self) -> np.ndarray | None:
         """Cup position from the observed wrist: the mean of the last ``cup_window`` observed rows
         (0.1 s: near the handover the wrist is almost still, and averaging divides the sensor noise
         by about 3) plus the learned wrist-to-cup offset."""
-        rows = self._observed()[-self.cup_window:]
+        rows = np.asarray(self.wrist_rows[-self.cup_window:])
         ok = np.all(np.isfinite(rows), axis=1)
         if not ok.any():
             return None
@@ -454,7 +472,8 @@ class _ProMPPolicy:
 
     def _evidence_per_coord(self, pred) -> float:
         """Log evidence per observed (finite) wrist coordinate: occluded rows do not count."""
-        n = int(np.isfinite(self._observed()[: pred.n_observed]).sum())
+        n = self._n_finite if pred.n_observed == len(self.wrist_rows) else int(
+            np.isfinite(self._observed()[: pred.n_observed]).sum())
         return float(pred.log_evidence / max(1, n))
 
     def _check_evidence(self, pred) -> bool:

@@ -12,11 +12,12 @@
 
 from __future__ import annotations
 
-import os
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+
+from handover_sim.experiments.plots import save_figure  # also selects the Agg backend
 
 __all__ = ["plot_fig7", "plot_phase_posterior", "render_fold_video", "make_all", "choose_folds"]
 
@@ -24,21 +25,9 @@ JOINTS_SHOWN = (0, 1, 3, 5)  # q1, q2, q4, q6
 
 
 def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # plots.py selects the Agg backend
 
     return plt
-
-
-def _save(fig, path: Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
-    fig.savefig(tmp, dpi=110)
-    os.replace(tmp, path)
-    return path
 
 
 def choose_folds(demos) -> dict[str, int]:
@@ -87,9 +76,7 @@ def plot_fig7(fold_out: dict, path: Path, *, methods=("time-aligned", "online-pa
     axes[0, -1].legend(fontsize=6, loc="best")
     fig.suptitle(f"fold {fold_out['fold']}: demo duration {test.duration:.2f} s", fontsize=10)
     fig.tight_layout()
-    out = _save(fig, path)
-    plt.close(fig)
-    return out
+    return save_figure(fig, path)  # atomic write, closes the figure
 
 
 def plot_phase_posterior(fold_out: dict, path: Path, *, method: str = "online-continuous") -> Path:
@@ -123,9 +110,7 @@ def plot_phase_posterior(fold_out: dict, path: Path, *, method: str = "online-co
         ax1.legend(fontsize=7)
     fig.suptitle(f"phase posterior, fold {fold_out['fold']} ({method}), {len(hist)} updates", fontsize=10)
     fig.tight_layout()
-    out = _save(fig, path)
-    plt.close(fig)
-    return out
+    return save_figure(fig, path)  # atomic write, closes the figure
 
 
 def render_fold_video(demos, fold: int, path: Path, *, config=None, method: str = "online-continuous",

@@ -36,7 +36,6 @@ import dataclasses
 import json
 import math
 import os
-import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -45,6 +44,7 @@ from typing import Any
 
 import numpy as np
 
+from handover_sim._io import atomic_path
 from handover_sim.errors import InvalidInputError
 
 __all__ = [
@@ -721,17 +721,9 @@ def _jsonable(x: Any) -> Any:
 
 def _write_json(path: Path, obj: dict[str, Any]) -> Path:
     """Write ``obj`` as JSON atomically (non-finite floats become null)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".json", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(_jsonable(obj), f, indent=1, allow_nan=False)
-            f.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path) as tmp, open(tmp, "w") as f:
+        json.dump(_jsonable(obj), f, indent=1, allow_nan=False)
+        f.write("\n")
     return path
 
 

@@ -39,12 +39,13 @@ import json
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from handover_sim._io import atomic_path
 from handover_sim.errors import InvalidInputError
 
 __all__ = [
@@ -395,9 +396,8 @@ def _rounded(obj, sig: int = 6):
 
 
 def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
 
 
 def write_results(result: dict[str, Any], out_dir: str | os.PathLike, *, stem: str = "loocv") -> dict[str, Path]:
@@ -478,6 +478,7 @@ def _write_stress_summary(results: dict[str, dict], out_dir) -> None:
 
 def run_main(*, out_dir="results", seed=0, workers=None, progress=True) -> dict[str, Any]:
     """``handover-sim run``: make or reuse the demos, LOOCV, table, figures and a video in ``out_dir``."""
+    t0 = time.perf_counter()
     out = Path(out_dir)
     demos_path = ensure_demos(out / "demos.npz", seed=seed, progress=progress)
     res = run_loocv_cli(out_dir=out, demos_path=demos_path, seed=seed, workers=workers, progress=progress)
@@ -487,4 +488,5 @@ def run_main(*, out_dir="results", seed=0, workers=None, progress=True) -> dict[
     paths = handover_figures.make_all(demos_path, nominal, out, seed=seed)
     for p in paths:
         print(f"wrote {p}")
+    print(f"handover-sim run: {time.perf_counter() - t0:.0f} s in all")
     return nominal

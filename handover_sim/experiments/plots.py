@@ -7,7 +7,6 @@ renamed into place) and returns the path. None of them computes results; the exp
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -16,6 +15,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+from handover_sim._io import atomic_path  # noqa: E402
 
 __all__ = [
     "save_figure",
@@ -35,16 +36,9 @@ def save_figure(fig: plt.Figure, path: str | os.PathLike, *, dpi: int = 110) -> 
     """Write ``fig`` as PNG to ``path`` atomically (temporary file in the same folder, then rename),
     close it and return the path."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png", dir=path.parent)
-    os.close(fd)
     try:
-        fig.savefig(tmp, format="png", dpi=dpi, bbox_inches="tight")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+        with atomic_path(path, suffix=".png") as tmp:
+            fig.savefig(tmp, format="png", dpi=dpi, bbox_inches="tight")
     finally:
         plt.close(fig)
     return path

@@ -391,7 +391,7 @@ class OnlinePredictor:
             full prediction's up to rounding; the cost no longer grows with T. Default: all rows.
         """
         model = self._model
-        D, N = model.n_dofs, self._N
+        D = model.n_dofs
         out = _check_dims(out_dims, D, "out_dims")
         vias = _parse_via_items(via, D)
         ll, logw, log_ev = self._posterior()

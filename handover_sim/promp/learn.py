@@ -27,7 +27,7 @@ import scipy.linalg.lapack as lapack
 
 from handover_sim.errors import NumericalError
 from handover_sim.promp.gaussian import (
-    as_rng, chol, inv_from_chol, logdet_from_chol, logsumexp, sample_mvn, symmetrize)
+    as_rng, chol, inv_from_chol, logdet_from_chol, logsumexp, symmetrize)
 
 __all__ = ["DemoStats", "demo_stats", "fit_lstsq", "init_from_lstsq", "em_single", "em_multi",
            "e_step", "EMResult"]

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import zipfile
 
 import numpy as np
 
+from handover_sim._io import atomic_path
 from handover_sim.errors import (
     FileFormatError, InvalidInputError, NotFittedError, ShapeError, UnknownNameError)
 from handover_sim.promp import learn
@@ -354,19 +354,10 @@ class ProMP:
                   "n_iter_": self.n_iter_, "converged_": self.converged_, "dt_": self.dt_,
                   "method_": self.method_}
         arrays = {k: getattr(self, k) for k in self._ARRAYS}
-        path = os.fspath(path)
-        d = os.path.dirname(os.path.abspath(path))
-        fd, tmp = tempfile.mkstemp(prefix=".promp-", suffix=".npz.tmp", dir=d)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, format=np.array(FILE_FORMAT), version=np.array(FILE_VERSION),
-                         config=np.array(json.dumps(config)), fitted=np.array(json.dumps(fitted)),
-                         **arrays)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        with atomic_path(path) as tmp, open(tmp, "wb") as f:
+            np.savez(f, format=np.array(FILE_FORMAT), version=np.array(FILE_VERSION),
+                     config=np.array(json.dumps(config)), fitted=np.array(json.dumps(fitted)),
+                     **arrays)
 
     @classmethod
     def load(cls, path) -> "ProMP":

@@ -23,6 +23,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from handover_sim._io import atomic_path
 from handover_sim.errors import (
     FrameSizeError,
     GLUnavailableError,
@@ -284,11 +285,6 @@ def render_scene_image(out: str | Path, *, camera: str = "overview", width: int 
     with Renderer(scene, width=width, height=height, shadows=shadows, reflections=shadows) as r:
         img = r.render(camera)
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _tmp_path(out)
-    try:
+    with atomic_path(out, suffix=".png") as tmp:
         imageio.imwrite(tmp, img, format="png")
-        os.replace(tmp, out)
-    finally:
-        tmp.unlink(missing_ok=True)
     return out
