@@ -39,7 +39,7 @@ def _cmd_loocv(a: argparse.Namespace) -> None:
 
     run_loocv_cli(out_dir=a.out, demos_path=a.demos, seed=a.seed, workers=a.workers,
                   stress=a.stress, folds=a.folds, progress=not a.quiet,
-                  phase_prior_scale=a.phase_prior_scale)
+                  phase_prior_scale=a.phase_prior_scale, refine=a.refine)
 
 
 def _cmd_run(a: argparse.Namespace) -> None:
@@ -89,6 +89,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--stress", action="store_true", help="also run the stress conditions")
     s.add_argument("--phase-prior-scale", type=float, default=1.0,
                    help="factor on the phase prior's std before sampling (1 = the paper)")
+    s.add_argument("--refine", type=int, default=4,
+                   help="rounds of importance resampling of the phase (0 = the paper's prior samples)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=_cmd_loocv)
     return p

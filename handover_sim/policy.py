@@ -148,6 +148,7 @@ def fit_interaction_model(
     noise_std: tuple[float, float] | None = (0.003, 0.003),
     max_iter: int = 100,
     phase_prior_scale: float = 1.0,
+    refine: int = 4,
     **promp_kwargs,
 ) -> InteractionModel:
     """Learn the interaction ProMP from demonstrations.
@@ -194,6 +195,9 @@ def fit_interaction_model(
         are drawn from it (1 = the paper). The samples carry no prior weight (eq. 19, footnote 4),
         so a wider prior only spreads the samples: in leave-one-out the fastest and slowest
         demonstration lie outside the others' range of phases.
+    refine : int
+        Rounds of importance resampling of the phase in the calibration (see ``ProMP.predict``);
+        use the policies' value, so that the threshold and the test evidence are estimated alike.
     **promp_kwargs
         Passed to :class:`ProMP`.
     """
@@ -214,7 +218,8 @@ def fit_interaction_model(
     ev = []
     for x in trajectories:
         m = window_length(x[:, :3], observe_distance) or x.shape[0]
-        pred = promp.predict(x[:m, :3], dt, dims=list(WRIST_DIMS), n_samples=n_samples, rng=rng)
+        pred = promp.predict(x[:m, :3], dt, dims=list(WRIST_DIMS), n_samples=n_samples, rng=rng,
+                             refine=refine, return_var=False)
         ev.append(pred.log_evidence / (3 * m))
     ev = np.asarray(ev)
     return InteractionModel(
@@ -252,6 +257,14 @@ class _ProMPPolicy:
         Joint ranges (rad) the correction keeps 0.05 rad away from; default the iiwa's.
     cup_window : int
         Observed rows averaged for the cup estimate.
+    refine, refine_floor : int, float
+        Importance resampling of the phase (an addition to the paper, whose ``refine=0`` samples
+        the prior only): plan-once policies predict with ``ProMP.predict(refine=4,
+        refine_floor=0.3)``, i.e. 4 more rounds of ``n_samples`` phases drawn around the last
+        round's posterior; the continuous mode resamples its online predictor that way every
+        ``resample_every`` steps. 15 samples from the prior leave 2-20 % phase errors where the
+        likelihood is sharp (and miss movements faster or slower than every demonstration);
+        four rounds bring the median to about 1 %.
     rng : int or Generator
         Seed of the phase samples.
     """
@@ -279,9 +292,15 @@ class _ProMPPolicy:
         max_correction: float = 1.5,
         joint_range: np.ndarray | None = None,
         cup_window: int = 10,
+        refine: int = 4,
+        refine_floor: float = 0.3,
         rng: int | np.random.Generator = 0,
     ):
         self.model = model
+        if not isinstance(refine, (int, np.integer)) or refine < 0:
+            raise InvalidInputError(f"refine must be an int >= 0 rounds, got {refine!r}")
+        self.refine = int(refine)
+        self.refine_floor = float(refine_floor)
         self.observe_distance = float(observe_distance)
         self.n_samples = int(n_samples)
         self.close_phase = float(close_phase)
@@ -510,7 +529,7 @@ class _PlanOncePolicy(_ProMPPolicy):
             return
         pred = self.model.promp.predict(
             self._observed(), self.dt, dims=list(WRIST_DIMS), n_samples=self.n_samples,
-            rng=self.rng, alpha=self._alpha(),
+            rng=self.rng, alpha=self._alpha(), refine=self.refine, refine_floor=self.refine_floor,
         )
         self._record_decision(obs, pred)
         if self._alpha() is None and not self._check_evidence(pred):
@@ -538,7 +557,7 @@ class OnlinePhasePolicy(_PlanOncePolicy):
     MODES = ("paper", "continuous")
 
     def __init__(self, model: InteractionModel, *, mode: str = "paper", start_distance: float = 0.03,
-                 **kwargs):
+                 resample_every: int = 10, min_resample_floor: float = 0.03, **kwargs):
         if mode not in self.MODES:
             raise UnknownNameError("policy mode", mode, self.MODES)
         if mode == "continuous":
@@ -546,15 +565,36 @@ class OnlinePhasePolicy(_PlanOncePolicy):
         super().__init__(model, **kwargs)
         self.mode = mode
         self.start_distance = float(start_distance)
+        if not isinstance(resample_every, (int, np.integer)) or resample_every < 1:
+            raise InvalidInputError(f"resample_every must be an int >= 1 steps, got {resample_every!r}")
+        self.resample_every = int(resample_every)
+        self.min_resample_floor = float(min_resample_floor)
         self.name = f"online-{mode}"
 
     def reset(self, *, q0: np.ndarray, dt: float) -> None:
         super().reset(q0=q0, dt=dt)
         self.online = None
         self._frozen = False
+        self.n_resamples = 0
+        self._resampled_at = 0
         if self.mode == "continuous":
             self.online = self.model.promp.online(dims=list(WRIST_DIMS), n_samples=self.n_samples,
                                                   rng=self.rng)
+
+    def _maybe_resample(self) -> None:
+        """Continuous mode: every ``resample_every`` steps after the start, draw the phase samples
+        anew around the current posterior (importance resampling, see ``refine``) and take the
+        rows seen so far in at once; the spread floor halves each time down to
+        ``min_resample_floor`` (fractions of the prior's std)."""
+        if not self.refine or self.online.n_observed - self._resampled_at < self.resample_every:
+            return
+        promp = self.model.promp
+        floor = max(self.refine_floor / 2 ** self.n_resamples, self.min_resample_floor)
+        prop = promp.proposal_from(self.online, min_std=floor)
+        self.online = promp.online(dims=list(WRIST_DIMS), n_samples=self.n_samples, rng=self.rng,
+                                   proposal=prop, observed=self._observed())
+        self.n_resamples += 1
+        self._resampled_at = self.online.n_observed
 
     def _maybe_plan(self, obs: Observation) -> None:
         if self.mode == "paper":
@@ -569,6 +609,10 @@ class OnlinePhasePolicy(_PlanOncePolicy):
             return
         if self.plan is None and self._displacement_reached(self.start_distance) is None:
             return
+        if self.plan is None:
+            self._resampled_at = self.online.n_observed  # resampling starts with the motion
+        else:
+            self._maybe_resample()
         at_decision = self.decision is None and self._displacement_reached(self.observe_distance) is not None
         pred = self.online.predict(out_dims=None if at_decision else list(ROBOT_DIMS),
                                    return_var=at_decision or self.plan is None)

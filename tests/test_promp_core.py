@@ -433,3 +433,79 @@ def test_fast_via_prediction_equals_literal_reference_batch_and_online():
         op.predict(horizon=T, steps=[T])
     with pytest.raises(InvalidInputError):
         op.predict(horizon=T, steps=[0.5])
+
+
+def test_proposal_equal_to_prior_changes_nothing_and_online_takes_observed_rows():
+    demos, *_ = small_data(seed=3, gaps=False)
+    m = ProMP(2, n_basis=6).fit(demos, DT, method="lstsq")
+    Y = demos[0][:12]
+    p0 = m.predict(Y, DT, n_samples=9, rng=5)
+    # q = p: the samples are the prior's and their importance weights are exactly 1
+    p1 = m.predict(Y, DT, n_samples=9, rng=5, proposal=(m.mu_alpha_, m.Sigma_alpha_))
+    assert np.array_equal(p0.phase_samples, p1.phase_samples)
+    assert rel(p1.mean, p0.mean) < 1e-12 and rel(p1.var, p0.var) < 1e-12
+    assert abs(p1.log_evidence - p0.log_evidence) < 1e-9
+    # online(observed=rows) then update == batch on all rows
+    op = m.online(n_samples=9, rng=5, observed=Y[:7])
+    for y in Y[7:]:
+        op.update(y)
+    p2 = op.predict()
+    assert rel(p2.mean, p0.mean) < 1e-8 and rel(p2.var, p0.var) < 1e-8
+    assert np.allclose(op.weights, p0.weights, atol=1e-10)
+
+
+def test_importance_weights_give_the_prior_times_likelihood_posterior():
+    """With samples from a shifted, narrower proposal, the weighted phase mean must equal the
+    posterior mean E[alpha | D] of prior x likelihood, computed here by quadrature on a grid."""
+    demos, *_ = small_data(seed=4, K=8, gaps=False)
+    m = ProMP(2, n_basis=6).fit(demos, DT, method="lstsq")
+    Y = demos[1][:6]  # a short window: a broad likelihood, so the prior matters
+    mu, sd = float(m.mu_alpha_[0]), float(np.sqrt(m.Sigma_alpha_[0, 0]))
+    grid = np.linspace(max(mu - 5 * sd, 1e-3), mu + 5 * sd, 801)
+    ll = np.array([m.predict(Y, DT, alpha=a, return_var=False).log_evidence for a in grid])
+    lp = ll - 0.5 * ((grid - mu) / sd) ** 2
+    w = np.exp(lp - lp.max())
+    post_mean = float(w @ grid / w.sum())
+    post_sd = float(np.sqrt(w @ (grid - post_mean) ** 2 / w.sum()))
+    S = 4000
+    prop = (np.array([post_mean + 0.5 * post_sd]), np.array([[(1.5 * post_sd) ** 2]]))
+    p = m.predict(Y, DT, n_samples=S, rng=0, proposal=prop, return_var=False)
+    ess = 1.0 / np.sum(p.weights ** 2)
+    # self-normalised IS: standard error of the mean is about post_sd / sqrt(ESS); 5 of them
+    assert abs(p.alpha_mean[0] - post_mean) < 5 * post_sd / np.sqrt(ess), (p.alpha_mean, post_mean, ess)
+
+
+def test_refine_finds_a_phase_the_prior_samples_miss():
+    """A movement 3 prior std faster than the mean: 15 prior samples miss the posterior; 4 rounds
+    of importance resampling must find the posterior mean E[alpha | D] of prior x likelihood
+    (quadrature on a grid) to within 3 standard errors (post_sd / sqrt(ESS))."""
+    demos, mu, Sigma, noise = small_data(seed=5, K=10, gaps=False)
+    m = ProMP(2, n_basis=6).fit(demos, DT, method="lstsq")
+    mu_a, sd_a = float(m.mu_alpha_[0]), float(np.sqrt(m.Sigma_alpha_[0, 0]))
+    a_true = mu_a + 3.0 * sd_a
+    rng = np.random.default_rng(1)
+    Ys, _ = O.sample_demos(rng, mu=mu, Sigma=Sigma, noise=noise, durations=[1.0 / a_true], dt=DT, N=6)
+    Y = Ys[0][: int(0.8 * Ys[0].shape[0])]
+    grid = np.linspace(mu_a - 2 * sd_a, mu_a + 6 * sd_a, 400)
+    ll = np.array([m.predict(Y, DT, alpha=a, return_var=False).log_evidence for a in grid])
+    lp = ll - 0.5 * ((grid - mu_a) / sd_a) ** 2
+    w = np.exp(lp - lp.max())
+    post_mean = float(w @ grid / w.sum())
+    post_sd = float(np.sqrt(w @ (grid - post_mean) ** 2 / w.sum()))
+    p0 = m.predict(Y, DT, n_samples=15, rng=2)
+    p4 = m.predict(Y, DT, n_samples=15, rng=2, refine=4)
+    ess4 = 1.0 / np.sum(p4.weights ** 2)
+    err0 = abs(p0.alpha_mean[0] - post_mean)
+    err4 = abs(p4.alpha_mean[0] - post_mean)
+    assert err0 > post_sd  # the premise: the prior's samples are far from the posterior
+    assert err4 < 3 * post_sd / np.sqrt(ess4), (err0, err4, post_sd, ess4)
+    with pytest.raises(InvalidInputError):
+        m.predict(Y, DT, refine=-1)
+    with pytest.raises(ShapeError):
+        m.predict(Y, DT, proposal=(np.zeros(2), np.eye(2)))
+    with pytest.raises(InvalidInputError):
+        m.predict(Y, DT, proposal=(np.array([0.5]), np.array([[-1.0]])))
+    with pytest.raises(InvalidInputError):
+        m.predict(Y, DT, alpha=1.0, proposal=(m.mu_alpha_, m.Sigma_alpha_))
+    with pytest.raises(InvalidInputError):
+        m.proposal_from(p0, inflate=0.0)

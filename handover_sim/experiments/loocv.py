@@ -94,6 +94,9 @@ class LoocvConfig:
         noise its model (and the evidence threshold calibrated with it) assumes 1 cm.
     phase_prior_scale : float
         Factor on the phase prior's std before sampling (see ``fit_interaction_model``).
+    refine : int
+        Rounds of importance resampling of the phase in the online policies and the evidence
+        calibration (see ``OnlinePhasePolicy``); 0 samples the prior only, as the paper does.
     condition : str
         One of :data:`STRESS_CONDITIONS` ("nominal" is the plain LOOCV).
     """
@@ -109,6 +112,7 @@ class LoocvConfig:
     obs_noise_std: float = 0.001
     model_wrist_noise: float = 0.003
     phase_prior_scale: float = 1.0
+    refine: int = 4
     condition: str = "nominal"
 
 
@@ -226,7 +230,7 @@ def fold_setup(demos, fold: int, config: LoocvConfig):
         n_basis=config.n_basis, method=config.method, max_iter=config.em_iters,
         observe_distance=config.observe_distance, rng=_fold_seed(config.seed, fold, 99),
         noise_std=(max(config.model_wrist_noise, sensor_noise(config)), 0.003),
-        phase_prior_scale=config.phase_prior_scale,
+        phase_prior_scale=config.phase_prior_scale, refine=config.refine,
     )
     motion, occlusion = _test_motion(test, config.condition, np.array([d.duration for d in demos]), fold)
     return train, test, model, motion, occlusion
@@ -244,7 +248,8 @@ def fold_policy(name: str, model, motion, config: LoocvConfig, fold: int):
     j = config.methods.index(name) if name in config.methods else len(config.methods)
     n_samples = config.continuous_samples if name == "online-continuous" else config.paper_samples
     return make_policy(name, model, alpha_true=1.0 / motion.t_end, rng=_fold_seed(config.seed, fold, j),
-                       observe_distance=config.observe_distance, n_samples=n_samples)
+                       observe_distance=config.observe_distance, n_samples=n_samples,
+                       refine=config.refine)
 
 
 def recorded_trajectories(train, config: LoocvConfig, fold: int) -> list[np.ndarray]:
@@ -444,13 +449,14 @@ def ensure_demos(path: str | os.PathLike, *, n: int = 22, seed: int = 0, progres
 
 
 def run_loocv_cli(*, out_dir="results/loocv", demos_path=None, seed=0, workers=None, stress=False,
-                  folds=None, progress=True, phase_prior_scale: float = 1.0) -> dict[str, Any]:
+                  folds=None, progress=True, phase_prior_scale: float = 1.0,
+                  refine: int = 4) -> dict[str, Any]:
     """``handover-sim loocv``: nominal LOOCV (and the stress conditions), tables printed and written."""
     demos_path = demos_path or ensure_demos("data/demos.npz", progress=progress)
     conditions = STRESS_CONDITIONS if stress else ("nominal",)
     results = {}
     for cond in conditions:
-        cfg = LoocvConfig(seed=seed, condition=cond, phase_prior_scale=phase_prior_scale)
+        cfg = LoocvConfig(seed=seed, condition=cond, phase_prior_scale=phase_prior_scale, refine=refine)
         t0 = time.perf_counter()
         res = run_loocv(demos_path, cfg, folds=folds, workers=workers, progress=progress)
         wall = time.perf_counter() - t0

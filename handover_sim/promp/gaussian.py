@@ -119,3 +119,13 @@ def sample_mvn(mean: np.ndarray, cov: np.ndarray, n: int, rng) -> np.ndarray:
     L = chol(cov, what="phase covariance")
     z = as_rng(rng).standard_normal((int(n), mean.shape[0]))
     return mean + z @ L.T
+
+
+def mvn_logpdf(x: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """log N(x_i; mean, cov) for the rows x_i of x (n, P); Cholesky solve, no inverse."""
+    x = np.atleast_2d(np.asarray(x, dtype=float))
+    mean = np.atleast_1d(np.asarray(mean, dtype=float))
+    L = chol(np.atleast_2d(np.asarray(cov, dtype=float)), what="phase covariance")
+    r = scipy.linalg.solve_triangular(L, (x - mean).T, lower=True, check_finite=False)  # (P, n)
+    P = mean.shape[0]
+    return -0.5 * np.sum(r * r, axis=0) - float(logdet_from_chol(L)) / 2 - 0.5 * P * np.log(2 * np.pi)

@@ -210,7 +210,8 @@ class OnlinePredictor:
     `predict` equals `ProMP.predict` on the same rows and samples (to rounding, ~1e-12).
     """
 
-    def __init__(self, model, dims: tuple, alphas: np.ndarray, dt: float, *, fixed: bool = False):
+    def __init__(self, model, dims: tuple, alphas: np.ndarray, dt: float, *, fixed: bool = False,
+                 log_iw: np.ndarray | None = None):
         self._model = model
         self.dims = dims
         self.dt = float(dt)
@@ -232,6 +233,9 @@ class OnlinePredictor:
         self._m = np.broadcast_to(self._cond.mu_o, (S, self._cond.mu_o.shape[0])).copy()
         self._C = np.broadcast_to(self._cond.S_oo, (S,) + self._cond.S_oo.shape).copy()
         self._ll = np.zeros(S)
+        # log importance weights log p(alpha_j) - log q(alpha_j) of samples drawn from a proposal q
+        # instead of the prior (None: drawn from the prior, eq. 19 as in the paper)
+        self._log_iw = None if log_iw is None else np.asarray(log_iw, dtype=float).copy()
         self.n_observed = 0
         self._post = None
         self._tmp = None
@@ -338,11 +342,25 @@ class OnlinePredictor:
         if self._post is None:
             ll = self._ll
             S = ll.shape[0]
-            lse = _logsumexp1(ll)
-            logw = np.zeros(1) if self._fixed else ll - lse  # eq. (19)
+            # eq. (19): samples from the prior are weighted by their likelihood alone (footnote 4);
+            # samples from a proposal q also by p(alpha_j) / q(alpha_j) (importance sampling), and
+            # the evidence p(D) = E_q[p(D | alpha) p(alpha) / q(alpha)] is estimated the same way
+            a = ll if self._log_iw is None else ll + self._log_iw
+            lse = _logsumexp1(a)
+            logw = np.zeros(1) if self._fixed else a - lse
             log_ev = float(lse - np.log(S))
             self._post = (ll, logw, log_ev)
         return self._post
+
+    @property
+    def phase_samples(self) -> np.ndarray:
+        """The phase samples alpha_j, shape (S, P)."""
+        return self.alphas.copy()
+
+    @property
+    def weights(self) -> np.ndarray:
+        """Posterior weights of the phase samples given the rows so far (eq. 19), shape (S,)."""
+        return np.exp(self._posterior()[1]) * np.ones(self.alphas.shape[0])
 
     def _t_eff(self, act: np.ndarray, T: int) -> int:
         """Rows 0..T_eff-1 hold every change of z among samples `act` in rows 0..T-1; later rows

@@ -13,7 +13,7 @@ from handover_sim.errors import (
     FileFormatError, InvalidInputError, NotFittedError, ShapeError, UnknownNameError)
 from handover_sim.promp import learn
 from handover_sim.promp.basis import GaussianBasis
-from handover_sim.promp.gaussian import as_rng, sample_mvn, symmetrize
+from handover_sim.promp.gaussian import as_rng, mvn_logpdf, sample_mvn, symmetrize
 from handover_sim.promp.infer import OnlinePredictor, Prediction, _Conditioner, _check_dims
 from handover_sim.promp.phase import LinearPhase, MultiPhase, phase_from_dict
 
@@ -273,8 +273,9 @@ class ProMP:
         return self
 
     # ------------------------------------------------------------------------------------------
-    def _phase_samples(self, n_samples, rng, alpha):
-        """(alphas (S, P), fixed) from the learned phase prior, or the given alpha."""
+    def _phase_samples(self, n_samples, rng, alpha, proposal=None):
+        """(alphas (S, P), fixed, log importance weights or None) from the learned phase prior, from
+        a Gaussian ``proposal`` (mean (P,), cov (P, P)), or the given alpha."""
         P = self.mu_alpha_.shape[0]
         if alpha is not None:
             a = np.atleast_1d(np.asarray(alpha, dtype=float))
@@ -284,28 +285,99 @@ class ProMP:
                 raise InvalidInputError(f"alpha must be finite, got {a}")
             if isinstance(self.phase_, LinearPhase) and a[0] <= 0:
                 raise InvalidInputError(f"a linear phase needs alpha > 0 (1 / duration), got {a[0]}")
-            return a[None].copy(), True
+            if proposal is not None:
+                raise InvalidInputError("give either alpha or proposal, not both")
+            return a[None].copy(), True, None
         if not isinstance(n_samples, (int, np.integer)) or n_samples < 1:
             raise InvalidInputError(f"n_samples must be an int >= 1, got {n_samples!r}")
-        a = sample_mvn(self.mu_alpha_, self.Sigma_alpha_, int(n_samples), as_rng(rng))
-        return self.phase_.clip_samples(a, self.max_duration_), False
+        if proposal is None:
+            a = sample_mvn(self.mu_alpha_, self.Sigma_alpha_, int(n_samples), as_rng(rng))
+            return self.phase_.clip_samples(a, self.max_duration_), False, None
+        m, C = self._check_proposal(proposal)
+        a = self.phase_.clip_samples(sample_mvn(m, C, int(n_samples), as_rng(rng)), self.max_duration_)
+        # importance weights p(alpha) / q(alpha), at the (rarely) clipped values
+        log_iw = mvn_logpdf(a, self.mu_alpha_, self.Sigma_alpha_) - mvn_logpdf(a, m, C)
+        return a, False, log_iw
+
+    def _check_proposal(self, proposal):
+        P = self.mu_alpha_.shape[0]
+        try:
+            m, C = proposal
+            m = np.atleast_1d(np.asarray(m, dtype=float))
+            C = np.atleast_2d(np.asarray(C, dtype=float))
+        except (TypeError, ValueError):
+            raise InvalidInputError(f"proposal must be (mean (P,), cov (P, P)), got {proposal!r}")
+        if m.shape != (P,) or C.shape != (P, P):
+            raise ShapeError(f"proposal must be (mean ({P},), cov ({P}, {P})), got shapes {m.shape}, {C.shape}")
+        if not (np.all(np.isfinite(m)) and np.all(np.isfinite(C))) or np.any(np.linalg.eigvalsh(symmetrize(C)) <= 0):
+            raise InvalidInputError(f"proposal must have a finite mean and a positive definite cov, got {m}, {C}")
+        return m, symmetrize(C)
+
+    def proposal_from(self, prediction, *, inflate: float = 2.0, min_std: float = 0.05):
+        """A Gaussian proposal for phase samples around a prediction's phase posterior.
+
+        Importance resampling refines the phase posterior when the prior's samples are too sparse
+        where the likelihood is (an addition to the paper, which samples the prior only): the
+        proposal has the posterior's weighted mean and covariance plus ``min_std`` squared times the
+        prior covariance (one dominant sample has no spread), the whole scaled by ``inflate`` squared
+        so that the new samples straddle the peak. Pass it as ``proposal=`` to :meth:`predict` or
+        :meth:`online`; the samples are then weighted by p(alpha) / q(alpha) too.
+
+        Parameters
+        ----------
+        prediction : Prediction or OnlinePredictor
+            Anything with ``phase_samples`` (S, P) and their posterior ``weights`` (S,).
+        inflate : float
+            Factor (> 0) on the proposal's standard deviations.
+        min_std : float
+            Floor of the proposal's spread before inflation, as a fraction (> 0) of the prior's.
+
+        Returns
+        -------
+        mean : ndarray, shape (P,)
+        cov : ndarray, shape (P, P)
+        """
+        self._require_fitted()
+        if not (np.isfinite(inflate) and inflate > 0 and np.isfinite(min_std) and min_std > 0):
+            raise InvalidInputError(f"inflate and min_std must be > 0, got {inflate!r}, {min_std!r}")
+        a = np.asarray(prediction.phase_samples, dtype=float)
+        w = np.asarray(prediction.weights, dtype=float)
+        if a.ndim != 2 or a.shape[1] != self.mu_alpha_.shape[0] or w.shape != (a.shape[0],):
+            raise ShapeError(f"prediction must carry phase samples (S, {self.mu_alpha_.shape[0]}) and "
+                             f"weights (S,), got {a.shape} and {w.shape}")
+        w = w / w.sum()
+        m = w @ a
+        d = a - m
+        C = (w[:, None] * d).T @ d + min_std ** 2 * self.Sigma_alpha_
+        return m, symmetrize(C * inflate ** 2)
 
     def online(self, *, dims=None, n_samples: int = 50, rng=None, alpha=None,
-               dt: float | None = None) -> OnlinePredictor:
+               dt: float | None = None, proposal=None, observed=None) -> OnlinePredictor:
         """An incremental predictor at the model's dt (or `dt`), observing DoFs `dims`.
 
         The phase samples are drawn exactly as `predict` draws them, so the same rng gives the
-        same samples and the same prediction.
+        same samples and the same prediction; ``proposal`` as in :meth:`predict`. ``observed``
+        (m, len(dims)), optional: rows already seen, taken in at once (as `predict` does); then
+        `update` goes on from row m. With a ``proposal`` from :meth:`proposal_from` of the old
+        predictor, this resamples the phases of a running prediction.
         """
         self._require_fitted()
         dims = _check_dims(dims, self.n_dofs)
         dt = self.dt_ if dt is None else _check_dt(dt)
-        alphas, fixed = self._phase_samples(n_samples, rng, alpha)
-        return OnlinePredictor(self, dims, alphas, dt, fixed=fixed)
+        alphas, fixed, log_iw = self._phase_samples(n_samples, rng, alpha, proposal)
+        op = OnlinePredictor(self, dims, alphas, dt, fixed=fixed, log_iw=log_iw)
+        if observed is not None:
+            Y = np.array(observed, dtype=float)
+            if Y.ndim != 2 or Y.shape[1] != len(dims):
+                raise ShapeError(f"observed must have shape (m, {len(dims)}) for dims {list(dims)}, got {Y.shape}")
+            if Y.shape[0]:
+                op._set_batch(Y)
+        return op
 
     def predict(self, observed, dt: float, *, dims=None, n_samples: int = 50, rng=None, alpha=None,
                 horizon: int | None = None, via=None, out_dims=None,
-                return_cov: bool = False, return_var: bool = True, steps=None) -> Prediction:
+                return_cov: bool = False, return_var: bool = True, steps=None,
+                proposal=None, refine: int = 0, refine_floor: float = 0.3) -> Prediction:
         """Phase posterior and moment-matched prediction from the first rows of a movement.
 
         Parameters
@@ -317,6 +389,15 @@ class ProMP:
         rng : seed or Generator for the samples
         alpha : (P,) or scalar, condition with this phase only (one sample, weight 1)
         horizon, via, out_dims, return_cov, return_var, steps : see `OnlinePredictor.predict`
+        proposal : (mean (P,), cov (P, P)), optional; draw the phase samples from this Gaussian
+            instead of the prior and weight them by p(alpha) / q(alpha) as well (importance
+            sampling; see `proposal_from`). Default: from the prior, as in the paper.
+        refine : int, rounds of importance resampling after the first draw (default 0, the
+            paper): each round draws `n_samples` new phases from `proposal_from` of the last
+            round's posterior, with ``min_std = refine_floor / 2**r`` in round r; the prediction
+            uses the last round's samples. It keeps the sample budget per round and finds phases
+            the prior's few samples miss (e.g. a movement faster than any demonstration).
+        refine_floor : float, the first round's spread floor (fraction of the prior's std)
 
         Returns
         -------
@@ -328,9 +409,17 @@ class ProMP:
         Y = np.array(observed, dtype=float)
         if Y.ndim != 2 or Y.shape[1] != len(dims):
             raise ShapeError(f"observed must have shape (m, {len(dims)}) for dims {list(dims)}, got {Y.shape}")
-        alphas, fixed = self._phase_samples(n_samples, rng, alpha)
-        op = OnlinePredictor(self, dims, alphas, dt, fixed=fixed)
+        if not isinstance(refine, (int, np.integer)) or refine < 0:
+            raise InvalidInputError(f"refine must be an int >= 0 rounds, got {refine!r}")
+        rng = as_rng(rng)
+        alphas, fixed, log_iw = self._phase_samples(n_samples, rng, alpha, proposal)
+        op = OnlinePredictor(self, dims, alphas, dt, fixed=fixed, log_iw=log_iw)
         op._set_batch(Y)
+        for r in range(0 if fixed else refine):
+            prop = self.proposal_from(op, min_std=refine_floor / 2 ** r)
+            alphas, _, log_iw = self._phase_samples(n_samples, rng, None, prop)
+            op = OnlinePredictor(self, dims, alphas, dt, log_iw=log_iw)
+            op._set_batch(Y)
         return op.predict(horizon=horizon, via=via, out_dims=out_dims, return_cov=return_cov,
                           return_var=return_var, steps=steps)
 
