@@ -58,6 +58,7 @@ __all__ = [
     "ROBOT_DIMS",
     "InteractionModel",
     "fit_interaction_model",
+    "rotation_vector",
     "OnlinePhasePolicy",
     "TimeAlignedPolicy",
     "FixedPhasePolicy",
@@ -94,6 +95,9 @@ class InteractionModel:
         wrist motion, from which the threshold was calibrated.
     observe_distance : float
         The observation window used in the calibration, m.
+    grasp_rotation : ndarray, shape (3, 3), optional
+        The grasp site's orientation at the end of the demonstrations (their mean, projected onto
+        the rotations), which the terminal correction holds; None: position only.
     """
 
     promp: ProMP
@@ -102,6 +106,7 @@ class InteractionModel:
     evidence_threshold: float
     train_evidence: np.ndarray
     observe_distance: float
+    grasp_rotation: np.ndarray | None = None
 
     @property
     def mean_alpha(self) -> float:
@@ -142,13 +147,14 @@ def fit_interaction_model(
     method: str = "em",
     observe_distance: float = 0.5,
     evidence_margin: float = 1.0,
-    n_samples: int = 50,
+    n_samples: int = 15,
     rng: int | np.random.Generator = 0,
     cov_prior: float = 1e-3,
     noise_std: tuple[float, float] | None = (0.003, 0.003),
     max_iter: int = 100,
     phase_prior_scale: float = 1.0,
     refine: int = 4,
+    grasp_rotations: np.ndarray | None = None,
     **promp_kwargs,
 ) -> InteractionModel:
     """Learn the interaction ProMP from demonstrations.
@@ -174,7 +180,7 @@ def fit_interaction_model(
         the training minimum) pass and a person walking sideways (about 2 nats below) is declined
         (tests/test_policy.py).
     n_samples : int
-        Phase samples used in the calibration.
+        Phase samples per round (of ``refine`` + 1) in the calibration (15, as the paper mode).
     rng : int or Generator
         Seed for the phase samples of the calibration.
     cov_prior : float
@@ -198,6 +204,9 @@ def fit_interaction_model(
     refine : int
         Rounds of importance resampling of the phase in the calibration (see ``ProMP.predict``);
         use the policies' value, so that the threshold and the test evidence are estimated alike.
+    grasp_rotations : ndarray, shape (K, 3, 3), optional
+        Per demonstration, the grasp site's orientation at the handover (forward kinematics of the
+        last taught joints); their mean rotation becomes ``InteractionModel.grasp_rotation``.
     **promp_kwargs
         Passed to :class:`ProMP`.
     """
@@ -208,6 +217,14 @@ def fit_interaction_model(
     cup_offsets = np.asarray(cup_offsets, dtype=float)
     if cup_offsets.shape != (len(trajectories), 3):
         raise InvalidInputError(f"cup_offsets must have shape ({len(trajectories)}, 3), got {cup_offsets.shape}")
+    grasp_rotation = None
+    if grasp_rotations is not None:
+        R = np.asarray(grasp_rotations, dtype=float)
+        if R.shape != (len(trajectories), 3, 3) or not np.all(np.isfinite(R)):
+            raise InvalidInputError(f"grasp_rotations must be finite with shape ({len(trajectories)}, 3, 3), "
+                                    f"got {R.shape}")
+        U, _, Vt = np.linalg.svd(R.mean(axis=0))  # the rotation nearest the mean (Frobenius)
+        grasp_rotation = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
     rng = np.random.default_rng(rng)
     noise_var = None if noise_std is None else np.r_[[noise_std[0] ** 2] * 3, [noise_std[1] ** 2] * 7]
     promp = ProMP(10, n_basis=n_basis, cov_prior=cov_prior, noise_var=noise_var,
@@ -219,14 +236,30 @@ def fit_interaction_model(
     for x in trajectories:
         m = window_length(x[:, :3], observe_distance) or x.shape[0]
         pred = promp.predict(x[:m, :3], dt, dims=list(WRIST_DIMS), n_samples=n_samples, rng=rng,
-                             refine=refine, return_var=False)
+                             refine=refine, return_var=False, out_dims=[0], steps=[0])  # evidence only
         ev.append(pred.log_evidence / (3 * m))
     ev = np.asarray(ev)
     return InteractionModel(
         promp=promp, dt=float(dt), cup_offset=cup_offsets.mean(axis=0),
         evidence_threshold=float(ev.min() - evidence_margin), train_evidence=ev,
-        observe_distance=float(observe_distance),
+        observe_distance=float(observe_distance), grasp_rotation=grasp_rotation,
     )
+
+
+def rotation_vector(R: np.ndarray) -> np.ndarray:
+    """The rotation vector (axis times angle, rad) of a rotation matrix R (3, 3): the log map."""
+    R = np.asarray(R, dtype=float)
+    c = float(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))
+    th = float(np.arccos(c))
+    v = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])  # sin(th) axis
+    if th < 1e-6:
+        return v
+    if np.pi - th < 1e-4:  # near a half turn sin(th) ~ 0: the axis from R + I = 2 a a^T
+        B = R + np.eye(3)
+        a = B[:, int(np.argmax(np.diag(B)))]
+        a = a / np.linalg.norm(a)
+        return th * (a if a @ v >= 0 else -a)
+    return v * (th / np.sin(th))
 
 
 class _ProMPPolicy:
@@ -252,7 +285,7 @@ class _ProMPPolicy:
         After the release: hold ``hold_after_release`` s, then carry the cup back to the home
         posture in ``retreat_time`` s.
     terminal_correction, correct_phase, correct_speed, approach_axis, approach_back,
-    max_correction : see :meth:`_correct`.
+    max_correction, hold_orientation, correct_angular_speed, rotation_weight : see :meth:`_correct`.
     joint_range : ndarray (7, 2), optional
         Joint ranges (rad) the correction keeps 0.05 rad away from; default the iiwa's.
     cup_window : int
@@ -290,6 +323,9 @@ class _ProMPPolicy:
         approach_axis: tuple[float, float, float] = (1.0, 0.0, 0.0),
         approach_back: float = 0.06,
         max_correction: float = 1.5,
+        hold_orientation: bool = True,
+        correct_angular_speed: float = 0.5,
+        rotation_weight: float = 0.1,
         joint_range: np.ndarray | None = None,
         cup_window: int = 10,
         refine: int = 4,
@@ -317,6 +353,9 @@ class _ProMPPolicy:
         self.approach_axis = ax / np.linalg.norm(ax)
         self.approach_back = float(approach_back)
         self.max_correction = float(max_correction)
+        self.hold_orientation = bool(hold_orientation)
+        self.correct_angular_speed = float(correct_angular_speed)
+        self.rotation_weight = float(rotation_weight)
         self.cup_window = int(cup_window)
         self.joint_range = IIWA_JOINT_RANGE if joint_range is None else np.asarray(joint_range, dtype=float)
         self._seed = rng
@@ -363,7 +402,10 @@ class _ProMPPolicy:
             k = min(obs.step + 1, self.plan.mean.shape[0] - 1)
             q = self.plan.mean[k, 3:10] + self._blend(obs.t + self.dt) * self.plan_offset
             if self.terminal_correction and not self.closed:
-                self._correct(obs, k)
+                if any(obs.fingers_on_cup):
+                    self._back_off(obs, q)
+                else:
+                    self._correct(obs, k)
             q = q + self.q_corr
             if not self.closed and self._ready_to_close(obs, k):
                 self.closed = True
@@ -415,7 +457,12 @@ class _ProMPPolicy:
         ``max_correction`` rad per joint). While the lateral error is large the target lies up to
         ``approach_back`` (6 cm, the demonstrations' pre-grasp) behind the cup along
         ``approach_axis`` (world +x, the robot-to-human direction). While an open finger touches
-        the cup (tactile), the correction backs off along the approach axis instead.
+        the cup (tactile), :meth:`_back_off` runs instead, at any phase.
+        With ``hold_orientation`` (and a model that learned ``grasp_rotation``) the grasp site's
+        orientation is steered to the demonstrations' at the same time (at most
+        ``correct_angular_speed`` rad/s, weighted ``rotation_weight`` m/rad against the position):
+        a position-only correction moves the wrist joints first (the smallest joint motion) and
+        turns the gripper away from the cup.
         """
         if self.plan.z_mean[k] < self.correct_phase:
             return
@@ -427,28 +474,49 @@ class _ProMPPolicy:
             self.correction_start_error = float(np.linalg.norm(err))
         ax = self.approach_axis
         step_max = self.correct_speed * self.dt
-        blocked = any(obs.fingers_on_cup)
-        if blocked:
-            # an open finger pressing on the cup: back off along the approach axis instead of
-            # pushing, and re-align from there
-            err = -step_max * ax
-        else:
-            # aim behind the cup along the approach axis while the lateral error is large, so the
-            # fingers slide around the cup instead of pushing it
-            lateral = err - (err @ ax) * ax
-            err = err - min(self.approach_back, 3.0 * float(np.linalg.norm(lateral))) * ax
-            n = float(np.linalg.norm(err))
-            if n > step_max:
-                err = err * (step_max / n)
+        # aim behind the cup along the approach axis while the lateral error is large, so the
+        # fingers slide around the cup instead of pushing it
+        lateral = err - (err @ ax) * ax
+        err = err - min(self.approach_back, 3.0 * float(np.linalg.norm(lateral))) * ax
+        n = float(np.linalg.norm(err))
+        if n > step_max:
+            err = err * (step_max / n)
+        self.q_corr = np.clip(self.q_corr + self._dls_step(obs, err), -self.max_correction, self.max_correction)
+
+    def _back_off(self, obs: Observation, q_plan: np.ndarray) -> None:
+        """Touch reflex: an open finger presses on the cup, which the human holds. Whatever the
+        phase, the command stops following the plan and moves the grasp site back along the
+        approach axis at ``correct_speed``; the correction absorbs the difference to the plan, so
+        the command stays continuous when the plan resumes, and the terminal correction re-aligns
+        from there."""
+        dq = self._dls_step(obs, -self.correct_speed * self.dt * self.approach_axis)
+        q = self.q_last + dq
+        self.q_corr = np.clip(q - q_plan, -self.max_correction, self.max_correction)
+
+    def _dls_step(self, obs: Observation, err: np.ndarray) -> np.ndarray:
+        """Joint step (7,) that moves the grasp site by ``err`` (3,), m, by damped least squares,
+        turning it toward the learned grasp orientation too (``hold_orientation``), with joints
+        at their limits left out."""
         J = np.asarray(obs.grasp_jac, dtype=float).copy()
-        dq = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(3), err)
+        R_goal = self.model.grasp_rotation
+        if self.hold_orientation and R_goal is not None and obs.grasp_rot is not None \
+                and obs.grasp_jac_rot is not None:
+            w = rotation_vector(R_goal @ np.asarray(obs.grasp_rot, dtype=float).T)  # world frame
+            n = float(np.linalg.norm(w))
+            w_max = self.correct_angular_speed * self.dt
+            if n > w_max:
+                w = w * (w_max / n)
+            J = np.vstack([J, self.rotation_weight * np.asarray(obs.grasp_jac_rot, dtype=float)])
+            err = np.concatenate([err, self.rotation_weight * w])
+        eye = 1e-4 * np.eye(J.shape[0])
+        dq = J.T @ np.linalg.solve(J @ J.T + eye, err)
         lo, hi = self.joint_range[:, 0] + 0.05, self.joint_range[:, 1] - 0.05
         q_new = self.q_last + dq
         stuck = ((q_new < lo) & (dq < 0)) | ((q_new > hi) & (dq > 0))
         if stuck.any():  # leave joints at their limits out of the correction
             J[:, stuck] = 0.0
-            dq = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(3), err)
-        self.q_corr = np.clip(self.q_corr + dq, -self.max_correction, self.max_correction)
+            dq = J.T @ np.linalg.solve(J @ J.T + eye, err)
+        return dq
 
     def _ready_to_close(self, obs: Observation, k: int) -> bool:
         if self.plan.z_mean[k] < self.close_phase:

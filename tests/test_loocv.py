@@ -39,18 +39,14 @@ def fold_results(extreme_folds):
 
 
 def _assert_same_records(a, b):
-    # Outcomes, details and counts must be identical. Floats: runs of one fold in different
-    # processes differ in their last bits (~1e-12 relative; the cause is not pinned down: one
-    # episode repeated in one process is bit-identical, see test_episode.py), and a contact
-    # event can amplify that, e.g. a velocity spike 1.07234 vs 1.07236 (2e-5). rel=1e-3 is far
-    # above that and far below any difference between methods or folds.
+    # Bit for bit, floats included: a fold gives the same records in this process (where scipy's
+    # OpenBLAS was loaded long ago) and in a fresh worker process. (Until run_fold loaded scipy
+    # before limiting BLAS to one thread, scipy's OpenBLAS ran multi-threaded in fresh workers only,
+    # and the closed loop amplified the last-bit differences to a 4 % different grasp error.)
     for ra, rb in zip(a, b, strict=True):
         assert ra.keys() == rb.keys()
         for k in ra:
-            if isinstance(ra[k], float):
-                assert ra[k] == pytest.approx(rb[k], rel=1e-3, abs=1e-9), k
-            else:
-                assert ra[k] == rb[k], k
+            assert ra[k] == rb[k], k
 
 
 def _rec(res, method):

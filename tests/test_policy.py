@@ -5,7 +5,7 @@ import pytest
 
 from handover_sim.demos import make_demos
 from handover_sim.errors import InvalidInputError, UnknownNameError
-from handover_sim.policy import fit_interaction_model, make_policy, window_length
+from handover_sim.policy import fit_interaction_model, make_policy, rotation_vector, window_length
 from handover_sim.sim.episode import Observation
 from handover_sim.sim.human import HumanMotion
 
@@ -131,8 +131,55 @@ def test_terminal_correction_moves_toward_the_cup_and_backs_off_on_touch(model):
     # one control step toward the cup, at most correct_speed * dt (DLS damping shortens it a bit)
     assert step[0] > 0 and np.linalg.norm(step) <= pol.correct_speed * pol.dt + 1e-9
     pol = _corrector(model, q0)
-    pol._correct(_obs_at(q0, grasp, J, touching=True), 0)
-    assert (J @ pol.q_corr)[0] < 0  # an open finger on the cup: back off along -x
+    q_plan = q0 + 0.01  # the plan has moved on since the last command (q0)
+    pol._back_off(_obs_at(q0, grasp, J, touching=True), q_plan)
+    q_cmd = q_plan + pol.q_corr
+    # an open finger on the cup: the command leaves the plan and backs off along -x from the last
+    # command, within the speed limit
+    assert (J @ (q_cmd - q0))[0] < 0
+    assert np.linalg.norm(J @ (q_cmd - q0)) <= pol.correct_speed * pol.dt + 1e-9
+
+
+def _rot(axis, angle):
+    a = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-8, 0.3, 2.0, np.pi - 1e-6, np.pi])
+def test_rotation_vector_inverts_axis_angle(angle):
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    v = rotation_vector(_rot(axis, angle))
+    if angle == np.pi:  # a half turn: the axis up to its sign
+        assert abs(abs(v @ axis) - np.pi) < 1e-6
+    else:
+        assert np.allclose(v, angle * axis, atol=1e-6)
+
+
+def test_terminal_correction_turns_the_gripper_toward_the_learned_orientation(model):
+    from dataclasses import replace
+
+    rng = np.random.default_rng(1)
+    J = rng.standard_normal((3, 7)) * 0.3
+    Jr = rng.standard_normal((3, 7))
+    q0 = np.zeros(7)
+    cup = np.array([1.0, 0.0, 1.1]) + model.cup_offset
+    R_goal = _rot([0, 1, 0], 0.4)
+    pol = _corrector(model, q0)
+    pol.model = replace(model, grasp_rotation=R_goal)
+    R_now = _rot([1, 0, 0], 0.3) @ R_goal  # 0.3 rad off about x
+    obs = Observation(t=0.0, step=0, wrist=np.array([1.0, 0.0, 1.1]), q=q0, qd=np.zeros(7),
+                      grasp_pos=cup, grasp_jac=J, fingers_on_cup=(False, False), cup_released=False,
+                      grasp_rot=R_now, grasp_jac_rot=Jr)
+    pol._correct(obs, 0)
+    w = Jr @ pol.q_corr  # the rotation the step makes (world frame)
+    assert w[0] < 0 and np.linalg.norm(w) <= pol.correct_angular_speed * pol.dt + 1e-9
+    # without hold_orientation, the same observation asks for no motion (the grasp is at the cup)
+    pol2 = _corrector(model, q0)
+    pol2.model = pol.model
+    pol2.hold_orientation = False
+    pol2._correct(obs, 0)
+    assert np.linalg.norm(pol2.q_corr) < 1e-12
 
 
 def test_terminal_correction_leaves_joints_at_their_limits_alone(model):

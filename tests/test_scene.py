@@ -340,3 +340,30 @@ def test_solve_site_ik_bad_input_and_unreachable(s):
     qpos0 = s.data.qpos.copy()
     solve_site_ik(s, np.array([0.8, 0.0, 1.1]), CUP_OFFSET_IN_WRIST.mat, q0)
     assert np.array_equal(q0, GRASP_SEED_Q) and np.array_equal(s.data.qpos, qpos0)  # nothing mutated
+
+
+def test_site_pose_at_is_forward_kinematics_and_leaves_the_state_alone(s):
+    rng = np.random.default_rng(3)
+    q = rng.uniform(-1.0, 1.0, 7)
+    qpos_before = s.data.qpos.copy()
+    pos, mat = s.site_pose_at(q)
+    assert np.array_equal(s.data.qpos, qpos_before)
+    d = mujoco.MjData(s.model)
+    d.qpos[s.arm_qpos_adr] = q
+    mujoco.mj_kinematics(s.model, d)
+    sid = s.site_id("grasp")
+    assert np.allclose(pos, d.site_xpos[sid], atol=1e-12)
+    assert np.allclose(mat, d.site_xmat[sid].reshape(3, 3), atol=1e-12)
+    # the rotational Jacobian predicts the orientation change of a small joint step
+    s.reset()
+    J = s.site_jacobian("grasp", rotation=True)
+    assert J.shape == (6, 7) and np.allclose(J[:3], s.site_jacobian("grasp"))
+    q0 = s.arm_qpos()
+    dq = 1e-6 * rng.standard_normal(7)
+    _, R0 = s.site_pose_at(q0)
+    _, R1 = s.site_pose_at(q0 + dq)
+    W = R1 @ R0.T - np.eye(3)  # ~ skew(J_rot dq) for a small step
+    w = np.array([W[2, 1], W[0, 2], W[1, 0]])
+    assert np.allclose(w, J[3:] @ dq, atol=1e-10)
+    with pytest.raises(InvalidInputError):
+        s.site_pose_at(np.zeros(6))

@@ -24,11 +24,9 @@ Per fold and method (``folds`` in the JSON):
   began (predicted phase 0.85): how far the ProMP alone brought the gripper.
 
 Wall-clock figures (policy time per update) go to ``loocv_timing.json``, not to ``loocv.json``.
-The metrics in ``loocv.json`` are rounded to 6 significant digits. The last bits (~1e-12 relative)
-of a fold's floating-point results vary with the process it runs in (cause not pinned down; one
-episode repeated in one process is bit-identical), and a contact event in the closed loop can
-amplify that to ~1e-5 in a metric, so the file is the same for any number of workers up to that
-(outcomes have never differed).
+The metrics in ``loocv.json`` are rounded to 6 significant digits (for reading; the records are
+bit-identical for any number of workers: every fold runs with one BLAS thread in each of the two
+OpenBLAS libraries numpy and scipy bring, see :func:`run_fold`).
 """
 
 from __future__ import annotations
@@ -108,7 +106,7 @@ class LoocvConfig:
     em_iters: int = 5
     observe_distance: float = 0.5
     paper_samples: int = 15
-    continuous_samples: int = 50
+    continuous_samples: int = 20
     obs_noise_std: float = 0.001
     model_wrist_noise: float = 0.003
     phase_prior_scale: float = 1.0
@@ -154,8 +152,13 @@ def run_fold(demos, fold: int, config: LoocvConfig, *, keep_artifacts: bool = Fa
         ``records`` (list of per-method metric dicts, JSON-ready), ``timing`` (per-method median
         policy ms) and, with ``keep_artifacts``, ``artifacts`` (predictions and logs for figures).
     """
+    import scipy.linalg  # noqa: F401  (loads scipy's own OpenBLAS before the limit is set)
     from threadpoolctl import threadpool_limits
 
+    # threadpoolctl limits only the BLAS libraries loaded when the block is entered: scipy brings a
+    # second OpenBLAS, which (imported inside the block) would run multi-threaded, and the fold's
+    # results would then depend on whether scipy had been imported before (a fresh worker process
+    # or not) - in the last bits, which the closed loop amplifies to whole outcomes
     with threadpool_limits(limits=1):
         return _run_fold(demos, fold, config, keep_artifacts=keep_artifacts)
 
@@ -222,8 +225,11 @@ def fold_setup(demos, fold: int, config: LoocvConfig):
 
     if not 0 <= fold < len(demos):
         raise InvalidInputError(f"fold must be in [0, {len(demos)}), got {fold}")
+    from handover_sim.sim.scene import HandoverScene
+
     train = [d for i, d in enumerate(demos) if i != fold]
     test = demos[fold]
+    scene = HandoverScene()
     model = fit_interaction_model(
         recorded_trajectories(train, config, fold), test.dt,
         cup_offsets=np.array([d.cup_place - d.place for d in train]),
@@ -231,6 +237,7 @@ def fold_setup(demos, fold: int, config: LoocvConfig):
         observe_distance=config.observe_distance, rng=_fold_seed(config.seed, fold, 99),
         noise_std=(max(config.model_wrist_noise, sensor_noise(config)), 0.003),
         phase_prior_scale=config.phase_prior_scale, refine=config.refine,
+        grasp_rotations=np.array([scene.site_pose_at(d.q[-1])[1] for d in train]),
     )
     motion, occlusion = _test_motion(test, config.condition, np.array([d.duration for d in demos]), fold)
     return train, test, model, motion, occlusion
@@ -409,9 +416,8 @@ def write_results(result: dict[str, Any], out_dir: str | os.PathLike, *, stem: s
     """Write ``<stem>.json`` (deterministic), ``<stem>_timing.json``, ``<stem>.csv``, ``<stem>.txt``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    # Metrics are rounded to 6 significant digits: the last bits of a fold's floating-point results
-    # (about 1e-12 relative) vary with the process it runs in (BLAS kernels), and the closed loop
-    # carries them into every metric; discrete outcomes are unaffected.
+    # Metrics are rounded to 6 significant digits, for reading (the records themselves are
+    # bit-identical whatever the number of workers, see run_fold).
     det = {k: (_rounded(v) if k in ("folds", "summary") else v) for k, v in result.items() if k != "timing"}
     paths = {"json": out / f"{stem}.json", "timing": out / f"{stem}_timing.json",
              "csv": out / f"{stem}.csv", "table": out / f"{stem}.txt"}

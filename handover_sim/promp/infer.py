@@ -99,21 +99,41 @@ class _Conditioner:
 
 
 class _Grid:
-    """Phase and basis of each sample on the time grid k dt, k = 0..n_max-1 (z held afterwards)."""
+    """Phase and basis of each sample on the time grid k dt, k = 0..n_max-1 (z held afterwards).
+
+    ``Z`` has all n_max rows; ``Psi`` only the first ``n_store`` (the rows up to the last change
+    of any sample's z, plus one): later rows equal row n_store - 1, so indices are clamped with
+    :meth:`clamp` (most rows of a long grid lie past every sample's end).
+    """
 
     def __init__(self, phase, basis, alphas: np.ndarray, dt: float, n_max: int):
         self.n_max = n_max
-        self.Z = phase.z(alphas, n_max, dt)  # (S, n_max)
-        self.Psi = basis(self.Z)  # (S, n_max, N)
+        self.Z = Z = phase.z(alphas, n_max, dt)  # (S, n_max)
+        last = Z[:, -1]
+        moving = Z != last[:, None]
+        col = np.flatnonzero(moving.any(axis=0))
+        self.n_store = n = int(col[-1]) + 2 if col.size else 1
+        # evaluate the basis only where z still moves; a sample's later rows take its final value
+        Psi = np.empty((Z.shape[0], n, basis.n_basis))
+        Psi[:] = basis(last)[:, None, :]
+        mv = moving[:, :n]
+        Psi[mv] = basis(Z[:, :n][mv])
+        self.Psi = Psi  # (S, n_store, N)
+
+    def clamp(self, k):
+        """Row index (int or int array) into ``Psi``."""
+        return np.minimum(k, self.n_store - 1)
 
     def rows(self, idx, T: int):
         """Z (s, T), Psi (s, T, N) for samples idx, rows 0..T-1 (last row repeated past n_max)."""
         if T <= self.n_max:
-            return self.Z[idx, :T], self.Psi[idx, :T]
-        extra = T - self.n_max
-        Z = np.concatenate([self.Z[idx], np.repeat(self.Z[idx, -1:], extra, axis=1)], axis=1)
-        Psi = np.concatenate([self.Psi[idx], np.repeat(self.Psi[idx, -1:], extra, axis=1)], axis=1)
-        return Z, Psi
+            Z = self.Z[idx, :T]
+        else:
+            Z = np.concatenate([self.Z[idx], np.repeat(self.Z[idx, -1:], T - self.n_max, axis=1)], axis=1)
+        if T <= self.n_store:
+            return Z, self.Psi[idx, :T]
+        P = self.Psi[idx]
+        return Z, np.concatenate([P, np.repeat(P[:, -1:], T - self.n_store, axis=1)], axis=1)
 
 
 def _phase_posterior(cond: _Conditioner, A, b, c, n, noise_o):
@@ -272,7 +292,7 @@ class OnlinePredictor:
             # observed DoFs' blocks; exact Gaussian update of every sample's posterior (eq. 12-13,
             # covariance form) and of log p(D | alpha_j) (eq. 20-22) by the chain rule
             # p(D) = prod_k p(y_k | y_<k): a rank-|obs| update, one batched product per step
-            psi = self._grid.Psi[:, k]  # (S, N)
+            psi = self._grid.Psi[:, min(k, self._grid.n_store - 1)]  # (S, N)
             N = self._N
             C, m = self._C, self._m
             S, oN = m.shape
@@ -317,7 +337,7 @@ class OnlinePredictor:
         self._check_rows(Y, "observed")
         mask = ~np.isnan(Y)
         Y0 = np.where(mask, Y, 0.0)
-        Psi = self._grid.Psi[:, :m]  # (S, m, N)
+        _, Psi = self._grid.rows(slice(None), m)  # (S, m, N)
         S, o, N = Psi.shape[0], Y.shape[1], self._N
         A = np.empty((S, o, N, N))
         cache = {}
@@ -521,7 +541,7 @@ class OnlinePredictor:
         Sa = act.shape[0]
         ne = len(de)
         if all(k == kr[0] for k in kr):  # one row for every entry: one plain matrix product
-            psi1 = self._grid.Psi[act, kr[0]]  # (Sa, N)
+            psi1 = self._grid.Psi[act, self._grid.clamp(kr[0])]  # (Sa, N)
             psi_e = None if pos is None else np.broadcast_to(psi1[:, None, :], (Sa, ne, N))
             GS = psi1 @ JS_f
             G = GS[:, :ne * oN].reshape(Sa, ne, oN)
@@ -529,7 +549,7 @@ class OnlinePredictor:
         else:
             psi1 = None
             kv = np.repeat(kr, [len(dv) for _, dv, _, _ in vias])  # row per entry
-            psi_e = self._grid.Psi[act[:, None], kv[None, :]]  # (Sa, ne, N)
+            psi_e = self._grid.Psi[act[:, None], self._grid.clamp(kv)[None, :]]  # (Sa, ne, N)
             G = np.einsum("sen,eno->seo", psi_e, Jv)
             SH = np.einsum("sen,enu->seu", psi_e, Scv)
         return psi1, psi_e, pos, G, SH, yv, Rv
@@ -606,7 +626,7 @@ class OnlinePredictor:
         Sa, no, N = mu_out.shape
         Psi = self._grid.Psi
         if rows is not None:
-            P = Psi[act[:, None], rows[None, :]]  # (Sa, R, N)
+            P = Psi[act[:, None], self._grid.clamp(rows)[None, :]]  # (Sa, R, N)
         Y = np.ascontiguousarray((w[:, None, None] * mu_out).transpose(0, 2, 1))  # (Sa, N, no)
         if rows is not None:
             mean = np.einsum("srn,snd->rd", P, Y)  # eq. (23) with (25)

@@ -79,6 +79,10 @@ class Observation:
         (left, right) finger touching the cup (tactile sensing).
     cup_released : bool
         The human has let go of the cup.
+    grasp_rot : ndarray, shape (3, 3), optional
+        The grasp site's orientation (columns = site axes, world frame) from forward kinematics.
+    grasp_jac_rot : ndarray, shape (3, 7), optional
+        Rotational Jacobian of the grasp site (world angular velocity per joint velocity).
     """
 
     t: float
@@ -90,6 +94,8 @@ class Observation:
     grasp_jac: np.ndarray
     fingers_on_cup: tuple[bool, bool]
     cup_released: bool
+    grasp_rot: np.ndarray | None = None
+    grasp_jac_rot: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -266,11 +272,13 @@ def run_episode(
 
         # --- the robot's senses and decision
         left, right = scene.finger_cup_contacts()
+        jac = scene.site_jacobian("grasp", rotation=True)
         obs = Observation(
             t=t, step=k, wrist=y, q=scene.arm_qpos().copy(), qd=scene.arm_qvel().copy(),
-            grasp_pos=scene.site_pos("grasp").copy(), grasp_jac=scene.site_jacobian("grasp"),
+            grasp_pos=scene.site_pos("grasp").copy(), grasp_jac=jac[:3],
             fingers_on_cup=(bool(left), bool(right)),
             cup_released=t_release is not None,
+            grasp_rot=scene.site_xmat("grasp"), grasp_jac_rot=jac[3:],
         )
         tic = time.perf_counter()
         action = policy.act(obs)

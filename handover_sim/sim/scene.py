@@ -489,12 +489,32 @@ class HandoverScene:
         """(3, 3) world orientation of a site (columns = site axes), a copy."""
         return self.data.site_xmat[self.site_id(name)].reshape(3, 3).copy()
 
-    def site_jacobian(self, name: str = "grasp") -> np.ndarray:
+    def site_jacobian(self, name: str = "grasp", *, rotation: bool = False) -> np.ndarray:
         """(3, 7) translational Jacobian of a site's world position w.r.t. the arm joints (m/rad),
-        at the current state (the robot's own kinematics, as a real controller would know them)."""
+        at the current state (the robot's own kinematics, as a real controller would know them);
+        with ``rotation=True`` (6, 7): translational rows, then the rotational ones (world
+        angular velocity per joint velocity, 1/1)."""
         jacp = np.zeros((3, self.model.nv))
-        mujoco.mj_jacSite(self.model, self.data, jacp, None, self.site_id(name))
+        jacr = np.zeros((3, self.model.nv)) if rotation else None
+        mujoco.mj_jacSite(self.model, self.data, jacp, jacr, self.site_id(name))
+        if rotation:
+            return np.vstack([jacp[:, self.arm_dof_adr], jacr[:, self.arm_dof_adr]])
         return jacp[:, self.arm_dof_adr].copy()
+
+    def site_pose_at(self, q: np.ndarray, name: str = "grasp") -> tuple[np.ndarray, np.ndarray]:
+        """Forward kinematics: (position (3,), orientation (3, 3)) of a site with the arm at joint
+        positions ``q`` (7,), rad; the scene's own state is left untouched."""
+        q = np.asarray(q, dtype=float)
+        if q.shape != (len(self.arm_qpos_adr),) or not np.all(np.isfinite(q)):
+            raise InvalidInputError(f"q must be {len(self.arm_qpos_adr)} finite joint positions, got {q!r}")
+        if getattr(self, "_fk_data", None) is None:
+            self._fk_data = mujoco.MjData(self.model)
+        d = self._fk_data
+        d.qpos[:] = self.model.qpos0
+        d.qpos[self.arm_qpos_adr] = q
+        mujoco.mj_kinematics(self.model, d)
+        sid = self.site_id(name)
+        return d.site_xpos[sid].copy(), d.site_xmat[sid].reshape(3, 3).copy()
 
     def joint_id(self, name: str) -> int:
         """Joint id of an arm joint name (``joint1``..``joint7``) or a full joint name."""
