@@ -10,10 +10,13 @@ Policies (all implement :class:`handover_sim.sim.episode.Policy`):
 
 ``OnlinePhasePolicy(mode="paper")``
     The paper's protocol: observe the wrist until it has moved ``observe_distance`` (50 cm), sample
-    15 phases from p(alpha), predict once, execute.
+    15 phases from p(alpha), predict once, execute. By default the 15 samples are refined by 4
+    rounds of importance resampling around the phase posterior (``refine=4``, 15 samples per
+    round; an addition to the paper, ``refine=0`` is its plain prior sampling).
 ``OnlinePhasePolicy(mode="continuous")``
     Predict again at every control step from the first ``start_distance`` (3 cm) of motion on, with
-    the incremental online predictor; the robot tracks the newest prediction.
+    the incremental online predictor; the robot tracks the newest prediction. Every
+    ``resample_every`` (10) steps the phase samples are drawn anew around the current posterior.
 ``TimeAlignedPolicy``
     The comparison of the paper's Fig. 7(a) (Maeda et al. [2]): conditioning with the test
     movement's *true* phase, which in reality needs the whole movement first. Run as an oracle
@@ -35,8 +38,11 @@ Terminal correction (all policies alike, ``terminal_correction=True``): from the
 closed at up to ``correct_speed`` (0.15 m/s) by damped least squares on the grasp-site Jacobian, as a
 practical handover controller would. The ProMP gives the reach, its timing and the approach
 posture; with 21 demonstrations its predicted handover pose is a few centimetres off (the metrics
-report it), which is more than the gripper tolerates. ``terminal_correction=False`` runs the pure
-ProMP. After the human lets go, the robot carries the cup back toward its home posture.
+report it), which is more than the gripper tolerates. The correction also turns the gripper toward
+the demonstrations' grasp orientation (learned as ``InteractionModel.grasp_rotation``), and while
+an open finger touches the cup (which the human holds), at any phase, the command leaves the plan
+and backs off (touch reflex). ``terminal_correction=False`` runs the pure ProMP. After the human
+lets go, the robot carries the cup back toward its home posture.
 
 A movement whose log evidence per observed coordinate is below the threshold calibrated on the
 training demonstrations fits no learned phase: the policy declines and the robot stays at home.

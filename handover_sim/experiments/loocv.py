@@ -152,8 +152,11 @@ def run_fold(demos, fold: int, config: LoocvConfig, *, keep_artifacts: bool = Fa
         ``records`` (list of per-method metric dicts, JSON-ready), ``timing`` (per-method median
         policy ms) and, with ``keep_artifacts``, ``artifacts`` (predictions and logs for figures).
     """
-    import scipy.linalg  # noqa: F401  (loads scipy's own OpenBLAS before the limit is set)
+    import importlib
+
     from threadpoolctl import threadpool_limits
+
+    importlib.import_module("scipy.linalg")  # loads scipy's own OpenBLAS before the limit is set
 
     # threadpoolctl limits only the BLAS libraries loaded when the block is entered: scipy brings a
     # second OpenBLAS, which (imported inside the block) would run multi-threaded, and the fold's
