@@ -192,3 +192,20 @@ def test_terminal_correction_leaves_joints_at_their_limits_alone(model):
     pol = _corrector(model, q0)
     pol._correct(_obs_at(q0, cup - [0.1, 0, 0], J), 0)
     assert pol.q_corr[3] == 0.0 and pol.q_corr[1] > 0
+
+
+def test_continuous_mode_resamples_its_phases_around_the_posterior(model, demos):
+    """demos[0] is held out of the model (a 10-demo set, so its speed may lie outside the
+    others'); with resampling the phase samples gather round the posterior, without it they stay
+    the prior's draws."""
+    d = demos[0]
+    a_true = 1.0 / d.duration
+    got = {}
+    for refine in (4, 0):
+        pol = make_policy("online-continuous", model, rng=0, refine=refine)
+        _drive(pol, d.wrist, d.q[0], d.dt)
+        a = pol.online.phase_samples[:, 0]
+        got[refine] = (pol.n_resamples, float(np.std(a)), abs(pol.decision["alpha_mean"] / a_true - 1))
+    assert got[0][0] == 0 and got[4][0] >= 10  # every 10 steps over a movement of >= 2 s
+    assert got[4][1] < 0.2 * got[0][1]  # the samples concentrate (prior std vs posterior spread)
+    assert got[4][2] < 0.05  # the issue's 5 % at 50 cm
