@@ -89,9 +89,6 @@ def plot_phase_posterior(fold_out: dict, path: Path, *, method: str = "online-co
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(10, 3.6))
     if hist:
         t = np.array([h[0] for h in hist])
-        a = hist[0][1]
-        order = np.argsort(a)
-        W = np.array([h[2][order] for h in hist])
         mean = np.array([np.sum(h[1] * h[2]) for h in hist])
         sd = np.sqrt(np.maximum(0, np.array([np.sum(h[1] ** 2 * h[2]) for h in hist]) - mean ** 2))
         ax0.plot(t, mean, color="tab:red", label="posterior mean")
@@ -100,13 +97,16 @@ def plot_phase_posterior(fold_out: dict, path: Path, *, method: str = "online-co
         ax0.set_xlabel("time (s)")
         ax0.set_ylabel("alpha (1/s)")
         ax0.legend(fontsize=7)
+        # the sample set changes when the policy resamples its phases: each time its own samples
         for frac, shade in zip((0.1, 0.2, 0.4, 0.6, 0.8), (0.8, 0.6, 0.45, 0.3, 0.0)):
             k = int(np.argmin(np.abs(t - frac * test.duration)))
-            ax1.plot(a[order], W[k], color=str(shade), marker=".", lw=1,
+            a, w = hist[k][1], hist[k][2]
+            order = np.argsort(a)
+            ax1.plot(a[order], w[order], color=str(shade), marker=".", lw=1,
                      label=f"{int(frac * 100)}% of the movement")
         ax1.axvline(alpha_true, color="tab:red", lw=1.5)
         ax1.set_xlabel("alpha sample (1/s)")
-        ax1.set_ylabel("p(alpha_j | D)")
+        ax1.set_ylabel("weight of sample alpha_j given D")
         ax1.legend(fontsize=7)
     fig.suptitle(f"phase posterior, fold {fold_out['fold']} ({method}), {len(hist)} updates", fontsize=10)
     fig.tight_layout()
