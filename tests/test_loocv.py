@@ -91,3 +91,14 @@ def test_json_schema_and_worker_independence(demos_path, tmp_path):
         assert key in rec
     assert doc["summary"]["time-aligned"]["n"] == 2
     assert paths["csv"].read_text().splitlines()[0].startswith("fold,method")
+
+
+def test_posterior_snapshot_pairs_each_update_with_its_own_samples():
+    from handover_sim.experiments.handover_figures import posterior_snapshot
+
+    hist = [(0.0, np.array([0.3, 0.1, 0.2]), np.array([0.5, 0.2, 0.3])),
+            (0.5, np.array([0.25, 0.27, 0.26]), np.array([0.1, 0.6, 0.3]))]  # resampled
+    a, w = posterior_snapshot(hist, 0.4)
+    assert np.array_equal(a, [0.25, 0.26, 0.27]) and np.array_equal(w, [0.1, 0.3, 0.6])
+    a, w = posterior_snapshot(hist, 0.1)
+    assert np.array_equal(a, [0.1, 0.2, 0.3]) and np.array_equal(w, [0.2, 0.3, 0.5])

@@ -79,6 +79,20 @@ def plot_fig7(fold_out: dict, path: Path, *, methods=("time-aligned", "online-pa
     return save_figure(fig, path)  # atomic write, closes the figure
 
 
+def posterior_snapshot(history, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """The phase samples (sorted) and their weights of the policy update nearest time ``t`` (s).
+
+    ``history`` holds ``(t, phase_samples (S,), weights (S,))`` per update. The sample set changes
+    whenever the continuous policy resamples its phases, so every update is read with its own
+    samples.
+    """
+    times = np.array([h[0] for h in history])
+    k = int(np.argmin(np.abs(times - t)))
+    a, w = np.asarray(history[k][1]), np.asarray(history[k][2])
+    order = np.argsort(a)
+    return a[order], w[order]
+
+
 def plot_phase_posterior(fold_out: dict, path: Path, *, method: str = "online-continuous") -> Path:
     """p(alpha | D) over time for the continuous online policy of one fold."""
     plt = _plt()
@@ -97,13 +111,9 @@ def plot_phase_posterior(fold_out: dict, path: Path, *, method: str = "online-co
         ax0.set_xlabel("time (s)")
         ax0.set_ylabel("alpha (1/s)")
         ax0.legend(fontsize=7)
-        # the sample set changes when the policy resamples its phases: each time its own samples
         for frac, shade in zip((0.1, 0.2, 0.4, 0.6, 0.8), (0.8, 0.6, 0.45, 0.3, 0.0)):
-            k = int(np.argmin(np.abs(t - frac * test.duration)))
-            a, w = hist[k][1], hist[k][2]
-            order = np.argsort(a)
-            ax1.plot(a[order], w[order], color=str(shade), marker=".", lw=1,
-                     label=f"{int(frac * 100)}% of the movement")
+            a, w = posterior_snapshot(hist, frac * test.duration)
+            ax1.plot(a, w, color=str(shade), marker=".", lw=1, label=f"{int(frac * 100)}% of the movement")
         ax1.axvline(alpha_true, color="tab:red", lw=1.5)
         ax1.set_xlabel("alpha sample (1/s)")
         ax1.set_ylabel("weight of sample alpha_j given D")
