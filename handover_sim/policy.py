@@ -50,6 +50,7 @@ training demonstrations fits no learned phase: the policy declines and the robot
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -255,17 +256,18 @@ def fit_interaction_model(
 def rotation_vector(R: np.ndarray) -> np.ndarray:
     """The rotation vector (axis times angle, rad) of a rotation matrix R (3, 3): the log map."""
     R = np.asarray(R, dtype=float)
-    c = float(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))
-    th = float(np.arccos(c))
-    v = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])  # sin(th) axis
+    r = R.tolist()  # scalar math: this runs at the control rate
+    c = min(1.0, max(-1.0, (r[0][0] + r[1][1] + r[2][2] - 1.0) / 2.0))
+    th = math.acos(c)
+    v = np.array([r[2][1] - r[1][2], r[0][2] - r[2][0], r[1][0] - r[0][1]]) * 0.5  # sin(th) axis
     if th < 1e-6:
         return v
-    if np.pi - th < 1e-4:  # near a half turn sin(th) ~ 0: the axis from R + I = 2 a a^T
+    if math.pi - th < 1e-4:  # near a half turn sin(th) ~ 0: the axis from R + I = 2 a a^T
         B = R + np.eye(3)
         a = B[:, int(np.argmax(np.diag(B)))]
         a = a / np.linalg.norm(a)
         return th * (a if a @ v >= 0 else -a)
-    return v * (th / np.sin(th))
+    return v * (th / math.sin(th))
 
 
 class _ProMPPolicy:
@@ -329,6 +331,7 @@ class _ProMPPolicy:
         approach_axis: tuple[float, float, float] = (1.0, 0.0, 0.0),
         approach_back: float = 0.06,
         max_correction: float = 1.5,
+        align_phase: float = 0.6,
         hold_orientation: bool = True,
         correct_angular_speed: float = 0.5,
         rotation_weight: float = 0.1,
@@ -359,11 +362,14 @@ class _ProMPPolicy:
         self.approach_axis = ax / np.linalg.norm(ax)
         self.approach_back = float(approach_back)
         self.max_correction = float(max_correction)
+        self.align_phase = float(align_phase)
         self.hold_orientation = bool(hold_orientation)
         self.correct_angular_speed = float(correct_angular_speed)
         self.rotation_weight = float(rotation_weight)
         self.cup_window = int(cup_window)
         self.joint_range = IIWA_JOINT_RANGE if joint_range is None else np.asarray(joint_range, dtype=float)
+        # the correction keeps 0.05 rad away from the ends of the joint range
+        self._lo, self._hi = self.joint_range[:, 0] + 0.05, self.joint_range[:, 1] - 0.05
         self._seed = rng
         self._declined = False
 
@@ -390,6 +396,7 @@ class _ProMPPolicy:
         self.n_plans = 0
         self.q_corr = np.zeros_like(self.q0)
         self.correction_start_error = None  # |cup - grasp| (m) when the terminal correction began
+        self.final_wrist = None  # predicted wrist position at the handover (m), from the last plan with it
         self.history: list[tuple[float, np.ndarray, np.ndarray]] = []  # (t, phase_samples, weights)
 
     @property
@@ -448,8 +455,10 @@ class _ProMPPolicy:
         """Cup position from the observed wrist: the mean of the last ``cup_window`` observed rows
         (0.1 s: near the handover the wrist is almost still, and averaging divides the sensor noise
         by about 3) plus the learned wrist-to-cup offset."""
-        rows = np.asarray(self.wrist_rows[-self.cup_window:])
-        ok = np.all(np.isfinite(rows), axis=1)
+        rows = np.array(self.wrist_rows[-self.cup_window:])
+        ok = np.isfinite(rows.sum(axis=1))  # rows without NaN were observed
+        if ok.all():
+            return rows.mean(axis=0) + self.model.cup_offset
         if not ok.any():
             return None
         return rows[ok].mean(axis=0) + self.model.cup_offset
@@ -470,20 +479,31 @@ class _ProMPPolicy:
         a position-only correction moves the wrist joints first (the smallest joint motion) and
         turns the gripper away from the cup.
         """
-        if self.plan.z_mean[k] < self.correct_phase:
+        z = self.plan.z_mean[k]
+        if z < min(self.correct_phase, self.align_phase):
             return
-        cup = self._cup_estimate()
-        if cup is None:
-            return
-        err = cup - np.asarray(obs.grasp_pos, dtype=float)
-        if self.correction_start_error is None:
-            self.correction_start_error = float(np.linalg.norm(err))
         ax = self.approach_axis
         step_max = self.correct_speed * self.dt
-        # aim behind the cup along the approach axis while the lateral error is large, so the
-        # fingers slide around the cup instead of pushing it
-        lateral = err - (err @ ax) * ax
-        err = err - min(self.approach_back, 3.0 * float(np.linalg.norm(lateral))) * ax
+        if z < self.correct_phase:
+            # early alignment: only the error across the approach axis to where the cup will be
+            # (the predicted end of the wrist's path plus the learned offset; the cup is still
+            # moving), so the gripper lines up before it gets there (sideways moves do not push
+            # the cup)
+            if self.final_wrist is None:
+                return
+            err = self.final_wrist + self.model.cup_offset - np.asarray(obs.grasp_pos, dtype=float)
+            err = err - (err @ ax) * ax
+        else:
+            cup = self._cup_estimate()
+            if cup is None:
+                return
+            err = cup - np.asarray(obs.grasp_pos, dtype=float)
+            lateral = err - (err @ ax) * ax
+            if self.correction_start_error is None:
+                self.correction_start_error = float(np.linalg.norm(err))
+            # aim behind the cup along the approach axis while the lateral error is large, so the
+            # fingers slide around the cup instead of pushing it
+            err = err - min(self.approach_back, 3.0 * float(np.linalg.norm(lateral))) * ax
         n = float(np.linalg.norm(err))
         if n > step_max:
             err = err * (step_max / n)
@@ -503,26 +523,32 @@ class _ProMPPolicy:
         """Joint step (7,) that moves the grasp site by ``err`` (3,), m, by damped least squares,
         turning it toward the learned grasp orientation too (``hold_orientation``), with joints
         at their limits left out."""
-        J = np.asarray(obs.grasp_jac, dtype=float).copy()
+        J = np.asarray(obs.grasp_jac, dtype=float)
         R_goal = self.model.grasp_rotation
         if self.hold_orientation and R_goal is not None and obs.grasp_rot is not None \
                 and obs.grasp_jac_rot is not None:
             w = rotation_vector(R_goal @ np.asarray(obs.grasp_rot, dtype=float).T)  # world frame
-            n = float(np.linalg.norm(w))
+            n = math.sqrt(float(w @ w))
             w_max = self.correct_angular_speed * self.dt
             if n > w_max:
                 w = w * (w_max / n)
-            J = np.vstack([J, self.rotation_weight * np.asarray(obs.grasp_jac_rot, dtype=float)])
-            err = np.concatenate([err, self.rotation_weight * w])
-        eye = 1e-4 * np.eye(J.shape[0])
-        dq = J.T @ np.linalg.solve(J @ J.T + eye, err)
-        lo, hi = self.joint_range[:, 0] + 0.05, self.joint_range[:, 1] - 0.05
+            J = np.concatenate((J, self.rotation_weight * np.asarray(obs.grasp_jac_rot, dtype=float)))
+            err = np.concatenate((err, self.rotation_weight * w))
+        dq = self._dls(J, err)
         q_new = self.q_last + dq
-        stuck = ((q_new < lo) & (dq < 0)) | ((q_new > hi) & (dq > 0))
+        stuck = ((q_new < self._lo) & (dq < 0)) | ((q_new > self._hi) & (dq > 0))
         if stuck.any():  # leave joints at their limits out of the correction
+            J = J.copy()
             J[:, stuck] = 0.0
-            dq = J.T @ np.linalg.solve(J @ J.T + eye, err)
+            dq = self._dls(J, err)
         return dq
+
+    @staticmethod
+    def _dls(J: np.ndarray, err: np.ndarray) -> np.ndarray:
+        """J^T (J J^T + 1e-4 I)^-1 err: the damped least-squares joint step."""
+        A = J @ J.T
+        A.flat[:: A.shape[0] + 1] += 1e-4
+        return J.T @ np.linalg.solve(A, err)
 
     def _ready_to_close(self, obs: Observation, k: int) -> bool:
         if self.plan.z_mean[k] < self.close_phase:
@@ -547,6 +573,9 @@ class _ProMPPolicy:
         # re-plan never makes the command jump.
         k = min(obs.step, pred.mean.shape[0] - 1)
         self.plan_offset = (self.q_last - self.q_corr) - pred.mean[k, 3:10]
+        end = pred.mean[-1, :3]
+        if np.all(np.isfinite(end)):  # plans computed for the robot DoFs only keep the last one
+            self.final_wrist = end.copy()
         self.plan_t0 = obs.t
         self.plan_t1 = obs.t + max(self.min_blend, self.blend_fraction * (pred.duration - obs.t))
         # a re-plan (continuous mode) fades its offset exponentially instead: restarting the
@@ -669,6 +698,8 @@ class OnlinePhasePolicy(_PlanOncePolicy):
                                    proposal=prop, observed=self._observed())
         self.n_resamples += 1
         self._resampled_at = self.online.n_observed
+        # the re-plans predict the robot DoFs only; refresh where the wrist will end here
+        self.final_wrist = self.online.predict(out_dims=list(WRIST_DIMS), return_var=False).mean[-1, :3].copy()
 
     def _maybe_plan(self, obs: Observation) -> None:
         if self.mode == "paper":

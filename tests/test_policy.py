@@ -209,3 +209,22 @@ def test_continuous_mode_resamples_its_phases_around_the_posterior(model, demos)
     assert got[0][0] == 0 and got[4][0] >= 10  # every 10 steps over a movement of >= 2 s
     assert got[4][1] < 0.2 * got[0][1]  # the samples concentrate (prior std vs posterior spread)
     assert got[4][2] < 0.05  # the 5 % at 50 cm
+
+
+def test_early_alignment_moves_across_the_approach_axis_only(model):
+    rng = np.random.default_rng(2)
+    J = rng.standard_normal((3, 7)) * 0.3
+    q0 = np.zeros(7)
+    pol = _corrector(model, q0)
+    pol.plan.z_mean = np.full(10, 0.7)  # between align_phase (0.6) and correct_phase (0.85)
+    pol.hold_orientation = False
+    pol._correct(_obs_at(q0, np.zeros(3), J), 0)
+    assert np.all(pol.q_corr == 0.0)  # no predicted handover place yet: nothing to align to
+    pol.final_wrist = np.array([1.0, 0.0, 1.1])
+    cup = pol.final_wrist + model.cup_offset
+    grasp = cup + np.array([-0.3, -0.05, 0.02])  # 30 cm short, 5 cm to the side, 2 cm high
+    pol._correct(_obs_at(q0, grasp, J), 0)
+    step = J @ pol.q_corr
+    lateral = np.array([0.0, 0.05, -0.02])
+    assert abs(step[0]) < 0.05 * np.linalg.norm(step)  # (DLS damping leaves a trace along x)
+    assert step @ lateral > 0.95 * np.linalg.norm(step) * np.linalg.norm(lateral)
