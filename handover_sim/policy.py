@@ -38,7 +38,10 @@ Terminal correction (all policies alike, ``terminal_correction=True``): from the
 closed at up to ``correct_speed`` (0.15 m/s) by damped least squares on the grasp-site Jacobian, as a
 practical handover controller would. The ProMP gives the reach, its timing and the approach
 posture; with 21 demonstrations its predicted handover pose is a few centimetres off (the metrics
-report it), which is more than the gripper tolerates. The correction also turns the gripper toward
+report it), which is more than the gripper tolerates. Before that, from predicted phase
+``align_phase`` (0.6) on, only the error across the approach axis to the predicted handover place
+(the end of the predicted wrist path plus the learned offset) is corrected, so the gripper comes in
+lined up with the cup. The correction also turns the gripper toward
 the demonstrations' grasp orientation (learned as ``InteractionModel.grasp_rotation``), and while
 an open finger touches the cup (which the human holds), at any phase, the command leaves the plan
 and backs off (touch reflex). ``terminal_correction=False`` runs the pure ProMP. After the human
@@ -292,8 +295,9 @@ class _ProMPPolicy:
     retreat_time, hold_after_release : float
         After the release: hold ``hold_after_release`` s, then carry the cup back to the home
         posture in ``retreat_time`` s.
-    terminal_correction, correct_phase, correct_speed, approach_axis, approach_back,
-    max_correction, hold_orientation, correct_angular_speed, rotation_weight : see :meth:`_correct`.
+    terminal_correction, correct_phase, align_phase, correct_speed, approach_axis, approach_back,
+    max_correction, hold_orientation, correct_angular_speed, rotation_weight : see :meth:`_correct`
+        (``align_phase`` >= ``correct_phase`` switches the early alignment off).
     joint_range : ndarray (7, 2), optional
         Joint ranges (rad) the correction keeps 0.05 rad away from; default the iiwa's.
     cup_window : int
@@ -471,7 +475,9 @@ class _ProMPPolicy:
         Jacobian; the joint correction accumulates on top of the ProMP plan (at most
         ``max_correction`` rad per joint). While the lateral error is large the target lies up to
         ``approach_back`` (6 cm, the demonstrations' pre-grasp) behind the cup along
-        ``approach_axis`` (world +x, the robot-to-human direction). While an open finger touches
+        ``approach_axis`` (world +x, the robot-to-human direction). Earlier, from ``align_phase``
+        on, only the error across the approach axis to the predicted handover place (the last
+        plan's wrist end plus the learned offset) is closed, at the same speed. While an open finger touches
         the cup (tactile), :meth:`_back_off` runs instead, at any phase.
         With ``hold_orientation`` (and a model that learned ``grasp_rotation``) the grasp site's
         orientation is steered to the demonstrations' at the same time (at most
