@@ -307,9 +307,10 @@ class _ProMPPolicy:
         the prior only): plan-once policies predict with ``ProMP.predict(refine=4,
         refine_floor=0.3)``, i.e. 4 more rounds of ``n_samples`` phases drawn around the last
         round's posterior; the continuous mode resamples its online predictor that way every
-        ``resample_every`` steps. 15 samples from the prior leave 2-20 % phase errors where the
-        likelihood is sharp (and miss movements faster or slower than every demonstration);
-        four rounds bring the median to about 1 %.
+        ``resample_every`` steps. After 50 cm the phase likelihood is about 5 % of alpha wide
+        (``scripts/phase_likelihood.py``), finer than 15 prior samples resolve, and the prior's
+        samples rarely reach movements faster or slower than every demonstration; in the seed-0
+        LOOCV the paper mode's median alpha error is 2.0 % with prior samples, 1.4 % refined.
     rng : int or Generator
         Seed of the phase samples.
     """
@@ -704,8 +705,10 @@ class OnlinePhasePolicy(_PlanOncePolicy):
                                    proposal=prop, observed=self._observed())
         self.n_resamples += 1
         self._resampled_at = self.online.n_observed
-        # the re-plans predict the robot DoFs only; refresh where the wrist will end here
-        self.final_wrist = self.online.predict(out_dims=list(WRIST_DIMS), return_var=False).mean[-1, :3].copy()
+        if self.terminal_correction and self.align_phase < self.correct_phase:
+            # the re-plans predict the robot DoFs only; refresh where the wrist will end here
+            self.final_wrist = self.online.predict(out_dims=list(WRIST_DIMS),
+                                                   return_var=False).mean[-1, :3].copy()
 
     def _maybe_plan(self, obs: Observation) -> None:
         if self.mode == "paper":
