@@ -40,8 +40,8 @@ practical handover controller would. The ProMP gives the reach, its timing and t
 posture; with 21 demonstrations its predicted handover pose is a few centimetres off (the metrics
 report it), which is more than the gripper tolerates. Before that, from predicted phase
 ``align_phase`` (0.6) on, only the error across the approach axis to the predicted handover place
-(the end of the predicted wrist path plus the learned offset) is corrected, so the gripper comes in
-lined up with the cup. The correction also turns the gripper toward
+(the newest wrist observation plus the displacement the predicted wrist path still has to go, plus
+the learned offset) is corrected, so the gripper comes in lined up with the cup. The correction also turns the gripper toward
 the demonstrations' grasp orientation (learned as ``InteractionModel.grasp_rotation``), and while
 an open finger touches the cup (which the human holds), at any phase, the command leaves the plan
 and backs off (touch reflex). ``terminal_correction=False`` runs the pure ProMP. After the human
@@ -401,7 +401,7 @@ class _ProMPPolicy:
         self.n_plans = 0
         self.q_corr = np.zeros_like(self.q0)
         self.correction_start_error = None  # |cup - grasp| (m) when the terminal correction began
-        self.final_wrist = None  # predicted wrist position at the handover (m), from the last plan with it
+        self.wrist_path = None  # (T, 3) predicted wrist path (m), from the last plan that has it
         self.history: list[tuple[float, np.ndarray, np.ndarray]] = []  # (t, phase_samples, weights)
 
     @property
@@ -468,6 +468,19 @@ class _ProMPPolicy:
             return None
         return rows[ok].mean(axis=0) + self.model.cup_offset
 
+    def _predicted_handover_cup(self, step: int) -> np.ndarray | None:
+        """Where the cup will be at the handover: the newest observed wrist plus the displacement
+        the predicted wrist path still has to go from this step to its end, plus the learned
+        offset (the observation corrects the prediction's offset; the prediction, how far the
+        person still moves). None before a plan with a wrist path or without an observed row."""
+        if self.wrist_path is None or not self.wrist_rows:
+            return None
+        y = self.wrist_rows[-1]
+        if not math.isfinite(float(y.sum())):
+            return None
+        path = self.wrist_path
+        return y + (path[-1] - path[min(step, path.shape[0] - 1)]) + self.model.cup_offset
+
     def _correct(self, obs: Observation, k: int) -> None:
         """Terminal correction: near the handover, move the grasp site toward the observed cup.
 
@@ -477,8 +490,8 @@ class _ProMPPolicy:
         ``max_correction`` rad per joint). While the lateral error is large the target lies up to
         ``approach_back`` (6 cm, the demonstrations' pre-grasp) behind the cup along
         ``approach_axis`` (world +x, the robot-to-human direction). Earlier, from ``align_phase``
-        on, only the error across the approach axis to the predicted handover place (the last
-        plan's wrist end plus the learned offset) is closed, at the same speed. While an open finger touches
+        on, only the error across the approach axis to the predicted handover place
+        (:meth:`_predicted_handover_cup`) is closed, at the same speed. While an open finger touches
         the cup (tactile), :meth:`_back_off` runs instead, at any phase.
         With ``hold_orientation`` (and a model that learned ``grasp_rotation``) the grasp site's
         orientation is steered to the demonstrations' at the same time (at most
@@ -493,12 +506,12 @@ class _ProMPPolicy:
         step_max = self.correct_speed * self.dt
         if z < self.correct_phase:
             # early alignment: only the error across the approach axis to where the cup will be
-            # (the predicted end of the wrist's path plus the learned offset; the cup is still
-            # moving), so the gripper lines up before it gets there (sideways moves do not push
-            # the cup)
-            if self.final_wrist is None:
+            # (the cup is still moving), so the gripper lines up before it gets there (sideways
+            # moves do not push the cup)
+            cup = self._predicted_handover_cup(obs.step)
+            if cup is None:
                 return
-            err = self.final_wrist + self.model.cup_offset - np.asarray(obs.grasp_pos, dtype=float)
+            err = cup - np.asarray(obs.grasp_pos, dtype=float)
             err = err - (err @ ax) * ax
         else:
             cup = self._cup_estimate()
@@ -580,9 +593,8 @@ class _ProMPPolicy:
         # re-plan never makes the command jump.
         k = min(obs.step, pred.mean.shape[0] - 1)
         self.plan_offset = (self.q_last - self.q_corr) - pred.mean[k, 3:10]
-        end = pred.mean[-1, :3]
-        if np.all(np.isfinite(end)):  # plans computed for the robot DoFs only keep the last one
-            self.final_wrist = end.copy()
+        if np.all(np.isfinite(pred.mean[:, :3])):  # plans of the robot DoFs only keep the last one
+            self.wrist_path = pred.mean[:, :3].copy()
         self.plan_t0 = obs.t
         self.plan_t1 = obs.t + max(self.min_blend, self.blend_fraction * (pred.duration - obs.t))
         # a re-plan (continuous mode) fades its offset exponentially instead: restarting the
@@ -706,9 +718,9 @@ class OnlinePhasePolicy(_PlanOncePolicy):
         self.n_resamples += 1
         self._resampled_at = self.online.n_observed
         if self.terminal_correction and self.align_phase < self.correct_phase:
-            # the re-plans predict the robot DoFs only; refresh where the wrist will end here
-            self.final_wrist = self.online.predict(out_dims=list(WRIST_DIMS),
-                                                   return_var=False).mean[-1, :3].copy()
+            # the re-plans predict the robot DoFs only; refresh the predicted wrist path here
+            self.wrist_path = self.online.predict(out_dims=list(WRIST_DIMS),
+                                                  return_var=False).mean[:, :3].copy()
 
     def _maybe_plan(self, obs: Observation) -> None:
         if self.mode == "paper":

@@ -219,9 +219,10 @@ def test_early_alignment_moves_across_the_approach_axis_only(model):
     pol.plan.z_mean = np.full(10, 0.7)  # between align_phase (0.6) and correct_phase (0.85)
     pol.hold_orientation = False
     pol._correct(_obs_at(q0, np.zeros(3), J), 0)
-    assert np.all(pol.q_corr == 0.0)  # no predicted handover place yet: nothing to align to
-    pol.final_wrist = np.array([1.0, 0.0, 1.1])
-    cup = pol.final_wrist + model.cup_offset
+    assert np.all(pol.q_corr == 0.0)  # no predicted wrist path yet: nothing to align to
+    # the wrist is observed at (1.0, 0.0, 1.1); the predicted path still moves it 5 cm in -y
+    pol.wrist_path = np.array([[1.2, 0.05, 1.1], [1.0, 0.0, 1.1]])
+    cup = np.array([1.0, -0.05, 1.1]) + model.cup_offset
     grasp = cup + np.array([-0.3, -0.05, 0.02])  # 30 cm short, 5 cm to the side, 2 cm high
     pol._correct(_obs_at(q0, grasp, J), 0)
     step = J @ pol.q_corr
