@@ -44,7 +44,10 @@ report it), which is more than the gripper tolerates. Before that, from predicte
 the learned offset) is corrected, so the gripper comes in lined up with the cup. The correction also turns the gripper toward
 the demonstrations' grasp orientation (learned as ``InteractionModel.grasp_rotation``), and while
 an open finger touches the cup (which the human holds), at any phase, the command leaves the plan
-and backs off (touch reflex). ``terminal_correction=False`` runs the pure ProMP. After the human
+and backs off (touch reflex). The corrections reach only for a cup inside the region where the
+demonstrations handed over (``InteractionModel.cup_box``); while the cup is elsewhere (a person who
+stopped on the way) the robot waits 6 cm behind where the plan put the gripper.
+``terminal_correction=False`` runs the pure ProMP. After the human
 lets go, the robot carries the cup back toward its home posture.
 
 A movement whose log evidence per observed coordinate is below the threshold calibrated on the
@@ -108,6 +111,9 @@ class InteractionModel:
     grasp_rotation : ndarray, shape (3, 3), optional
         The grasp site's orientation at the end of the demonstrations (their mean, projected onto
         the rotations), which the terminal correction holds; None: position only.
+    cup_box : ndarray, shape (3, 2), optional
+        Where the demonstrations handed the cup over (per axis low, high; world, m), widened by
+        ``box_margin``: the corrections reach only for a cup estimated inside it.
     """
 
     promp: ProMP
@@ -117,6 +123,7 @@ class InteractionModel:
     train_evidence: np.ndarray
     observe_distance: float
     grasp_rotation: np.ndarray | None = None
+    cup_box: np.ndarray | None = None
 
     @property
     def mean_alpha(self) -> float:
@@ -165,6 +172,7 @@ def fit_interaction_model(
     phase_prior_scale: float = 1.0,
     refine: int = 4,
     grasp_rotations: np.ndarray | None = None,
+    box_margin: float = 0.1,
     **promp_kwargs,
 ) -> InteractionModel:
     """Learn the interaction ProMP from demonstrations.
@@ -217,6 +225,8 @@ def fit_interaction_model(
     grasp_rotations : ndarray, shape (K, 3, 3), optional
         Per demonstration, the grasp site's orientation at the handover (forward kinematics of the
         last taught joints); their mean rotation becomes ``InteractionModel.grasp_rotation``.
+    box_margin : float
+        Margin (m) around the demonstrations' handover places of ``InteractionModel.cup_box``.
     **promp_kwargs
         Passed to :class:`ProMP`.
     """
@@ -235,6 +245,7 @@ def fit_interaction_model(
                                     f"got {R.shape}")
         U, _, Vt = np.linalg.svd(R.mean(axis=0))  # the rotation nearest the mean (Frobenius)
         grasp_rotation = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    places = np.array([x[-1, :3] for x in trajectories]) + cup_offsets  # cup at each handover
     rng = np.random.default_rng(rng)
     noise_var = None if noise_std is None else np.r_[[noise_std[0] ** 2] * 3, [noise_std[1] ** 2] * 7]
     promp = ProMP(10, n_basis=n_basis, cov_prior=cov_prior, noise_var=noise_var,
@@ -253,6 +264,7 @@ def fit_interaction_model(
         promp=promp, dt=float(dt), cup_offset=cup_offsets.mean(axis=0),
         evidence_threshold=float(ev.min() - evidence_margin), train_evidence=ev,
         observe_distance=float(observe_distance), grasp_rotation=grasp_rotation,
+        cup_box=np.column_stack([places.min(axis=0) - box_margin, places.max(axis=0) + box_margin]),
     )
 
 
@@ -402,6 +414,7 @@ class _ProMPPolicy:
         self.q_corr = np.zeros_like(self.q0)
         self.correction_start_error = None  # |cup - grasp| (m) when the terminal correction began
         self.wrist_path = None  # (T, 3) predicted wrist path (m), from the last plan that has it
+        self._waited_back = 0.0  # how far (m) the gripper has backed off while the cup was out of reach
         self.history: list[tuple[float, np.ndarray, np.ndarray]] = []  # (t, phase_samples, weights)
 
     @property
@@ -468,6 +481,12 @@ class _ProMPPolicy:
             return None
         return rows[ok].mean(axis=0) + self.model.cup_offset
 
+    def _in_reach(self, cup: np.ndarray) -> bool:
+        """Whether a cup position lies where the demonstrations handed over (``cup_box``): a cup
+        still far away (a person who stopped mid-way) is not chased; the robot waits."""
+        box = self.model.cup_box
+        return box is None or bool(np.all((cup >= box[:, 0]) & (cup <= box[:, 1])))
+
     def _predicted_handover_cup(self, step: int) -> np.ndarray | None:
         """Where the cup will be at the handover: the newest observed wrist plus the displacement
         the predicted wrist path still has to go from this step to its end, plus the learned
@@ -509,13 +528,22 @@ class _ProMPPolicy:
             # (the cup is still moving), so the gripper lines up before it gets there (sideways
             # moves do not push the cup)
             cup = self._predicted_handover_cup(obs.step)
-            if cup is None:
+            if cup is None or not self._in_reach(cup):
                 return
             err = cup - np.asarray(obs.grasp_pos, dtype=float)
             err = err - (err @ ax) * ax
         else:
             cup = self._cup_estimate()
             if cup is None:
+                return
+            if not self._in_reach(cup):
+                # the person has not brought the cup yet (stopped on the way): wait
+                # ``approach_back`` behind where the plan put the gripper, out of the hand's way
+                if self._waited_back < self.approach_back:
+                    step = min(step_max, self.approach_back - self._waited_back)
+                    self._waited_back += step
+                    self.q_corr = np.clip(self.q_corr + self._dls_step(obs, -step * ax),
+                                          -self.max_correction, self.max_correction)
                 return
             err = cup - np.asarray(obs.grasp_pos, dtype=float)
             lateral = err - (err @ ax) * ax

@@ -229,3 +229,32 @@ def test_early_alignment_moves_across_the_approach_axis_only(model):
     lateral = np.array([0.0, 0.05, -0.02])
     assert abs(step[0]) < 0.05 * np.linalg.norm(step)  # (DLS damping leaves a trace along x)
     assert step @ lateral > 0.95 * np.linalg.norm(step) * np.linalg.norm(lateral)
+
+
+def test_a_cup_out_of_reach_is_not_chased(model):
+    """A person who stopped on the way: the terminal correction does not reach for the cup but
+    waits ``approach_back`` behind where the plan put the gripper, and no further."""
+    from dataclasses import replace
+
+    rng = np.random.default_rng(3)
+    J = rng.standard_normal((3, 7)) * 0.3
+    q0 = np.zeros(7)
+    pol = _corrector(model, q0)
+    pol.hold_orientation = False
+    cup = np.array([1.0, 0.0, 1.1]) + model.cup_offset
+    assert model.cup_box is not None
+    pol.model = replace(model, cup_box=np.column_stack([cup + 0.5, cup + 0.6]))  # cup not inside
+    obs = _obs_at(q0, cup - np.array([0.3, 0.0, 0.0]), J)
+    moved = []
+    for _ in range(100):
+        before = pol.q_corr.copy()
+        pol._correct(obs, 0)
+        moved.append(J @ (pol.q_corr - before))
+    total = np.sum(moved, axis=0)
+    assert total[0] < 0  # backed off along -x, away from the person ...
+    assert abs(np.linalg.norm(total) - pol.approach_back) < 0.1 * pol.approach_back  # ... 6 cm, then waits
+    assert np.linalg.norm(moved[-1]) < 1e-12
+    pol.model = replace(model, cup_box=np.column_stack([cup - 0.1, cup + 0.1]))  # in reach now
+    before = pol.q_corr.copy()
+    pol._correct(obs, 0)
+    assert (J @ (pol.q_corr - before))[0] > 0  # toward the cup
