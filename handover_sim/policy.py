@@ -759,7 +759,7 @@ class OnlinePhasePolicy(_PlanOncePolicy):
             self.online.update(np.asarray(obs.wrist, dtype=float))
         except HandoverSimError:
             # the observation outlasts every sampled duration: the movement is over, keep the plan
-            self._frozen = True
+            self._freeze()
             return
         if self.plan is None and self._displacement_reached(self.start_distance) is None:
             return
@@ -768,15 +768,34 @@ class OnlinePhasePolicy(_PlanOncePolicy):
         else:
             self._maybe_resample()
         at_decision = self.decision is None and self._displacement_reached(self.observe_distance) is not None
-        pred = self.online.predict(out_dims=None if at_decision else list(ROBOT_DIMS),
-                                   return_var=at_decision or self.plan is None)
+        if at_decision or self.plan is None:
+            pred = self.online.predict(out_dims=None if at_decision else list(ROBOT_DIMS), return_var=True)
+        else:
+            # a re-plan is used for one step (rows k and k + 1) before the next replaces it: only
+            # those rows are computed (the other rows of pred.mean are NaN; see full_plan)
+            k = obs.step
+            pred = self.online.predict(out_dims=list(ROBOT_DIMS), return_var=False, horizon=k + 2,
+                                       steps=[k, k + 1])
         if self.plan is None and not self._check_evidence(pred):
             return
         if at_decision:
             self._record_decision(obs, pred)
         self._accept(obs, pred)
         if pred.z_mean[min(obs.step, pred.z_mean.shape[0] - 1)] >= 1.0 - 1e-9:
-            self._frozen = True
+            self._freeze()
+
+    def _freeze(self) -> None:
+        """No more re-plans: the plan is kept for the rest of the approach, so it needs all rows."""
+        self._frozen = True
+        if self.plan is not None:
+            self.plan = self.full_plan()
+
+    def full_plan(self):
+        """The current plan with all its rows (a continuous-mode re-plan computes only the two it
+        uses; this predicts the rest from the same posterior), or None before the first plan."""
+        if self.plan is None or self.online is None or np.all(np.isfinite(self.plan.mean[:, 3:10])):
+            return self.plan
+        return self.online.predict(out_dims=list(ROBOT_DIMS), return_var=False)
 
 
 class TimeAlignedPolicy(_PlanOncePolicy):

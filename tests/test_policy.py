@@ -258,3 +258,22 @@ def test_a_cup_out_of_reach_is_not_chased(model):
     before = pol.q_corr.copy()
     pol._correct(obs, 0)
     assert (J @ (pol.q_corr - before))[0] > 0  # toward the cup
+
+
+def test_continuous_replans_compute_two_rows_and_full_plan_the_rest(model, demos):
+    d = demos[0]
+    pol = make_policy("online-continuous", model, rng=0)
+    pol.reset(q0=d.q[0], dt=d.dt)
+    q_prev, checked = d.q[0], False
+    for k, w in enumerate(d.wrist):
+        q_prev = pol.act(_obs(k, d.dt, w, q_prev)).q_target
+        if not checked and pol.decision is not None and pol.plan is not pol.decision["prediction"]:
+            part = pol.plan.mean[:, 3:10]
+            assert np.all(np.isfinite(part[k:k + 2])) and not np.all(np.isfinite(part))
+            full = pol.full_plan().mean[:, 3:10]
+            assert np.all(np.isfinite(full))
+            assert np.allclose(full[k:k + 2], part[k:k + 2], atol=1e-9)  # the same posterior
+            checked = True
+    assert checked
+    # the movement is over: the plan kept from here on has all its rows
+    assert pol._frozen and np.all(np.isfinite(pol.plan.mean[:, 3:10]))

@@ -151,6 +151,8 @@ def render_fold_video(demos, fold: int, path: Path, *, config=None, method: str 
         key = id(plan)
         if key not in cache:
             cache.clear()
+            if hasattr(policy, "full_plan"):  # continuous re-plans compute only the rows they use
+                plan = policy.full_plan()
             pts = []
             for q in plan.mean[::5][:, list(ROBOT_DIMS)]:
                 fk.qpos[:] = scene.data.qpos
