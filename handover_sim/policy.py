@@ -727,9 +727,23 @@ class OnlinePhasePolicy(_PlanOncePolicy):
         self._frozen = False
         self.n_resamples = 0
         self._resampled_at = 0
+        self._start_ref = None  # mean of the first observed rows, m
         if self.mode == "continuous":
             self.online = self.model.promp.online(dims=list(WRIST_DIMS), n_samples=self.n_samples,
                                                   rng=self.rng)
+
+    def _started(self) -> bool:
+        """Whether the person has moved ``start_distance``, judged on the mean of the last
+        ``cup_window`` observed rows against the mean of the first ones: on single rows, 1 cm
+        sensor noise alone reaches 3 cm within a few steps, and the first plan (and its evidence
+        check) would rest on a handful of noisy rows."""
+        rows = [y for y in self.wrist_rows if math.isfinite(float(y.sum()))]
+        w = self.cup_window
+        if len(rows) < 2 * w:
+            return False
+        if self._start_ref is None:
+            self._start_ref = np.mean(rows[:w], axis=0)
+        return float(np.linalg.norm(np.mean(rows[-w:], axis=0) - self._start_ref)) >= self.start_distance
 
     def _maybe_resample(self) -> None:
         """Continuous mode: every ``resample_every`` steps after the start, draw the phase samples
@@ -761,7 +775,7 @@ class OnlinePhasePolicy(_PlanOncePolicy):
             # the observation outlasts every sampled duration: the movement is over, keep the plan
             self._freeze()
             return
-        if self.plan is None and self._displacement_reached(self.start_distance) is None:
+        if self.plan is None and not self._started():
             return
         if self.plan is None:
             self._resampled_at = self.online.n_observed  # resampling starts with the motion
