@@ -277,3 +277,21 @@ def test_continuous_replans_compute_two_rows_and_full_plan_the_rest(model, demos
     assert checked
     # the movement is over: the plan kept from here on has all its rows
     assert pol._frozen and np.all(np.isfinite(pol.plan.mean[:, 3:10]))
+
+
+def test_continuous_mode_does_not_start_on_sensor_noise(model, demos):
+    """A person standing still, seen with 1 cm noise: single rows jump 3 cm apart now and then
+    (|difference of two rows| > 3 cm has probability ~17 % per row pair at 1 cm per axis), the
+    10-row means do not (their difference has a std of 0.45 cm per axis)."""
+    d = demos[0]
+    rng = np.random.default_rng(4)
+    still = d.wrist[0] + 0.01 * rng.standard_normal((150, 3))
+    pol = make_policy("online-continuous", model, rng=0)
+    cmds = _drive(pol, still, d.q[0], d.dt)
+    # not started at all: no plan, and no evidence check that could decline on a few noisy rows
+    assert pol.plan is None and not pol.declined and pol.online.n_observed == 150
+    assert np.array_equal(cmds, np.repeat(d.q[0][None], len(cmds), 0))
+    moving = d.wrist + 0.001 * rng.standard_normal(d.wrist.shape)
+    pol = make_policy("online-continuous", model, rng=0)
+    _drive(pol, moving, d.q[0], d.dt)
+    assert pol.plan is not None and not pol.declined
