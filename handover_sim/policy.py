@@ -752,6 +752,9 @@ class OnlinePhasePolicy(_PlanOncePolicy):
         ``min_resample_floor`` (fractions of the prior's std)."""
         if not self.refine or self.online.n_observed - self._resampled_at < self.resample_every:
             return
+        self._resample()
+
+    def _resample(self) -> None:
         promp = self.model.promp
         floor = max(self.refine_floor / 2 ** self.n_resamples, self.min_resample_floor)
         prop = promp.proposal_from(self.online, min_std=floor)
@@ -778,7 +781,11 @@ class OnlinePhasePolicy(_PlanOncePolicy):
         if self.plan is None and not self._started():
             return
         if self.plan is None:
-            self._resampled_at = self.online.n_observed  # resampling starts with the motion
+            # the first plan (and its evidence check, calibrated on refined samples) uses refined
+            # samples too: ``refine`` rounds on the rows so far, as the paper mode does
+            for _ in range(self.refine):
+                self._resample()
+            self._resampled_at = self.online.n_observed
         else:
             self._maybe_resample()
         at_decision = self.decision is None and self._displacement_reached(self.observe_distance) is not None
