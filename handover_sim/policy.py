@@ -14,9 +14,11 @@ Policies (all implement :class:`handover_sim.sim.episode.Policy`):
     rounds of importance resampling around the phase posterior (``refine=4``, 15 samples per
     round; an addition to the paper, ``refine=0`` is its plain prior sampling).
 ``OnlinePhasePolicy(mode="continuous")``
-    Predict again at every control step from the first ``start_distance`` (3 cm) of motion on, with
-    the incremental online predictor; the robot tracks the newest prediction. Every
-    ``resample_every`` (10) steps the phase samples are drawn anew around the current posterior.
+    Predict again at every control step from the first ``start_distance`` (3 cm) of motion on
+    (judged on 10-row means, so that sensor noise does not start it), with the incremental online
+    predictor; the robot tracks the newest prediction. The first plan refines its 20 phase samples
+    as the paper mode does, and every ``resample_every`` (10) steps they are drawn anew around the
+    current posterior.
 ``TimeAlignedPolicy``
     The comparison of the paper's Fig. 7(a) (Maeda et al. [2]): conditioning with the test
     movement's *true* phase, which in reality needs the whole movement first. Run as an oracle
