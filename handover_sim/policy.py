@@ -730,6 +730,8 @@ class OnlinePhasePolicy(_PlanOncePolicy):
         self.n_resamples = 0
         self._resampled_at = 0
         self._start_ref = None  # mean of the first observed rows, m
+        self._start_rows: list[np.ndarray] = []  # finite rows seen before the start
+        self._start_scanned = 0  # rows of wrist_rows looked at for them
         if self.mode == "continuous":
             self.online = self.model.promp.online(dims=list(WRIST_DIMS), n_samples=self.n_samples,
                                                   rng=self.rng)
@@ -739,7 +741,11 @@ class OnlinePhasePolicy(_PlanOncePolicy):
         ``cup_window`` observed rows against the mean of the first ones: on single rows, 1 cm
         sensor noise alone reaches 3 cm within a few steps, and the first plan (and its evidence
         check) would rest on a handful of noisy rows."""
-        rows = [y for y in self.wrist_rows if math.isfinite(float(y.sum()))]
+        rows = self._start_rows  # the finite rows so far, scanned once each
+        for y in self.wrist_rows[self._start_scanned:]:
+            if math.isfinite(float(y.sum())):
+                rows.append(y)
+        self._start_scanned = len(self.wrist_rows)
         w = self.cup_window
         if len(rows) < 2 * w:
             return False

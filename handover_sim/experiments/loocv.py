@@ -171,14 +171,14 @@ def _run_fold(demos, fold: int, config: LoocvConfig, *, keep_artifacts: bool) ->
     from handover_sim.sim.episode import EpisodeConfig, run_episode
     from handover_sim.sim.scene import HandoverScene
 
-    train, test, model, motion, occlusion = fold_setup(demos, fold, config)
+    scene = HandoverScene()
+    train, test, model, motion, occlusion = fold_setup(demos, fold, config, scene=scene)
     ep_cfg = EpisodeConfig(obs_noise_std=sensor_noise(config), occlusion=occlusion)
     alpha_true = 1.0 / motion.t_end
     nominal = config.condition == "nominal"
     q_true = test.q  # (T, 7)
     T = q_true.shape[0]
 
-    scene = HandoverScene()
     records, timing, artifacts = [], {}, {}
     for j, name in enumerate(config.methods):
         policy = fold_policy(name, model, motion, config, fold)
@@ -221,9 +221,10 @@ def _run_fold(demos, fold: int, config: LoocvConfig, *, keep_artifacts: bool) ->
     return out
 
 
-def fold_setup(demos, fold: int, config: LoocvConfig):
+def fold_setup(demos, fold: int, config: LoocvConfig, *, scene=None):
     """Fold ``fold``: (train demos, test demo, interaction model learned on train, test motion under
-    ``config.condition``, its occlusion window or None)."""
+    ``config.condition``, its occlusion window or None). ``scene``: a HandoverScene to reuse for
+    the forward kinematics of the demos' grasps (its state is left alone); default a new one."""
     from handover_sim.policy import fit_interaction_model
 
     if not 0 <= fold < len(demos):
@@ -232,7 +233,7 @@ def fold_setup(demos, fold: int, config: LoocvConfig):
 
     train = [d for i, d in enumerate(demos) if i != fold]
     test = demos[fold]
-    scene = HandoverScene()
+    scene = HandoverScene() if scene is None else scene  # forward kinematics of the demos' grasps
     model = fit_interaction_model(
         recorded_trajectories(train, config, fold), test.dt,
         cup_offsets=np.array([d.cup_place - d.place for d in train]),
