@@ -5,13 +5,7 @@ Different Speeds", IROS 2015. `handover_sim.promp` is the ProMP core (numpy + sc
 `handover_sim.sim` is the MuJoCo wing; `handover_sim.policy` bridges them.
 """
 
-import os
-
-# Headless rendering needs MUJOCO_GL before mujoco is first imported, and any submodule may import
-# it (demos, sim, experiments); EGL works without a GPU through Mesa. A caller's choice is kept.
-os.environ.setdefault("MUJOCO_GL", "egl")
-
-from handover_sim.errors import HandoverSimError  # noqa: E402
+from handover_sim.errors import HandoverSimError
 
 __version__ = "0.1.0"
 __all__ = ["HandoverSimError", "__version__"]

@@ -3,10 +3,7 @@
 from __future__ import annotations
 
 import argparse
-import os
 import sys
-
-os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports mujoco
 
 
 def _cmd_render_scene(a: argparse.Namespace) -> None:

@@ -12,8 +12,8 @@ The closing and holding part is kept separately (``hold_q``, ``hold_gripper``, `
 ProMP models the reach only.
 
 File format (``.npz``, written atomically and byte-reproducibly): one ``meta`` entry holding UTF-8
-JSON (``format``, ``schema_version``, ``scene_version``, ``dt``, generation settings, rejections and
-per-demo scalars) and, for demo i, arrays ``d{i:03d}_t``, ``_wrist``, ``_q``, ``_gripper``,
+JSON (``format``, ``schema_version``, ``generator_version``, ``scene_version``, ``dt``, generation
+settings, rejections and per-demo scalars) and, for demo i, arrays ``d{i:03d}_t``, ``_wrist``, ``_q``, ``_gripper``,
 ``_hold_q``, ``_hold_gripper``, ``_hold_wrist``.
 """
 
@@ -27,17 +27,22 @@ import zipfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, overload
+from typing import Any, NamedTuple, overload
 
 import numpy as np
 
 from handover_sim._io import atomic_path
 from handover_sim.errors import FileFormatError, InvalidInputError, ShapeError, UnknownNameError
 
-__all__ = ["Demonstration", "DemoSet", "make_demos", "SCHEMA_VERSION", "FORMAT_NAME", "N_JOINTS"]
+__all__ = ["Demonstration", "DemoSet", "make_demos", "ensure_demos", "EnsuredDemos", "SCHEMA_VERSION",
+           "GENERATOR_VERSION", "FORMAT_NAME", "N_JOINTS"]
 
 #: Version of the file layout; bump on any incompatible change.
 SCHEMA_VERSION = 1
+#: Version of what :func:`make_demos` produces for a given (n, seed, scene): bump whenever a change
+#: of the generator (human, teacher, playback, design) can change a set's contents. Files written
+#: before this field existed read as version 1. Version 2 stores each motion's bulge as drawn.
+GENERATOR_VERSION = 2
 #: The ``format`` field every demo file carries.
 FORMAT_NAME = "handover_sim.demos"
 #: Number of robot joints.
@@ -179,6 +184,8 @@ class DemoSet(Sequence):
         One entry per rejected candidate: ``{"seed": int, "stage": "teach" | "playback", "reason": str}``.
     config : dict, optional
         Generation settings (JSON-serialisable), written into the file.
+    generator_version : int
+        :data:`GENERATOR_VERSION` of the code that made the set.
 
     Attributes
     ----------
@@ -189,7 +196,8 @@ class DemoSet(Sequence):
     """
 
     def __init__(self, demos: Sequence[Demonstration], *, scene_version: str,
-                 rejected: Sequence[dict] = (), config: dict | None = None):
+                 rejected: Sequence[dict] = (), config: dict | None = None,
+                 generator_version: int = GENERATOR_VERSION):
         self._demos = list(demos)
         for d in self._demos:
             if not isinstance(d, Demonstration):
@@ -201,6 +209,7 @@ class DemoSet(Sequence):
         self.scene_version = str(scene_version)
         self.rejected = [dict(r) for r in rejected]
         self.config = dict(config or {})
+        self.generator_version = int(generator_version)
         self.elapsed_s: float | None = None
 
     # --- list-like ----------------------------------------------------------------------------
@@ -284,11 +293,19 @@ class DemoSet(Sequence):
             lines.append(f"  made in {self.elapsed_s:.1f} s wall time")
         return "\n".join(lines)
 
+    @property
+    def provenance(self) -> dict[str, Any]:
+        """What made the set: ``n`` and ``seed`` asked of :func:`make_demos` (None if unknown),
+        ``generator_version`` and ``scene_version``."""
+        return {"n": self.config.get("n"), "seed": self.config.get("seed"),
+                "generator_version": self.generator_version, "scene_version": self.scene_version}
+
     # --- file IO ------------------------------------------------------------------------------
     def _meta(self) -> dict:
         return {
             "format": FORMAT_NAME,
             "schema_version": SCHEMA_VERSION,
+            "generator_version": self.generator_version,
             "scene_version": self.scene_version,
             "dt": self.dt,
             "n": len(self),
@@ -377,7 +394,7 @@ class DemoSet(Sequence):
                                            duration=e["duration"], profile=e["profile"], seed=e["seed"],
                                            motion=e.get("motion", {}), info=e.get("info", {})))
             ds = cls(demos, scene_version=meta["scene_version"], rejected=meta.get("rejected", []),
-                     config=meta.get("config", {}))
+                     config=meta.get("config", {}), generator_version=int(meta.get("generator_version", 1)))
         except FileFormatError:
             raise
         except (KeyError, TypeError, ValueError) as e:  # includes ShapeError / InvalidInputError
@@ -539,3 +556,60 @@ def make_demos(
     ds = DemoSet(kept, scene_version=teacher.scene_version(scene), rejected=rejected, config=config)
     ds.elapsed_s = time.perf_counter() - t0
     return ds
+
+
+class EnsuredDemos(NamedTuple):
+    """Result of :func:`ensure_demos`."""
+
+    path: Path
+    #: True if a new set was made (and saved at ``path``), False if the file was reused.
+    made: bool
+    #: Why a new set was made ("" if reused): no file, unreadable, or which provenance fields differ.
+    reason: str
+
+
+def ensure_demos(path: str | os.PathLike, *, n: int = 22, seed: int = 0, progress: bool = True,
+                 scene: Any = None) -> EnsuredDemos:
+    """Reuse the demo set at ``path`` only if it was made by this code with these settings; else make it.
+
+    The file is reused when its :attr:`DemoSet.provenance` equals ``(n, seed, GENERATOR_VERSION,
+    the current scene version)``. Otherwise (no file, a corrupt or foreign file, or any field
+    different) a new set is made and saved atomically over it: the old file stays untouched until
+    the new one is complete.
+
+    Parameters
+    ----------
+    path : path-like
+        The cache file (.npz).
+    n, seed : int
+        As for :func:`make_demos`.
+    progress : bool
+        Progress bar while making a set.
+    scene : HandoverScene, optional
+        Scene to use for the scene version and for making the set (default a new one).
+
+    Returns
+    -------
+    EnsuredDemos
+    """
+    from handover_sim.sim import teacher
+    from handover_sim.sim.scene import HandoverScene
+
+    path = Path(path)
+    scene = HandoverScene() if scene is None else scene
+    want = {"n": int(n), "seed": int(seed), "generator_version": GENERATOR_VERSION,
+            "scene_version": teacher.scene_version(scene)}
+    if not path.exists():
+        reason = f"no demo set at {path}"
+    else:
+        try:
+            have = DemoSet.load(path).provenance
+        except FileFormatError as e:
+            reason = f"{path} is not a usable demo set ({e})"
+        else:
+            diff = [f"{k} {have[k]!r} (wanted {want[k]!r})" for k in want if have.get(k) != want[k]]
+            if not diff:
+                return EnsuredDemos(path, False, "")
+            reason = f"{path} was made with " + ", ".join(diff)
+    make_demos(n=n, seed=seed, progress=progress, scene=scene).save(path)
+    return EnsuredDemos(path, True, reason)

@@ -15,12 +15,9 @@ the overview camera (update_scene + render + read-back; default Renderer: no sha
 from __future__ import annotations
 
 import argparse
-import os
 import time
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-
-import numpy as np  # noqa: E402
+import numpy as np
 
 
 def _physics_rtf(scene, seconds: float) -> float:

@@ -8,9 +8,6 @@ Same as ``handover-sim render-scene``.
 from __future__ import annotations
 
 import argparse
-import os
-
-os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 def main(argv: list[str] | None = None) -> None:

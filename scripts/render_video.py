@@ -6,14 +6,10 @@ Usage:  python scripts/render_video.py [--demos data/demos.npz] [--fold 10] [--m
 """
 
 import argparse
-import os
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-
-from handover_sim.demos import DemoSet  # noqa: E402
-from handover_sim.experiments.handover_figures import render_fold_video  # noqa: E402
-from handover_sim.experiments.loocv import ensure_demos  # noqa: E402
-from handover_sim.policy import POLICY_NAMES  # noqa: E402
+from handover_sim.demos import DemoSet, ensure_demos
+from handover_sim.experiments.handover_figures import render_fold_video
+from handover_sim.policy import POLICY_NAMES
 
 p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 p.add_argument("--demos", default="data/demos.npz")
@@ -24,6 +20,6 @@ p.add_argument("--camera", default="overview")
 p.add_argument("--width", type=int, default=640)
 p.add_argument("--height", type=int, default=480)
 a = p.parse_args()
-demos = DemoSet.load(ensure_demos(a.demos))
+demos = DemoSet.load(ensure_demos(a.demos).path)
 path = render_fold_video(demos, a.fold, a.out, method=a.method, camera=a.camera, width=a.width, height=a.height)
 print(f"wrote {path}")

@@ -1,5 +1,5 @@
-"""Test configuration: headless rendering must be selected before mujoco is first imported."""
+"""Test configuration. The rendering backend is chosen by the package, as for a user:
+``handover_sim.sim`` selects EGL when ``MUJOCO_GL`` is unset (tests/test_packaging.py checks that).
+It is imported here, before any test module imports mujoco directly."""
 
-import os
-
-os.environ.setdefault("MUJOCO_GL", "egl")
+import handover_sim.sim  # noqa: F401

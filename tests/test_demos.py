@@ -6,7 +6,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from handover_sim.demos import SCHEMA_VERSION, Demonstration, DemoSet, make_demos
+from handover_sim.demos import GENERATOR_VERSION, SCHEMA_VERSION, Demonstration, DemoSet, make_demos
 from handover_sim.errors import FileFormatError, InvalidInputError, ShapeError, UnknownNameError
 from handover_sim.sim import teacher
 from handover_sim.sim.human import HumanMotion
@@ -71,7 +71,9 @@ def test_roundtrip(demos, saved):
         for name in ("t", "wrist", "q", "gripper", "hold_q", "hold_gripper", "hold_wrist", "place", "cup_place"):
             np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
         assert (a.duration, a.profile, a.seed, a.motion, a.info) == (b.duration, b.profile, b.seed, b.motion, b.info)
-        # the stored motion rebuilds the human's wrist path exactly (the episode runner relies on it)
+        # the stored motion rebuilds the human's wrist path exactly (the episode runner relies on it):
+        # bit-equal by construction, since the motion stores its inputs as given and the rebuilt one
+        # runs the same computation on them
         np.testing.assert_array_equal(HumanMotion(**b.motion).wrist(b.t), b.wrist)
     assert "4 kept, 0 rejected" in back.summary()
     assert list(saved.parent.iterdir()) == [saved]  # no temporary file left behind
@@ -161,3 +163,57 @@ def test_mixed_profiles(scene):
     assert sorted(d.profile for d in ds) == ["fast-slow", "minjerk", "slow-fast"]
     for d in ds:
         assert d.motion["profile"] == d.profile
+
+
+# --- ensure_demos: a cached set is reused only when what made it matches ----------------------
+
+def _ensure(path, scene, **kw):
+    from handover_sim.demos import ensure_demos
+
+    return ensure_demos(path, progress=False, scene=scene, **kw)
+
+
+def test_ensure_demos_reuses_only_a_matching_set(scene, tmp_path):
+    p = tmp_path / "cache" / "demos.npz"
+    first = _ensure(p, scene, n=2, seed=0)
+    assert first.made and "no demo set" in first.reason
+    assert DemoSet.load(p).provenance == {"n": 2, "seed": 0, "generator_version": GENERATOR_VERSION,
+                                          "scene_version": teacher.scene_version(scene)}
+    stamp = p.stat().st_mtime_ns
+    again = _ensure(p, scene, n=2, seed=0)
+    assert not again.made and again.reason == "" and p.stat().st_mtime_ns == stamp
+    # another seed: says what differs and makes the seed-1 set
+    other = _ensure(p, scene, n=2, seed=1)
+    assert other.made and "seed 0 (wanted 1)" in other.reason
+    assert DemoSet.load(p).provenance["seed"] == 1
+    # another n
+    more = _ensure(p, scene, n=3, seed=1)
+    assert more.made and "n 2 (wanted 3)" in more.reason and len(DemoSet.load(p)) == 3
+
+
+def test_ensure_demos_remakes_a_set_of_another_generator_or_scene(scene, saved, tmp_path):
+    # the 4-demo set of seed 0 with its generator version or scene version changed in the file
+    old_gen = tmp_path / "old_gen.npz"
+    _rewrite(saved, old_gen, meta=lambda m: m.pop("generator_version"))
+    assert DemoSet.load(old_gen).generator_version == 1  # files from before the field existed
+    r = _ensure(old_gen, scene, n=4, seed=0)
+    assert r.made and f"generator_version 1 (wanted {GENERATOR_VERSION})" in r.reason
+    old_scene = tmp_path / "old_scene.npz"
+    _rewrite(saved, old_scene, meta=lambda m: m.update(scene_version="sha256:0000000000000000"))
+    r = _ensure(old_scene, scene, n=4, seed=0)
+    assert r.made and "scene_version 'sha256:0000000000000000'" in r.reason
+    assert DemoSet.load(old_scene).provenance == DemoSet.load(saved).provenance
+    assert old_scene.read_bytes() == saved.read_bytes()  # the remade set is the same set
+
+
+@pytest.mark.parametrize("content", [b"not a zip file", "foreign"])
+def test_ensure_demos_remakes_a_corrupt_or_foreign_file(scene, tmp_path, content):
+    p = tmp_path / "demos.npz"
+    if content == "foreign":
+        np.savez(p, x=np.arange(3))  # a valid .npz that is not a demo set
+    else:
+        p.write_bytes(content)
+    r = _ensure(p, scene, n=2, seed=0)
+    assert r.made and "not a usable demo set" in r.reason
+    assert len(DemoSet.load(p)) == 2
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["demos.npz"]  # no temporary file left

@@ -303,6 +303,7 @@ def test_mean_only_prediction_and_held_tail():
     obs = demos[0][:10]
     full = m.predict(obs, DT, rng=3, horizon=200)  # far past every sample's duration: z held at 1
     fast = m.predict(obs, DT, rng=3, horizon=200, return_var=False)
+    # bit-equal by construction: return_var only skips the variance; the mean comes from the same code
     np.testing.assert_array_equal(full.mean, fast.mean)
     assert np.all(np.isnan(fast.var))
     np.testing.assert_allclose(full.mean[-1], full.mean[-50])  # held final value
@@ -409,7 +410,8 @@ def test_fast_via_prediction_equals_literal_reference_batch_and_online():
                 assert rel(p.var[:, out], var[:, out]) < 1e-8
                 others = [d for d in range(4) if d not in out]
                 assert np.all(np.isnan(p.mean[:, others])) and np.all(np.isnan(p.var[:, others]))
-            # mean-only path: the same mean, bit for bit, and NaN variance
+            # mean-only path: the same mean, bit for bit (the same code computes it; only the
+            # variance is skipped), and NaN variance
             p_m = op.predict(horizon=T, via=via, out_dims=out, return_var=False)
             np.testing.assert_array_equal(p_m.mean, p_on.mean)
             assert np.all(np.isnan(p_m.var))
@@ -426,6 +428,7 @@ def test_fast_via_prediction_equals_literal_reference_batch_and_online():
                 c_all = m.predict(Y[:k + 1], DT, **kw)
                 c_st = m.predict(Y[:k + 1], DT, steps=st, **kw)
                 assert rel(c_all.mean[:, out], mean[:, out]) < 1e-8
+                # steps= selects rows of the same computation, so these are equal bit for bit
                 np.testing.assert_array_equal(c_st.cov[st], c_all.cov[st])
                 np.testing.assert_array_equal(c_st.mean[st], c_all.mean[st])
                 assert np.all(np.isnan(np.delete(c_st.cov, st, axis=0)))

@@ -440,29 +440,23 @@ def write_results(result: dict[str, Any], out_dir: str | os.PathLike, *, stem: s
     return paths
 
 
-def ensure_demos(path: str | os.PathLike, *, n: int = 22, seed: int = 0, progress: bool = True) -> Path:
-    """Reuse the demo set at ``path`` if it loads and has ``n`` demos made with ``seed``; else make it."""
-    from handover_sim.demos import DemoSet, make_demos
-    from handover_sim.errors import FileFormatError
+def _ensure_demos(path, *, seed: int, progress: bool) -> Path:
+    """The demo set for ``seed`` at ``path``, made if the file is missing or was made otherwise."""
+    from handover_sim.demos import ensure_demos
 
-    path = Path(path)
-    if path.exists():
-        try:
-            ds = DemoSet.load(path)
-            if len(ds) == n and getattr(ds, "seed", seed) == seed:
-                return path
-        except FileFormatError:
-            pass
-    path.parent.mkdir(parents=True, exist_ok=True)
-    make_demos(n=n, seed=seed, progress=progress).save(path)
-    return path
+    got = ensure_demos(path, seed=seed, progress=progress)
+    if got.made:
+        print(f"made a new demo set (seed {seed}) at {got.path}: {got.reason}")
+    else:
+        print(f"reusing the demo set at {got.path} (seed {seed}, same generator and scene)")
+    return got.path
 
 
 def run_loocv_cli(*, out_dir="results/loocv", demos_path=None, seed=0, workers=None, stress=False,
                   folds=None, progress=True, phase_prior_scale: float = 1.0,
                   refine: int = 4) -> dict[str, Any]:
     """``handover-sim loocv``: nominal LOOCV (and the stress conditions), tables printed and written."""
-    demos_path = demos_path or ensure_demos("data/demos.npz", progress=progress)
+    demos_path = demos_path or _ensure_demos("data/demos.npz", seed=seed, progress=progress)
     conditions = STRESS_CONDITIONS if stress else ("nominal",)
     results = {}
     for cond in conditions:
@@ -496,7 +490,7 @@ def run_main(*, out_dir="results", seed=0, workers=None, progress=True) -> dict[
     """``handover-sim run``: make or reuse the demos, LOOCV, table, figures and a video in ``out_dir``."""
     t0 = time.perf_counter()
     out = Path(out_dir)
-    demos_path = ensure_demos(out / "demos.npz", seed=seed, progress=progress)
+    demos_path = _ensure_demos(out / "demos.npz", seed=seed, progress=progress)
     res = run_loocv_cli(out_dir=out, demos_path=demos_path, seed=seed, workers=workers, progress=progress)
     nominal = res["nominal"]
     from handover_sim.experiments import handover_figures

@@ -132,8 +132,9 @@ class HumanMotion:
         chord = place - start
         if np.linalg.norm(chord) < 1e-6:
             raise InvalidInputError(f"place must differ from start, both are {place}")
-        b = _vec3("bulge", self.bulge)
+        b_given = _vec3("bulge", self.bulge)
         u = chord / np.linalg.norm(chord)
+        b = b_given
         b = b - (b @ u) * u
         b.setflags(write=False)
         duration = float(self.duration)
@@ -152,6 +153,9 @@ class HumanMotion:
         for name, value in (("place", place), ("start", start), ("bulge", b), ("duration", duration),
                             ("pause_s", pause_s), ("pause_at", pause_at)):
             object.__setattr__(self, name, value)
+        # to_dict stores the bulge as given, not its projection: projecting a second time is not
+        # exact in floating point, and a rebuilt motion must reproduce the wrist path bit for bit.
+        object.__setattr__(self, "_bulge_given", b_given)
 
     # --- timing -------------------------------------------------------------------------------
     @property
@@ -262,7 +266,7 @@ class HumanMotion:
     def to_dict(self) -> dict[str, Any]:
         """JSON-serialisable description (lists of floats); ``HumanMotion(**d)`` rebuilds it."""
         return {"place": self.place.tolist(), "duration": self.duration, "profile": self.profile,
-                "start": self.start.tolist(), "bulge": self.bulge.tolist(),
+                "start": self.start.tolist(), "bulge": self._bulge_given.tolist(),
                 "pause_at": self.pause_at, "pause_s": self.pause_s}
 
 

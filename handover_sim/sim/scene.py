@@ -47,7 +47,7 @@ __all__ = [
 ]
 
 #: Directory of the MJCF files.
-ASSETS_DIR = Path(__file__).resolve().parents[2] / "assets"
+ASSETS_DIR = Path(__file__).resolve().parent / "assets"
 
 #: Arm joint names as in ``assets/iiwa14.xml`` (compiled names carry the prefix ``iiwa14/``).
 ARM_JOINTS: tuple[str, ...] = tuple(f"joint{i}" for i in range(1, 8))
