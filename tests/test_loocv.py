@@ -75,7 +75,9 @@ def test_a_fold_is_deterministic(extreme_folds, fold_results):
 
 
 def test_json_schema_and_worker_independence(demos_path, tmp_path):
-    cfg = LoocvConfig(methods=("time-aligned",))
+    # workers=1 runs the folds in this process, workers=2 in two fresh worker processes: the online
+    # policies (phase sampling, resampling, re-planning) must give the same records bit for bit
+    cfg = LoocvConfig(methods=("online-paper", "online-continuous", "time-aligned"))
     a = run_loocv(demos_path, cfg, folds=[1, 2], workers=1, progress=False)
     b = run_loocv(demos_path, cfg, folds=[1, 2], workers=2, progress=False)
     paths = write_results(a, tmp_path)
@@ -84,12 +86,12 @@ def test_json_schema_and_worker_independence(demos_path, tmp_path):
     _assert_same_records(doc["folds"], doc_b["folds"])
     assert doc["schema"] == SCHEMA
     assert set(doc) == {"schema", "config", "demos", "folds", "summary"}
-    assert doc["config"]["methods"] == ["time-aligned"]
+    assert doc["config"]["methods"] == ["online-paper", "online-continuous", "time-aligned"]
     rec = doc["folds"][0]
     for key in ("fold", "method", "outcome", "success", "joint_rms", "grasp_error", "timing_error",
                 "alpha_rel_error", "coverage", "pred_joint_rms", "max_velocity_ratio"):
         assert key in rec
-    assert doc["summary"]["time-aligned"]["n"] == 2
+    assert all(doc["summary"][m]["n"] == 2 for m in doc["config"]["methods"])
     assert paths["csv"].read_text().splitlines()[0].startswith("fold,method")
 
 
