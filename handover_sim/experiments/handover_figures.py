@@ -145,7 +145,7 @@ def render_fold_video(demos, fold: int, path: Path, *, config=None, method: str 
     cache: dict[int, np.ndarray] = {}
 
     def predicted_path() -> np.ndarray | None:
-        plan = policy.plan
+        plan = policy.plan_
         if plan is None:
             return None
         key = id(plan)

@@ -189,7 +189,7 @@ def _run_fold(demos, fold: int, config: LoocvConfig, *, keep_artifacts: bool) ->
             "grasp_error": res.grasp_error,
             "timing_error": None if res.t_close is None else float(res.t_close - motion.t_end),
             "max_velocity_ratio": float(res.max_velocity_ratio), "limit_clips": res.limit_clips,
-            "n_plans": int(policy.n_plans),
+            "n_plans": int(policy.n_plans_),
             "correction_start_distance": policy.correction_start_error,
         }
         n = min(T, res.q.shape[0])
@@ -211,7 +211,7 @@ def _run_fold(demos, fold: int, config: LoocvConfig, *, keep_artifacts: bool) ->
         timing[name] = float(np.median(res.policy_ms)) if res.policy_ms.size else None
         if keep_artifacts:
             artifacts[name] = {"result": res, "decision": dec,
-                               "history": getattr(policy, "history", None)}
+                               "history": policy.history_}
     out = {"fold": fold, "records": records, "timing": timing}
     if keep_artifacts:
         artifacts["test_demo"] = test

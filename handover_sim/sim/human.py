@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from handover_sim.errors import InvalidInputError, ShapeError, UnknownNameError
+from handover_sim.geometry import minimum_jerk
 
 __all__ = [
     "PROFILES",
@@ -66,23 +67,6 @@ HANDOVER_BOX = ((0.65, 0.95), (-0.15, 0.15), (1.00, 1.20))
 WARP = 0.5
 
 _RAMP_S = 0.2  # length of each raised-cosine ramp into and out of a pause (s)
-
-
-def minimum_jerk(z: np.ndarray) -> np.ndarray:
-    """Minimum-jerk progress ``10 z^3 - 15 z^4 + 6 z^5`` (Flash & Hogan 1985).
-
-    Parameters
-    ----------
-    z : ndarray, shape (N,)
-        Phase, clipped to [0, 1].
-
-    Returns
-    -------
-    ndarray, shape (N,)
-        Progress in [0, 1], with zero velocity and acceleration at both ends.
-    """
-    z = np.clip(np.asarray(z, dtype=float), 0.0, 1.0)
-    return z**3 * (10.0 + z * (-15.0 + 6.0 * z))
 
 
 def _vec3(name: str, value: Any) -> np.ndarray:

@@ -1,0 +1,209 @@
+"""The interaction model: an interaction ProMP over the handover DoFs plus what a policy needs.
+
+An interaction ProMP is a ProMP over the handover DoFs in the house order: human wrist x, y, z
+(world, m), then robot joints q1..q7 (rad), learned by EM from the demonstrations (Sec. IV-A.2 of
+the paper; Maeda et al. 2014 for interaction ProMPs). During a handover the wrist is observed, the
+phase of the movement is inferred from it (eq. 19-22), and the robot's joints are predicted as the
+moment-matched mixture over phase samples (eq. 23-26).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from handover_sim._rng import check_random_state
+from handover_sim.errors import InvalidInputError, UnknownNameError
+from handover_sim.promp import ProMP
+from handover_sim.policy.wrist import window_length
+
+__all__ = ["WRIST_DIMS", "ROBOT_DIMS", "REPRESENTATIONS", "InteractionModel", "fit_interaction_model"]
+
+WRIST_DIMS = (0, 1, 2)
+ROBOT_DIMS = (3, 4, 5, 6, 7, 8, 9)
+#: what the robot DoFs of the interaction ProMP are: "joint" = q1..q7 (rad)
+REPRESENTATIONS = ("joint",)
+
+
+@dataclass(frozen=True)
+class InteractionModel:
+    """An interaction ProMP plus what a policy needs to use it.
+
+    Attributes
+    ----------
+    promp : ProMP
+        Fitted over (wrist xyz, robot DoFs); its fitted state is as learned.
+    dt : float
+        Time step of the demonstrations, s.
+    cup_offset : ndarray, shape (3,)
+        Mean (grasp point - wrist) at the end of the demonstrations, m: where the cup is, given the
+        observed wrist.
+    evidence_threshold : float
+        Log evidence per observed coordinate below which a movement fits no learned phase.
+    train_evidence : ndarray, shape (K,)
+        The per-coordinate log evidence of each training demo's first ``observe_distance`` of
+        wrist motion, from which the threshold was calibrated.
+    observe_distance : float
+        The observation window used in the calibration, m.
+    grasp_rotation : ndarray, shape (3, 3), optional
+        The grasp site's orientation at the end of the demonstrations (their mean, projected onto
+        the rotations), which the corrections hold; None: position only.
+    cup_box : ndarray, shape (3, 2), optional
+        Where the demonstrations handed the cup over (per axis low, high; world, m), widened by
+        ``box_margin``: the corrections reach only for a cup estimated inside it.
+    representation : str
+        What the robot DoFs are (one of :data:`REPRESENTATIONS`).
+    phase_prior_scale : float
+        Factor on the learned phase prior's std with which phase samples are drawn (see
+        :attr:`sampler`); the fitted ``promp.Sigma_alpha_`` stays as learned.
+    """
+
+    promp: ProMP
+    dt: float
+    cup_offset: np.ndarray
+    evidence_threshold: float
+    train_evidence: np.ndarray
+    observe_distance: float
+    grasp_rotation: np.ndarray | None = None
+    cup_box: np.ndarray | None = None
+    representation: str = "joint"
+    phase_prior_scale: float = 1.0
+
+    def __post_init__(self):
+        if self.representation not in REPRESENTATIONS:
+            raise UnknownNameError("representation", self.representation, REPRESENTATIONS)
+        object.__setattr__(self, "_sampler", _scaled_prior(self.promp, self.phase_prior_scale))
+
+    @property
+    def sampler(self) -> ProMP:
+        """The ProMP the policies predict with: ``promp`` itself for ``phase_prior_scale`` 1, else a
+        copy whose phase prior's std is widened by that factor (the learned model is unchanged)."""
+        return self._sampler
+
+    @property
+    def mean_alpha(self) -> float:
+        """Mean training phase parameter alpha (1/s)."""
+        return float(np.mean(self.promp.alphas_[:, 0]))
+
+
+def _scaled_prior(promp: ProMP, scale: float) -> ProMP:
+    scale = float(scale)
+    if not np.isfinite(scale) or scale <= 0:
+        raise InvalidInputError(f"phase_prior_scale must be a finite float > 0, got {scale!r}")
+    if scale == 1.0:
+        return promp
+    wide = copy.copy(promp)  # shares the learned arrays; only the phase prior is replaced
+    wide.Sigma_alpha_ = promp.Sigma_alpha_ * scale ** 2
+    return wide
+
+
+def fit_interaction_model(
+    trajectories: Sequence[np.ndarray],
+    dt: float,
+    *,
+    cup_offsets: np.ndarray,
+    n_basis: int = 20,
+    method: str = "em",
+    observe_distance: float = 0.5,
+    evidence_margin: float = 1.0,
+    n_samples: int = 15,
+    rng: int | np.random.Generator = 0,
+    cov_prior: float = 1e-3,
+    noise_std: tuple[float, float] | None = (0.003, 0.003),
+    max_iter: int = 100,
+    phase_prior_scale: float = 1.0,
+    refine: int = 4,
+    grasp_rotations: np.ndarray | None = None,
+    box_margin: float = 0.1,
+    **promp_kwargs,
+) -> InteractionModel:
+    """Learn the interaction ProMP from demonstrations.
+
+    Parameters
+    ----------
+    trajectories : sequence of ndarray, each (T_i, 10)
+        Wrist xyz then q1..q7, sampled at ``dt`` from the human's start to the handover.
+    dt : float
+        Time step, s.
+    cup_offsets : ndarray, shape (K, 3)
+        Per demonstration, the cup grasp point minus the wrist at the handover, m.
+    n_basis : int
+        Basis functions per DoF.
+    method : {"em", "lstsq"}
+        Learning method of the ProMP core.
+    observe_distance : float
+        Wrist displacement (m) of the window used to calibrate the evidence threshold.
+    evidence_margin : float
+        The threshold is the lowest training value minus this many nats per coordinate. A training
+        demo's own evidence is optimistic (it is in the training set); the margin leaves room for
+        new movements of the same kind while a movement of another kind (a person walking
+        sideways) falls below it (tests/test_policy.py checks both).
+    n_samples : int
+        Phase samples per round (of ``refine`` + 1) in the calibration (as the paper mode).
+    rng : int or Generator
+        Seed for the phase samples of the calibration.
+    cov_prior : float
+        Strength (pseudo-demos) of the isotropic prior on Sigma_w (see :class:`ProMP`). With about
+        20 demos and 200 weights a strong isotropic prior lets the observed wrist be explained by
+        components uncorrelated with the robot, which blurs the robot's prediction; a weak one
+        keeps the learned wrist-robot correlation.
+    noise_std : (float, float) or None
+        Fixed observation noise std of the wrist (m) and of the joints (rad); None learns it by EM.
+        A few mm / mrad rather than the sensor's noise: with a rank-deficient Sigma_w the exact
+        noise over-fits the observed part.
+    max_iter : int
+        EM iterations at most.
+    phase_prior_scale : float
+        The phase prior's standard deviation is multiplied by this before phase samples are drawn
+        from it (1 = the paper); held in :attr:`InteractionModel.sampler`, the learned
+        ``Sigma_alpha_`` is not changed. The samples carry no prior weight (eq. 19, footnote 4),
+        so a wider prior only spreads the samples.
+    refine : int
+        Rounds of importance resampling of the phase in the calibration (see ``ProMP.predict``);
+        use the policies' value, so that the threshold and the test evidence are estimated alike.
+    grasp_rotations : ndarray, shape (K, 3, 3), optional
+        Per demonstration, the grasp site's orientation at the handover (forward kinematics of the
+        last taught joints); their mean rotation becomes ``InteractionModel.grasp_rotation``.
+    box_margin : float
+        Margin (m) around the demonstrations' handover places of ``InteractionModel.cup_box``.
+    **promp_kwargs
+        Passed to :class:`ProMP`.
+    """
+    trajectories = [np.asarray(x, dtype=float) for x in trajectories]
+    for i, x in enumerate(trajectories):
+        if x.ndim != 2 or x.shape[1] != 10:
+            raise InvalidInputError(f"trajectory {i} must have shape (T, 10), got {x.shape}")
+    cup_offsets = np.asarray(cup_offsets, dtype=float)
+    if cup_offsets.shape != (len(trajectories), 3):
+        raise InvalidInputError(f"cup_offsets must have shape ({len(trajectories)}, 3), got {cup_offsets.shape}")
+    grasp_rotation = None
+    if grasp_rotations is not None:
+        R = np.asarray(grasp_rotations, dtype=float)
+        if R.shape != (len(trajectories), 3, 3) or not np.all(np.isfinite(R)):
+            raise InvalidInputError(f"grasp_rotations must be finite with shape ({len(trajectories)}, 3, 3), "
+                                    f"got {R.shape}")
+        U, _, Vt = np.linalg.svd(R.mean(axis=0))  # the rotation nearest the mean (Frobenius)
+        grasp_rotation = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    places = np.array([x[-1, :3] for x in trajectories]) + cup_offsets  # cup at each handover
+    rng = check_random_state(rng)
+    noise_var = None if noise_std is None else np.r_[[noise_std[0] ** 2] * 3, [noise_std[1] ** 2] * 7]
+    promp = ProMP(10, n_basis=n_basis, cov_prior=cov_prior, noise_var=noise_var,
+                  **promp_kwargs).fit(trajectories, dt, method=method, max_iter=max_iter)
+    sampler = _scaled_prior(promp, phase_prior_scale)
+    ev = []
+    for x in trajectories:
+        m = window_length(x[:, :3], observe_distance) or x.shape[0]
+        pred = sampler.predict(x[:m, :3], dt, dims=list(WRIST_DIMS), n_samples=n_samples, rng=rng,
+                               refine=refine, return_var=False, out_dims=[0], steps=[0])  # evidence only
+        ev.append(pred.log_evidence / (3 * m))
+    ev = np.asarray(ev)
+    return InteractionModel(
+        promp=promp, dt=float(dt), cup_offset=cup_offsets.mean(axis=0),
+        evidence_threshold=float(ev.min() - evidence_margin), train_evidence=ev,
+        observe_distance=float(observe_distance), grasp_rotation=grasp_rotation,
+        cup_box=np.column_stack([places.min(axis=0) - box_margin, places.max(axis=0) + box_margin]),
+        phase_prior_scale=float(phase_prior_scale),
+    )
