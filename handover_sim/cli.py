@@ -35,7 +35,7 @@ def _cmd_letters(a: argparse.Namespace) -> None:
 
 
 def _cmd_loocv(a: argparse.Namespace) -> None:
-    from handover_sim.experiments.loocv import run_loocv_cli
+    from handover_sim.experiments.handover import run_loocv_cli
 
     run_loocv_cli(out_dir=a.out, demos_path=a.demos, seed=a.seed, workers=a.workers,
                   stress=a.stress, folds=a.folds, progress=not a.quiet,
@@ -43,7 +43,7 @@ def _cmd_loocv(a: argparse.Namespace) -> None:
 
 
 def _cmd_run(a: argparse.Namespace) -> None:
-    from handover_sim.experiments.loocv import run_main
+    from handover_sim.experiments.handover import run_main
 
     run_main(out_dir=a.out, seed=a.seed, workers=a.workers, progress=not a.quiet)
 

@@ -24,7 +24,7 @@ def main(argv: list[str] | None = None) -> None:
     a = p.parse_args(argv)
 
     from handover_sim.demos import DemoSet
-    from handover_sim.experiments.loocv import LoocvConfig, fold_setup
+    from handover_sim.experiments.handover import LoocvConfig, fold_setup
     from handover_sim.policy import WRIST_DIMS, window_length
 
     demos = DemoSet.load(a.demos)

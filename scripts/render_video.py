@@ -11,8 +11,8 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from handover_sim.demos import DemoSet  # noqa: E402
-from handover_sim.experiments.handover_figures import render_fold_video  # noqa: E402
-from handover_sim.experiments.loocv import ensure_demos  # noqa: E402
+from handover_sim.experiments.handover import LoocvConfig, ensure_demos, run_fold  # noqa: E402
+from handover_sim.experiments.handover.figures import render_fold_video  # noqa: E402
 from handover_sim.policy import POLICY_NAMES  # noqa: E402
 
 p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -25,5 +25,6 @@ p.add_argument("--width", type=int, default=640)
 p.add_argument("--height", type=int, default=480)
 a = p.parse_args()
 demos = DemoSet.load(ensure_demos(a.demos))
-path = render_fold_video(demos, a.fold, a.out, method=a.method, camera=a.camera, width=a.width, height=a.height)
+art = run_fold(demos, a.fold, LoocvConfig(), keep_artifacts=True).artifacts  # the fold's model, as the LOOCV's
+path = render_fold_video(art, a.out, method=a.method, camera=a.camera, width=a.width, height=a.height)
 print(f"wrote {path}")

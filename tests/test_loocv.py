@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from handover_sim.demos import make_demos
-from handover_sim.experiments.loocv import SCHEMA, LoocvConfig, run_fold, run_loocv, write_results
+from handover_sim.experiments.handover import SCHEMA, LoocvConfig, run_fold, run_loocv, write_results
 
 
 @pytest.fixture(scope="module")
@@ -50,7 +50,7 @@ def _assert_same_records(a, b):
 
 
 def _rec(res, method):
-    return next(r for r in res["records"] if r["method"] == method)
+    return next(r for r in res.records if r["method"] == method)
 
 
 def test_online_policy_takes_the_cup_at_a_fast_and_a_slow_speed(fold_results):
@@ -71,7 +71,7 @@ def test_online_beats_fixed_phase_on_a_fast_and_a_slow_demo(fold_results):
 def test_a_fold_is_deterministic(extreme_folds, fold_results):
     ds, fast, _ = extreme_folds
     again = run_fold(ds, fast, CFG)
-    _assert_same_records(again["records"], fold_results[fast]["records"])
+    _assert_same_records(again.records, fold_results[fast].records)
 
 
 def test_json_schema_and_worker_independence(demos_path, tmp_path):
@@ -94,7 +94,7 @@ def test_json_schema_and_worker_independence(demos_path, tmp_path):
 
 
 def test_posterior_snapshot_pairs_each_update_with_its_own_samples():
-    from handover_sim.experiments.handover_figures import posterior_snapshot
+    from handover_sim.experiments.handover.figures import posterior_snapshot
 
     hist = [(0.0, np.array([0.3, 0.1, 0.2]), np.array([0.5, 0.2, 0.3])),
             (0.5, np.array([0.25, 0.27, 0.26]), np.array([0.1, 0.6, 0.3]))]  # resampled

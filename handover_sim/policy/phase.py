@@ -173,8 +173,10 @@ class PlanOnce(_Estimator):
     """
 
     name = "online-paper"
+    #: the default ``n_samples`` (the paper's 15)
+    DEFAULT_N_SAMPLES = 15
 
-    def __init__(self, *, observe_distance: float = 0.5, n_samples: int = 15, refine: int = 4,
+    def __init__(self, *, observe_distance: float = 0.5, n_samples: int = DEFAULT_N_SAMPLES, refine: int = 4,
                  refine_floor: float = 0.3):
         super().__init__(observe_distance=observe_distance, n_samples=n_samples, refine=refine,
                          refine_floor=refine_floor)
@@ -253,8 +255,10 @@ class Continuous(_Estimator):
     """
 
     name = "online-continuous"
+    #: the default ``n_samples``
+    DEFAULT_N_SAMPLES = 20
 
-    def __init__(self, *, observe_distance: float = 0.5, n_samples: int = 20, refine: int = 4,
+    def __init__(self, *, observe_distance: float = 0.5, n_samples: int = DEFAULT_N_SAMPLES, refine: int = 4,
                  refine_floor: float = 0.3, start_distance: float = 0.03, start_window: int = 10,
                  resample_every: int = 10, min_resample_floor: float = 0.03):
         super().__init__(observe_distance=observe_distance, n_samples=n_samples, refine=refine,

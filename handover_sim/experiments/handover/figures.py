@@ -1,4 +1,8 @@
-"""Figures and video of the handover LOOCV: the paper's Fig. 7 analog, the phase posterior, an mp4.
+"""Figures and video of the handover LOOCV from kept fold artifacts: Fig. 7 analog, phase posterior, mp4.
+
+The figures read :class:`~handover_sim.experiments.handover.folds.FoldArtifacts` (kept by the LOOCV
+for the folds shown), so they do not run those folds again; only the video re-runs one episode, to
+render it.
 
 - :func:`plot_fig7`: for one fold, the wrist x, y, z and four robot joints over time: the training
   demonstrations (grey), the observed part of the test movement, the prediction mean +- 2 sigma at
@@ -12,11 +16,12 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
+from handover_sim.experiments.handover.config import LoocvConfig
+from handover_sim.experiments.handover.folds import STREAM_EPISODE, FoldArtifacts, fold_policy, fold_seed
 from handover_sim.experiments.plots import save_figure  # also selects the Agg backend
 
 __all__ = ["plot_fig7", "plot_phase_posterior", "render_fold_video", "make_all", "choose_folds"]
@@ -37,20 +42,19 @@ def choose_folds(demos) -> dict[str, int]:
     return {"fastest": int(order[0]), "median": int(order[len(order) // 2]), "slowest": int(order[-1])}
 
 
-def plot_fig7(fold_out: dict, path: Path, *, methods=("time-aligned", "online-paper")) -> Path:
-    """The paper's Fig. 7 for one fold (``run_fold(..., keep_artifacts=True)`` output)."""
+def plot_fig7(art: FoldArtifacts, path: Path, *, methods=("time-aligned", "online-paper")) -> Path:
+    """The paper's Fig. 7 for one fold."""
     plt = _plt()
-    art = fold_out["artifacts"]
-    test = art["test_demo"]
+    test = art.test_demo
     truth = test.trajectory()
-    train = art["train_trajectories"]
+    train = art.train_trajectories
     dims = [0, 1, 2] + [3 + j for j in JOINTS_SHOWN]
     labels = ["wrist x (m)", "wrist y (m)", "wrist z (m)"] + [f"q{j + 1} (rad)" for j in JOINTS_SHOWN]
     fig, axes = plt.subplots(len(dims), len(methods), figsize=(5.2 * len(methods), 1.7 * len(dims)),
                              sharex=True, squeeze=False)
     for c, m in enumerate(methods):
-        dec = art[m]["decision"]
-        res = art[m]["result"]
+        dec = art.episodes[m].decision
+        res = art.episodes[m].result
         title = {"time-aligned": "(a) time-aligned (oracle: true phase)",
                  "online-paper": "(b) online phase estimation (paper mode)",
                  "online-continuous": "online phase estimation (continuous)",
@@ -74,7 +78,7 @@ def plot_fig7(fold_out: dict, path: Path, *, methods=("time-aligned", "online-pa
             ax.tick_params(labelsize=7)
         axes[-1, c].set_xlabel("time (s)", fontsize=8)
     axes[0, -1].legend(fontsize=6, loc="best")
-    fig.suptitle(f"fold {fold_out['fold']}: demo duration {test.duration:.2f} s", fontsize=10)
+    fig.suptitle(f"fold {art.fold}: demo duration {test.duration:.2f} s", fontsize=10)
     fig.tight_layout()
     return save_figure(fig, path)  # atomic write, closes the figure
 
@@ -93,12 +97,11 @@ def posterior_snapshot(history, t: float) -> tuple[np.ndarray, np.ndarray]:
     return a[order], w[order]
 
 
-def plot_phase_posterior(fold_out: dict, path: Path, *, method: str = "online-continuous") -> Path:
+def plot_phase_posterior(art: FoldArtifacts, path: Path, *, method: str = "online-continuous") -> Path:
     """p(alpha | D) over time for the continuous online policy of one fold."""
     plt = _plt()
-    art = fold_out["artifacts"]
-    hist = art[method]["history"]
-    test = art["test_demo"]
+    hist = art.episodes[method].history
+    test = art.test_demo
     alpha_true = 1.0 / test.duration
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(10, 3.6))
     if hist:
@@ -118,27 +121,28 @@ def plot_phase_posterior(fold_out: dict, path: Path, *, method: str = "online-co
         ax1.set_xlabel("alpha sample (1/s)")
         ax1.set_ylabel("weight of sample alpha_j given D")
         ax1.legend(fontsize=7)
-    fig.suptitle(f"phase posterior, fold {fold_out['fold']} ({method}), {len(hist)} updates", fontsize=10)
+    fig.suptitle(f"phase posterior, fold {art.fold} ({method}), {len(hist)} updates", fontsize=10)
     fig.tight_layout()
     return save_figure(fig, path)  # atomic write, closes the figure
 
 
-def render_fold_video(demos, fold: int, path: Path, *, config=None, method: str = "online-continuous",
-                      width: int = 640, height: int = 480, camera: str = "overview", every: int = 4) -> Path:
-    """Re-run one fold's episode of ``method`` and write an mp4 with the predicted path drawn."""
+def render_fold_video(art: FoldArtifacts, path: Path, *, config: LoocvConfig | None = None,
+                      method: str = "online-continuous", width: int = 640, height: int = 480,
+                      camera: str = "overview", every: int = 4) -> Path:
+    """Run one fold's episode of ``method`` again (nominal condition), rendering it, and write an
+    mp4 with the observed wrist path and the predicted grasp-site path drawn."""
     import mujoco
 
-    from handover_sim.experiments.loocv import LoocvConfig, _fold_seed, fold_policy, fold_setup
     from handover_sim.policy import ROBOT_DIMS
     from handover_sim.sim.episode import EpisodeConfig, run_episode
     from handover_sim.sim.render import Overlay, Renderer, VideoWriter
     from handover_sim.sim.scene import HandoverScene
 
     config = config or LoocvConfig()
-    _, _, model, motion, _ = fold_setup(demos, fold, replace(config, condition="nominal"))
+    fold, model, motion = art.fold, art.model, art.motion
     j = config.methods.index(method) if method in config.methods else len(config.methods)
-    policy = fold_policy(method, model, motion, config, fold)
     scene = HandoverScene()
+    policy = fold_policy(method, model, motion, config, fold, joint_range=scene.joint_range)
     fk = mujoco.MjData(scene.model)
     grasp_site = scene.site_id("grasp")
     observed: list[np.ndarray] = []
@@ -151,8 +155,7 @@ def render_fold_video(demos, fold: int, path: Path, *, config=None, method: str 
         key = id(plan)
         if key not in cache:
             cache.clear()
-            if hasattr(policy, "full_plan"):  # continuous re-plans compute only the rows they use
-                plan = policy.full_plan()
+            plan = policy.full_plan()  # continuous re-plans compute only the rows they use
             pts = []
             for q in plan.mean[::5][:, list(ROBOT_DIMS)]:
                 fk.qpos[:] = scene.data.qpos
@@ -174,27 +177,23 @@ def render_fold_video(demos, fold: int, path: Path, *, config=None, method: str 
             vw.write(r.render(camera=camera, overlays=overlays))
 
         res = run_episode(scene, motion, policy, config=EpisodeConfig(obs_noise_std=config.obs_noise_std),
-                          rng=_fold_seed(config.seed, fold, 50 + j), on_step=on_step)
+                          rng=fold_seed(config.seed, fold, STREAM_EPISODE + j), on_step=on_step)
     print(f"video fold {fold} ({method}): {res.outcome} {res.detail}")
     return Path(path)
 
 
-def make_all(demos_path, nominal_result: dict, out_dir, *, seed: int = 0, video: bool = True) -> list[Path]:
-    """Fig. 7 analogs for the fastest, median and slowest folds, the phase posterior, one video."""
-    from handover_sim.demos import DemoSet
-    from handover_sim.experiments.loocv import LoocvConfig, run_fold
-
+def make_all(nominal_result: dict, out_dir, *, shown: dict[str, int], video: bool = True) -> list[Path]:
+    """Fig. 7 analogs for the folds ``shown`` (label -> fold; their artifacts must be in
+    ``nominal_result["artifacts"]``), the median fold's phase posterior and its video."""
     out = Path(out_dir)
-    demos = DemoSet.load(demos_path)
-    cfg = LoocvConfig(**{k: (tuple(v) if isinstance(v, list) else v)
-                         for k, v in nominal_result["config"].items()})
+    cfg = LoocvConfig.from_dict(nominal_result["config"])
+    arts = nominal_result["artifacts"]
     paths = []
-    for label, fold in choose_folds(demos).items():
-        fo = run_fold(demos, fold, cfg, keep_artifacts=True)
-        paths.append(plot_fig7(fo, out / f"fig7_fold{fold:02d}_{label}.png"))
+    for label, fold in shown.items():
+        paths.append(plot_fig7(arts[fold], out / f"fig7_fold{fold:02d}_{label}.png"))
         if label == "median":
-            paths.append(plot_phase_posterior(fo, out / f"phase_posterior_fold{fold:02d}.png"))
-    if video:
-        fold = choose_folds(demos)["median"]
-        paths.append(render_fold_video(demos, fold, out / f"handover_fold{fold:02d}.mp4", config=cfg))
+            paths.append(plot_phase_posterior(arts[fold], out / f"phase_posterior_fold{fold:02d}.png"))
+    if video and "median" in shown:
+        fold = shown["median"]
+        paths.append(render_fold_video(arts[fold], out / f"handover_fold{fold:02d}.mp4", config=cfg))
     return paths

@@ -1,0 +1,82 @@
+"""The configuration of the handover leave-one-out evaluation (written into every results file)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from handover_sim.errors import UnknownNameError
+from handover_sim.policy.phase import Continuous, PlanOnce
+
+__all__ = ["SCHEMA", "STRESS_CONDITIONS", "LoocvConfig", "sensor_noise"]
+
+SCHEMA = "handover_sim.loocv/1"
+STRESS_CONDITIONS = ("nominal", "noise_1cm", "occlusion_30pct", "duration_outside_30pct", "pause")
+
+
+@dataclass(frozen=True)
+class LoocvConfig:
+    """Settings of the leave-one-out evaluation (written into every results file).
+
+    Attributes
+    ----------
+    methods : tuple of str
+        Policies to evaluate (names from ``handover_sim.policy.POLICY_NAMES``).
+    seed : int
+        Seed of observation noise and phase sampling; fold i, method j use seeds derived from it
+        (:mod:`handover_sim.experiments.handover.folds`).
+    n_basis : int
+        Basis functions per DoF of the interaction ProMP.
+    method : str
+        ProMP learning method ("em" or "lstsq").
+    em_iters : int
+        EM iterations (a few keep a fold's fit at a few seconds; the held-out predictions change
+        little after them).
+    observe_distance : float
+        Wrist displacement (m) after which the paper-mode, time-aligned and fixed-phase policies
+        decide; also where the decision metrics are taken (the paper's 50 cm).
+    paper_samples, continuous_samples : int
+        Phase samples of the paper mode (15, as in the paper) and of the continuous mode (the
+        continuous estimator's default).
+    obs_noise_std : float
+        Motion-capture noise of the wrist observation, m (the "noise_1cm" condition uses 0.01).
+    model_wrist_noise : float
+        Wrist observation noise std the interaction ProMP assumes, m; the model uses
+        ``max(model_wrist_noise, sensor noise)``: the robot knows its sensor's noise, so under 1 cm
+        noise its model (and the evidence threshold calibrated with it) assumes 1 cm.
+    phase_prior_scale : float
+        Factor on the phase prior's std before sampling (see ``fit_interaction_model``).
+    refine : int
+        Rounds of importance resampling of the phase in the online policies and the evidence
+        calibration (see :mod:`handover_sim.policy.phase`); 0 samples the prior only, as the paper
+        does.
+    condition : str
+        One of :data:`STRESS_CONDITIONS` ("nominal" is the plain LOOCV).
+    """
+
+    methods: tuple[str, ...] = ("online-paper", "online-continuous", "time-aligned", "fixed-phase")
+    seed: int = 0
+    n_basis: int = 20
+    method: str = "em"
+    em_iters: int = 5
+    observe_distance: float = 0.5
+    paper_samples: int = PlanOnce.DEFAULT_N_SAMPLES
+    continuous_samples: int = Continuous.DEFAULT_N_SAMPLES
+    obs_noise_std: float = 0.001
+    model_wrist_noise: float = 0.003
+    phase_prior_scale: float = 1.0
+    refine: int = 4
+    condition: str = "nominal"
+
+    def __post_init__(self):
+        if self.condition not in STRESS_CONDITIONS:
+            raise UnknownNameError("condition", self.condition, STRESS_CONDITIONS)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "LoocvConfig":
+        """The config written in a results file (lists back to tuples)."""
+        return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()})
+
+
+def sensor_noise(config: LoocvConfig) -> float:
+    """Std of the wrist observation noise under ``config.condition``, m."""
+    return 0.01 if config.condition == "noise_1cm" else config.obs_noise_std

@@ -1,0 +1,207 @@
+"""One fold of the handover leave-one-out evaluation: set up, run every method, keep artifacts.
+
+For fold i of the K demonstrations, an interaction ProMP is learned by EM from the other K-1, the
+human replays demonstration i's motion in physics (under ``config.condition``), and every policy of
+``config.methods`` runs the handover in closed loop (``run_episode``): the robot really has to take
+the cup from the human's hand. The taught joint trajectory of demo i is the ground truth of the
+metrics (:mod:`~handover_sim.experiments.handover.metrics`).
+
+Seeds: every random stream of a fold is derived from ``config.seed`` by
+:func:`handover_sim._rng.derive_seed` with the fold index and a stream number below, so that folds
+and methods are independent of each other and of the number of worker processes.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from handover_sim._rng import derive_seed
+from handover_sim.errors import InvalidInputError
+from handover_sim.experiments.handover.config import LoocvConfig, sensor_noise
+from handover_sim.experiments.handover.metrics import episode_record
+
+__all__ = [
+    "STREAM_POLICY", "STREAM_EPISODE", "STREAM_RECORDING", "STREAM_MODEL", "fold_seed",
+    "EpisodeArtifact", "FoldArtifacts", "FoldResult", "run_fold", "fold_setup", "fold_policy",
+    "test_motion", "recorded_trajectories",
+]
+
+#: stream numbers of :func:`fold_seed`: method j's policy uses ``STREAM_POLICY + j``, its episode
+#: (observation noise) ``STREAM_EPISODE + j``; the training demos' recording noise and the model's
+#: evidence calibration one stream each
+STREAM_POLICY = 0
+STREAM_EPISODE = 50
+STREAM_RECORDING = 98
+STREAM_MODEL = 99
+
+
+def fold_seed(seed: int, fold: int, stream: int) -> int:
+    """The seed of stream ``stream`` of fold ``fold`` under the experiment seed ``seed``."""
+    return derive_seed(seed, fold, stream)
+
+
+@dataclass
+class EpisodeArtifact:
+    """What one method's episode left for the figures: its result, decision and phase history."""
+
+    result: Any  # EpisodeResult
+    decision: dict | None
+    history: list
+
+
+@dataclass
+class FoldArtifacts:
+    """A fold's data for figures and videos, so that they need not run the fold again."""
+
+    fold: int
+    test_demo: Any  # Demonstration
+    train_trajectories: list
+    model: Any  # InteractionModel
+    motion: Any  # HumanMotion of the test fold
+    episodes: dict = field(default_factory=dict)  # method name -> EpisodeArtifact
+
+
+@dataclass
+class FoldResult:
+    """One fold's records (JSON-ready dicts, one per method), median policy ms per method, and
+    the artifacts if asked for."""
+
+    fold: int
+    records: list
+    timing: dict
+    artifacts: FoldArtifacts | None = None
+
+
+def run_fold(demos, fold: int, config: LoocvConfig, *, keep_artifacts: bool = False) -> FoldResult:
+    """Train on all demos but ``fold``, run every method of ``config`` on the held-out one.
+
+    Runs with one BLAS thread (threadpoolctl, restored afterwards): the ProMP core works on many
+    small matrices, for which OpenBLAS's threads cost more than they give, and folds run in
+    parallel processes.
+
+    Parameters
+    ----------
+    demos : DemoSet or sequence of Demonstration
+    fold : int
+        Index of the held-out demonstration.
+    config : LoocvConfig
+    keep_artifacts : bool
+        Also return :class:`FoldArtifacts` (predictions and logs for figures).
+    """
+    from threadpoolctl import threadpool_limits
+
+    importlib.import_module("scipy.linalg")  # loads scipy's own OpenBLAS before the limit is set
+
+    # threadpoolctl limits only the BLAS libraries loaded when the block is entered: scipy brings a
+    # second OpenBLAS, which (imported inside the block) would run multi-threaded, and the fold's
+    # results would then depend on whether scipy had been imported before (a fresh worker process
+    # or not) - in the last bits, which the closed loop amplifies to whole outcomes
+    with threadpool_limits(limits=1):
+        return _run_fold(demos, fold, config, keep_artifacts=keep_artifacts)
+
+
+def _run_fold(demos, fold: int, config: LoocvConfig, *, keep_artifacts: bool) -> FoldResult:
+    from handover_sim.sim.episode import EpisodeConfig, run_episode
+    from handover_sim.sim.scene import HandoverScene
+
+    scene = HandoverScene()
+    train, test, model, motion, occlusion = fold_setup(demos, fold, config, scene=scene)
+    ep_cfg = EpisodeConfig(obs_noise_std=sensor_noise(config), occlusion=occlusion)
+    records, timing = [], {}
+    art = None
+    if keep_artifacts:
+        art = FoldArtifacts(fold=fold, test_demo=test, train_trajectories=recorded_trajectories(train, config, fold),
+                            model=model, motion=motion)
+    for j, name in enumerate(config.methods):
+        policy = fold_policy(name, model, motion, config, fold, joint_range=scene.joint_range)
+        res = run_episode(scene, motion, policy, config=ep_cfg,
+                          rng=fold_seed(config.seed, fold, STREAM_EPISODE + j))
+        records.append(episode_record(res, policy, test, motion, fold=fold, method=name,
+                                      condition=config.condition))
+        timing[name] = float(np.median(res.policy_ms)) if res.policy_ms.size else None
+        if art is not None:
+            art.episodes[name] = EpisodeArtifact(result=res, decision=policy.decision, history=policy.history_)
+    return FoldResult(fold=fold, records=records, timing=timing, artifacts=art)
+
+
+def test_motion(demo, condition: str, durations: np.ndarray, fold: int):
+    """The human motion of the test fold under a stress condition, and its occlusion window (s)
+    or None."""
+    from handover_sim.sim.human import HumanMotion
+
+    d = dict(demo.motion)
+    occlusion = None
+    if condition == "duration_outside_30pct":
+        lo, hi = float(durations.min()), float(durations.max())
+        d["duration"] = 0.7 * lo if fold % 2 == 0 else 1.3 * hi
+    elif condition == "pause":
+        d["pause_at"], d["pause_s"] = 0.5, 1.0
+    motion = HumanMotion(**d)
+    if condition == "occlusion_30pct":
+        # 30% of the observation window (start to 50 cm of wrist motion) occluded, in its middle
+        t = motion.times(0.01)
+        w = motion.wrist(t)
+        t50 = t[np.argmax(np.linalg.norm(w - w[0], axis=1) >= 0.5)]
+        occlusion = (0.35 * t50, 0.65 * t50)
+    return motion, occlusion
+
+
+test_motion.__test__ = False  # not a pytest test
+
+
+def fold_setup(demos, fold: int, config: LoocvConfig, *, scene=None):
+    """Fold ``fold``: (train demos, test demo, interaction model learned on train, test motion under
+    ``config.condition``, its occlusion window or None). ``scene``: a HandoverScene to reuse for
+    the forward kinematics of the demos' grasps (its state is left alone); default a new one."""
+    from handover_sim.policy import fit_interaction_model
+    from handover_sim.sim.scene import HandoverScene
+
+    if not 0 <= fold < len(demos):
+        raise InvalidInputError(f"fold must be in [0, {len(demos)}), got {fold}")
+    train = [d for i, d in enumerate(demos) if i != fold]
+    test = demos[fold]
+    scene = HandoverScene() if scene is None else scene  # forward kinematics of the demos' grasps
+    model = fit_interaction_model(
+        recorded_trajectories(train, config, fold), test.dt,
+        cup_offsets=np.array([d.cup_place - d.place for d in train]),
+        n_basis=config.n_basis, method=config.method, max_iter=config.em_iters,
+        observe_distance=config.observe_distance, rng=fold_seed(config.seed, fold, STREAM_MODEL),
+        noise_std=(max(config.model_wrist_noise, sensor_noise(config)), 0.003),
+        phase_prior_scale=config.phase_prior_scale, refine=config.refine,
+        grasp_rotations=np.array([scene.site_pose_at(d.q[-1])[1] for d in train]),
+    )
+    motion, occlusion = test_motion(test, config.condition, np.array([d.duration for d in demos]), fold)
+    return train, test, model, motion, occlusion
+
+
+def fold_policy(name: str, model, motion, config: LoocvConfig, fold: int, *, joint_range=None):
+    """The policy ``name`` of fold ``fold``, seeded as in the LOOCV (``joint_range``: the arm's,
+    rad, (7, 2); default the scene MJCF's)."""
+    from handover_sim.policy import make_policy
+
+    j = config.methods.index(name) if name in config.methods else len(config.methods)
+    n_samples = config.continuous_samples if name == "online-continuous" else config.paper_samples
+    return make_policy(name, model, alpha_true=1.0 / motion.t_end,
+                       rng=fold_seed(config.seed, fold, STREAM_POLICY + j),
+                       observe_distance=config.observe_distance, n_samples=n_samples,
+                       refine=config.refine, joint_range=joint_range)
+
+
+def recorded_trajectories(train, config: LoocvConfig, fold: int) -> list[np.ndarray]:
+    """The training demos as the robot recorded them, each (T_i, 10): wrist with motion-capture
+    noise, joints exact.
+
+    The demonstrations store the noise-free wrist; a motion-capture system would have added about
+    ``config.obs_noise_std`` of noise, seeded per fold.
+    """
+    rng = np.random.default_rng(fold_seed(config.seed, fold, STREAM_RECORDING))
+    out = []
+    for d in train:
+        x = d.trajectory()
+        x[:, :3] += config.obs_noise_std * rng.standard_normal((x.shape[0], 3))
+        out.append(x)
+    return out

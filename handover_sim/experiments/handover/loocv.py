@@ -1,0 +1,165 @@
+"""The leave-one-out evaluation over a demo set (paper Sec. IV-A.2, Fig. 6-7), and the commands.
+
+:func:`run_loocv` runs :func:`~handover_sim.experiments.handover.folds.run_fold` for every fold in
+parallel processes and summarizes; :func:`run_loocv_cli` is ``handover-sim loocv`` and
+:func:`run_main` is ``handover-sim run`` (demos, LOOCV, figures, video). Wall-clock figures (policy
+time per update) go to ``loocv_timing.json``, not to ``loocv.json``.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from handover_sim.errors import InvalidInputError
+from handover_sim.experiments.handover.config import SCHEMA, STRESS_CONDITIONS, LoocvConfig
+from handover_sim.experiments.handover.folds import run_fold
+from handover_sim.experiments.handover.metrics import summarize
+from handover_sim.experiments.handover.report import format_stress_summary, format_table, write_results, \
+    write_stress_summary
+
+__all__ = ["run_loocv", "ensure_demos", "run_loocv_cli", "run_main"]
+
+
+def _fold_job(args):
+    demos_path, fold, config, keep = args
+    from handover_sim.demos import DemoSet
+
+    demos = DemoSet.load(demos_path)
+    return run_fold(demos, fold, config, keep_artifacts=keep)
+
+
+def run_loocv(demos_path: str | os.PathLike, config: LoocvConfig = LoocvConfig(), *,
+              folds: list[int] | None = None, workers: int | None = None,
+              progress: bool = True, keep_artifacts: tuple[int, ...] = ()) -> dict[str, Any]:
+    """Run the LOOCV over the demo set at ``demos_path``; folds in parallel processes.
+
+    Parameters
+    ----------
+    keep_artifacts : tuple of int
+        Folds whose :class:`~handover_sim.experiments.handover.folds.FoldArtifacts` to return (for
+        figures), under ``"artifacts"`` (fold -> artifacts).
+
+    Returns
+    -------
+    dict
+        ``{"schema", "config", "demos", "folds": [records sorted by fold, method], "summary",
+        "timing", "artifacts"}``. ``schema`` to ``summary`` are a deterministic function of the demo
+        set and ``config``.
+    """
+    from handover_sim.demos import DemoSet
+
+    demos = DemoSet.load(demos_path)
+    folds = list(range(len(demos))) if folds is None else sorted(set(int(f) for f in folds))
+    for f in folds:
+        if not 0 <= f < len(demos):
+            raise InvalidInputError(f"fold indices must be in [0, {len(demos)}), got {f}")
+    keep = {int(f) for f in keep_artifacts}
+    workers = max(1, min(workers or os.cpu_count() or 1, len(folds)))
+    jobs = [(str(demos_path), f, config, f in keep) for f in folds]
+    results = []
+    bar = _progress(len(jobs), progress, f"LOOCV {config.condition}")
+    if workers == 1:
+        for job in jobs:
+            results.append(_fold_job(job))
+            bar.update(1)
+    else:
+        import multiprocessing as mp
+
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+            for r in ex.map(_fold_job, jobs):
+                results.append(r)
+                bar.update(1)
+    bar.close()
+    results.sort(key=lambda r: r.fold)
+    records = [rec for r in results for rec in r.records]
+    timing = {m: [r.timing[m] for r in results if r.timing.get(m) is not None] for m in config.methods}
+    return {
+        "schema": SCHEMA,
+        "config": asdict(config),
+        "demos": {"path": str(demos_path), "n": len(demos), "scene_version": demos.scene_version},
+        "folds": records,
+        "summary": summarize(records, config.methods),
+        "timing": {m: {"policy_ms_median": float(np.median(v)) if v else None,
+                       "per_fold": v} for m, v in timing.items()},
+        "artifacts": {r.fold: r.artifacts for r in results if r.artifacts is not None},
+    }
+
+
+def _progress(total: int, enabled: bool, desc: str):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, disable=not enabled, unit="fold")
+
+
+def ensure_demos(path: str | os.PathLike, *, n: int = 22, seed: int = 0, progress: bool = True) -> Path:
+    """Reuse the demo set at ``path`` if it loads and has ``n`` demos made with ``seed``; else make it."""
+    from handover_sim.demos import DemoSet, make_demos
+    from handover_sim.errors import FileFormatError
+
+    path = Path(path)
+    if path.exists():
+        try:
+            ds = DemoSet.load(path)
+            if len(ds) == n and getattr(ds, "seed", seed) == seed:
+                return path
+        except FileFormatError:
+            pass
+    path.parent.mkdir(parents=True, exist_ok=True)
+    make_demos(n=n, seed=seed, progress=progress).save(path)
+    return path
+
+
+def run_loocv_cli(*, out_dir="results/loocv", demos_path=None, seed=0, workers=None, stress=False,
+                  folds=None, progress=True, phase_prior_scale: float = 1.0,
+                  refine: int = 4, keep_artifacts: tuple[int, ...] = ()) -> dict[str, Any]:
+    """``handover-sim loocv``: nominal LOOCV (and the stress conditions), tables printed and written.
+
+    ``keep_artifacts``: folds of the nominal condition whose artifacts to keep (see :func:`run_loocv`).
+    """
+    demos_path = demos_path or ensure_demos("data/demos.npz", progress=progress)
+    conditions = STRESS_CONDITIONS if stress else ("nominal",)
+    results = {}
+    for cond in conditions:
+        cfg = LoocvConfig(seed=seed, condition=cond, phase_prior_scale=phase_prior_scale, refine=refine)
+        t0 = time.perf_counter()
+        res = run_loocv(demos_path, cfg, folds=folds, workers=workers, progress=progress,
+                        keep_artifacts=keep_artifacts if cond == "nominal" else ())
+        wall = time.perf_counter() - t0
+        write_results(res, out_dir, stem="loocv" if cond == "nominal" else f"stress_{cond}")
+        print(format_table(res))
+        print(f"wall time: {wall:.1f} s ({len(set(r['fold'] for r in res['folds']))} folds, "
+              f"{len(cfg.methods)} methods, workers={workers or os.cpu_count()})\n")
+        results[cond] = res
+    if stress:
+        print(format_stress_summary(results))
+        write_stress_summary(results, out_dir)
+    return results
+
+
+def run_main(*, out_dir="results", seed=0, workers=None, progress=True) -> dict[str, Any]:
+    """``handover-sim run``: make or reuse the demos, LOOCV, table, figures and a video in ``out_dir``.
+
+    The figures' folds keep their artifacts in the LOOCV, so the figures need not run them again.
+    """
+    from handover_sim.demos import DemoSet
+    from handover_sim.experiments.handover import figures
+
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    demos_path = ensure_demos(out / "demos.npz", seed=seed, progress=progress)
+    shown = figures.choose_folds(DemoSet.load(demos_path))
+    res = run_loocv_cli(out_dir=out, demos_path=demos_path, seed=seed, workers=workers, progress=progress,
+                        keep_artifacts=tuple(shown.values()))
+    nominal = res["nominal"]
+    paths = figures.make_all(nominal, out, shown=shown)
+    for p in paths:
+        print(f"wrote {p}")
+    print(f"handover-sim run: {time.perf_counter() - t0:.0f} s in all")
+    return nominal

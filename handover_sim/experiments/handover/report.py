@@ -1,0 +1,107 @@
+"""Results files of the handover LOOCV: the table, ``loocv.json`` (deterministic), timing, CSV."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from handover_sim._io import atomic_path
+from handover_sim.experiments.handover.metrics import METRICS
+
+__all__ = ["RESULT_KEYS", "format_table", "write_results", "format_stress_summary", "write_stress_summary",
+           "rounded"]
+
+#: the keys of a LOOCV result written to ``<stem>.json`` (``timing`` goes to its own file)
+RESULT_KEYS = ("schema", "config", "demos", "folds", "summary")
+
+
+def format_table(result: dict[str, Any]) -> str:
+    """The summary as a fixed-width text table (mean +- std per method)."""
+    s = result["summary"]
+    timing = result.get("timing", {})
+
+    def ms(st, scale=1.0, fmt="{:.3f}"):
+        if st["mean"] is None:
+            return "-"
+        return (fmt + " +- " + fmt).format(st["mean"] * scale, st["std"] * scale)
+
+    head = f"{'method':<18} {'success':>8} {'joint RMS (rad)':>17} {'pred RMS (rad)':>17} " \
+           f"{'grasp err (cm)':>15} {'timing err (s)':>16} {'alpha err med':>13} {'coverage':>15} {'ms/update':>9}"
+    lines = [f"condition: {result['config']['condition']}", head, "-" * len(head)]
+    for m, st in s.items():
+        a = st["alpha_rel_error"]["median"]
+        t = timing.get(m, {}).get("policy_ms_median")
+        lines.append(
+            f"{m:<18} {st['successes']:>3}/{st['n']:<4} {ms(st['joint_rms']):>17} {ms(st['pred_joint_rms']):>17} "
+            f"{ms(st['grasp_error'], 100, '{:.2f}'):>15} {ms(st['timing_error'], 1, '{:.2f}'):>16} "
+            f"{'-' if a is None else f'{100 * a:.1f}%':>13} {ms(st['coverage'], 1, '{:.2f}'):>15} "
+            f"{'-' if t is None else f'{t:.2f}':>9}")
+        if st["outcomes"].keys() - {"success"}:
+            lines.append(f"{'':<18} outcomes: {st['outcomes']}")
+    return "\n".join(lines)
+
+
+def rounded(obj, sig: int = 6):
+    """Floats rounded to ``sig`` significant digits, recursively (for the results JSON)."""
+    if isinstance(obj, float):
+        return float(f"{obj:.{sig}g}") if np.isfinite(obj) else obj
+    if isinstance(obj, dict):
+        return {k: rounded(v, sig) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [rounded(v, sig) for v in obj]
+    return obj
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
+
+
+def write_results(result: dict[str, Any], out_dir: str | os.PathLike, *, stem: str = "loocv") -> dict[str, Path]:
+    """Write ``<stem>.json`` (deterministic), ``<stem>_timing.json``, ``<stem>.csv``, ``<stem>.txt``.
+
+    The metrics in the JSON are rounded to 6 significant digits, for reading; the records are
+    bit-identical for any number of workers (see ``run_fold``).
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    det = {k: (rounded(result[k]) if k in ("folds", "summary") else result[k]) for k in RESULT_KEYS}
+    paths = {"json": out / f"{stem}.json", "timing": out / f"{stem}_timing.json",
+             "csv": out / f"{stem}.csv", "table": out / f"{stem}.txt"}
+    _atomic_write(paths["json"], json.dumps(det, indent=1, sort_keys=True))
+    _atomic_write(paths["timing"], json.dumps({"config": result["config"], "timing": result["timing"]}, indent=1))
+    buf = io.StringIO()
+    cols = ["fold", "method", "condition", "outcome", "success", "duration", *METRICS, "timing_error",
+            "decision_t", "log_evidence_per_coord", "limit_clips", "n_plans", "detail"]
+    cols = list(dict.fromkeys(cols))
+    w = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore")
+    w.writeheader()
+    for r in result["folds"]:
+        w.writerow(r)
+    _atomic_write(paths["csv"], buf.getvalue())
+    _atomic_write(paths["table"], format_table(result) + "\n")
+    return paths
+
+
+def format_stress_summary(results: dict[str, dict]) -> str:
+    """Success counts per condition (rows) and method (columns)."""
+    rows = {c: {m: f"{s['successes']}/{s['n']}" for m, s in r["summary"].items()} for c, r in results.items()}
+    lines = ["success rate per condition and method"]
+    methods = list(next(iter(results.values()))["summary"])
+    lines.append(f"{'condition':<24} " + " ".join(f"{m:>18}" for m in methods))
+    for c, row in rows.items():
+        lines.append(f"{c:<24} " + " ".join(f"{row[m]:>18}" for m in methods))
+    return "\n".join(lines)
+
+
+def write_stress_summary(results: dict[str, dict], out_dir) -> Path:
+    """Write ``stress_summary.txt`` (:func:`format_stress_summary`)."""
+    path = Path(out_dir) / "stress_summary.txt"
+    _atomic_write(path, format_stress_summary(results) + "\n")
+    return path
