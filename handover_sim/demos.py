@@ -436,7 +436,7 @@ def make_demos(
     duration_range : (float, float)
         Range of human movement times (s).
     box : ((xlo, xhi), (ylo, yhi), (zlo, zhi)), optional
-        Box of cup handover places (world, m); default :data:`handover_sim.sim.scene.HANDOVER_BOX`.
+        Box of cup handover places (world, m); default :data:`handover_sim.sim.human.HANDOVER_BOX`.
     profile : {"minjerk", "slow-fast", "fast-slow", "mixed"}
         Human speed profile; "mixed" cycles through the three.
     dt : float
@@ -470,7 +470,7 @@ def make_demos(
     if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo <= hi):
         raise InvalidInputError(f"duration_range must be 0 < low <= high seconds, got {duration_range!r}")
     max_attempts = 3 * n + 5 if max_attempts is None else int(max_attempts)
-    from handover_sim.sim.scene import HANDOVER_BOX
+    from handover_sim.sim.human import HANDOVER_BOX
 
     box = HANDOVER_BOX if box is None else box
     b = np.array(box, dtype=float)
@@ -511,9 +511,8 @@ def make_demos(
             tries_in_slot += 1
             try:
                 taught = teacher.teach(motion, scene=scene, dt=dt)
-            except UnreachableError as e:
-                msg = str(e)
-                rejected.append({"seed": s, "stage": "teach", "reason": msg.split(":")[0], "detail": msg})
+            except teacher.TeachingError as e:
+                rejected.append({"seed": s, "stage": "teach", "reason": e.reason, "detail": str(e)})
                 continue
             result = teacher.playback(taught, scene)
             if not result.ok:

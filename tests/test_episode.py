@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from handover_sim.errors import InvalidInputError
-from handover_sim.sim.episode import Action, EpisodeConfig, Policy, run_episode
+from handover_sim.sim.episode import Action, Policy, TaskConfig, run_episode
 from handover_sim.sim.human import HumanMotion, sample_motion
 from handover_sim.sim.scene import HandoverScene
 from handover_sim.sim.teacher import cup_offset_world, teach
@@ -90,7 +90,7 @@ def test_declined_movement_is_its_own_outcome(scene, taught):
 
 def test_episode_is_deterministic(scene, taught):
     motion, demo = taught
-    cfg = EpisodeConfig(occlusion=(0.5, 0.8))
+    cfg = TaskConfig(occlusion=(0.5, 0.8))
     a = run_episode(scene, motion, ReplayPolicy(demo.q), config=cfg, rng=7)
     b = run_episode(scene, motion, ReplayPolicy(demo.q), config=cfg, rng=7)
     assert a.outcome == b.outcome

@@ -22,7 +22,7 @@ from handover_sim.policy import (
     make_policy,
     window_length,
 )
-from handover_sim.sim.episode import Observation
+from handover_sim.sim.task import Observation
 from handover_sim.sim.human import HumanMotion
 
 

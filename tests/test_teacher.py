@@ -104,18 +104,21 @@ def test_playback_takes_and_holds_the_cup(scene, fast):
 def test_playback_detects_failures(scene, fast):
     never_closes = dataclasses.replace(fast, hold_gripper=np.zeros_like(fast.hold_gripper))
     r = teacher.playback(never_closes, scene)
-    assert not r.ok and r.reason == "no grasp"
+    assert not r.ok and r.reason == "timeout"
     # the gripper opens again 0.5 s after the arrival: the cup falls once the human has let go
     g = fast.hold_gripper.copy()
     g[50:] = 0.0
     r = teacher.playback(dataclasses.replace(fast, hold_gripper=g), scene)
-    assert not r.ok and r.reason == "cup dropped"
+    assert not r.ok and r.reason == "dropped"
     # a robot that stays home while the human brings the cup: the hand reaches the gripper
     home = dataclasses.replace(fast, q=np.repeat(HOME_Q[None], len(fast.t), axis=0),
                                hold_q=np.repeat(HOME_Q[None], len(fast.hold_q), axis=0))
     r = teacher.playback(home, scene)
-    assert not r.ok and r.reason == "no grasp"
+    assert not r.ok and r.reason == "timeout"
     # a robot taught for a place 12 cm further out: the gripper ends in the human's hand
     far = teacher.teach(dataclasses.replace(fast.motion, place=fast.motion.place + [0.12, 0, 0]), scene=scene)
     r = teacher.playback(dataclasses.replace(far, wrist=fast.wrist, hold_wrist=fast.hold_wrist), scene)
-    assert not r.ok and r.reason == "robot-human contact"
+    # the fingers ram the cup the hand holds (welded to it) before they reach the hand: the rebound
+    # drives a joint past its speed limit, which the task ends the episode on
+    assert not r.ok and r.reason == "limit_violation"
+    assert r.info["early_finger_cup_contact_steps"] > 0

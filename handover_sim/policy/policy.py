@@ -28,7 +28,7 @@ from handover_sim.policy.corrections import CorrectionContext, default_correctio
 from handover_sim.policy.model import InteractionModel
 from handover_sim.policy.phase import Continuous, FixedPhase, PhaseEstimator, PlanOnce, TimeAligned
 from handover_sim.policy.wrist import WristHistory
-from handover_sim.sim.episode import Action, Observation
+from handover_sim.sim.task import Action, Observation
 
 __all__ = ["POLICY_NAMES", "PlanBlend", "GripperRule", "Carry", "HandoverPolicy", "make_policy",
            "arm_joint_range"]

@@ -18,11 +18,14 @@ Every IK step (one per control step ``dt``) solves one mink QP with
 * ``ConfigurationLimit`` (joint range, with a margin) and ``VelocityLimit``
   (``velocity_scale`` x the joint speed limits), solver ``"daqp"``.
 
-:func:`playback` replays a taught demonstration in the physics scene through the
-:class:`~handover_sim.sim.controller.JointTrajectoryController`: the human lets go of the cup once
-both fingers have touched it for 0.1 s, then withdraws the hand; the demonstration is kept only if
+:func:`playback` replays a taught demonstration in the physics scene as a handover task
+(:func:`handover_sim.sim.task.run_task`, the loop the evaluation runs): the human lets go of the cup
+once both fingers have held it for 0.1 s, then withdraws the hand; the demonstration is kept only if
 the cup is still in the gripper 1 s after the release, with no robot contact with the person or the
-pedestal/floor and no MuJoCo warning.
+pedestal/floor, no limit violation and no MuJoCo warning.
+
+A demonstration the teacher cannot make raises :class:`TeachingError`, whose ``reason`` names why
+("unreachable", "too slow", "too fast").
 
 Grasp orientation: the gripper is symmetric under a half turn about its approach axis, so the target
 orientation is the cup_grasp frame or that frame turned by pi about its z axis, whichever is closer
@@ -40,11 +43,28 @@ import mujoco
 import numpy as np
 
 from handover_sim.errors import InvalidInputError, UnreachableError
-from handover_sim.sim.controller import JointTrajectoryController
-from handover_sim.sim.human import HumanMotion, minimum_jerk
+from handover_sim.sim.human import HumanMotion
+from handover_sim.sim.task import Action, HandoverTask, TaskConfig, run_task
 
-__all__ = ["TaughtDemo", "PlaybackResult", "teach", "playback", "cup_offset_world", "scene_version",
-           "grasp_target", "TeachConfig"]
+__all__ = ["TaughtDemo", "PlaybackResult", "TeachingError", "teach", "playback", "cup_offset_world",
+           "scene_version", "grasp_target", "TeachConfig", "PLAYBACK_VELOCITY_SCALE"]
+
+
+class TeachingError(UnreachableError):
+    """The teacher cannot make a demonstration of a motion.
+
+    Attributes
+    ----------
+    reason : str
+        One of :data:`TeachingError.REASONS`.
+    """
+
+    REASONS = ("unreachable", "too slow", "too fast")
+
+    def __init__(self, reason: str, detail: str):
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+        self.detail = detail
 
 _FLIP_Z = np.diag([-1.0, -1.0, 1.0])  # half turn about the local z (approach) axis
 
@@ -114,8 +134,8 @@ class TaughtDemo:
 class PlaybackResult(NamedTuple):
     """Outcome of :func:`playback`.
 
-    ``ok`` is True if the cup was taken and held; ``reason`` names the failure ("" if ok), one of
-    "physics warning", "robot-human contact", "robot-table contact", "no grasp", "cup dropped";
+    ``ok`` is True if the cup was taken and held; ``reason`` names the failure ("" if ok), an
+    outcome of :data:`handover_sim.sim.task.OUTCOMES` ("timeout": no grasp in time);
     ``info`` holds figures (floats) of the run.
     """
 
@@ -289,8 +309,8 @@ def teach(motion: HumanMotion, *, scene: Any = None, dt: float = 0.01,
     e_pos, e_ang = ik.error()
     q_goal_full = ik.conf.q.copy()
     if e_pos > cfg.max_position_error or e_ang > cfg.max_angle_error:
-        raise UnreachableError(
-            f"unreachable: grasp pose at cup place {np.round(p_goal, 3).tolist()} misses by "
+        raise TeachingError(
+            "unreachable", f"grasp pose at cup place {np.round(p_goal, 3).tolist()} misses by "
             f"{e_pos * 1000:.1f} mm / {e_ang:.3f} rad within the joint range (allowed "
             f"{cfg.max_position_error * 1000:.1f} mm / {cfg.max_angle_error:.3f} rad)")
 
@@ -319,14 +339,14 @@ def teach(motion: HumanMotion, *, scene: Any = None, dt: float = 0.01,
         q[k] = ik.q
     e_pos, e_ang = ik.error()
     if e_pos > cfg.max_position_error or e_ang > cfg.max_angle_error:
-        raise UnreachableError(
-            f"too slow: at the arrival the grasp misses by {e_pos * 1000:.1f} mm / {e_ang:.3f} rad "
+        raise TeachingError(
+            "too slow", f"at the arrival the grasp misses by {e_pos * 1000:.1f} mm / {e_ang:.3f} rad "
             f"(the arm cannot follow a {motion.duration:.2f} s reach within {cfg.velocity_scale:.0%} "
             f"of its joint speed limits)")
     accel = np.abs(np.diff(q, 2, axis=0)).max() / dt**2 if T > 2 else 0.0
     if accel > cfg.max_joint_accel:
-        raise UnreachableError(
-            f"too fast: the taught joint trajectory accelerates at {accel:.1f} rad/s^2 "
+        raise TeachingError(
+            "too fast", f"the taught joint trajectory accelerates at {accel:.1f} rad/s^2 "
             f"(allowed {cfg.max_joint_accel:.1f}) to follow a {motion.duration:.2f} s reach")
     if not np.allclose(q[0], HOME_Q, atol=1e-9):
         raise InvalidInputError("the scene's home keyframe does not match HOME_Q")
@@ -348,17 +368,47 @@ def teach(motion: HumanMotion, *, scene: Any = None, dt: float = 0.01,
                       hold_gripper=hold_gripper, hold_wrist=hold_wrist, cup_place=p_goal, info=info)
 
 
-def playback(demo: Any, scene: Any, *, release_after_s: float = 0.1, hold_check_s: float = 1.0,
-             retreat: Any = (0.25, 0.0, 0.0), retreat_s: float = 0.8,
-             grasp_timeout_s: float = 1.0) -> PlaybackResult:
-    """Replay a demonstration in physics and check that the handover works.
+#: The playback's controller commands up to this fraction of the joint speed limits: the taught
+#: trajectory already keeps within ``TeachConfig.velocity_scale`` (0.9) of them, and a lower rate
+#: limit would make the arm lag behind the teaching it is meant to check.
+PLAYBACK_VELOCITY_SCALE = 0.95
 
-    The arm follows ``q`` then ``hold_q`` through a :class:`JointTrajectoryController` (rate
-    limited at 95 % of the joint speed limits); the wrist follows ``wrist`` then ``hold_wrist``.
-    Once the gripper has started closing (after the arrival) and both fingers have touched the cup
-    for ``release_after_s``, the hand-cup weld is switched off and the hand withdraws by ``retreat``
-    (m) over ``retreat_s`` (minimum jerk). Success: the cup is still in the gripper
-    ``hold_check_s`` after the release.
+
+class _Replay:
+    """A policy that replays joint targets (N, 7) and gripper commands (N,), one row per step."""
+
+    declined = False
+
+    def __init__(self, q: np.ndarray, gripper: np.ndarray):
+        self.q, self.gripper = q, gripper
+
+    def reset(self, *, q0: np.ndarray, dt: float) -> None:
+        pass
+
+    def act(self, obs):
+        i = min(obs.step, len(self.q) - 1)
+        return Action(q_target=self.q[i], gripper=float(self.gripper[i]))
+
+
+class _Rows:
+    """A human script from wrist rows (N, 3) at ``dt``; the last row is held."""
+
+    def __init__(self, rows: np.ndarray, dt: float, t_end: float):
+        self.rows, self.dt, self.t_end = rows, dt, float(t_end)
+
+    def wrist(self, t: np.ndarray) -> np.ndarray:
+        k = np.minimum(np.rint(np.asarray(t, dtype=float) / self.dt).astype(int), len(self.rows) - 1)
+        return self.rows[k]
+
+
+def playback(demo: Any, scene: Any, *, settle_s: float = 1.0, grasp_timeout_s: float = 1.0) -> PlaybackResult:
+    """Replay a demonstration in physics, as a handover task, and check that the handover works.
+
+    The arm follows ``q`` then ``hold_q`` (the rows as joint targets of :func:`run_task`, rate
+    limited at :data:`PLAYBACK_VELOCITY_SCALE` of the joint speed limits); the wrist follows
+    ``wrist`` then ``hold_wrist``. The task's rules decide: the human lets go once both fingers
+    have held the cup for ``TaskConfig.release_hold`` and withdraws the hand; success if the cup is
+    still in the gripper ``settle_s`` after the release.
 
     Parameters
     ----------
@@ -366,15 +416,15 @@ def playback(demo: Any, scene: Any, *, release_after_s: float = 0.1, hold_check_
         Anything with ``t``, ``wrist``, ``q``, ``gripper``, ``hold_q``, ``hold_gripper``, ``hold_wrist``.
     scene : HandoverScene
         Reset at the start; left in the final state.
-    release_after_s, hold_check_s, retreat_s, grasp_timeout_s : float
-        Times (s); ``grasp_timeout_s`` bounds the wait for the two-finger contact after the
-        planned hold part ends.
-    retreat : array_like, shape (3,)
-        The hand's withdrawal after the release (world, m).
+    settle_s : float
+        The cup must stay in the gripper this long after the release, s.
+    grasp_timeout_s : float
+        How long after the planned hold part the release may come at the latest, s.
 
     Returns
     -------
     PlaybackResult
+        ``reason`` is "" or an outcome of :data:`handover_sim.sim.task.OUTCOMES`.
     """
     dt = float(scene.control_dt)
     if abs(float(demo.t[1] - demo.t[0]) - dt) > 1e-12:
@@ -383,67 +433,29 @@ def playback(demo: Any, scene: Any, *, release_after_s: float = 0.1, hold_check_
     G = np.concatenate([demo.gripper, demo.hold_gripper])
     W = np.vstack([demo.wrist, demo.hold_wrist])
     T = demo.q.shape[0]
-    retreat = np.asarray(retreat, dtype=float)
-    scene.reset()
-    scene.set_wrist(W[0])
-    scene.place_cup_in_hand()
-    ctrl = JointTrajectoryController.from_scene(scene, velocity_scale=0.95)
-    ctrl.reset(scene.arm_qpos(), 0.0)
-    vlim = np.asarray(scene.velocity_limits)
-    need = int(round(release_after_s / dt))
-    n_max = len(Q) + int(round(grasp_timeout_s / dt))
-    both = 0
-    release_k = None
-    peak_v = 0.0
-    k = 0
+    t_arrival = (T - 1) * dt
+    config = TaskConfig(obs_noise_std=0.0, settle=settle_s, velocity_scale=PLAYBACK_VELOCITY_SCALE,
+                        timeout_after=(len(Q) - T) * dt + grasp_timeout_s)
+    task = HandoverTask(scene, _Rows(W, dt, t_arrival), config=config)
     info: dict = {}
-    reason = ""
-    early = 0  # control steps with a finger touching the cup before the arrival
-    while True:
-        i = min(k, len(Q) - 1)
-        if release_k is None:
-            scene.set_wrist(W[i])
-        else:
-            u = min((k - release_k) * dt / retreat_s, 1.0)
-            scene.set_wrist(W[min(release_k, len(W) - 1)] + float(minimum_jerk(np.array([u]))[0]) * retreat)
-        c = ctrl.step(Q[i], G[i])
-        scene.set_arm_target(c.q)
-        scene.set_gripper(c.gripper)
-        scene.step_control()
-        peak_v = max(peak_v, float(np.max(np.abs(scene.arm_qvel()) / vlim)))
-        w = scene.warnings()
-        if w:
-            reason = "physics warning"
-            info["warnings"] = ",".join(sorted(w))
-            break
-        if scene.robot_human_contact():
-            reason = "robot-human contact"
-            break
-        if scene.robot_table_contact():
-            reason = "robot-table contact"
-            break
-        if k < T:
-            early += any(scene.finger_cup_contacts())
-        if k == T - 1:
-            info["arrival_grasp_error_m"] = float(np.linalg.norm(scene.site_pos("grasp") - scene.site_pos("cup_grasp")))
-        if release_k is None:
-            left, right = scene.finger_cup_contacts()
-            both = both + 1 if (k >= T and left and right) else 0
-            if both >= need:
-                scene.release_cup()
-                release_k = k
-                info["release_time_s"] = (k + 1) * dt
-                info["cup_height_at_release_m"] = scene.cup_height()
-            elif k >= n_max:
-                reason = "no grasp"
-                break
-        elif (k - release_k) * dt >= hold_check_s:
-            info["cup_drop_m"] = info["cup_height_at_release_m"] - scene.cup_height()
-            if not scene.cup_in_gripper():
-                reason = "cup dropped"
-            break
-        k += 1
-    info["peak_joint_speed_ratio_physics"] = peak_v
-    info["controller_clips"] = int(ctrl.n_clipped_)
-    info["early_finger_cup_contact_steps"] = int(early)
-    return PlaybackResult(reason == "", reason, info)
+    early = [0]  # control steps with a finger touching the cup before the arrival
+
+    def watch(sc, obs):
+        if obs.step < T:
+            early[0] += any(sc.finger_cup_contacts())
+        if obs.step == T - 1:
+            info["arrival_grasp_error_m"] = float(np.linalg.norm(sc.site_pos("grasp") - sc.site_pos("cup_grasp")))
+
+    res = run_task(task, _Replay(Q, G), rng=0, on_step=watch)
+    if res.warnings:
+        info["warnings"] = ",".join(sorted(res.warnings))
+    if res.t_release is not None:
+        k_release = int(round(res.t_release / dt)) - 1  # the step after which the human let go
+        info["release_time_s"] = res.t_release
+        info["cup_height_at_release_m"] = task.cup_height[k_release]
+        info["cup_drop_m"] = task.cup_height[k_release] - task.cup_height[-1]
+    info["peak_joint_speed_ratio_physics"] = res.max_velocity_ratio
+    info["controller_clips"] = res.limit_clips
+    info["early_finger_cup_contact_steps"] = int(early[0])
+    reason = "" if res.success else res.outcome
+    return PlaybackResult(res.success, reason, info)

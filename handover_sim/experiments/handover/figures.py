@@ -134,7 +134,7 @@ def render_fold_video(art: FoldArtifacts, path: Path, *, config: LoocvConfig | N
     import mujoco
 
     from handover_sim.policy import ROBOT_DIMS
-    from handover_sim.sim.episode import EpisodeConfig, run_episode
+    from handover_sim.sim.episode import TaskConfig, run_episode
     from handover_sim.sim.render import Overlay, Renderer, VideoWriter
     from handover_sim.sim.scene import HandoverScene
 
@@ -176,7 +176,7 @@ def render_fold_video(art: FoldArtifacts, path: Path, *, config: LoocvConfig | N
                 overlays.append(Overlay(p, rgba=(1.0, 0.2, 0.1, 0.8), radius=0.008))
             vw.write(r.render(camera=camera, overlays=overlays))
 
-        res = run_episode(scene, motion, policy, config=EpisodeConfig(obs_noise_std=config.obs_noise_std),
+        res = run_episode(scene, motion, policy, config=TaskConfig(obs_noise_std=config.obs_noise_std),
                           rng=fold_seed(config.seed, fold, STREAM_EPISODE + j), on_step=on_step)
     print(f"video fold {fold} ({method}): {res.outcome} {res.detail}")
     return Path(path)

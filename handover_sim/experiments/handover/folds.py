@@ -105,12 +105,12 @@ def run_fold(demos, fold: int, config: LoocvConfig, *, keep_artifacts: bool = Fa
 
 
 def _run_fold(demos, fold: int, config: LoocvConfig, *, keep_artifacts: bool) -> FoldResult:
-    from handover_sim.sim.episode import EpisodeConfig, run_episode
+    from handover_sim.sim.episode import TaskConfig, run_episode
     from handover_sim.sim.scene import HandoverScene
 
     scene = HandoverScene()
     train, test, model, motion, occlusion = fold_setup(demos, fold, config, scene=scene)
-    ep_cfg = EpisodeConfig(obs_noise_std=sensor_noise(config), occlusion=occlusion)
+    ep_cfg = TaskConfig(obs_noise_std=sensor_noise(config), occlusion=occlusion)
     records, timing = [], {}
     art = None
     if keep_artifacts:
