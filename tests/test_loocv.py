@@ -40,9 +40,9 @@ def fold_results(extreme_folds):
 
 def _assert_same_records(a, b):
     # Bit for bit, floats included: a fold gives the same records in this process (where scipy's
-    # OpenBLAS was loaded long ago) and in a fresh worker process. (Until run_fold loaded scipy
-    # before limiting BLAS to one thread, scipy's OpenBLAS ran multi-threaded in fresh workers only,
-    # and the closed loop amplified the last-bit differences to a 4 % different grasp error.)
+    # OpenBLAS was loaded long ago) and in a fresh worker process. A BLAS library left
+    # multi-threaded in one of them changes the last bits, which the closed loop amplifies to
+    # different outcomes.
     for ra, rb in zip(a, b, strict=True):
         assert ra.keys() == rb.keys()
         for k in ra:

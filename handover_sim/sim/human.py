@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from handover_sim.errors import InvalidInputError, ShapeError, UnknownNameError
+from handover_sim._rng import check_random_state
 from handover_sim.geometry import minimum_jerk
 
 __all__ = [
@@ -60,7 +61,8 @@ DEFAULT_START = (2.35, 0.3, 0.95)
 #: Box of handover places of the cup grasp point (world, m): rows x, y, z; columns low, high.
 #: 30 x 30 x 20 cm in front of the robot (base at (0, 0, 0.75), facing +x). Nearer than x = 0.65 the
 #: horizontal grasp needs joint 4 beyond its 120 degree limit (the elbow cannot fold that far).
-HANDOVER_BOX = ((0.65, 0.95), (-0.15, 0.15), (1.00, 1.20))
+HANDOVER_BOX = np.array([[0.65, 0.95], [-0.15, 0.15], [1.00, 1.20]])
+HANDOVER_BOX.setflags(write=False)
 
 #: Magnitude of the phase-rate change of the two-phase profiles: the rate runs from 0.5 to 1.5
 #: (slow-fast) or from 1.5 to 0.5 (fast-slow), a 3x speed-up or slow-down over the movement.
@@ -267,14 +269,6 @@ def wrist_place_for_cup(cup_place: Any, cup_offset: Any) -> np.ndarray:
     return _vec3("cup_place", cup_place) - _vec3("cup_offset", cup_offset)
 
 
-def _rng(rng: Any) -> np.random.Generator:
-    if isinstance(rng, np.random.Generator):
-        return rng
-    if isinstance(rng, (int, np.integer)) and not isinstance(rng, bool):
-        return np.random.default_rng(int(rng))
-    raise InvalidInputError(f"rng must be an int seed or a numpy.random.Generator, got {type(rng).__name__}")
-
-
 def sample_motion(
     rng: Any,
     *,
@@ -312,7 +306,7 @@ def sample_motion(
     -------
     HumanMotion
     """
-    g = _rng(rng)
+    g = check_random_state(rng)
     lo, hi = (float(v) for v in duration_range)
     if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo <= hi):
         raise InvalidInputError(f"duration_range must be 0 < low <= high seconds, got {duration_range!r}")
@@ -388,7 +382,7 @@ def observe(
         raise ShapeError(f"wrist must have shape (T, 3), got {w.shape}")
     if not np.isfinite(noise_std) or noise_std < 0:
         raise InvalidInputError(f"noise_std must be >= 0 m, got {noise_std!r}")
-    g = _rng(rng)
+    g = check_random_state(rng)
     out = w + noise_std * g.standard_normal(w.shape)  # a new array: the caller's stays intact
     n = w.shape[0]
     if occlusion is None:

@@ -25,7 +25,8 @@ import mujoco
 import numpy as np
 from dm_control import mjcf
 
-from handover_sim.errors import InvalidInputError, PhysicsError, ShapeError, UnknownNameError
+from handover_sim.errors import HandoverSimError, InvalidInputError, PhysicsError, ShapeError, UnknownNameError
+from handover_sim.sim.human import HANDOVER_BOX
 
 __all__ = [
     "ASSETS_DIR",
@@ -36,6 +37,8 @@ __all__ = [
     "WRIST_START",
     "CUP_OFFSET_IN_WRIST",
     "HANDOVER_BOX",
+    "ModelElementError",
+    "rotation_log",
     "CONTROL_DT",
     "Pose",
     "HumanPose",
@@ -65,13 +68,48 @@ GRASP_SEED_Q.setflags(write=False)
 ROBOT_BASE_WORLD = np.array([0.0, 0.0, 0.75])
 ROBOT_BASE_WORLD.setflags(write=False)
 
-#: The human's wrist at reset (world, m).
-WRIST_START = np.array([2.0, 0.3, 0.95])
-WRIST_START.setflags(write=False)
 
-#: Box of handover places (the cup's grasp point, world, m): rows x, y, z; columns low, high.
-HANDOVER_BOX = np.array([[0.65, 0.95], [-0.15, 0.15], [1.00, 1.20]])
-HANDOVER_BOX.setflags(write=False)
+
+class ModelElementError(HandoverSimError, KeyError):
+    """The MJCF lacks an element the scene needs (or has it in an unusable form).
+
+    Attributes
+    ----------
+    kind : str
+        The element's kind ("joint", "body", "frame", ...).
+    name : str
+        The element's name.
+    """
+
+    def __init__(self, kind: str, name: str, problem: str = "is missing"):
+        super().__init__(kind, name, problem)
+        self.kind, self.name, self.problem = kind, name, problem
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return f"MJCF {self.kind} {self.name!r} {self.problem}"
+
+
+def _human_body(name: str) -> ET.Element:
+    body = ET.parse(ASSETS_DIR / "human.xml").getroot().find(f".//body[@name='{name}']")
+    if body is None:
+        raise ModelElementError("body", f"human/{name}")
+    return body
+
+
+def _capsule_length(body: str) -> float:
+    """Length (m) between the end points of the first capsule of a body of human.xml."""
+    geom = _human_body(body).find("geom[@type='capsule']")
+    if geom is None or geom.get("fromto") is None:
+        raise ModelElementError("geom", f"human/{body} capsule", "is missing or has no fromto")
+    a = np.array(geom.get("fromto").split(), dtype=float)
+    return float(np.linalg.norm(a[3:] - a[:3]))
+
+
+#: The human's wrist at reset (world, m): the wrist body's position in human.xml. (Scripted
+#: motions start elsewhere, :data:`handover_sim.sim.human.DEFAULT_START`; an episode moves the wrist
+#: to its motion's start.)
+WRIST_START = np.array(_human_body("wrist").get("pos").split(), dtype=float)
+WRIST_START.setflags(write=False)
 
 #: Control period (s).
 CONTROL_DT = 0.01
@@ -84,8 +122,8 @@ _CUP_GRASP_MAT_IN_CUP = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 
 
 # The human (human.xml): right shoulder in the torso frame, limb lengths, reach policy.
 _SHOULDER_IN_TORSO = np.array([0.0, 0.2, 1.40])
-_UPPER_ARM = 0.30
-_FOREARM = 0.27
+_UPPER_ARM = _capsule_length("upper_arm")  # m, from human.xml
+_FOREARM = _capsule_length("forearm")
 _TORSO_Y_OFFSET = -0.25  # torso y = wrist y - 0.25 (shoulder 5 cm inside the wrist)
 _REACH_TARGET = 0.50  # preferred shoulder-wrist distance (m); the torso steps to keep it
 _REACH_MAX = 0.55  # beyond this the person crouches (torso lowered)
@@ -221,12 +259,12 @@ def _hoist_frame(root: ET.Element, frame_name: str) -> None:
         if el.tag == "body" and el.get("name") == frame_name:
             for attr in ("pos", "quat", "euler", "axisangle", "xyaxes", "zaxis"):
                 if attr in el.attrib:
-                    raise RuntimeError(f"attachment frame {frame_name!r} has a pose ({attr}); cannot hoist")
+                    raise ModelElementError("attachment frame", frame_name, f"has a pose ({attr}); cannot hoist")
             wb.remove(el)
             for j, child in enumerate(list(el)):
                 wb.insert(i + j, child)
             return
-    raise RuntimeError(f"attachment frame {frame_name!r} not found")
+    raise ModelElementError("attachment frame", frame_name)
 
 
 def build_model_xml(*, assets_dir: Path | str | None = None) -> str:
@@ -334,7 +372,7 @@ class HandoverScene:
         def oid(kind: mujoco.mjtObj, name: str) -> int:
             i = mujoco.mj_name2id(m, kind, name)
             if i < 0:
-                raise RuntimeError(f"model lacks {kind.name} {name!r}")
+                raise ModelElementError(kind.name.removeprefix("mjOBJ_").lower(), name)
             return i
 
         J, A, B, G = mujoco.mjtObj.mjOBJ_JOINT, mujoco.mjtObj.mjOBJ_ACTUATOR, mujoco.mjtObj.mjOBJ_BODY, mujoco.mjtObj.mjOBJ_GEOM
@@ -600,12 +638,19 @@ class IKResult(NamedTuple):
     iterations: int
 
 
-def _rot_err(R_target: np.ndarray, R: np.ndarray) -> np.ndarray:
+def rotation_log(R: np.ndarray) -> np.ndarray:
+    """Rotation vector (axis times angle, rad), shape (3,), of a rotation matrix R (3, 3), by
+    MuJoCo's quaternion routines (the simulator side's SO(3) log; the pure-numpy one for the
+    control loop is :func:`handover_sim.geometry.so3_log`)."""
     q = np.zeros(4)
-    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R_target @ R.T).ravel())
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R).ravel())
     v = np.zeros(3)
     mujoco.mju_quat2Vel(v, q, 1.0)
     return v
+
+
+def _rot_err(R_target: np.ndarray, R: np.ndarray) -> np.ndarray:
+    return rotation_log(R_target @ R.T)
 
 
 def solve_site_ik(

@@ -44,6 +44,7 @@ import numpy as np
 
 from handover_sim.errors import InvalidInputError, UnreachableError
 from handover_sim.sim.human import HumanMotion
+from handover_sim.sim.scene import rotation_log
 from handover_sim.sim.task import Action, HandoverTask, TaskConfig, run_task
 
 __all__ = ["TaughtDemo", "PlaybackResult", "TeachingError", "teach", "playback", "cup_offset_world",
@@ -197,15 +198,6 @@ def _home_grasp(scene: Any) -> tuple[np.ndarray, np.ndarray]:
     return d.site_xpos[sid].copy(), d.site_xmat[sid].reshape(3, 3).copy()
 
 
-def _so3_log(r: np.ndarray) -> np.ndarray:
-    """Rotation vector of a rotation matrix (rad), shape (3,)."""
-    quat = np.zeros(4)
-    mujoco.mju_mat2Quat(quat, np.ascontiguousarray(r).ravel())
-    v = np.zeros(3)
-    mujoco.mju_quat2Vel(v, quat, 1.0)
-    return v
-
-
 def _so3_exp(v: np.ndarray) -> np.ndarray:
     angle = float(np.linalg.norm(v))
     quat = np.array([1.0, 0.0, 0.0, 0.0])
@@ -318,7 +310,7 @@ def teach(motion: HumanMotion, *, scene: Any = None, dt: float = 0.01,
     approach = r_goal[:, 2]
     p_pre = p_goal - cfg.approach_dist * approach
     ctrl_pts = np.array([p_home, p_home + (p_pre - p_home) / 3.0, p_pre, p_goal])
-    rot_delta = _so3_log(r_home.T @ r_goal)
+    rot_delta = rotation_log(r_home.T @ r_goal)
 
     t = motion.times(dt)
     s = motion.progress(t)  # the human's path progress: the shared phase
