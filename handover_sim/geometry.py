@@ -9,7 +9,22 @@ import math
 
 import numpy as np
 
-__all__ = ["so3_log", "minimum_jerk", "minimum_jerk_scalar"]
+from handover_sim.errors import InvalidInputError, ShapeError
+
+__all__ = ["check_vector", "so3_log", "minimum_jerk", "minimum_jerk_scalar"]
+
+
+def check_vector(x: object, n: int, name: str) -> np.ndarray:
+    """``x`` as a finite float array of shape (n,) (a copy), or a named error saying what arrived."""
+    try:
+        a = np.array(x, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f"{name}: expected a float array of shape ({n},), got {x!r}") from exc
+    if a.shape != (n,):
+        raise ShapeError(f"{name}: expected shape ({n},), got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise InvalidInputError(f"{name}: expected finite values, got {a}")
+    return a
 
 
 def so3_log(R: np.ndarray) -> np.ndarray:

@@ -33,8 +33,9 @@ def _physics_rtf(scene, seconds: float) -> float:
 
 def physics_figures() -> None:
     """Print drift, tracking, grasp slip and warnings (the scenarios of tests/test_scene.py)."""
+    from handover_sim.sim.ik import solve_site_ik
     from handover_sim.sim.scene import (CUP_OFFSET_IN_WRIST, GRASP_SEED_Q, HANDOVER_BOX, HOME_Q,
-                                        WRIST_START, HandoverScene, solve_site_ik)
+                                        WRIST_START, HandoverScene)
 
     s = HandoverScene()
     p0 = s.site_pos("flange")

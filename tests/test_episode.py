@@ -65,7 +65,8 @@ def test_opening_the_gripper_after_release_drops_the_cup(scene, taught):
 
 def test_driving_into_the_human_is_detected(scene):
     # the human holds the cup out; after the arrival the robot sweeps its palm sideways into the hand
-    from handover_sim.sim.scene import GRASP_SEED_Q, solve_site_ik
+    from handover_sim.sim.ik import solve_site_ik
+    from handover_sim.sim.scene import GRASP_SEED_Q
 
     wrist = np.array([0.9, 0.0, 1.05])
     motion = HumanMotion(place=wrist, duration=2.0)

@@ -20,8 +20,8 @@ from handover_sim.sim.scene import (
     WRIST_START,
     HandoverScene,
     human_pose,
-    solve_site_ik,
 )
+from handover_sim.sim.ik import solve_site_ik
 
 # ---------------------------------------------------------------------------------------- helpers
 

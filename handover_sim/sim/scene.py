@@ -25,7 +25,8 @@ import mujoco
 import numpy as np
 from dm_control import mjcf
 
-from handover_sim.errors import HandoverSimError, InvalidInputError, PhysicsError, ShapeError, UnknownNameError
+from handover_sim.errors import HandoverSimError, InvalidInputError, PhysicsError, UnknownNameError
+from handover_sim.geometry import check_vector
 from handover_sim.sim.human import HANDOVER_BOX
 
 __all__ = [
@@ -38,15 +39,12 @@ __all__ = [
     "CUP_OFFSET_IN_WRIST",
     "HANDOVER_BOX",
     "ModelElementError",
-    "rotation_log",
     "CONTROL_DT",
     "Pose",
     "HumanPose",
     "human_pose",
     "build_model_xml",
     "HandoverScene",
-    "IKResult",
-    "solve_site_ik",
 ]
 
 #: Directory of the MJCF files.
@@ -204,7 +202,7 @@ def human_pose(p_wrist_world: np.ndarray) -> HumanPose:
     -------
     HumanPose
     """
-    w = _as_vector(p_wrist_world, 3, "p_wrist_world")
+    w = check_vector(p_wrist_world, 3, "p_wrist_world")
     sh_h = _SHOULDER_IN_TORSO[2]
     dy = -_TORSO_Y_OFFSET - _SHOULDER_IN_TORSO[1]  # wrist y - shoulder y
     dz = sh_h - w[2]
@@ -238,18 +236,6 @@ def human_pose(p_wrist_world: np.ndarray) -> HumanPose:
         forearm_pos=0.5 * (e + w),
         forearm_quat=_quat_z_to(w - e),
     )
-
-
-def _as_vector(x: object, n: int, name: str) -> np.ndarray:
-    try:
-        a = np.array(x, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise InvalidInputError(f"{name}: expected a float array of shape ({n},), got {x!r}") from exc
-    if a.shape != (n,):
-        raise ShapeError(f"{name}: expected shape ({n},), got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise InvalidInputError(f"{name}: expected finite values, got {a}")
-    return a
 
 
 def _hoist_frame(root: ET.Element, frame_name: str) -> None:
@@ -431,7 +417,7 @@ class HandoverScene:
 
     def set_arm_target(self, q: np.ndarray) -> None:
         """Set the 7 position-servo targets (rad), clipped to the joint range."""
-        q = _as_vector(q, 7, "q")
+        q = check_vector(q, 7, "q")
         self.data.ctrl[self.arm_actuator_ids] = np.clip(q, self._ctrl_range[:, 0], self._ctrl_range[:, 1])
 
     def set_gripper(self, cmd: float) -> None:
@@ -628,98 +614,3 @@ class HandoverScene:
         w = self.warnings()
         if w:
             raise PhysicsError(f"MuJoCo warnings (expected none): {w}")
-
-
-class IKResult(NamedTuple):
-    """Result of :func:`solve_site_ik`: arm joints (7,), residual norm (m and rad mixed), iterations."""
-
-    q: np.ndarray
-    error: float
-    iterations: int
-
-
-def rotation_log(R: np.ndarray) -> np.ndarray:
-    """Rotation vector (axis times angle, rad), shape (3,), of a rotation matrix R (3, 3), by
-    MuJoCo's quaternion routines (the simulator side's SO(3) log; the pure-numpy one for the
-    control loop is :func:`handover_sim.geometry.so3_log`)."""
-    q = np.zeros(4)
-    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R).ravel())
-    v = np.zeros(3)
-    mujoco.mju_quat2Vel(v, q, 1.0)
-    return v
-
-
-def _rot_err(R_target: np.ndarray, R: np.ndarray) -> np.ndarray:
-    return rotation_log(R_target @ R.T)
-
-
-def solve_site_ik(
-    scene: HandoverScene,
-    p_target: np.ndarray,
-    R_target: np.ndarray,
-    q0: np.ndarray,
-    *,
-    site: str = "grasp",
-    iters: int = 400,
-    tol: float = 1e-7,
-    damping: float = 1e-2,
-    max_step: float = 0.1,
-) -> IKResult:
-    """Damped least-squares IK of a site pose over the 7 arm joints (joint limits by clipping).
-
-    A small, dependency-free solver for tests and scripts (the robot teacher uses mink). Works on
-    a scratch ``MjData``; ``scene.data`` is not changed.
-
-    Parameters
-    ----------
-    scene : HandoverScene
-    p_target : array (3,)
-        Target site position (world, m).
-    R_target : array (3, 3)
-        Target site orientation (world; columns = site axes).
-    q0 : array (7,)
-        Initial arm joints (rad), e.g. :data:`GRASP_SEED_Q`.
-    site : str
-        Site alias or name.
-    iters, tol : int, float
-        Iteration cap and stopping norm of the 6-D error (position m, rotation rad).
-    damping : float
-        Levenberg-Marquardt damping lambda (the normal matrix gets lambda**2 I).
-    max_step : float
-        Largest joint change per iteration (rad).
-
-    Returns
-    -------
-    IKResult
-        ``error`` above ~1e-5 means the pose was not reached (limits or out of reach).
-    """
-    p_target = _as_vector(p_target, 3, "p_target")
-    R_target = np.array(R_target, dtype=float)
-    if R_target.shape != (3, 3):
-        raise ShapeError(f"R_target: expected shape (3, 3), got {R_target.shape}")
-    q = _as_vector(q0, 7, "q0")
-    m = scene.model
-    d = mujoco.MjData(m)
-    d.qpos[:] = scene.data.qpos
-    d.mocap_pos[:] = scene.data.mocap_pos
-    d.mocap_quat[:] = scene.data.mocap_quat
-    sid = scene.site_id(site)
-    lo, hi = scene.joint_range[:, 0], scene.joint_range[:, 1]
-    q = np.clip(q, lo, hi)
-    jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
-    err, k = np.inf, 0
-    for k in range(1, iters + 1):
-        d.qpos[scene.arm_qpos_adr] = q
-        mujoco.mj_fwdPosition(m, d)
-        e = np.r_[p_target - d.site_xpos[sid], _rot_err(R_target, d.site_xmat[sid].reshape(3, 3))]
-        err = float(np.linalg.norm(e))
-        if err < tol:
-            break
-        mujoco.mj_jacSite(m, d, jp, jr, sid)
-        J = np.vstack([jp, jr])[:, scene.arm_dof_adr]
-        dq = J.T @ np.linalg.solve(J @ J.T + damping**2 * np.eye(6), e)
-        big = np.abs(dq).max()
-        if big > max_step:
-            dq *= max_step / big
-        q = np.clip(q + dq, lo, hi)
-    return IKResult(q, err, k)

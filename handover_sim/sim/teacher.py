@@ -44,7 +44,7 @@ import numpy as np
 
 from handover_sim.errors import InvalidInputError, UnreachableError
 from handover_sim.sim.human import HumanMotion
-from handover_sim.sim.scene import rotation_log
+from handover_sim.sim.ik import rotation_log
 from handover_sim.sim.task import Action, HandoverTask, TaskConfig, run_task
 
 __all__ = ["TaughtDemo", "PlaybackResult", "TeachingError", "teach", "playback", "cup_offset_world",

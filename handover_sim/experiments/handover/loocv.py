@@ -149,16 +149,16 @@ def run_main(*, out_dir="results", seed=0, workers=None, progress=True) -> dict[
     The figures' folds keep their artifacts in the LOOCV, so the figures need not run them again.
     """
     from handover_sim.demos import DemoSet
-    from handover_sim.experiments.handover import figures
+    from handover_sim.experiments.handover.figures import choose_folds, make_all
 
     t0 = time.perf_counter()
     out = Path(out_dir)
     demos_path = ensure_demos(out / "demos.npz", seed=seed, progress=progress)
-    shown = figures.choose_folds(DemoSet.load(demos_path))
+    shown = choose_folds(DemoSet.load(demos_path))
     res = run_loocv_cli(out_dir=out, demos_path=demos_path, seed=seed, workers=workers, progress=progress,
                         keep_artifacts=tuple(shown.values()))
     nominal = res["nominal"]
-    paths = figures.make_all(nominal, out, shown=shown)
+    paths = make_all(nominal, out, shown=shown)
     for p in paths:
         print(f"wrote {p}")
     print(f"handover-sim run: {time.perf_counter() - t0:.0f} s in all")
