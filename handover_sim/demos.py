@@ -41,8 +41,9 @@ __all__ = ["Demonstration", "DemoSet", "make_demos", "ensure_demos", "EnsuredDem
 SCHEMA_VERSION = 1
 #: Version of what :func:`make_demos` produces for a given (n, seed, scene): bump whenever a change
 #: of the generator (human, teacher, playback, design) can change a set's contents. Files written
-#: before this field existed read as version 1. Version 2 stores each motion's bulge as drawn.
-GENERATOR_VERSION = 2
+#: before this field existed read as version 1. Version 2 stores each motion's bulge as drawn;
+#: version 3 plays each demo back through the evaluation's task loop (its release rule and outcomes).
+GENERATOR_VERSION = 3
 #: The ``format`` field every demo file carries.
 FORMAT_NAME = "handover_sim.demos"
 #: Number of robot joints.
@@ -453,7 +454,7 @@ def make_demos(
     duration_range : (float, float)
         Range of human movement times (s).
     box : ((xlo, xhi), (ylo, yhi), (zlo, zhi)), optional
-        Box of cup handover places (world, m); default :data:`handover_sim.sim.scene.HANDOVER_BOX`.
+        Box of cup handover places (world, m); default :data:`handover_sim.sim.human.HANDOVER_BOX`.
     profile : {"minjerk", "slow-fast", "fast-slow", "mixed"}
         Human speed profile; "mixed" cycles through the three.
     dt : float
@@ -487,7 +488,7 @@ def make_demos(
     if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo <= hi):
         raise InvalidInputError(f"duration_range must be 0 < low <= high seconds, got {duration_range!r}")
     max_attempts = 3 * n + 5 if max_attempts is None else int(max_attempts)
-    from handover_sim.sim.scene import HANDOVER_BOX
+    from handover_sim.sim.human import HANDOVER_BOX
 
     box = HANDOVER_BOX if box is None else box
     b = np.array(box, dtype=float)
@@ -528,9 +529,8 @@ def make_demos(
             tries_in_slot += 1
             try:
                 taught = teacher.teach(motion, scene=scene, dt=dt)
-            except UnreachableError as e:
-                msg = str(e)
-                rejected.append({"seed": s, "stage": "teach", "reason": msg.split(":")[0], "detail": msg})
+            except teacher.TeachingError as e:
+                rejected.append({"seed": s, "stage": "teach", "reason": e.reason, "detail": str(e)})
                 continue
             result = teacher.playback(taught, scene)
             if not result.ok:

@@ -8,7 +8,8 @@ Usage:  python scripts/render_video.py [--demos data/demos.npz] [--fold 10] [--m
 import argparse
 
 from handover_sim.demos import DemoSet, ensure_demos
-from handover_sim.experiments.handover_figures import render_fold_video
+from handover_sim.experiments.handover import LoocvConfig, run_fold
+from handover_sim.experiments.handover.figures import render_fold_video
 from handover_sim.policy import POLICY_NAMES
 
 p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -21,5 +22,6 @@ p.add_argument("--width", type=int, default=640)
 p.add_argument("--height", type=int, default=480)
 a = p.parse_args()
 demos = DemoSet.load(ensure_demos(a.demos).path)
-path = render_fold_video(demos, a.fold, a.out, method=a.method, camera=a.camera, width=a.width, height=a.height)
+art = run_fold(demos, a.fold, LoocvConfig(), keep_artifacts=True).artifacts  # the fold's model, as the LOOCV's
+path = render_fold_video(art, a.out, method=a.method, camera=a.camera, width=a.width, height=a.height)
 print(f"wrote {path}")

@@ -25,7 +25,9 @@ import mujoco
 import numpy as np
 from dm_control import mjcf
 
-from handover_sim.errors import InvalidInputError, PhysicsError, ShapeError, UnknownNameError
+from handover_sim.errors import HandoverSimError, InvalidInputError, PhysicsError, UnknownNameError
+from handover_sim.geometry import check_vector
+from handover_sim.sim.human import HANDOVER_BOX
 
 __all__ = [
     "ASSETS_DIR",
@@ -36,14 +38,13 @@ __all__ = [
     "WRIST_START",
     "CUP_OFFSET_IN_WRIST",
     "HANDOVER_BOX",
+    "ModelElementError",
     "CONTROL_DT",
     "Pose",
     "HumanPose",
     "human_pose",
     "build_model_xml",
     "HandoverScene",
-    "IKResult",
-    "solve_site_ik",
 ]
 
 #: Directory of the MJCF files.
@@ -65,13 +66,48 @@ GRASP_SEED_Q.setflags(write=False)
 ROBOT_BASE_WORLD = np.array([0.0, 0.0, 0.75])
 ROBOT_BASE_WORLD.setflags(write=False)
 
-#: The human's wrist at reset (world, m).
-WRIST_START = np.array([2.0, 0.3, 0.95])
-WRIST_START.setflags(write=False)
 
-#: Box of handover places (the cup's grasp point, world, m): rows x, y, z; columns low, high.
-HANDOVER_BOX = np.array([[0.65, 0.95], [-0.15, 0.15], [1.00, 1.20]])
-HANDOVER_BOX.setflags(write=False)
+
+class ModelElementError(HandoverSimError, KeyError):
+    """The MJCF lacks an element the scene needs (or has it in an unusable form).
+
+    Attributes
+    ----------
+    kind : str
+        The element's kind ("joint", "body", "frame", ...).
+    name : str
+        The element's name.
+    """
+
+    def __init__(self, kind: str, name: str, problem: str = "is missing"):
+        super().__init__(kind, name, problem)
+        self.kind, self.name, self.problem = kind, name, problem
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return f"MJCF {self.kind} {self.name!r} {self.problem}"
+
+
+def _human_body(name: str) -> ET.Element:
+    body = ET.parse(ASSETS_DIR / "human.xml").getroot().find(f".//body[@name='{name}']")
+    if body is None:
+        raise ModelElementError("body", f"human/{name}")
+    return body
+
+
+def _capsule_length(body: str) -> float:
+    """Length (m) between the end points of the first capsule of a body of human.xml."""
+    geom = _human_body(body).find("geom[@type='capsule']")
+    if geom is None or geom.get("fromto") is None:
+        raise ModelElementError("geom", f"human/{body} capsule", "is missing or has no fromto")
+    a = np.array(geom.get("fromto").split(), dtype=float)
+    return float(np.linalg.norm(a[3:] - a[:3]))
+
+
+#: The human's wrist at reset (world, m): the wrist body's position in human.xml. (Scripted
+#: motions start elsewhere, :data:`handover_sim.sim.human.DEFAULT_START`; an episode moves the wrist
+#: to its motion's start.)
+WRIST_START = np.array(_human_body("wrist").get("pos").split(), dtype=float)
+WRIST_START.setflags(write=False)
 
 #: Control period (s).
 CONTROL_DT = 0.01
@@ -84,8 +120,8 @@ _CUP_GRASP_MAT_IN_CUP = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 
 
 # The human (human.xml): right shoulder in the torso frame, limb lengths, reach policy.
 _SHOULDER_IN_TORSO = np.array([0.0, 0.2, 1.40])
-_UPPER_ARM = 0.30
-_FOREARM = 0.27
+_UPPER_ARM = _capsule_length("upper_arm")  # m, from human.xml
+_FOREARM = _capsule_length("forearm")
 _TORSO_Y_OFFSET = -0.25  # torso y = wrist y - 0.25 (shoulder 5 cm inside the wrist)
 _REACH_TARGET = 0.50  # preferred shoulder-wrist distance (m); the torso steps to keep it
 _REACH_MAX = 0.55  # beyond this the person crouches (torso lowered)
@@ -166,7 +202,7 @@ def human_pose(p_wrist_world: np.ndarray) -> HumanPose:
     -------
     HumanPose
     """
-    w = _as_vector(p_wrist_world, 3, "p_wrist_world")
+    w = check_vector(p_wrist_world, 3, "p_wrist_world")
     sh_h = _SHOULDER_IN_TORSO[2]
     dy = -_TORSO_Y_OFFSET - _SHOULDER_IN_TORSO[1]  # wrist y - shoulder y
     dz = sh_h - w[2]
@@ -202,18 +238,6 @@ def human_pose(p_wrist_world: np.ndarray) -> HumanPose:
     )
 
 
-def _as_vector(x: object, n: int, name: str) -> np.ndarray:
-    try:
-        a = np.array(x, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise InvalidInputError(f"{name}: expected a float array of shape ({n},), got {x!r}") from exc
-    if a.shape != (n,):
-        raise ShapeError(f"{name}: expected shape ({n},), got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise InvalidInputError(f"{name}: expected finite values, got {a}")
-    return a
-
-
 def _hoist_frame(root: ET.Element, frame_name: str) -> None:
     """Replace the identity attachment frame ``frame_name`` under worldbody by its children."""
     wb = root.find("worldbody")
@@ -221,12 +245,12 @@ def _hoist_frame(root: ET.Element, frame_name: str) -> None:
         if el.tag == "body" and el.get("name") == frame_name:
             for attr in ("pos", "quat", "euler", "axisangle", "xyaxes", "zaxis"):
                 if attr in el.attrib:
-                    raise RuntimeError(f"attachment frame {frame_name!r} has a pose ({attr}); cannot hoist")
+                    raise ModelElementError("attachment frame", frame_name, f"has a pose ({attr}); cannot hoist")
             wb.remove(el)
             for j, child in enumerate(list(el)):
                 wb.insert(i + j, child)
             return
-    raise RuntimeError(f"attachment frame {frame_name!r} not found")
+    raise ModelElementError("attachment frame", frame_name)
 
 
 def build_model_xml(*, assets_dir: Path | str | None = None) -> str:
@@ -334,7 +358,7 @@ class HandoverScene:
         def oid(kind: mujoco.mjtObj, name: str) -> int:
             i = mujoco.mj_name2id(m, kind, name)
             if i < 0:
-                raise RuntimeError(f"model lacks {kind.name} {name!r}")
+                raise ModelElementError(kind.name.removeprefix("mjOBJ_").lower(), name)
             return i
 
         J, A, B, G = mujoco.mjtObj.mjOBJ_JOINT, mujoco.mjtObj.mjOBJ_ACTUATOR, mujoco.mjtObj.mjOBJ_BODY, mujoco.mjtObj.mjOBJ_GEOM
@@ -393,7 +417,7 @@ class HandoverScene:
 
     def set_arm_target(self, q: np.ndarray) -> None:
         """Set the 7 position-servo targets (rad), clipped to the joint range."""
-        q = _as_vector(q, 7, "q")
+        q = check_vector(q, 7, "q")
         self.data.ctrl[self.arm_actuator_ids] = np.clip(q, self._ctrl_range[:, 0], self._ctrl_range[:, 1])
 
     def set_gripper(self, cmd: float) -> None:
@@ -590,91 +614,3 @@ class HandoverScene:
         w = self.warnings()
         if w:
             raise PhysicsError(f"MuJoCo warnings (expected none): {w}")
-
-
-class IKResult(NamedTuple):
-    """Result of :func:`solve_site_ik`: arm joints (7,), residual norm (m and rad mixed), iterations."""
-
-    q: np.ndarray
-    error: float
-    iterations: int
-
-
-def _rot_err(R_target: np.ndarray, R: np.ndarray) -> np.ndarray:
-    q = np.zeros(4)
-    mujoco.mju_mat2Quat(q, np.ascontiguousarray(R_target @ R.T).ravel())
-    v = np.zeros(3)
-    mujoco.mju_quat2Vel(v, q, 1.0)
-    return v
-
-
-def solve_site_ik(
-    scene: HandoverScene,
-    p_target: np.ndarray,
-    R_target: np.ndarray,
-    q0: np.ndarray,
-    *,
-    site: str = "grasp",
-    iters: int = 400,
-    tol: float = 1e-7,
-    damping: float = 1e-2,
-    max_step: float = 0.1,
-) -> IKResult:
-    """Damped least-squares IK of a site pose over the 7 arm joints (joint limits by clipping).
-
-    A small, dependency-free solver for tests and scripts (the robot teacher uses mink). Works on
-    a scratch ``MjData``; ``scene.data`` is not changed.
-
-    Parameters
-    ----------
-    scene : HandoverScene
-    p_target : array (3,)
-        Target site position (world, m).
-    R_target : array (3, 3)
-        Target site orientation (world; columns = site axes).
-    q0 : array (7,)
-        Initial arm joints (rad), e.g. :data:`GRASP_SEED_Q`.
-    site : str
-        Site alias or name.
-    iters, tol : int, float
-        Iteration cap and stopping norm of the 6-D error (position m, rotation rad).
-    damping : float
-        Levenberg-Marquardt damping lambda (the normal matrix gets lambda**2 I).
-    max_step : float
-        Largest joint change per iteration (rad).
-
-    Returns
-    -------
-    IKResult
-        ``error`` above ~1e-5 means the pose was not reached (limits or out of reach).
-    """
-    p_target = _as_vector(p_target, 3, "p_target")
-    R_target = np.array(R_target, dtype=float)
-    if R_target.shape != (3, 3):
-        raise ShapeError(f"R_target: expected shape (3, 3), got {R_target.shape}")
-    q = _as_vector(q0, 7, "q0")
-    m = scene.model
-    d = mujoco.MjData(m)
-    d.qpos[:] = scene.data.qpos
-    d.mocap_pos[:] = scene.data.mocap_pos
-    d.mocap_quat[:] = scene.data.mocap_quat
-    sid = scene.site_id(site)
-    lo, hi = scene.joint_range[:, 0], scene.joint_range[:, 1]
-    q = np.clip(q, lo, hi)
-    jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
-    err, k = np.inf, 0
-    for k in range(1, iters + 1):
-        d.qpos[scene.arm_qpos_adr] = q
-        mujoco.mj_fwdPosition(m, d)
-        e = np.r_[p_target - d.site_xpos[sid], _rot_err(R_target, d.site_xmat[sid].reshape(3, 3))]
-        err = float(np.linalg.norm(e))
-        if err < tol:
-            break
-        mujoco.mj_jacSite(m, d, jp, jr, sid)
-        J = np.vstack([jp, jr])[:, scene.arm_dof_adr]
-        dq = J.T @ np.linalg.solve(J @ J.T + damping**2 * np.eye(6), e)
-        big = np.abs(dq).max()
-        if big > max_step:
-            dq *= max_step / big
-        q = np.clip(q + dq, lo, hi)
-    return IKResult(q, err, k)
