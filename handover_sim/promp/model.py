@@ -22,7 +22,7 @@ __all__ = ["ProMP", "FILE_FORMAT", "FILE_VERSION"]
 FILE_FORMAT = "handover_sim.promp.ProMP"
 FILE_VERSION = 1
 _METHODS = ("em", "lstsq")
-_PROPOSALS = ("posterior", "prior")
+_PROPOSALS = ("constrained", "posterior", "prior")
 
 
 def _check_dt(dt) -> float:
@@ -91,7 +91,7 @@ class ProMP:
     def __init__(self, n_dofs: int, *, n_basis: int = 20, phase=None, basis_width: float | None = None,
                  noise_var=None, cov_prior: float = 1.0, noise_floor: float = 1e-8,
                  ridge: float = 1e-6, n_phase_samples: int = 20, alpha_init_spread: float = 0.3,
-                 phase_proposal: str = "posterior", phase_proposal_scale: float = 0.5):
+                 phase_proposal: str = "constrained", phase_proposal_scale: float = 0.5):
         if not isinstance(n_dofs, (int, np.integer)) or n_dofs < 1:
             raise InvalidInputError(f"n_dofs must be an int >= 1, got {n_dofs!r}")
         self.n_dofs = int(n_dofs)
@@ -220,6 +220,10 @@ class ProMP:
         phase = self.phase_
         K = len(Ys)
         alphas = np.stack([phase.alpha_from_demo(Y.shape[0], dt) for Y in Ys])  # eq. (1), (K, P)
+        registered = (method == "em" and isinstance(phase, MultiPhase)
+                      and self.phase_proposal == "constrained")
+        if registered:  # start the MultiPhase EM from phases registered to the mean shape
+            alphas = learn.register_phases(Ys, dt, self.basis_, phase, alphas, ridge=self.ridge)
         stats = [learn.demo_stats(self.basis_(phase.z(a, Y.shape[0], dt)[0]), Y)
                  for a, Y in zip(alphas, Ys)]
         allv = np.concatenate([Y for Y in Ys])
@@ -248,7 +252,8 @@ class ProMP:
             res = learn.em_single(stats, mu0, Sigma0, noise0, target_var=target, kappa=self.cov_prior,
                                   noise_fixed=fixed, noise_floor=floor, max_iter=int(max_iter), tol=tol)
         else:
-            Sigma_a0 = Sigma_a + (self.alpha_init_spread * np.mean(np.abs(mu_a))) ** 2 * np.eye(mu_a.shape[0])
+            spread = 0.0 if registered else self.alpha_init_spread  # registered alphas carry their spread
+            Sigma_a0 = Sigma_a + (spread * np.mean(np.abs(mu_a))) ** 2 * np.eye(mu_a.shape[0])
             res = learn.em_multi(Ys, dt, self.basis_, phase, mu0, Sigma0, noise0, mu_a, Sigma_a0,
                                  target_var=target, kappa=self.cov_prior, noise_fixed=fixed,
                                  noise_floor=floor, max_iter=int(max_iter), tol=tol,
