@@ -22,6 +22,7 @@ __all__ = [
     "FrameSizeError",
     "PhysicsError",
     "UnreachableError",
+    "PhaseModelError",
 ]
 
 
@@ -82,3 +83,7 @@ class PhysicsError(HandoverSimError, RuntimeError):
 
 class UnreachableError(HandoverSimError, ValueError):
     """A target (handover place) cannot be reached by the arm."""
+
+
+class PhaseModelError(InvalidInputError):
+    """A phase model cannot be integrated (non-finite or unusable phase parameters)."""
