@@ -421,6 +421,16 @@ def em_multi(demos: list[np.ndarray], dt: float, basis, phase, mu0, Sigma0, nois
       Sigma_alpha) / q_i(alpha_ij). With peaked likelihoods and few prior samples the paper's
       version lets every demo choose the nearest of S shared samples, which biases mu_alpha and
       shrinks Sigma_alpha; the per-demo proposal follows each demo's phase.
+    - proposal="constrained" (the default of `ProMP`): a whole demo reaches Z = 1 at its last
+      row (the assumption of eq. 1), so alpha_i lies on the hyperplane c_i^T alpha = 1
+      (`end_constraints`). The first iteration draws exactly from N(mu_alpha, Sigma_alpha)
+      conditioned on it (`_constrained_draws`, weights = likelihoods as in eq. 19); later ones
+      from a defensive mixture of that conditional prior and a local Gaussian around the demo's
+      last posterior (`_defensive_draws`). The objective then includes log p(c_i^T alpha = 1),
+      and the iterations stop once the objective no longer rises by more than twice its Monte
+      Carlo standard error. Eq. (16)-(18) are unchanged: they are the exact M-step for this
+      model (alpha_i ~ N(mu_alpha, Sigma_alpha), the demo's end an observation of alpha_i).
+      `ProMP.fit` starts this variant from `register_phases`.
     The objective (history) sum_i log mean_j [p(D_i | alpha_ij) p(alpha_ij) / q_i(alpha_ij)] is a
     Monte Carlo estimate of eq. (2) and is not guaranteed to increase.
     """

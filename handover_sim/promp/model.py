@@ -64,13 +64,18 @@ class ProMP:
     n_phase_samples : int
         Number S of alpha_j drawn per iteration by the MultiPhase EM (eq. 12-18), default 20.
     alpha_init_spread : float
-        MultiPhase EM: initial Sigma_alpha = sample covariance of the demos' constant rates plus
-        (alpha_init_spread * mean rate)^2 I (default 0.3), so that the samples explore.
-    phase_proposal : "posterior" or "prior"
+        MultiPhase EM with the "posterior" or "prior" proposal: initial Sigma_alpha = sample
+        covariance of the demos' constant rates plus (alpha_init_spread * mean rate)^2 I (default
+        0.3), so that the samples explore. Not used by "constrained", which starts from
+        registered phases (`learn.register_phases`) and their sample covariance.
+    phase_proposal : "constrained", "posterior" or "prior"
         MultiPhase EM sampling (see `learn.em_multi`): "prior" is the paper's (every demo weighs the
-        same S draws from N(mu_alpha, Sigma_alpha)); "posterior" (default) draws each demo's samples
-        around its current E[alpha | D_i] and importance-weights them, which avoids the bias of
-        the paper's version when the likelihood is peaked.
+        same S draws from N(mu_alpha, Sigma_alpha)); "posterior" draws each demo's samples around
+        its current E[alpha | D_i] and importance-weights them; "constrained" (default) starts
+        from phases registered to the mean shape, keeps every demo's alpha on its end hyperplane
+        c_i^T alpha = 1 (a whole demo reaches z = 1 at its last row, eq. 1 generalised), draws
+        from a defensive mixture of the conditional prior and a local proposal, and stops when
+        the Monte Carlo objective no longer rises beyond its standard error.
     phase_proposal_scale : float
         Std of the per-demo proposal in units of Sigma_alpha's (default 0.5).
 

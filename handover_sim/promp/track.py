@@ -323,7 +323,8 @@ class PhaseTracker:
         L = chol_batched(Sv, what="innovation covariance of an observation")
         Linv = np.linalg.inv(L)
         ze = np.einsum("sij,sj->si", Linv, e)
-        d2 = np.sum(ze * ze, axis=1)
+        with np.errstate(over="ignore", invalid="ignore"):  # a huge innovation -> d2 = inf, ll = -inf
+            d2 = np.sum(ze * ze, axis=1)
         logdet = 2.0 * np.sum(np.log(np.diagonal(L, axis1=1, axis2=2)), axis=1)
         ll = -0.5 * (obs.size * LOG2PI + logdet + d2)  # eq. (20)-(22), one row
         G = np.matmul(CH, np.swapaxes(Linv, 1, 2))  # C H^T L^-T, (S, oN, no)
