@@ -77,6 +77,10 @@ def test_multiphase_equals_online_predictor(data):
     np.testing.assert_allclose(mean_a, op.weights @ op.phase_samples, atol=1e-10)
     assert cov_a.shape == (2, 2) and np.all(np.linalg.eigvalsh(cov_a) >= -1e-15)
     assert np.isnan(tp.mean[:, 0]).all()
+    tr = PhaseTracker(m, n_particles=32, rng=0)  # with motion noise and stops: finite, advancing
+    st = [tr.update(y, DT) for y in Y[:60]]
+    assert all(np.isfinite([s.z_mean, s.z_sd, s.zdot_mean, s.log_evidence]).all() for s in st)
+    assert 0 < st[-1].z_mean < 1 and np.all(np.diff([s.z_mean for s in st]) > -0.05)
 
 
 # Tolerances below are in phase units: 0.05 is 5 % of the movement (about 5 cm of a 1 m reach). The

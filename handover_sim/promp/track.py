@@ -187,17 +187,15 @@ class PhaseTracker:
 
     # ------------------------------------------------------------------------------------------
     def reset(self, rng=None) -> None:
-        """Start a new movement: fresh particles at z = 0 (the same draws for the same rng).
+        """Start a new movement: fresh particles at z = 0.
 
         Parameters
         ----------
-        rng : int seed or Generator, optional; default the constructor's `rng` (re-seeded, so
-            reset() replays the same particles when that was an int seed or None -> seed 0)
+        rng : int seed or Generator, optional; default the constructor's `rng`: an int seed is
+            re-seeded (reset() then replays the same particles and motion noise), a Generator
+            goes on from its state, None draws fresh entropy
         """
-        arg = self._rng_arg if rng is None else rng
-        if arg is None:
-            arg = 0
-        self._rng = as_rng(arg) if not isinstance(arg, np.random.Generator) else arg
+        self._rng = as_rng(self._rng_arg if rng is None else rng)
         S = self.n_particles
         m = self.model
         # the phase samples exactly as ProMP.online draws them from the prior
