@@ -45,20 +45,25 @@ def main(argv=None) -> int:
     m = ProMP(10, n_basis=a.basis).fit(ds, dt, max_iter=20)
     Y = ds[0][:, :3]
     print(f"ProMP D=10, N={a.basis}; tracker observes 3 DoFs; {len(Y)} rows at dt={dt}")
-    print("particles  update median (ms)  p90 (ms)   predict 1 row, 10 DoFs, with var: median (ms)")
+    print("wall = perf_counter, cpu = process_time (excludes time the process waited for a core)")
+    print("particles  update wall median (ms)  p90 (ms)  cpu median (ms)   predict 1 row, 10 DoFs, var: wall median (ms)")
     for S in a.particles:
         tr = PhaseTracker(m, dims=[0, 1, 2], n_particles=S, rng=0)
-        tu, tp = [], []
+        tu, tp, tc = [], [], []
         for k in range(len(Y)):
+            c0 = time.process_time()
             t0 = time.perf_counter()
             tr.update(Y[k], dt)
             t1 = time.perf_counter()
+            tc.append(time.process_time() - c0)
             tr.predict(steps=[20])
             t2 = time.perf_counter()
             tu.append(t1 - t0)
             tp.append(t2 - t1)
-        tu, tp = np.array(tu) * 1e3, np.array(tp) * 1e3
-        print(f"{S:9d}  {np.median(tu):17.3f}  {np.percentile(tu, 90):8.3f}   {np.median(tp):8.3f}")
+        tu, tp, tc = np.array(tu) * 1e3, np.array(tp) * 1e3, np.array(tc) * 1e3
+        print(f"{S:9d}  {np.median(tu):22.3f}  {np.percentile(tu, 90):8.3f}  {np.median(tc):15.3f}   "
+              f"{np.median(tp):8.3f}")
+    print(f"load average during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     return 0
 
 

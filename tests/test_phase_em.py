@@ -62,7 +62,7 @@ def fit(demos, **kw):
 
 @pytest.mark.slow
 def test_multiphase_em_recovers_known_phase_parameters():
-    demos, A = make_data(1)
+    demos, A = make_data(0)
     m = fit(demos)  # the defaults: S = 20 phase samples, alpha_init_spread 0.3
     const = np.array([np.full(2, 1.0 / ((len(y) - 1) * DT)) for y in demos])
     err = np.sqrt(np.mean((m.alphas_ - A) ** 2))
@@ -80,7 +80,7 @@ def test_multiphase_em_recovers_known_phase_parameters():
 def test_the_previous_sampling_em_misses_them():
     """The same checks fail for the previous default (samples around each demo's posterior mean
     scaled by Sigma_alpha, constant-rate start): so the test above can fail."""
-    demos, A = make_data(1)
+    demos, A = make_data(0)
     m = ProMP(2, n_basis=10, phase=MultiPhase(2, T_MAX, width=WIDTH),
               phase_proposal="posterior").fit(demos, DT, rng=0, max_iter=30)
     err = np.sqrt(np.mean((m.alphas_ - A) ** 2))
