@@ -17,14 +17,10 @@ Tolerances from the sample size K = 30 (three standard errors):
   rates 1 / T_i a linear phase gives (0.087 here).
 """
 
-import os
+import numpy as np
+import pytest
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
-
-from handover_sim.promp import GaussianBasis, MultiPhase, ProMP  # noqa: E402
+from handover_sim.promp import GaussianBasis, MultiPhase, ProMP
 
 DT, T_MAX, WIDTH, K = 0.02, 2.2, 0.3, 30
 MU_A = np.array([0.7, 0.7])

@@ -1,17 +1,14 @@
 """PhaseTracker: the paper's online estimation as a special case, pauses, speed changes, errors."""
 
 import copy
-import os
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+import numpy as np
+import pytest
 
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
-
-from handover_sim.errors import (  # noqa: E402
+from handover_sim.errors import (
     HandoverSimError, InvalidInputError, NotFittedError, PhaseModelError, ShapeError)
-from handover_sim.promp import MultiPhase, ProMP  # noqa: E402
-from handover_sim.promp.track import PhaseTracker  # noqa: E402
+from handover_sim.promp import MultiPhase, ProMP
+from handover_sim.promp.track import PhaseTracker
 
 DT = 0.02
 NOISE = 0.01
