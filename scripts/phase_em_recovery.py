@@ -7,7 +7,7 @@ Fits a MultiPhase ProMP and prints the per-demo alpha error (vs the constant-rat
 phase gives), mu_alpha and Sigma_alpha against the truth.
 
     python scripts/phase_em_recovery.py [--seeds 0 1 2] [--K 30] [--samples 20] [--spread 0.3]
-        [--init register|constant]
+        [--proposal constrained|posterior|prior]
 """
 
 from __future__ import annotations
@@ -59,9 +59,10 @@ def make_data(K: int, rng, *, n_basis: int = 10, noise_sd: float = 0.01):
     return demos, np.array(alphas)
 
 
-def recovery(seed: int, *, K: int, samples: int, spread: float, init: str | None, max_iter: int = 100):
+def recovery(seed: int, *, K: int, samples: int, spread: float, proposal: str | None,
+             max_iter: int = 100):
     demos, A = make_data(K, seed)
-    kw = {} if init is None else {"phase_init": init}
+    kw = {} if proposal is None else {"phase_proposal": proposal}
     m = ProMP(2, n_basis=10, phase=MultiPhase(2, T_MAX, width=WIDTH), n_phase_samples=samples,
               alpha_init_spread=spread, **kw).fit(demos, DT, max_iter=max_iter, rng=seed)
     const = np.array([np.full(2, 1.0 / ((len(y) - 1) * DT)) for y in demos])
@@ -80,14 +81,14 @@ def main(argv=None) -> int:
     p.add_argument("--K", type=int, default=30)
     p.add_argument("--samples", type=int, default=20)
     p.add_argument("--spread", type=float, default=0.3)
-    p.add_argument("--init", default=None, help="phase_init of the ProMP (default: the core's)")
+    p.add_argument("--proposal", default=None, help="phase_proposal of the ProMP (default: the core's)")
     a = p.parse_args(argv)
     print(f"truth: mu_alpha {MU_A}, sd {SD_A}, rho {RHO_A}; K={a.K}, S={a.samples}, "
-          f"alpha_init_spread={a.spread}, phase_init={a.init or 'default'}")
+          f"alpha_init_spread={a.spread}, phase_proposal={a.proposal or 'default'}")
     print("seed  alpha_rms_err  const_rate_err  ratio   mu_alpha          sd_alpha          rho    "
           "| sample mean       sample sd         sample rho  iters")
     for s in a.seeds:
-        r = recovery(s, K=a.K, samples=a.samples, spread=a.spread, init=a.init)
+        r = recovery(s, K=a.K, samples=a.samples, spread=a.spread, proposal=a.proposal)
         print(f"{s:4d}  {r['err']:.4f}         {r['err_const']:.4f}          {r['err'] / r['err_const']:.3f}   "
               f"{np.array2string(r['mu'], precision=3):16s}  {np.array2string(r['sd'], precision=3):16s}  "
               f"{r['rho']:+.2f}  | {np.array2string(r['sample_mean'], precision=3):16s}  "

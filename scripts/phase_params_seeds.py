@@ -37,7 +37,6 @@ def main(argv=None) -> int:
     for s in a.seeds:
         r = run_phase_params(cfg, None, rng=s, progress=False)
         one, two = r["summary"]["one"]["mean"], r["summary"]["two"]["mean"]
-        Sa = np.asarray(r["model"]["two"].get("Sigma_alpha", np.nan)) if isinstance(r["model"]["two"], dict) else np.nan
         rows.append({"seed": s, "one": one, "two": two, "two_better_fraction": r["summary"]["two_better_fraction"],
                      "model_two": r["model"]["two"]})
         print(f"seed {s}: rms one {one:.4f}  two {two:.4f}  two better in {r['summary']['two_better_fraction']:.2f} "
