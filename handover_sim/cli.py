@@ -48,6 +48,18 @@ def _cmd_run(a: argparse.Namespace) -> None:
     run_main(out_dir=a.out, seed=a.seed, workers=a.workers, progress=not a.quiet)
 
 
+def _cmd_sweep(a: argparse.Namespace) -> None:
+    from handover_sim.experiments.sweep import SweepConfig, run_sweep
+
+    cfg = SweepConfig(seeds=tuple(a.seeds), conditions=tuple(a.conditions), methods=tuple(a.methods),
+                      folds=None if a.folds is None else tuple(a.folds), n_demos=a.n_demos,
+                      refine=a.refine, phase_prior_scale=a.phase_prior_scale)
+    summary = run_sweep(cfg, a.out, executor=a.executor, workers=a.workers, progress=not a.quiet)
+    if summary["n_failed_tasks"]:
+        print(f"handover-sim sweep: {summary['n_failed_tasks']} task(s) failed (see {a.out}/summary.json)",
+              file=sys.stderr)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="handover-sim", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -93,6 +105,23 @@ def build_parser() -> argparse.ArgumentParser:
                    help="rounds of importance resampling of the phase (0 = the paper's prior samples)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=_cmd_loocv)
+
+    s = sub.add_parser("sweep", help="LOOCV over a grid of demo sets x conditions x methods (process pool or Ray)")
+    s.add_argument("--seeds", type=int, nargs="+", default=[0], help="demo-set seeds (each also the LOOCV seed)")
+    s.add_argument("--conditions", nargs="+", default=["nominal"],
+                   help="nominal, noise_1cm, occlusion_30pct, duration_outside_30pct, pause")
+    s.add_argument("--methods", nargs="+",
+                   default=["online-paper", "online-continuous", "time-aligned", "fixed-phase"])
+    s.add_argument("--folds", type=int, nargs="+", default=None, help="held-out demos (default: all)")
+    s.add_argument("--n-demos", type=int, default=22, help="demonstrations per demo set")
+    s.add_argument("--executor", choices=["process", "ray"], default="process",
+                   help='local process pool, or Ray (RAY_ADDRESS if set, else local; pip install "handover_sim[ray]")')
+    s.add_argument("--workers", type=int, default=None, help="processes / local Ray CPUs (default: CPU count)")
+    s.add_argument("--refine", type=int, default=4, help="rounds of importance resampling of the phase")
+    s.add_argument("--phase-prior-scale", type=float, default=1.0)
+    s.add_argument("--out", default="results/sweep")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=_cmd_sweep)
     return p
 
 
