@@ -186,6 +186,11 @@ def _error_dict(exc: BaseException) -> dict[str, str]:
             "traceback": "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))}
 
 
+def _failed(exc: BaseException) -> dict[str, Any]:
+    return {"status": "failed", "records": [], "loocv_config": None, "bytes": None,
+            "error": _error_dict(exc), "wall_s": 0.0}
+
+
 def _task_job(task: Task, demos_src, settings: dict, runner: Callable = fold_records) -> dict[str, Any]:
     """Run one task; never raises (a failure comes back as ``status: failed`` with its error)."""
     t0 = time.perf_counter()
@@ -194,7 +199,7 @@ def _task_job(task: Task, demos_src, settings: dict, runner: Callable = fold_rec
         records, loocv_cfg = runner(demos, task.fold, seed=task.seed, condition=task.condition, **settings)
         out = {"status": "ok", "records": records, "loocv_config": loocv_cfg, "error": None}
     except Exception as exc:  # recorded, and the sweep goes on
-        out = {"status": "failed", "records": [], "loocv_config": None, "error": _error_dict(exc)}
+        out = _failed(exc)
     out["wall_s"] = time.perf_counter() - t0
     return out
 
@@ -238,7 +243,8 @@ class _ProcessExecutor:
 
         futures = {self._pool.submit(fn, *args): key for key, args in jobs}
         for fut in as_completed(futures):
-            yield futures[fut], fut.result()
+            exc = fut.exception()  # a worker that died (the job itself never raises)
+            yield futures[fut], (_failed(exc) if exc is not None else fut.result())
 
     def close(self):
         self._pool.shutdown(wait=True, cancel_futures=True)
@@ -277,7 +283,11 @@ class _RayExecutor:
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1)
             for ref in done:
-                yield pending.pop(ref), ray.get(ref)
+                key = pending.pop(ref)
+                try:
+                    yield key, ray.get(ref)
+                except ray.exceptions.RayError as exc:  # a worker that died, a lost node
+                    yield key, _failed(exc)
 
     def close(self):
         if self._owns:
@@ -419,8 +429,8 @@ def run_sweep(config: SweepConfig, out_dir: str | os.PathLike, *, executor: str 
             bar = _Progress(len(todo), progress)
             for t in todo:  # tasks of a seed whose demo set could not be made fail with its error
                 if t.seed in demo_errors:
-                    results[t] = _record(t, {"status": "failed", "records": [], "loocv_config": None,
-                                             "error": demo_errors[t.seed], "wall_s": 0.0}, fingerprint)
+                    results[t] = _record(t, {**_failed(RuntimeError()), "error": demo_errors[t.seed]},
+                                         fingerprint)
                     _write_json(out / "tasks" / f"{t.id}.json", results[t])
                     bar.update(False)
             jobs = [(t, (t, sources[t.seed], _settings(config), runner)) for t in todo if t.seed in sources]
@@ -458,7 +468,7 @@ def run_sweep(config: SweepConfig, out_dir: str | os.PathLike, *, executor: str 
 
 def _record(t: Task, r: dict, fingerprint: dict) -> dict:
     return {"schema": TASK_SCHEMA, "task": {"id": t.id, "seed": t.seed, "condition": t.condition, "fold": t.fold},
-            "settings": fingerprint, **r}
+            "settings": fingerprint, **{k: v for k, v in r.items() if k != "bytes"}}
 
 
 def _demo_file_ok(path: Path, n: int, seed: int) -> bool:
