@@ -42,9 +42,9 @@ def _new_sweep_dir(base: Path, name: str, demo_file: Path) -> Path:
 
 def _task_files(d: Path) -> dict[str, dict]:
     out = {}
-    for p in sorted((d / "tasks").glob("*.json")):
+    for p in sorted((d / "tasks").glob("seed*.json")):
         rec = json.loads(p.read_text())
-        rec.pop("wall_s")
+        rec.pop("wall_s"), rec.pop("cpu_s")
         out[p.name] = rec
     return out
 
@@ -63,7 +63,7 @@ def test_sweep_task_equals_the_loocv_fold(reference, demo_file, tmp_path):
     cfg = LoocvConfig(seed=0, methods=CFG.methods)
     loocv = run_loocv(demo_file, cfg, folds=[0], workers=1, progress=False)
     assert task["records"] == loocv["folds"]  # every float, bit for bit
-    assert task["loocv_config"] == loocv["config"]
+    assert task["loocv_config"] == json.loads(json.dumps(loocv["config"]))
     paths = write_results(loocv, tmp_path)
     assert json.loads(paths["json"].read_text())["folds"] == sweep_report._rounded(task["records"])
 
@@ -90,7 +90,7 @@ def test_a_killed_sweep_resumes_to_the_same_result(reference, demo_file, tmp_pat
                             env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")})
     deadline = time.monotonic() + 600
     try:
-        while not list((d / "tasks").glob("*.json")):
+        while not list((d / "tasks").glob("seed*.json")):
             assert proc.poll() is None, proc.stderr.read().decode()
             assert time.monotonic() < deadline, "no task finished in 600 s"
             time.sleep(0.05)
@@ -98,9 +98,13 @@ def test_a_killed_sweep_resumes_to_the_same_result(reference, demo_file, tmp_pat
         os.killpg(proc.pid, signal.SIGKILL)  # the sweep and its pool's worker processes
         proc.wait()
     # one worker, two tasks: the second was in flight when the first one's file appeared
-    assert len(list((d / "tasks").glob("*.json"))) == 1
+    assert len(list((d / "tasks").glob("seed*.json"))) == 1
     assert not (d / "summary.json").exists()
+    first = json.loads(next((d / "tasks").glob("seed*.json")).read_text())
+    assert first["status"] == "ok", first["error"]
+    # (the atomic write's temporary name starts with a dot; a killed writer can leave one behind)
     run_sweep(CFG, d, executor="process", workers=1, progress=False)
+    assert not list((d / "tasks").glob(".*"))
     run = json.loads((d / "sweep_run.json").read_text())
     assert (run["tasks_skipped"], run["tasks_run"]) == (1, 1)
     for name in SUMMARY_FILES:

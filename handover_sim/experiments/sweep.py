@@ -193,14 +193,14 @@ def _failed(exc: BaseException) -> dict[str, Any]:
 
 def _task_job(task: Task, demos_src, settings: dict, runner: Callable = fold_records) -> dict[str, Any]:
     """Run one task; never raises (a failure comes back as ``status: failed`` with its error)."""
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         demos = _load_demos(demos_src)
         records, loocv_cfg = runner(demos, task.fold, seed=task.seed, condition=task.condition, **settings)
         out = {"status": "ok", "records": records, "loocv_config": loocv_cfg, "error": None}
     except Exception as exc:  # recorded, and the sweep goes on
         out = _failed(exc)
-    out["wall_s"] = time.perf_counter() - t0
+    out["wall_s"], out["cpu_s"] = time.perf_counter() - t0, time.process_time() - c0
     return out
 
 
@@ -392,6 +392,9 @@ def run_sweep(config: SweepConfig, out_dir: str | os.PathLike, *, executor: str 
     (out / "tasks").mkdir(parents=True, exist_ok=True)
     (out / "demos").mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
+    for sub in ("tasks", "demos"):  # temporary files of writes that a killed run left behind
+        for tmp in (out / sub).glob(".*"):
+            tmp.unlink(missing_ok=True)
     fingerprint = _task_fingerprint(config)
     tasks = tasks_of(config)
     results: dict[Task, dict] = {}
@@ -454,8 +457,11 @@ def run_sweep(config: SweepConfig, out_dir: str | os.PathLike, *, executor: str 
         "tasks": len(tasks), "tasks_run": n_run, "tasks_skipped": len(tasks) - n_run,
         "episodes_run": episodes_run, "executor_start_s": start_wall, "demo_sets_made_s": demo_wall, "tasks_wall_s": task_wall,
         "total_wall_s": time.perf_counter() - t_start,
-        "task_cpu_s_per_episode": (sum(results[t]["wall_s"] for t in todo) / episodes_run) if episodes_run else None,
-        "wall_s_per_episode": (task_wall / episodes_run) if episodes_run else None,
+        # per episode: the worker's CPU time (robust to a busy machine), the worker's wall time,
+        # and the sweep's wall time (with the parallelism)
+        "task_cpu_s_per_episode": _per(sum(results[t].get("cpu_s", 0.0) for t in todo), episodes_run),
+        "task_wall_s_per_episode": _per(sum(results[t]["wall_s"] for t in todo), episodes_run),
+        "sweep_wall_s_per_episode": _per(task_wall, episodes_run),
     }
     _write_json(out / "sweep_run.json", run_info)
     if progress:
@@ -464,6 +470,10 @@ def run_sweep(config: SweepConfig, out_dir: str | os.PathLike, *, executor: str 
               f"{len(tasks) - n_run} reused; wall {run_info['total_wall_s']:.1f} s "
               f"(demo sets {demo_wall:.1f} s, tasks {task_wall:.1f} s) with {executor} x {run_info['workers']}")
     return summary
+
+
+def _per(x: float, n: int) -> float | None:
+    return x / n if n else None
 
 
 def _record(t: Task, r: dict, fingerprint: dict) -> dict:
