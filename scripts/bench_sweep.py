@@ -57,7 +57,8 @@ def main() -> None:
             summaries.add((d / "summary.json").read_bytes())
             print(f"rep {rep} {ex:<7}: total {run['total_wall_s']:.1f} s (executor start "
                   f"{run['executor_start_s']:.1f} s), tasks {run['tasks_wall_s']:.1f} s, "
-                  f"{run['episodes_run']} episodes", flush=True)
+                  f"{run['episodes_run']} episodes, worker CPU {run['task_cpu_s_per_episode']:.2f} s and worker wall "
+                  f"{run['task_wall_s_per_episode']:.2f} s per episode", flush=True)
     med = {ex: (statistics.median(t for t, _ in v), statistics.median(t for _, t in v)) for ex, v in times.items()}
     print(f"grid: {len(cfg.seeds)} demo set(s) x {len(cfg.fold_list)} folds x {len(cfg.methods)} methods, "
           f"workers {a.workers}, {a.reps} reps each, alternating")
