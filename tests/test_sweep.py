@@ -17,7 +17,7 @@ import pytest
 from handover_sim.demos import make_demos
 from handover_sim.errors import InvalidInputError, UnknownNameError
 from handover_sim.experiments import sweep_report
-from handover_sim.experiments.loocv import LoocvConfig, run_loocv, write_results
+from handover_sim.experiments.handover import LoocvConfig, run_loocv, write_results
 from handover_sim.experiments.sweep import (SweepConfig, SweepConfigMismatchError, fold_records, run_sweep,
                                             tasks_of)
 

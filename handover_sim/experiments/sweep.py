@@ -36,6 +36,8 @@ from typing import Any
 
 from handover_sim._io import atomic_path
 from handover_sim.errors import HandoverSimError, InvalidInputError, UnknownNameError
+from handover_sim.experiments.handover.config import STRESS_CONDITIONS
+from handover_sim.policy import POLICY_NAMES
 
 __all__ = [
     "SweepConfig",
@@ -50,8 +52,9 @@ __all__ = [
 
 TASK_SCHEMA = "handover_sim.sweep_task/1"
 EXECUTORS = ("process", "ray")
-_METHODS = ("online-paper", "online-continuous", "time-aligned", "fixed-phase")
-_CONDITIONS = ("nominal", "noise_1cm", "occlusion_30pct", "duration_outside_30pct", "pause")
+# the handover experiment's own lists, in its canonical order (one source for each)
+_METHODS = POLICY_NAMES
+_CONDITIONS = STRESS_CONDITIONS
 
 
 class SweepConfigMismatchError(HandoverSimError, ValueError):
@@ -69,11 +72,11 @@ def fold_records(demos, fold: int, *, seed: int, condition: str, methods: tuple[
     config : dict
         The LOOCV config the fold ran with.
     """
-    from handover_sim.experiments.loocv import LoocvConfig, run_fold
+    from handover_sim.experiments.handover import LoocvConfig, run_fold
 
     cfg = LoocvConfig(methods=tuple(methods), seed=int(seed), condition=condition, refine=int(refine),
                       phase_prior_scale=float(phase_prior_scale))
-    return run_fold(demos, int(fold), cfg)["records"], asdict(cfg)
+    return run_fold(demos, int(fold), cfg).records, asdict(cfg)
 
 
 @dataclass(frozen=True)
