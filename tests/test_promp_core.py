@@ -65,10 +65,10 @@ def rel(a, b):
 def test_em_single_equals_literal_oracle():
     demos, *_ = small_data(0)
     N = 6
-    m = ProMP(2, n_basis=N).fit(demos, DT, method="em", max_iter=4, tol=None)
-    mu0, Sigma0, noise0, target, floor, _ = oracle_init(demos, N, m.ridge, m.cov_prior)
+    m = ProMP(2, n_basis=N).fit(demos, DT, method="em", max_iter=4, tol=None, calibrate=False)
+    mu0, Sigma0, noise0, target, floor, _ = oracle_init(demos, N, m.ridge, m.cov_prior_)
     mu, Sigma, noise, hist = O.em_single(demos, DT, N, mu0=mu0, Sigma0=Sigma0, noise0=noise0,
-                                         kappa=m.cov_prior, target_var=target, noise_floor=floor, n_iter=4)
+                                         kappa=m.cov_prior_, target_var=target, noise_floor=floor, n_iter=4)
     # agreement to ~1e-8 relative: both are exact; differences are rounding in different orders
     assert rel(m.mu_w_, mu) < 1e-8
     assert rel(m.Sigma_w_, Sigma) < 1e-8
@@ -80,7 +80,7 @@ def test_em_single_equals_literal_oracle():
 def test_lstsq_equals_literal_ridge_regression():
     demos, *_ = small_data(1)
     N = 6
-    m = ProMP(2, n_basis=N).fit(demos, DT, method="lstsq")
+    m = ProMP(2, n_basis=N).fit(demos, DT, method="lstsq", calibrate=False)
     Psis = [O.basis(np.linspace(0, 1, Y.shape[0]), N) for Y in demos]
     W = np.array([O.lstsq_weights(P, Y, m.ridge) for P, Y in zip(Psis, demos)])
     assert rel(m.mu_w_, W.mean(axis=0)) < 1e-10
@@ -89,7 +89,7 @@ def test_lstsq_equals_literal_ridge_regression():
 def test_predict_equals_literal_oracle_linear_and_fixed_alpha():
     demos, *_ = small_data(2)
     N, D = 6, 2
-    m = ProMP(D, n_basis=N).fit(demos, DT, max_iter=20)
+    m = ProMP(D, n_basis=N).fit(demos, DT, max_iter=20, calibrate=False)
     Y = demos[0][:15].copy()
     Y[4, 1] = np.nan
     T = 60
@@ -98,7 +98,7 @@ def test_predict_equals_literal_oracle_linear_and_fixed_alpha():
         a = p.phase_samples[:, 0]
         zo = [O.z_linear(aj, Y.shape[0], DT) for aj in a]
         zt = [O.z_linear(aj, T, DT) for aj in a]
-        mean, var, cov, w, log_ev = O.predict(m.mu_w_, m.Sigma_w_, m.noise_var_, N, zo, zt, Y, (0, 1))
+        mean, var, cov, w, log_ev = O.predict(m.mu_w_, m.Sigma_w_predict_, m.predict_noise_var_, N, zo, zt, Y, (0, 1))
         assert rel(p.weights, w) < 1e-8
         assert rel(p.mean, mean) < 1e-8
         assert rel(p.var, var) < 1e-8
@@ -109,21 +109,21 @@ def test_predict_equals_literal_oracle_linear_and_fixed_alpha():
 def test_predict_partial_dims_equals_oracle():
     demos, *_ = small_data(3, D=3)
     N = 6
-    m = ProMP(3, n_basis=N).fit(demos, DT, max_iter=10)
+    m = ProMP(3, n_basis=N).fit(demos, DT, max_iter=10, calibrate=False)
     Y = demos[1][:20, [2, 0]]
     T = 50
     p = m.predict(Y, DT, dims=[2, 0], n_samples=5, rng=0, horizon=T)
     a = p.phase_samples[:, 0]
     zo = [O.z_linear(aj, Y.shape[0], DT) for aj in a]
     zt = [O.z_linear(aj, T, DT) for aj in a]
-    mean, var, _, w, _ = O.predict(m.mu_w_, m.Sigma_w_, m.noise_var_, N, zo, zt, Y, (2, 0))
+    mean, var, _, w, _ = O.predict(m.mu_w_, m.Sigma_w_predict_, m.predict_noise_var_, N, zo, zt, Y, (2, 0))
     assert rel(p.mean, mean) < 1e-8
     assert rel(p.var, var) < 1e-8
 
 
 def test_online_equals_batch_with_occlusions():
     demos, *_ = small_data(4, D=3)
-    m = ProMP(3, n_basis=6).fit(demos, DT, max_iter=15)
+    m = ProMP(3, n_basis=6).fit(demos, DT, max_iter=15, calibrate=False)
     Y = demos[2][:, [0, 1]].copy()
     Y[5:9, 0] = np.nan
     Y[12, :] = np.nan
@@ -143,7 +143,7 @@ def test_online_equals_batch_with_occlusions():
 
 def test_em_objective_never_decreases_and_sigma_pd_with_few_demos():
     demos, *_ = small_data(5, K=4, D=3, N=10)
-    m = ProMP(3, n_basis=10).fit(demos, DT, max_iter=60, tol=None)  # K=4 << D N = 30
+    m = ProMP(3, n_basis=10).fit(demos, DT, max_iter=60, tol=None, calibrate=False)  # K=4 << D N = 30
     h = np.array(m.log_likelihood_history_)
     # EM (MAP-EM) increases the penalised objective; allow only float rounding (1e-10 relative)
     assert np.all(np.diff(h) >= -1e-10 * np.abs(h[1:]))
@@ -154,8 +154,8 @@ def test_em_objective_never_decreases_and_sigma_pd_with_few_demos():
 def test_determinism_and_no_mutation():
     demos, *_ = small_data(6)
     copies = [Y.copy() for Y in demos]
-    m1 = ProMP(2, n_basis=6).fit(demos, DT)
-    m2 = ProMP(2, n_basis=6).fit(demos, DT)
+    m1 = ProMP(2, n_basis=6).fit(demos, DT, calibrate=False)
+    m2 = ProMP(2, n_basis=6).fit(demos, DT, calibrate=False)
     for Y, C in zip(demos, copies):
         np.testing.assert_array_equal(Y, C)
     obs = demos[0][:10].copy()
@@ -170,7 +170,7 @@ def test_determinism_and_no_mutation():
 
 def test_via_points_pin_the_prediction_without_changing_weights():
     demos, *_ = small_data(7, D=3)
-    m = ProMP(3, n_basis=6).fit(demos, DT, max_iter=10)
+    m = ProMP(3, n_basis=6).fit(demos, DT, max_iter=10, calibrate=False)
     obs = demos[0][:10, :1]
     p0 = m.predict(obs, DT, dims=[0], rng=1, horizon=40)
     p = m.predict(obs, DT, dims=[0], rng=1, horizon=40, via=[(0.2, [1, 2], [0.5, -0.3], 1e-8)])
@@ -183,7 +183,7 @@ def test_via_points_pin_the_prediction_without_changing_weights():
 
 def test_save_load_roundtrip_and_bad_files(tmp_path):
     demos, *_ = small_data(8)
-    m = ProMP(2, n_basis=6).fit(demos, DT)
+    m = ProMP(2, n_basis=6).fit(demos, DT, calibrate=False)
     f = tmp_path / "m.npz"
     m.save(f)
     m2 = ProMP.load(f)
@@ -215,15 +215,15 @@ def test_bad_input_raises_named_errors():
     with pytest.raises(NotFittedError):
         m.predict(demos[0][:5], DT)
     cases = [
-        (ShapeError, lambda: m.fit([d[:, :1] for d in demos], DT)),  # wrong D
-        (ShapeError, lambda: m.fit([d.ravel() for d in demos], DT)),  # wrong ndim
-        (InvalidInputError, lambda: m.fit(demos[:1], DT)),  # fewer than 2 demos
-        (InvalidInputError, lambda: m.fit([np.full((10, 2), np.nan)] + demos, DT)),  # all NaN
-        (InvalidInputError, lambda: m.fit([np.zeros((0, 2))] + demos, DT)),  # empty
-        (InvalidInputError, lambda: m.fit([np.full((10, 2), np.inf)] + demos, DT)),  # inf
-        (InvalidInputError, lambda: m.fit(demos, 0.0)),  # dt <= 0
-        (InvalidInputError, lambda: m.fit(demos, -1.0)),
-        (UnknownNameError, lambda: m.fit(demos, DT, method="magic")),
+        (ShapeError, lambda: m.fit([d[:, :1] for d in demos], DT, calibrate=False)),  # wrong D
+        (ShapeError, lambda: m.fit([d.ravel() for d in demos], DT, calibrate=False)),  # wrong ndim
+        (InvalidInputError, lambda: m.fit(demos[:1], DT, calibrate=False)),  # fewer than 2 demos
+        (InvalidInputError, lambda: m.fit([np.full((10, 2), np.nan)] + demos, DT, calibrate=False)),  # all NaN
+        (InvalidInputError, lambda: m.fit([np.zeros((0, 2))] + demos, DT, calibrate=False)),  # empty
+        (InvalidInputError, lambda: m.fit([np.full((10, 2), np.inf)] + demos, DT, calibrate=False)),  # inf
+        (InvalidInputError, lambda: m.fit(demos, 0.0, calibrate=False)),  # dt <= 0
+        (InvalidInputError, lambda: m.fit(demos, -1.0, calibrate=False)),
+        (UnknownNameError, lambda: m.fit(demos, DT, method="magic", calibrate=False)),
         (InvalidInputError, lambda: ProMP(0)),
         (InvalidInputError, lambda: ProMP(2, n_basis=1)),
         (ShapeError, lambda: ProMP(2, noise_var=[1.0, 1.0, 1.0])),
@@ -231,7 +231,7 @@ def test_bad_input_raises_named_errors():
     for err, f in cases:
         with pytest.raises(err):
             f()
-    m.fit(demos, DT)
+    m.fit(demos, DT, calibrate=False)
     T_max = int(round(m.max_duration_ / DT)) + 1
     cases = [
         (InvalidInputError, lambda: m.predict(demos[0][:5], 0.0)),
@@ -266,9 +266,9 @@ def test_multiphase_fit_and_predict_equal_literal_oracle():
     N, P, t_max = 6, 2, 1.2
     ph = MultiPhase(P, t_max)
     m = ProMP(2, n_basis=N, phase=ph, n_phase_samples=5,
-              phase_proposal="prior").fit(demos, DT, max_iter=1, tol=None, rng=4)
+              phase_proposal="prior").fit(demos, DT, max_iter=1, tol=None, rng=4, calibrate=False)
     # replicate the fast code's initial phase prior and first draw
-    mu0, Sigma0, noise0, target, floor, _ = oracle_init(demos, N, m.ridge, m.cov_prior)
+    mu0, Sigma0, noise0, target, floor, _ = oracle_init(demos, N, m.ridge, m.cov_prior_)
     A = np.array([np.full(P, 1.0 / ((Y.shape[0] - 1) * DT)) for Y in demos])
     mu_a = A.mean(axis=0)
     a_floor = (1e-3 * np.mean(np.abs(mu_a))) ** 2
@@ -276,7 +276,7 @@ def test_multiphase_fit_and_predict_equal_literal_oracle():
     rng = np.random.default_rng(4)
     alphas = mu_a + rng.standard_normal((5, P)) @ np.linalg.cholesky(Sa0).T
     mu, Sigma, noise, mu_a1, Sa1, Ea, obj = O.em_multi_step(
-        demos, DT, N, t_max, alphas, mu0, Sigma0, noise0, kappa=m.cov_prior, target_var=target,
+        demos, DT, N, t_max, alphas, mu0, Sigma0, noise0, kappa=m.cov_prior_, target_var=target,
         noise_floor=floor)
     assert rel(m.mu_w_, mu) < 1e-8
     assert rel(m.Sigma_w_, Sigma) < 1e-8
@@ -291,7 +291,7 @@ def test_multiphase_fit_and_predict_equal_literal_oracle():
     p = m.predict(Y, DT, n_samples=4, rng=1, horizon=T)
     zo = [O.z_multi(a, Y.shape[0], DT, t_max) for a in p.phase_samples]
     zt = [O.z_multi(a, T, DT, t_max) for a in p.phase_samples]
-    mean, var, _, w, _ = O.predict(m.mu_w_, m.Sigma_w_, m.noise_var_, N, zo, zt, Y, (0, 1))
+    mean, var, _, w, _ = O.predict(m.mu_w_, m.Sigma_w_predict_, m.predict_noise_var_, N, zo, zt, Y, (0, 1))
     assert rel(p.weights, w) < 1e-8
     assert rel(p.mean, mean) < 1e-8
     assert rel(p.var, var) < 1e-8
@@ -299,7 +299,7 @@ def test_multiphase_fit_and_predict_equal_literal_oracle():
 
 def test_mean_only_prediction_and_held_tail():
     demos, *_ = small_data(11)
-    m = ProMP(2, n_basis=6).fit(demos, DT, max_iter=10)
+    m = ProMP(2, n_basis=6).fit(demos, DT, max_iter=10, calibrate=False)
     obs = demos[0][:10]
     full = m.predict(obs, DT, rng=3, horizon=200)  # far past every sample's duration: z held at 1
     fast = m.predict(obs, DT, rng=3, horizon=200, return_var=False)
@@ -309,7 +309,7 @@ def test_mean_only_prediction_and_held_tail():
     a = full.phase_samples[:, 0]
     zo = [O.z_linear(x, 10, DT) for x in a]
     zt = [O.z_linear(x, 200, DT) for x in a]
-    mean, var, _, _, _ = O.predict(m.mu_w_, m.Sigma_w_, m.noise_var_, 6, zo, zt, obs, (0, 1))
+    mean, var, _, _, _ = O.predict(m.mu_w_, m.Sigma_w_predict_, m.predict_noise_var_, 6, zo, zt, obs, (0, 1))
     assert rel(full.mean, mean) < 1e-8 and rel(full.var, var) < 1e-8
 
 
@@ -330,17 +330,17 @@ def test_multiphase_z_matches_literal_euler_and_durations():
 
 def test_multiphase_em_runs_with_default_proposal():
     demos, *_ = small_data(12, K=5, gaps=True)
-    m = ProMP(2, n_basis=6, phase=MultiPhase(2, 1.2), n_phase_samples=8).fit(demos, DT, max_iter=5, rng=0)
+    m = ProMP(2, n_basis=6, phase=MultiPhase(2, 1.2), n_phase_samples=8).fit(demos, DT, max_iter=5, rng=0, calibrate=False)
     assert m.alphas_.shape == (5, 2) and m.n_iter_ <= 5
     assert np.min(np.linalg.eigvalsh(m.Sigma_alpha_)) > 0
     assert np.min(np.linalg.eigvalsh(m.Sigma_w_)) > 0
     assert np.all(np.isfinite(m.log_likelihood_history_))
-    m2 = ProMP(2, n_basis=6, phase=MultiPhase(2, 1.2), n_phase_samples=8).fit(demos, DT, max_iter=5, rng=0)
+    m2 = ProMP(2, n_basis=6, phase=MultiPhase(2, 1.2), n_phase_samples=8).fit(demos, DT, max_iter=5, rng=0, calibrate=False)
     np.testing.assert_array_equal(m.mu_w_, m2.mu_w_)  # same seed, same result, bit for bit
     p = m.predict(demos[0][:10], DT, rng=0)
     assert p.mean.shape[0] <= int(round(1.2 / DT)) + 1  # default horizon within t_max
     with pytest.raises(InvalidInputError):  # a demo longer than t_max
-        ProMP(2, n_basis=6, phase=MultiPhase(2, 0.5)).fit(demos, DT)
+        ProMP(2, n_basis=6, phase=MultiPhase(2, 0.5)).fit(demos, DT, calibrate=False)
 
 
 def literal_predict_with_via(m, Y, dims, alphas, T, via):
@@ -356,7 +356,7 @@ def literal_predict_with_via(m, Y, dims, alphas, T, via):
     lls, mus, covs = [], [], []
     for a in alphas:
         Psi_ij, dof = O.psi_matrix(O.basis(O.z_linear(a, n, DT), N), mask)
-        lls.append(O.loglik(Psi_ij, Dvec, dof, m.mu_w_, m.Sigma_w_, m.noise_var_))  # eq. (20)-(22)
+        lls.append(O.loglik(Psi_ij, Dvec, dof, m.mu_w_, m.Sigma_w_predict_, m.predict_noise_var_))  # eq. (20)-(22)
         mw, Sw = O.posterior(Psi_ij, Dvec, dof, m.mu_w_, m.Sigma_w_, m.noise_var_)  # eq. (12)-(13)
         B = O.basis(O.z_linear(a, T, DT), N)
         rows = [(int(round(t / DT)), d, v, s) for t, ds, vs, s in via for d, v in zip(ds, vs)]
@@ -370,7 +370,7 @@ def literal_predict_with_via(m, Y, dims, alphas, T, via):
         Sw = Sw - K @ Hv @ Sw
         Psi_j, dof_out = O.psi_matrix(B, np.ones((T, D), bool))
         mus.append(Psi_j @ mw)  # eq. (25)
-        covs.append(np.diag(m.noise_var_[dof_out]) + Psi_j @ Sw @ Psi_j.T)  # eq. (26)
+        covs.append(np.diag(m.predict_noise_var_[dof_out]) + Psi_j @ Sw @ Psi_j.T)  # eq. (26)
     lls = np.array(lls)
     w = np.exp(lls - lls.max())
     w /= w.sum()  # eq. (19)
@@ -381,7 +381,7 @@ def literal_predict_with_via(m, Y, dims, alphas, T, via):
 
 def test_fast_via_prediction_equals_literal_reference_batch_and_online():
     demos, *_ = small_data(13, D=4, N=6)
-    m = ProMP(4, n_basis=6).fit(demos, DT, max_iter=10)
+    m = ProMP(4, n_basis=6).fit(demos, DT, max_iter=10, calibrate=False)
     dims, robot = [0, 1], [2, 3]
     Y = demos[3][:, dims].copy()
     Y[6:9, 1] = np.nan  # occluded rows: single-scalar updates
@@ -437,7 +437,7 @@ def test_fast_via_prediction_equals_literal_reference_batch_and_online():
 
 def test_proposal_equal_to_prior_changes_nothing_and_online_takes_observed_rows():
     demos, *_ = small_data(seed=3, gaps=False)
-    m = ProMP(2, n_basis=6).fit(demos, DT, method="lstsq")
+    m = ProMP(2, n_basis=6).fit(demos, DT, method="lstsq", calibrate=False)
     Y = demos[0][:12]
     p0 = m.predict(Y, DT, n_samples=9, rng=5)
     # q = p: the samples are the prior's and their importance weights are exactly 1
@@ -458,7 +458,7 @@ def test_importance_weights_give_the_prior_times_likelihood_posterior():
     """With samples from a shifted, narrower proposal, the weighted phase mean must equal the
     posterior mean E[alpha | D] of prior x likelihood, computed here by quadrature on a grid."""
     demos, *_ = small_data(seed=4, K=8, gaps=False)
-    m = ProMP(2, n_basis=6).fit(demos, DT, method="lstsq")
+    m = ProMP(2, n_basis=6).fit(demos, DT, method="lstsq", calibrate=False)
     Y = demos[1][:6]  # a short window: a broad likelihood, so the prior matters
     mu, sd = float(m.mu_alpha_[0]), float(np.sqrt(m.Sigma_alpha_[0, 0]))
     grid = np.linspace(max(mu - 5 * sd, 1e-3), mu + 5 * sd, 801)
@@ -480,7 +480,7 @@ def test_refine_finds_a_phase_the_prior_samples_miss():
     of importance resampling must find the posterior mean E[alpha | D] of prior x likelihood
     (quadrature on a grid) to within 3 standard errors (post_sd / sqrt(ESS))."""
     demos, mu, Sigma, noise = small_data(seed=5, K=10, gaps=False)
-    m = ProMP(2, n_basis=6).fit(demos, DT, method="lstsq")
+    m = ProMP(2, n_basis=6).fit(demos, DT, method="lstsq", calibrate=False)
     mu_a, sd_a = float(m.mu_alpha_[0]), float(np.sqrt(m.Sigma_alpha_[0, 0]))
     a_true = mu_a + 3.0 * sd_a
     rng = np.random.default_rng(1)

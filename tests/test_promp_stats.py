@@ -27,7 +27,7 @@ def test_known_promp_is_recovered_by_em_and_lstsq():
     B = grid_basis(D, N)
     v_true = np.diag(B @ Sigma @ B.T)
     for method in ("em", "lstsq"):
-        m = ProMP(D, n_basis=N).fit(demos, 0.02, method=method)
+        m = ProMP(D, n_basis=N).fit(demos, 0.02, method=method, calibrate=False)
         # mean trajectory: the sample mean of K draws has std sqrt(v / K); 4 of those bounds the
         # error at every grid point with margin (100 correlated points, ~10 independent)
         err = np.abs(B @ (m.mu_w_ - mu))
@@ -66,7 +66,7 @@ def test_em_reconstructs_missing_segments_better_than_lstsq():
     rms = {}
     mean_err = {}
     for method in ("em", "lstsq"):
-        m = ProMP(D, n_basis=N).fit(gapped, DT, method=method)
+        m = ProMP(D, n_basis=N).fit(gapped, DT, method=method, calibrate=False)
         errs = []
         for i, (Y, F, (a, L)) in enumerate(zip(gapped, full, gaps)):
             p = m.predict(Y, DT, alpha=m.alphas_[i], horizon=Y.shape[0])  # time-aligned, eq. (12)-(13)
@@ -87,7 +87,7 @@ def test_phase_posterior_locates_and_sharpens():
     noise = np.full(D, 1e-4)
     durations = rng.uniform(2, 4, 40)
     demos, _ = O.sample_demos(rng, mu=mu, Sigma=Sigma, noise=noise, durations=durations, dt=DT, N=N)
-    m = ProMP(D, n_basis=N).fit(demos[:20], DT, method="lstsq")  # paper Sec. IV-A.1: regression
+    m = ProMP(D, n_basis=N).fit(demos[:20], DT, method="lstsq", calibrate=False)  # paper Sec. IV-A.1: regression
     fractions = (0.1, 0.2, 0.4, 0.6)
     within = []
     spread = {f: [] for f in fractions}
@@ -116,7 +116,7 @@ def test_predictive_band_is_honest_with_fewer_demos_than_weights():
     noise = np.full(D, 1e-4)
     demos, _ = O.sample_demos(rng, mu=mu, Sigma=Sigma, noise=noise, durations=rng.uniform(2, 4, K + 10),
                               dt=0.02, N=N)
-    m = ProMP(D, n_basis=N).fit(demos[:K], 0.02)
+    m = ProMP(D, n_basis=N).fit(demos[:K], 0.02, calibrate=False)
     assert np.min(np.linalg.eigvalsh(m.Sigma_w_)) > 0
     inside, width_ratio = [], []
     for Y in demos[K:]:

@@ -231,16 +231,20 @@ class OnlinePredictor:
     """
 
     def __init__(self, model, dims: tuple, alphas: np.ndarray, dt: float, *, fixed: bool = False,
-                 log_iw: np.ndarray | None = None):
+                 log_iw: np.ndarray | None = None, noise_var: np.ndarray | None = None,
+                 prior_key=None):
         self._model = model
+        # the observation model of inference: per-DoF noise (D,) and the weight prior (the
+        # calibrated ones of `ProMP.fit` unless the caller chose others, see `ProMP._inference`)
+        self._noise = model.predict_noise_var_ if noise_var is None else noise_var
         self.dims = dims
         self.dt = float(dt)
         self.alphas = alphas
         self._fixed = fixed
         N = model.n_basis
         self._N = N
-        self._cond = model._conditioner(dims)
-        self._noise_o = model.noise_var_[list(dims)]
+        self._cond = model._conditioner(dims, prior_key)
+        self._noise_o = self._noise[list(dims)]
         self._all_obs = np.arange(len(dims))
         self._R_all = np.diag(self._noise_o)
         self.n_max = model._max_steps(dt)
@@ -634,7 +638,7 @@ class OnlinePredictor:
             mean = Psi[act[0], :T_eff] @ Y[0]
             for i in range(1, Sa):
                 mean += Psi[act[i], :T_eff] @ Y[i]
-        noise_out = self._model.noise_var_[list(out)]
+        noise_out = self._noise[list(out)]
         if not return_var:
             return mean, np.full_like(mean, np.nan)
         if rows is None:
@@ -670,7 +674,7 @@ class OnlinePredictor:
         means = np.matmul(Psi, np.swapaxes(mu_out, 1, 2))  # eq. (25), (Sa, T, no)
         mean = np.einsum("s,std->td", w, means)  # eq. (23)
         dev = means - mean[None]
-        noise_out = model.noise_var_[list(out)]
+        noise_out = self._noise[list(out)]
         Y = np.matmul(Psi[:, None], blocks)  # (Sa, no, T, N)
         vars_ = np.maximum(np.einsum("sptn,stn->stp", Y, Psi), 0.0)  # eq. (26) without the noise
         var = np.einsum("s,std->td", w, vars_ + dev * dev) + noise_out  # eq. (24) diagonal

@@ -11,6 +11,7 @@ import numpy as np
 from handover_sim._io import atomic_path
 from handover_sim.errors import (
     FileFormatError, InvalidInputError, NotFittedError, ShapeError, UnknownNameError)
+from handover_sim.promp import calibrate as calib
 from handover_sim.promp import learn
 from handover_sim.promp.basis import GaussianBasis
 from handover_sim.promp.gaussian import as_rng, mvn_logpdf, sample_mvn, symmetrize
@@ -20,9 +21,11 @@ from handover_sim.promp.phase import LinearPhase, MultiPhase, phase_from_dict
 __all__ = ["ProMP", "FILE_FORMAT", "FILE_VERSION"]
 
 FILE_FORMAT = "handover_sim.promp.ProMP"
-FILE_VERSION = 1
+FILE_VERSION = 2  # 2: the calibrated observation model of inference; version 1 files still load
 _METHODS = ("em", "lstsq")
 _PROPOSALS = ("posterior", "prior")
+_SAMPLINGS = ("auto", "grid", "prior")
+_EM_KAPPA = 1.0  # the EM's prior strength when cov_prior is not given
 
 
 def _check_dt(dt) -> float:
@@ -49,13 +52,22 @@ class ProMP:
     basis_width : float, optional
         Std of each basis function in phase units (default: centre spacing 1 / (N - 1)).
     noise_var : array_like (D,), optional
-        Fixed observation-noise variance per DoF (units^2). Default None: learned per DoF by the
-        EM's M-step (the DoFs have different units, so one sigma^2 for all would be wrong).
-    cov_prior : float
+        Fixed observation-noise variance per DoF (units^2), used by the EM and by inference.
+        Default None: the EM learns sigma_d^2 per DoF (`noise_var_`, the within-demo residual) and
+        `fit` calibrates the noise inference assumes (`predict_noise_var_`, see
+        `handover_sim.promp.calibrate`).
+    cov_prior : float, optional
         kappa >= 0, strength (in pseudo-demos) of the inverse-Wishart-type prior on Sigma_w:
         Sigma_w = (K S + kappa T) / (K + kappa), T = block-diag(v_d I_N), v_d the mean weight variance
-        of DoF d in the initial least-squares fit. Default 1.0 keeps Sigma_w PD with K < D N and
-        inflates the predictive variance by about 1 / (K + 1) of its scale; 0 = plain eq. (10).
+        of DoF d in the initial least-squares fit; 0 = plain eq. (10). Given: used by the EM and by
+        inference. Default None: the EM uses 1 pseudo-demo (keeps Sigma_w PD with K < D N) and
+        `fit` calibrates the strength inference uses (`prior_strength_`, `Sigma_w_predict_`).
+    phase_sampling : "auto", "grid" or "prior"
+        Default phase samples of `predict` / `online`: "grid" is an evenly spaced design over the
+        prior's support (mean +- 3 std and the demos' alphas, weighted by the prior density; for
+        MultiPhase a Latin hypercube over the prior's quantiles), which does not miss a sharp
+        posterior; "prior" is the paper's random draws from N(mu_alpha, Sigma_alpha) (eq. 19);
+        "auto" (default) = "grid" when `fit` calibrated the observation model, else "prior".
     noise_floor : float
         Learned sigma_d^2 is kept >= noise_floor * (variance of DoF d's observed values)
         (default 1e-8), so that noise-free data cannot collapse the likelihood.
@@ -80,6 +92,14 @@ class ProMP:
     noise_var_ : (D,), mu_alpha_ : (P,), Sigma_alpha_ : (P, P); for LinearPhase (and lstsq) the mean
         and sample variance (ddof 1) of the demos' alpha_i = 1 / T_i (eq. 1) plus (1e-3 mean)^2,
         for MultiPhase EM eq. (17)-(18)
+    predict_noise_var_ : (D,) the noise inference assumes (calibrated; = noise_var_ or the given
+        noise_var when not calibrated)
+    prior_strength_ : float or None, calibrated kappa of inference (None: Sigma_w_ as fitted)
+    Sigma_w_predict_ : (D N, D N) the weight covariance inference uses
+    weight_scatter_ : (D N, D N) or None, the final E-step's moment S (eq. 10) behind Sigma(kappa)
+    cov_prior_ : float, the kappa the EM used
+    phase_sampling_ : "grid" or "prior", the default of predict / online
+    calibration_ : dict or None, the calibration's record (choices, score, cost; see `calibrate`)
     alphas_ : (K, P) per-demo phase parameters (eq. 1; posterior mean eq. 16 for MultiPhase)
     durations_ : (K,) demo durations (T_i - 1) dt in s
     log_likelihood_history_ : list of float, EM objective per iteration (eq. 2 plus log p(Sigma_w),
@@ -89,9 +109,10 @@ class ProMP:
     """
 
     def __init__(self, n_dofs: int, *, n_basis: int = 20, phase=None, basis_width: float | None = None,
-                 noise_var=None, cov_prior: float = 1.0, noise_floor: float = 1e-8,
+                 noise_var=None, cov_prior: float | None = None, noise_floor: float = 1e-8,
                  ridge: float = 1e-6, n_phase_samples: int = 20, alpha_init_spread: float = 0.3,
-                 phase_proposal: str = "posterior", phase_proposal_scale: float = 0.5):
+                 phase_proposal: str = "posterior", phase_proposal_scale: float = 0.5,
+                 phase_sampling: str = "auto"):
         if not isinstance(n_dofs, (int, np.integer)) or n_dofs < 1:
             raise InvalidInputError(f"n_dofs must be an int >= 1, got {n_dofs!r}")
         self.n_dofs = int(n_dofs)
@@ -114,11 +135,15 @@ class ProMP:
                 raise InvalidInputError(f"noise_var must be finite and > 0, got {nv}")
             noise_var = nv.copy()
         self.noise_var = noise_var
-        for name, v in (("cov_prior", cov_prior), ("noise_floor", noise_floor), ("ridge", ridge),
+        for name, v in (("cov_prior", _EM_KAPPA if cov_prior is None else cov_prior),
+                        ("noise_floor", noise_floor), ("ridge", ridge),
                         ("alpha_init_spread", alpha_init_spread)):
-            if not np.isfinite(v) or v < 0:
+            if not isinstance(v, (int, float, np.integer, np.floating)) or not np.isfinite(v) or v < 0:
                 raise InvalidInputError(f"{name} must be a finite float >= 0, got {v!r}")
-        self.cov_prior = float(cov_prior)
+        self.cov_prior = None if cov_prior is None else float(cov_prior)
+        if phase_sampling not in _SAMPLINGS:
+            raise UnknownNameError("phase sampling", phase_sampling, _SAMPLINGS)
+        self.phase_sampling = phase_sampling
         self.noise_floor = float(noise_floor)
         self.ridge = float(ridge)
         if not isinstance(n_phase_samples, (int, np.integer)) or n_phase_samples < 1:
@@ -153,10 +178,43 @@ class ProMP:
     def _max_steps(self, dt: float) -> int:
         return int(np.floor(self.max_duration_ / dt + 1e-9)) + 1
 
-    def _conditioner(self, dims: tuple) -> _Conditioner:
-        if dims not in self._cond_cache:
-            self._cond_cache[dims] = _Conditioner(self.mu_w_, self.Sigma_w_, self.n_basis, dims)
-        return self._cond_cache[dims]
+    def _conditioner(self, dims: tuple, prior_key=None) -> _Conditioner:
+        """Prior of inference restricted to `dims`: Sigma_w_predict_ (prior_key None) or
+        Sigma(kappa) of `calibrate.shrunk` for prior_key = kappa (cached per dims and key)."""
+        key = (dims, prior_key)
+        if key not in self._cond_cache:
+            if prior_key is None:
+                Sig = self.Sigma_w_predict_
+            else:
+                Sig = calib.shrunk(self.weight_scatter_, self.cov_prior_target_, len(self.durations_),
+                                   prior_key)
+            self._cond_cache[key] = _Conditioner(self.mu_w_, Sig, self.n_basis, dims)
+        return self._cond_cache[key]
+
+    def _inference(self, noise_var, prior_strength):
+        """(noise (D,) or None, prior key) of one predict / online call: the caller's values, else
+        the calibrated ones (None)."""
+        if noise_var is not None:
+            nv = np.asarray(noise_var, dtype=float)
+            if nv.ndim == 0:
+                nv = np.full(self.n_dofs, float(nv))
+            if nv.shape != (self.n_dofs,):
+                raise ShapeError(f"noise_var must have shape ({self.n_dofs},), got {nv.shape}")
+            if not np.all(np.isfinite(nv)) or np.any(nv <= 0):
+                raise InvalidInputError(f"noise_var must be finite and > 0, got {nv}")
+            noise_var = nv.copy()
+        if prior_strength is not None:
+            try:
+                k = float(prior_strength)
+            except (TypeError, ValueError):
+                k = float("nan")
+            if not np.isfinite(k) or k < 0:
+                raise InvalidInputError(f"prior_strength must be a finite float >= 0 pseudo-demos, got {prior_strength!r}")
+            if getattr(self, "weight_scatter_", None) is None:
+                raise InvalidInputError("prior_strength needs the E-step moments of fit (this model was "
+                                        "loaded from a version-1 file); refit it")
+            prior_strength = k
+        return noise_var, prior_strength
 
     # ------------------------------------------------------------------------------------------
     def _validate_demos(self, demos, dt: float) -> list:
@@ -191,7 +249,8 @@ class ProMP:
         return out
 
     def fit(self, demos, dt: float, *, method: str = "em", max_iter: int = 100,
-            tol: float | None = 1e-7, rng=None) -> "ProMP":
+            tol: float | None = 1e-7, rng=None, calibrate: bool = True, calibrate_dims=None,
+            calibrate_fractions=(0.3, 0.5, 0.7)) -> "ProMP":
         """Learn mu_w, Sigma_w, sigma_d^2 and the phase distribution from demos.
 
         Parameters
@@ -203,6 +262,15 @@ class ProMP:
         tol : float or None, stop when the objective changes by <= tol * max(1, |objective|);
             None runs max_iter iterations
         rng : int, Generator or None; used by the MultiPhase EM's phase samples
+        calibrate : bool, learn the observation model of inference (the noise `predict_noise_var_`
+            and the prior strength `prior_strength_`, those not fixed in the constructor) by
+            leave-one-demo-out predictive likelihood (`handover_sim.promp.calibrate`); default True.
+            False: inference uses the EM's noise_var_ and Sigma_w_, phase sampling "auto" = "prior"
+            (the behaviour before calibration existed, exactly). Fewer than 3 demos: falls back to
+            False with a CalibrationWarning.
+        calibrate_dims : list of int, the DoFs observed in the held-out prefixes (default all);
+            e.g. the DoFs the application observes when it predicts the others
+        calibrate_fractions : tuple of float in (0, 1), observed fractions of each held-out demo
 
         Returns
         -------
@@ -231,8 +299,9 @@ class ProMP:
             W = learn.fit_lstsq(stats, ridge=self.ridge)
         else:
             W = learn.init_from_lstsq(stats, ridge=self.ridge)
-        mu0, Sigma0, target = learn.gaussian_from_weights(W, D, kappa=self.cov_prior)
-        if self.cov_prior == 0:
+        kappa_em = _EM_KAPPA if self.cov_prior is None else self.cov_prior
+        mu0, Sigma0, target = learn.gaussian_from_weights(W, D, kappa=kappa_em)
+        if kappa_em == 0:
             target = np.maximum(np.diag(Sigma0).reshape(D, N).mean(axis=1), 1e-12)
         noise0 = fixed.copy() if fixed is not None else learn.residual_noise(stats, W, floor)
         mu_a = alphas.mean(axis=0)
@@ -242,15 +311,15 @@ class ProMP:
         if method == "lstsq":
             _, _, ll = learn.e_step(stats, mu0, Sigma0, noise0, need_cov=False)
             res = learn.EMResult(mu=mu0, Sigma=Sigma0, noise=noise0,
-                                 history=[float(np.sum(ll)) + learn.log_prior_sigma(Sigma0, target, self.cov_prior)],
+                                 history=[float(np.sum(ll)) + learn.log_prior_sigma(Sigma0, target, kappa_em)],
                                  data_history=[float(np.sum(ll))], n_iter=0, converged=True)
         elif isinstance(phase, LinearPhase):
-            res = learn.em_single(stats, mu0, Sigma0, noise0, target_var=target, kappa=self.cov_prior,
+            res = learn.em_single(stats, mu0, Sigma0, noise0, target_var=target, kappa=kappa_em,
                                   noise_fixed=fixed, noise_floor=floor, max_iter=int(max_iter), tol=tol)
         else:
             Sigma_a0 = Sigma_a + (self.alpha_init_spread * np.mean(np.abs(mu_a))) ** 2 * np.eye(mu_a.shape[0])
             res = learn.em_multi(Ys, dt, self.basis_, phase, mu0, Sigma0, noise0, mu_a, Sigma_a0,
-                                 target_var=target, kappa=self.cov_prior, noise_fixed=fixed,
+                                 target_var=target, kappa=kappa_em, noise_fixed=fixed,
                                  noise_floor=floor, max_iter=int(max_iter), tol=tol,
                                  n_phase_samples=self.n_phase_samples, rng=rng, alpha_var_floor=a_floor,
                                  proposal=self.phase_proposal, proposal_scale=self.phase_proposal_scale)
@@ -269,13 +338,59 @@ class ProMP:
         self.dt_ = dt
         self.method_ = method
         self.cov_prior_target_ = np.asarray(target, dtype=float)
+        self.cov_prior_ = float(kappa_em)
+        self._calibrate(Ys, dt, stats, bool(calibrate), calibrate_dims, calibrate_fractions)
         self._cond_cache = {}
         return self
 
+    def _calibrate(self, Ys, dt, stats, on, dims, fractions) -> None:
+        """Set the observation model of inference (see `fit`'s ``calibrate``)."""
+        import warnings
+        self.predict_noise_var_ = self.noise_var_.copy()
+        self.Sigma_w_predict_ = self.Sigma_w_
+        self.prior_strength_ = None
+        self.weight_scatter_ = None
+        self.calibration_ = None
+        self.phase_sampling_ = "prior" if self.phase_sampling == "auto" else self.phase_sampling
+        todo = self.noise_var is None or self.cov_prior is None
+        if not on or not todo:
+            return
+        dims = None if dims is None else list(_check_dims(dims, self.n_dofs, "calibrate_dims"))
+        if len(Ys) < 3:
+            warnings.warn(f"calibration needs >= 3 demos (leave-one-demo-out), got {len(Ys)}: inference "
+                          "uses the EM's noise_var_ and Sigma_w_ (as calibrate=False)",
+                          calib.CalibrationWarning, stacklevel=3)
+            return
+        if not isinstance(self.phase_, LinearPhase):
+            # moments at each demo's posterior-mean phase (the MultiPhase EM mixes over samples)
+            stats = [learn.demo_stats(self.basis_(self.phase_.z(a, Y.shape[0], dt)[0]), Y)
+                     for a, Y in zip(self.alphas_, Ys)]
+        mus, covs = calib.weight_moments(stats, self.mu_w_, self.Sigma_w_, self.noise_var_)
+        self.weight_scatter_ = calib.scatter(mus, covs)
+        if isinstance(self.phase_, LinearPhase):
+            a_cal = self.alphas_
+        else:  # the grid is one-dimensional: each demo's mean rate stands for its phase
+            a_cal = np.array([[1.0 / d] for d in self.durations_])
+        a_floor = (1e-3 * float(np.mean(np.abs(a_cal)))) ** 2
+        rec = calib.calibrate(
+            Ys, dt, self.basis_, LinearPhase(), mus, covs, self.cov_prior_target_, a_cal,
+            alpha_floor=a_floor, a_min=1.0 / self.max_duration_, dims=dims, fractions=fractions,
+            noise_fixed=self.noise_var, kappa_fixed=self.cov_prior)
+        self.predict_noise_var_ = np.asarray(rec["noise_var"], dtype=float)
+        if self.cov_prior is None:
+            self.prior_strength_ = float(rec["prior_strength"])
+            self.Sigma_w_predict_ = calib.shrunk(self.weight_scatter_, self.cov_prior_target_, len(Ys),
+                                                 self.prior_strength_)
+        rec["noise_var"] = [float(v) for v in rec["noise_var"]]
+        self.calibration_ = rec
+        if self.phase_sampling == "auto":
+            self.phase_sampling_ = "grid"
+
     # ------------------------------------------------------------------------------------------
-    def _phase_samples(self, n_samples, rng, alpha, proposal=None):
-        """(alphas (S, P), fixed, log importance weights or None) from the learned phase prior, from
-        a Gaussian ``proposal`` (mean (P,), cov (P, P)), or the given alpha."""
+    def _phase_samples(self, n_samples, rng, alpha, proposal=None, sampling=None):
+        """(alphas (S, P), fixed, log importance weights or None) from the phase prior (the design
+        ``sampling``, default the model's `phase_sampling_`), from a Gaussian ``proposal`` (mean
+        (P,), cov (P, P)), or the given alpha."""
         P = self.mu_alpha_.shape[0]
         if alpha is not None:
             a = np.atleast_1d(np.asarray(alpha, dtype=float))
@@ -291,7 +406,24 @@ class ProMP:
         if not isinstance(n_samples, (int, np.integer)) or n_samples < 1:
             raise InvalidInputError(f"n_samples must be an int >= 1, got {n_samples!r}")
         if proposal is None:
-            a = sample_mvn(self.mu_alpha_, self.Sigma_alpha_, int(n_samples), as_rng(rng))
+            sampling = self.phase_sampling_ if sampling is None else sampling
+            if sampling not in ("grid", "prior"):
+                raise UnknownNameError("phase sampling", sampling, ("grid", "prior"))
+            if sampling == "prior":  # eq. (19): random draws from the prior (the paper)
+                a = sample_mvn(self.mu_alpha_, self.Sigma_alpha_, int(n_samples), as_rng(rng))
+                return self.phase_.clip_samples(a, self.max_duration_), False, None
+            if P == 1:  # evenly spaced over the prior's support, quadrature weights
+                a, log_iw = calib.phase_grid(
+                    float(self.mu_alpha_[0]), float(self.Sigma_alpha_[0, 0]), int(n_samples),
+                    a_min=1.0 / self.max_duration_,
+                    span=(float(self.alphas_[:, 0].min()), float(self.alphas_[:, 0].max())))
+                return a, False, log_iw
+            # Latin hypercube over the prior's quantiles: stratified, weighted as prior samples
+            from scipy.special import ndtri
+            g = as_rng(rng)
+            S = int(n_samples)
+            u = (np.stack([g.permutation(S) for _ in range(P)], axis=1) + 0.5) / S
+            a = self.mu_alpha_ + ndtri(u) @ np.linalg.cholesky(self.Sigma_alpha_).T
             return self.phase_.clip_samples(a, self.max_duration_), False, None
         m, C = self._check_proposal(proposal)
         a = self.phase_.clip_samples(sample_mvn(m, C, int(n_samples), as_rng(rng)), self.max_duration_)
@@ -352,20 +484,23 @@ class ProMP:
         return m, symmetrize(C * inflate ** 2)
 
     def online(self, *, dims=None, n_samples: int = 50, rng=None, alpha=None,
-               dt: float | None = None, proposal=None, observed=None) -> OnlinePredictor:
+               dt: float | None = None, proposal=None, observed=None, sampling: str | None = None,
+               noise_var=None, prior_strength=None) -> OnlinePredictor:
         """An incremental predictor at the model's dt (or `dt`), observing DoFs `dims`.
 
         The phase samples are drawn exactly as `predict` draws them, so the same rng gives the
         same samples and the same prediction; ``proposal`` as in :meth:`predict`. ``observed``
         (m, len(dims)), optional: rows already seen, taken in at once (as `predict` does); then
         `update` goes on from row m. With a ``proposal`` from :meth:`proposal_from` of the old
-        predictor, this resamples the phases of a running prediction.
+        predictor, this resamples the phases of a running prediction. ``sampling``, ``noise_var``
+        and ``prior_strength`` as in :meth:`predict`.
         """
         self._require_fitted()
         dims = _check_dims(dims, self.n_dofs)
         dt = self.dt_ if dt is None else _check_dt(dt)
-        alphas, fixed, log_iw = self._phase_samples(n_samples, rng, alpha, proposal)
-        op = OnlinePredictor(self, dims, alphas, dt, fixed=fixed, log_iw=log_iw)
+        nv, pk = self._inference(noise_var, prior_strength)
+        alphas, fixed, log_iw = self._phase_samples(n_samples, rng, alpha, proposal, sampling)
+        op = OnlinePredictor(self, dims, alphas, dt, fixed=fixed, log_iw=log_iw, noise_var=nv, prior_key=pk)
         if observed is not None:
             Y = np.array(observed, dtype=float)
             if Y.ndim != 2 or Y.shape[1] != len(dims):
@@ -377,7 +512,8 @@ class ProMP:
     def predict(self, observed, dt: float, *, dims=None, n_samples: int = 50, rng=None, alpha=None,
                 horizon: int | None = None, via=None, out_dims=None,
                 return_cov: bool = False, return_var: bool = True, steps=None,
-                proposal=None, refine: int = 0, refine_floor: float = 0.3) -> Prediction:
+                proposal=None, refine: int = 0, refine_floor: float = 0.3,
+                sampling: str | None = None, noise_var=None, prior_strength=None) -> Prediction:
         """Phase posterior and moment-matched prediction from the first rows of a movement.
 
         Parameters
@@ -385,7 +521,7 @@ class ProMP:
         observed : (m, len(dims)) float array, rows from the movement start at step dt, NaN allowed
         dt : float, step (s)
         dims : list of int, the observed DoFs (default: all)
-        n_samples : int, phase samples alpha_j ~ N(mu_alpha, Sigma_alpha) (eq. 19)
+        n_samples : int, number of phase samples alpha_j of the prior (eq. 19)
         rng : seed or Generator for the samples
         alpha : (P,) or scalar, condition with this phase only (one sample, weight 1)
         horizon, via, out_dims, return_cov, return_var, steps : see `OnlinePredictor.predict`
@@ -398,6 +534,12 @@ class ProMP:
             uses the last round's samples. It keeps the sample budget per round and finds phases
             the prior's few samples miss (e.g. a movement faster than any demonstration).
         refine_floor : float, the first round's spread floor (fraction of the prior's std)
+        sampling : "grid" or "prior", optional; the design of the phase samples (default the
+            model's `phase_sampling_`, see the constructor's ``phase_sampling``)
+        noise_var : (D,) or float, optional; the observation noise inference assumes (default the
+            calibrated `predict_noise_var_`)
+        prior_strength : float, optional; kappa of Sigma(kappa) = (K S + kappa T) / (K + kappa)
+            (`calibrate.shrunk`; default the calibrated `Sigma_w_predict_`)
 
         Returns
         -------
@@ -412,13 +554,14 @@ class ProMP:
         if not isinstance(refine, (int, np.integer)) or refine < 0:
             raise InvalidInputError(f"refine must be an int >= 0 rounds, got {refine!r}")
         rng = as_rng(rng)
-        alphas, fixed, log_iw = self._phase_samples(n_samples, rng, alpha, proposal)
-        op = OnlinePredictor(self, dims, alphas, dt, fixed=fixed, log_iw=log_iw)
+        nv, pk = self._inference(noise_var, prior_strength)
+        alphas, fixed, log_iw = self._phase_samples(n_samples, rng, alpha, proposal, sampling)
+        op = OnlinePredictor(self, dims, alphas, dt, fixed=fixed, log_iw=log_iw, noise_var=nv, prior_key=pk)
         op._set_batch(Y)
         for r in range(0 if fixed else refine):
             prop = self.proposal_from(op, min_std=refine_floor / 2 ** r)
             alphas, _, log_iw = self._phase_samples(n_samples, rng, None, prop)
-            op = OnlinePredictor(self, dims, alphas, dt, log_iw=log_iw)
+            op = OnlinePredictor(self, dims, alphas, dt, log_iw=log_iw, noise_var=nv, prior_key=pk)
             op._set_batch(Y)
         return op.predict(horizon=horizon, via=via, out_dims=out_dims, return_cov=return_cov,
                           return_var=return_var, steps=steps)
@@ -426,6 +569,7 @@ class ProMP:
     # ------------------------------------------------------------------------------------------
     _ARRAYS = ("mu_w_", "Sigma_w_", "noise_var_", "mu_alpha_", "Sigma_alpha_", "alphas_", "durations_",
                "cov_prior_target_")
+    _ARRAYS_V2 = ("predict_noise_var_", "Sigma_w_predict_")
 
     def save(self, path) -> None:
         """Write the model to an .npz file (atomic: temporary name, then rename)."""
@@ -437,12 +581,17 @@ class ProMP:
             "cov_prior": self.cov_prior, "noise_floor": self.noise_floor, "ridge": self.ridge,
             "n_phase_samples": self.n_phase_samples, "alpha_init_spread": self.alpha_init_spread,
             "phase_proposal": self.phase_proposal, "phase_proposal_scale": self.phase_proposal_scale,
+            "phase_sampling": self.phase_sampling,
         }
         fitted = {"log_likelihood_history_": self.log_likelihood_history_,
                   "data_log_likelihood_history_": self.data_log_likelihood_history_,
                   "n_iter_": self.n_iter_, "converged_": self.converged_, "dt_": self.dt_,
-                  "method_": self.method_}
-        arrays = {k: getattr(self, k) for k in self._ARRAYS}
+                  "method_": self.method_, "cov_prior_": self.cov_prior_,
+                  "prior_strength_": self.prior_strength_, "phase_sampling_": self.phase_sampling_,
+                  "calibration_": self.calibration_}
+        arrays = {k: getattr(self, k) for k in self._ARRAYS + self._ARRAYS_V2}
+        if self.weight_scatter_ is not None:
+            arrays["weight_scatter_"] = self.weight_scatter_
         with atomic_path(path) as tmp, open(tmp, "wb") as f:
             np.savez(f, format=np.array(FILE_FORMAT), version=np.array(FILE_VERSION),
                      config=np.array(json.dumps(config)), fitted=np.array(json.dumps(fitted)),
@@ -463,9 +612,10 @@ class ProMP:
             raise FileFormatError(f"{path!r} is not a ProMP file (expected format {FILE_FORMAT!r}, "
                                   f"got {str(data['format']) if 'format' in data else 'none'!r})")
         version = int(data["version"]) if "version" in data else -1
-        if version != FILE_VERSION:
-            raise FileFormatError(f"{path!r} has ProMP file version {version}; this code reads {FILE_VERSION}")
-        missing = [k for k in ("config", "fitted", *cls._ARRAYS) if k not in data]
+        if version not in (1, FILE_VERSION):
+            raise FileFormatError(f"{path!r} has ProMP file version {version}; this code reads 1 and {FILE_VERSION}")
+        need = cls._ARRAYS + (cls._ARRAYS_V2 if version >= 2 else ())
+        missing = [k for k in ("config", "fitted", *need) if k not in data]
         if missing:
             raise FileFormatError(f"{path!r} lacks entries {missing}")
         try:
@@ -475,12 +625,16 @@ class ProMP:
                     basis_width=cfg["basis_width"], noise_var=cfg["noise_var"],
                     cov_prior=cfg["cov_prior"], noise_floor=cfg["noise_floor"], ridge=cfg["ridge"],
                     n_phase_samples=cfg["n_phase_samples"], alpha_init_spread=cfg["alpha_init_spread"],
-                    phase_proposal=cfg["phase_proposal"], phase_proposal_scale=cfg["phase_proposal_scale"])
+                    phase_proposal=cfg["phase_proposal"], phase_proposal_scale=cfg["phase_proposal_scale"],
+                    phase_sampling=cfg.get("phase_sampling", "auto"))
             D, N = m.n_dofs, m.n_basis
             P = m.phase_.n_params
             shapes = {"mu_w_": (D * N,), "Sigma_w_": (D * N, D * N), "noise_var_": (D,),
-                      "mu_alpha_": (P,), "Sigma_alpha_": (P, P), "cov_prior_target_": (D,)}
-            for k in cls._ARRAYS:
+                      "mu_alpha_": (P,), "Sigma_alpha_": (P, P), "cov_prior_target_": (D,),
+                      "predict_noise_var_": (D,), "Sigma_w_predict_": (D * N, D * N),
+                      "weight_scatter_": (D * N, D * N)}
+            opt = ("weight_scatter_",) if version >= 2 and "weight_scatter_" in data else ()
+            for k in need + opt:
                 a = np.asarray(data[k], dtype=float)
                 if k in shapes and a.shape != shapes[k]:
                     raise FileFormatError(f"{path!r}: {k} has shape {a.shape}, expected {shapes[k]}")
@@ -493,6 +647,22 @@ class ProMP:
             m.converged_ = bool(fit["converged_"])
             m.dt_ = float(fit["dt_"])
             m.method_ = str(fit["method_"])
+            if version == 1:  # written before calibration: inference used the EM's values
+                m.predict_noise_var_ = m.noise_var_.copy()
+                m.Sigma_w_predict_ = m.Sigma_w_
+                m.cov_prior_ = _EM_KAPPA if m.cov_prior is None else m.cov_prior
+                m.prior_strength_ = None
+                m.phase_sampling_ = "prior" if m.phase_sampling == "auto" else m.phase_sampling
+                m.calibration_ = None
+            else:
+                m.cov_prior_ = float(fit["cov_prior_"])
+                m.prior_strength_ = None if fit["prior_strength_"] is None else float(fit["prior_strength_"])
+                m.phase_sampling_ = str(fit["phase_sampling_"])
+                if m.phase_sampling_ not in ("grid", "prior"):
+                    raise FileFormatError(f"{path!r}: phase_sampling_ {m.phase_sampling_!r} is not grid or prior")
+                m.calibration_ = fit["calibration_"]
+            if not opt:
+                m.weight_scatter_ = None
         except FileFormatError:
             raise
         except (KeyError, TypeError, ValueError, json.JSONDecodeError) as e:

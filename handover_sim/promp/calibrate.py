@@ -1,0 +1,406 @@
+"""The observation model used for inference, learned from the training demos alone.
+
+Why
+---
+Inference (eq. 19-26) scores a phase alpha_j by p(D | alpha_j) = N(D; Psi_j mu_w, R + Psi_j Sigma_w
+Psi_j^T) (eq. 20-22). The EM (eq. 7-10) fits R = diag(sigma_d^2) as the *within-demo* residual after
+each demo's own weights are fitted, and Sigma_w as the spread of those weights. A movement that is not
+one of the training demos departs from the span of Sigma_w by far more than that residual, so with the
+EM's values p(D | alpha) is far too sharp and the posterior falls on whichever phase fits the wrong
+details. What inference needs is the *predictive* observation model of a new movement; this module
+learns it from the training demos by cross-validation.
+
+The family (two kinds of parameters)
+------------------------------------
+- noise: r_d = s_d v_d per DoF d, with v_d the mean per-weight variance of DoF d in the initial
+  least-squares fit (`ProMP.cov_prior_target_`, the DoF's own scale, so that DoFs in different units
+  get comparable factors s_d);
+- prior strength kappa >= 0 of Sigma_w: Sigma(kappa) = (K S + kappa T) / (K + kappa), the MAP M-step
+  of eq. (10) under the inverse-Wishart-type prior of `learn` (T = block-diag(v_d I_N)) applied to
+  the moments of the EM's final E-step (eq. 7-8), S = 1/K sum_i [(mu_i - mu)(mu_i - mu)^T + Sigma_i].
+  Changing kappa needs no new EM: it is one M-step on moments already computed.
+
+The criterion: leave-one-demo-out predictive log likelihood of the unobserved rest
+---------------------------------------------------------------------------------
+For each held-out demo i (all of them, or `MAX_FOLDS` evenly chosen when there are more) and each
+observed fraction f (the paper's protocol observes a fraction of the movement), the rows k < m_if =
+round(f T_i) of the observed DoFs O are the evidence and everything else of the demo is predicted:
+
+    L_if = log p(Y_i | Y_i^obs)
+         = log sum_j p(Y_i | alpha_j) p(alpha_j) - log sum_j p(Y_i^obs | alpha_j) p(alpha_j)
+
+with p(. | alpha_j) of eq. (20)-(22) (information form, as `learn.e_step`) under the leave-one-out
+prior N(mu_{-i}, Sigma_{-i}(kappa)) (the E-step moments of the other K - 1 demos) and the
+leave-one-out phase prior N(mean, var) of the other demos' alpha (eq. 1), integrated on the evenly
+spaced grid `phase_grid` (quadrature of eq. 19-20: the phase posterior and the evidence of the
+prediction, marginalised over the phase, exactly as `ProMP.predict` does). The chosen values maximise
+sum_{i,f} L_if, the log likelihood of held-out data: a proper scoring rule, so it rewards a
+predictive distribution that is both accurate and calibrated (neither too sharp nor too wide).
+The E-step moments used for the leave-one-out priors come from the EM on all demos; the held-out
+demo's own moments are removed, its influence on the other demos' posteriors is not (one EM, not K).
+
+Search (cheap: the phase grids and the sufficient statistics of every fold are computed once)
+-------------------------------------------------------------------------------------------
+1. coordinate sweeps over decades of s (shared by the DoFs, 1e-7..1) at kappa = 1 (the EM's), of
+   kappa (1e-4..1e2) at the best s, and of s again at the best kappa;
+2. half-decade refinement of s, then of kappa;
+3. per-DoF factors: coordinate ascent on log10 s_d in half-decade steps (two passes, |step| <= 2
+   decades from the shared value).
+A choice on the edge of range 1 raises `CalibrationWarning` naming the values. A quantity the user
+fixed (`noise_var` or `cov_prior` given to `ProMP`) is not searched.
+Fewer than 3 demos: `TooFewDemosError` (leave-one-out needs >= 2 demos for each held-out prior);
+`ProMP.fit` catches it and falls back, with a `CalibrationWarning`, to the EM's values.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import time
+import warnings
+
+import numpy as np
+
+from handover_sim.errors import InvalidInputError
+from handover_sim.promp import learn
+from handover_sim.promp.gaussian import chol, inv_from_chol, logdet_from_chol, logsumexp, symmetrize
+
+try:  # small matrices: one BLAS thread is faster than several and independent of the user's setting
+    from threadpoolctl import threadpool_limits as _limits
+except ImportError:  # pragma: no cover - optional
+    _limits = None
+
+__all__ = ["CalibrationWarning", "TooFewDemosError", "phase_grid", "weight_moments", "calibrate",
+           "MAX_FOLDS", "N_GRID"]
+
+LOG2PI = float(np.log(2.0 * np.pi))
+MAX_FOLDS = 20  # held-out demos evaluated (evenly spaced) when there are more demos
+MAX_ROWS = 100  # scored rows per held-out prefix (evenly spaced over the predicted rows)
+N_GRID = 24  # phase grid points per held-out demo
+S_DECADES = np.arange(-7.0, 0.5, 1.0)  # log10 s, noise in units of v_d
+KAPPA_DECADES = np.arange(-4.0, 2.5, 1.0)  # log10 kappa, pseudo-demos
+GRID_SPAN = 3.0  # the phase grid covers mean +- GRID_SPAN std of the phase prior (and the demos)
+
+
+class CalibrationWarning(RuntimeWarning):
+    """Calibration chose a value at the edge of its search range, or could not run."""
+
+
+class TooFewDemosError(InvalidInputError):
+    """Leave-one-demo-out calibration needs at least 3 demos."""
+
+
+def phase_grid(mean: float, var: float, n: int, *, a_min: float, span=None):
+    """Evenly spaced phase parameters over the prior's support, with quadrature weights.
+
+    The grid covers mean +- 3 std (and the interval ``span``, e.g. the demos' alphas), cut below at
+    ``a_min``. As samples of eq. (19) they carry log importance weights log p(alpha_j) - log q with
+    q the uniform density on the grid's interval, so that the weights and the evidence mean_j
+    p(D | alpha_j) p(alpha_j) / q (eq. 20) are the trapezoid-free midpoint quadrature of the integrals.
+
+    Parameters
+    ----------
+    mean, var : float, the Gaussian phase prior N(mean, var) (var > 0)
+    n : int, number of grid points (>= 1; 1 gives the mean)
+    a_min : float, smallest allowed alpha (1 / longest duration)
+    span : (lo, hi), optional, an interval the grid must cover too
+
+    Returns
+    -------
+    alphas : (n, 1), log_iw : (n,)
+    """
+    sd = math.sqrt(var)
+    if n == 1:
+        return np.array([[max(mean, a_min)]]), np.zeros(1)
+    lo, hi = mean - GRID_SPAN * sd, mean + GRID_SPAN * sd
+    if span is not None:
+        lo, hi = min(lo, span[0]), max(hi, span[1])
+    lo = max(lo, a_min)
+    hi = max(hi, lo * (1 + 1e-6))
+    a = np.linspace(lo, hi, n)
+    log_iw = -0.5 * (a - mean) ** 2 / var - 0.5 * math.log(2 * math.pi * var) + math.log(hi - lo)
+    return a[:, None], log_iw
+
+
+def weight_moments(stats, mu, Sigma, noise):
+    """Posterior mean (K, D N) and covariance (K, D N, D N) of each demo's weights, eq. (7)-(8)."""
+    mus, covs, _ = learn.e_step(stats, mu, Sigma, noise, need_cov=True)
+    return mus, covs
+
+
+def scatter(mus: np.ndarray, covs: np.ndarray) -> np.ndarray:
+    """S = 1/K sum_i [(mu_i - mu)(mu_i - mu)^T + Sigma_i], the M-step's moment (eq. 10)."""
+    E = mus - mus.mean(axis=0)
+    return symmetrize((E.T @ E + covs.sum(axis=0)) / mus.shape[0])
+
+
+def shrunk(S: np.ndarray, target_var: np.ndarray, K: int, kappa: float) -> np.ndarray:
+    """Sigma(kappa) = (K S + kappa T) / (K + kappa), T = block-diag(v_d I_N) (MAP form of eq. 10)."""
+    D = target_var.shape[0]
+    N = S.shape[0] // D
+    return symmetrize((K * S + kappa * np.kron(np.diag(target_var), np.eye(N))) / (K + kappa))
+
+
+def _stats_grid(Psi: np.ndarray, Y: np.ndarray):
+    """Sufficient statistics of Y (T, o) under every grid phase: Psi (G, T, N).
+
+    Returns A (G, o, N, N), b (G, o, N), c (o,), n (o,)."""
+    mask = ~np.isnan(Y)
+    Y0 = np.where(mask, Y, 0.0)
+    G, _, N = Psi.shape
+    o = Y.shape[1]
+    A = np.empty((G, o, N, N))
+    cache = {}
+    for d in range(o):
+        key = mask[:, d].tobytes()
+        if key not in cache:
+            Pm = Psi[:, mask[:, d]]
+            cache[key] = np.matmul(np.swapaxes(Pm, 1, 2), Pm)
+        A[:, d] = cache[key]
+    b = np.einsum("gtn,td->gdn", Psi, Y0)
+    return A, b, np.sum(Y0 * Y0, axis=0), mask.sum(axis=0).astype(float)
+
+
+def _posterior(mu_o, Lam, logdet_S, st, noise):
+    """log p(Y | alpha_g) (eq. 20-22) and the posterior of the weights (eq. 12-13) for every grid
+    phase g, information form as `learn.e_step`.
+
+    mu_o (oN,), Lam (oN, oN) prior precision, logdet_S its covariance's log-determinant,
+    st = (A, b, c, n) of `_stats_grid`, noise (o,).
+    Returns ll (G,), mean (G, oN), cov (G, oN, oN)."""
+    A, b, c, n = st
+    G, o, N = b.shape
+    P = np.broadcast_to(Lam, (G, o * N, o * N)).copy()
+    for k in range(o):
+        P[:, k * N:(k + 1) * N, k * N:(k + 1) * N] += A[:, k] / noise[k]  # eq. (12)
+    try:
+        L = np.linalg.cholesky(P)
+    except np.linalg.LinAlgError:
+        L = np.stack([chol(p, what="posterior precision in calibration") for p in P])
+    Linv = np.linalg.inv(L)
+    C = np.matmul(np.swapaxes(Linv, 1, 2), Linv)
+    h = Lam @ mu_o + (b / noise[None, :, None]).reshape(G, o * N)  # eq. (13)
+    mean = np.einsum("gij,gj->gi", C, h)
+    m = mu_o.reshape(o, N)
+    Am = np.einsum("gknm,km->gkn", A, m)
+    r = c[None] - 2.0 * np.einsum("kn,gkn->gk", m, b) + np.einsum("kn,gkn->gk", m, Am)
+    cv = ((b - Am) / noise[None, :, None]).reshape(G, o * N)
+    y = np.einsum("gij,gj->gi", Linv, cv)
+    quad = np.sum(r / noise, axis=1) - np.sum(y * y, axis=1)
+    logdet = float(np.sum(n * np.log(noise))) + logdet_S + logdet_from_chol(L)
+    ll = -0.5 * (float(np.sum(n)) * LOG2PI + logdet + quad)  # eq. (21)-(22)
+    return ll, mean, C
+
+
+def _block_idx(dims, N):
+    return np.concatenate([d * N + np.arange(N) for d in dims])
+
+
+def calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_floor, a_min,
+              dims=None, fractions=(0.3, 0.5, 0.7), noise_fixed=None, kappa_fixed=None,
+              n_grid: int = N_GRID, max_folds: int = MAX_FOLDS) -> dict:
+    """Choose the inference noise r (D,) and the prior strength kappa by leave-one-demo-out.
+
+    Parameters
+    ----------
+    demos : list of (T_i, D) arrays at step dt (NaN = unobserved)
+    dt : float, step (s)
+    basis, phase : the model's basis and phase (LinearPhase: the grid is one-dimensional)
+    mus, covs : (K, D N), (K, D N, D N) per-demo weight posteriors of the EM's last E-step
+    target_var : (D,) v_d, the prior's per-DoF scale (and the noise unit)
+    alphas : (K, 1) the demos' phase parameters (eq. 1)
+    alpha_floor : float, variance added to the leave-one-out phase variance (as the model's)
+    a_min : float, smallest alpha (1 / longest allowed duration)
+    dims : observed DoFs of the held-out prefixes (default all)
+    fractions : observed fractions of each held-out demo, each in (0, 1)
+    noise_fixed : (D,) or None, use this noise (do not search it)
+    kappa_fixed : float or None, use this kappa (do not search it)
+
+    Returns
+    -------
+    dict with "noise_var" (D,), "prior_strength" (float), "score" (nats per predicted value),
+    "n_evals", "seconds", "folds", "fractions", "dims", "log10_s", "log10_kappa".
+    """
+    K = len(demos)
+    if K < 3:
+        raise TooFewDemosError(f"leave-one-demo-out calibration needs >= 3 demos, got {K}")
+    with (_limits(1) if _limits is not None else contextlib.nullcontext()):
+        return _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, alpha_floor=alpha_floor,
+                          a_min=a_min, dims=dims, fractions=fractions, noise_fixed=noise_fixed,
+                          kappa_fixed=kappa_fixed, n_grid=n_grid, max_folds=max_folds)
+
+
+def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_floor, a_min, dims,
+               fractions, noise_fixed, kappa_fixed, n_grid, max_folds) -> dict:
+    t0 = time.perf_counter()
+    K = len(demos)
+    D = demos[0].shape[1]
+    N = basis.n_basis
+    dims = tuple(range(D)) if dims is None else tuple(int(d) for d in dims)
+    fr = tuple(float(f) for f in fractions)
+    if not fr or any(not (0.0 < f < 1.0) for f in fr):
+        raise InvalidInputError(f"calibration fractions must lie in (0, 1), got {fractions!r}")
+    folds = np.arange(K) if K <= max_folds else np.unique(np.round(np.linspace(0, K - 1, max_folds)).astype(int))
+    oi = _block_idx(dims, N)
+    a = alphas[:, 0]
+    sumC = covs.sum(axis=0)
+    data = []
+    n_pred = 0
+    for i in folds:
+        rest = np.delete(np.arange(K), i)
+        ar = a[rest]
+        g, lw = phase_grid(float(ar.mean()), float(np.var(ar, ddof=1)) + alpha_floor, n_grid,
+                           a_min=a_min, span=(float(ar.min()), float(ar.max())))
+        lw = lw - logsumexp(lw)  # normalised quadrature weights of p(alpha_j)
+        Y = demos[i]
+        T = Y.shape[0]
+        Psi = basis(phase.z(g, T, dt))  # (G, T, N)
+        items = []
+        for f in fr:
+            m = max(1, int(round(f * T)))
+            st = _stats_grid(Psi[:, :m], Y[:m, list(dims)])
+            # targets: every observed entry that is not evidence (rows >= m; all rows of the DoFs
+            # not observed), scored on at most MAX_ROWS evenly spaced rows
+            tgt = ~np.isnan(Y)
+            tgt[:m, list(dims)] = False
+            rows = np.flatnonzero(tgt.any(axis=1))
+            if rows.size > MAX_ROWS:
+                rows = rows[np.unique(np.round(np.linspace(0, rows.size - 1, MAX_ROWS)).astype(int))]
+            if rows.size == 0:
+                continue
+            items.append((st, Psi[:, rows], np.where(tgt[rows], Y[rows], 0.0), tgt[rows]))
+            n_pred += int(tgt[rows].sum())
+        E = mus[rest] - mus[rest].mean(axis=0)
+        S_i = symmetrize((E.T @ E + sumC - covs[i]) / (K - 1))
+        data.append((mus[rest].mean(axis=0), S_i, lw, items))
+    prior_cache: dict = {}
+
+    def priors(kappa):
+        if kappa not in prior_cache:
+            out = []
+            for mu_i, S_i, *_ in data:
+                Sig = shrunk(S_i, target_var, K - 1, kappa)
+                Lo = chol(Sig[np.ix_(oi, oi)], what="leave-one-out Sigma_w (observed block)")
+                Lam_o = inv_from_chol(Lo)
+                J = Sig[:, oi] @ Lam_o  # w = mu + J (w_o - mu_o) + eps (Gaussian conditioning)
+                Sc = Sig - J @ Sig[oi, :]
+                blocks = np.stack([Sc[d * N:(d + 1) * N, d * N:(d + 1) * N] for d in range(D)])
+                out.append((Lam_o, float(logdet_from_chol(Lo)), J, symmetrize(blocks)))
+            prior_cache.clear()  # one kappa at a time in the loops below: keep memory flat
+            prior_cache[kappa] = out
+        return prior_cache[kappa]
+
+    n_evals = 0
+
+    def score(noise, kappa):
+        """Mean Gaussian log score of the held-out entries under the predictions (eq. 19-26)."""
+        nonlocal n_evals
+        n_evals += 1
+        tot = 0.0
+        no = noise[list(dims)]
+        for (mu_i, _, lw, items), (Lam_o, ld_o, J, Sc) in zip(data, priors(kappa)):
+            G = lw.shape[0]
+            for st, Pr, Yr, tg in items:
+                ll, m_o, C_o = _posterior(mu_i[oi], Lam_o, ld_o, st, no)
+                lwp = ll + lw
+                w = np.exp(lwp - logsumexp(lwp))  # eq. (19)
+                mw = (mu_i + (m_o - mu_i[oi]) @ J.T).reshape(G, D, N)
+                JC = np.matmul(J, C_o)  # (G, D N, oN)
+                means = np.einsum("grn,gdn->grd", Pr, mw)  # eq. (25)
+                var = np.empty_like(means)
+                for d in range(D):
+                    Jd = J[d * N:(d + 1) * N]
+                    Cd = Sc[d] + np.matmul(JC[:, d * N:(d + 1) * N], Jd.T)  # (G, N, N)
+                    var[:, :, d] = np.einsum("grn,gnm,grm->gr", Pr, Cd, Pr) + noise[d]  # eq. (26)
+                mean = np.einsum("g,grd->rd", w, means)  # eq. (23)
+                v = np.einsum("g,grd->rd", w, np.maximum(var, 0.0) + (means - mean) ** 2)  # eq. (24)
+                e2 = (Yr - mean) ** 2
+                tot += float(np.sum(np.where(tg, -0.5 * (LOG2PI + np.log(v) + e2 / v), 0.0)))
+        return tot / max(n_pred, 1)
+
+    v = np.asarray(target_var, dtype=float)
+    best = None
+    results = {}
+
+    def consider(ls, lk, fac):
+        nonlocal best
+        key = (round(ls, 6), round(lk, 6), tuple(np.round(fac, 6)))
+        if key in results:
+            return results[key]
+        noise = noise_fixed if noise_fixed is not None else v * 10.0 ** (ls + fac)
+        kappa = kappa_fixed if kappa_fixed is not None else 10.0 ** lk
+        val = score(noise, kappa)
+        if not np.isfinite(val):
+            val = -np.inf
+        results[key] = val
+        if best is None or val > best[0]:
+            best = (val, ls, lk, fac.copy())
+        return val
+
+    fac0 = np.zeros(D)
+    lk_start = 0.0 if kappa_fixed is None else 0.0  # kappa = 1, the EM's
+    ls_start = 0.0
+
+    def sweep_s(lk):
+        if noise_fixed is None:
+            for ls in S_DECADES:
+                consider(ls, lk, fac0)
+        else:
+            consider(ls_start, lk, fac0)
+        return best[1]
+
+    def sweep_k(ls):
+        if kappa_fixed is None:
+            for lk in KAPPA_DECADES:
+                consider(ls, lk, fac0)
+        else:
+            consider(ls, lk_start, fac0)
+        return best[2]
+
+    # 1. coordinate sweeps over decades: s at kappa = 1, kappa at that s, s again at that kappa
+    ls = sweep_s(lk_start)
+    lk = sweep_k(ls)
+    ls = sweep_s(lk)
+    edge = []
+    if noise_fixed is None and best[1] in (S_DECADES[0], S_DECADES[-1]):
+        edge.append(f"noise factor s = 1e{best[1]:+.0f} (range 1e{S_DECADES[0]:+.0f}..1e{S_DECADES[-1]:+.0f})")
+    if kappa_fixed is None and best[2] in (KAPPA_DECADES[0], KAPPA_DECADES[-1]):
+        edge.append(f"prior strength kappa = 1e{best[2]:+.0f} (range 1e{KAPPA_DECADES[0]:+.0f}.."
+                    f"1e{KAPPA_DECADES[-1]:+.0f})")
+    # 2. half-decade refinement, one coordinate at a time
+    if noise_fixed is None:
+        ls0, lk0 = best[1], best[2]
+        for step in (-0.5, 0.5):
+            consider(ls0 + step, lk0, fac0)
+    if kappa_fixed is None:
+        ls0, lk0 = best[1], best[2]
+        for step in (-0.5, 0.5):
+            consider(ls0, lk0 + step, fac0)
+    # 3. per-DoF noise factors, coordinate ascent in half decades
+    if noise_fixed is None and D > 1:
+        _, ls, lk, fac = best
+        for _ in range(2):
+            moved = False
+            for d in range(D):
+                for step in (-0.5, 0.5):
+                    f = best[3].copy()
+                    f[d] += step
+                    if abs(f[d]) > 2.0:
+                        continue
+                    before = best[0]
+                    consider(ls, lk, f)
+                    moved |= best[0] > before
+            if not moved:
+                break
+    val, ls, lk, fac = best
+    noise = noise_fixed.copy() if noise_fixed is not None else v * 10.0 ** (ls + fac)
+    kappa = float(kappa_fixed) if kappa_fixed is not None else float(10.0 ** lk)
+    if edge:
+        warnings.warn("calibration chose a value at the edge of its search range: " + "; ".join(edge)
+                      + f" (noise_var {np.array2string(noise, precision=3)}, kappa {kappa:.3g})",
+                      CalibrationWarning, stacklevel=3)
+    return {"noise_var": noise, "prior_strength": kappa, "score": float(val), "n_evals": n_evals,
+            "seconds": time.perf_counter() - t0, "folds": [int(i) for i in folds], "fractions": list(fr),
+            "dims": list(dims), "log10_s": float(ls) if noise_fixed is None else None,
+            "log10_s_dof": [float(ls + f) for f in fac] if noise_fixed is None else None,
+            "log10_kappa": float(lk) if kappa_fixed is None else None, "edge": edge}

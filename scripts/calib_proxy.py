@@ -1,0 +1,127 @@
+"""Synthetic proxy for held-out recorded 2-D movements: does the calibrated observation model hold?
+
+Movements come from a generator unrelated to the ProMP: handwriting-like 2-D strokes (a base letter
+of three Fourier harmonics per seed), per movement the writer's size, slant and place (a global
+affine map), small local shape perturbations of the harmonics, detail outside the basis' span
+(harmonics 5-9 over the movement, finer than 20 basis functions resolve), smooth within-movement
+speed variations (a monotone time warp, +-4 %), durations 4-10 s at dt = 0.01 s and 1e-3 sensor
+noise. 20 training demos, each with a 180-step gap of NaNs at a
+random place; 20 test movements, the first 50 % observed, the rest predicted with
+``ProMP(2, n_basis=20).fit(train, dt)`` and ``predict(observed, dt, n_samples=50)``.
+
+Prints, per seed and condition: median relative alpha error, RMSE of the unobserved half, coverage
+of the unobserved entries by mean +- 2 std, and the fit / calibration times of that run.
+
+    python scripts/calib_proxy.py --seeds 0 1 2 3 4
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import warnings
+
+import numpy as np
+
+from handover_sim.promp import ProMP
+
+DT = 0.01
+
+
+def make_letter(rng):
+    """Base stroke: Fourier coefficients (2, 3) of x(u), y(u), u in [0, 1], each DoF std 0.5."""
+    k = np.arange(1, 4)
+    amp = rng.normal(0, 1, (2, 3)) / k
+    amp *= 0.5 / np.sqrt(0.5 * np.sum(amp ** 2, axis=1, keepdims=True))
+    ph = rng.uniform(0, 2 * np.pi, (2, 3))
+    return amp, ph
+
+
+def movement(rng, letter, T):
+    amp, ph = letter
+    k = np.arange(1, 4)
+    t = np.linspace(0.0, 1.0, T)
+    # smooth speed variation: u(t) = t + sum_j c_j sin(pi j t) / (pi j), j = 2..4, |du/dt - 1| <= 0.04
+    c = rng.uniform(-1, 1, 3)
+    c *= 0.04 / max(np.sum(np.abs(c)), 1e-9)
+    u = t + sum(c[i] * np.sin(np.pi * j * t) / (np.pi * j) for i, j in enumerate((2, 3, 4)))
+    a = amp * (1 + 0.03 * rng.standard_normal(amp.shape))  # small local shape variation
+    p = ph + 0.03 * rng.standard_normal(ph.shape)
+    Y = np.einsum("dk,tdk->td", a, np.sin(2 * np.pi * k[None, None, :] * u[:, None, None] + p[None]))
+    # the writer's size, slant and place: a global affine map (scale 8 %, shear 0.1, offset 0.1)
+    M = np.eye(2) * (1 + 0.08 * rng.standard_normal()) + np.array([[0, 0.1], [0, 0]]) * rng.standard_normal()
+    Y = Y @ M.T + 0.1 * rng.standard_normal(2)
+    # out-of-span detail: two harmonics 5-9 per DoF, finer than 20 basis functions of width
+    # 1/19 resolve (their response falls below 1/e above ~3 cycles per movement)
+    for d in range(2):
+        for kh in rng.integers(5, 10, 2):
+            Y[:, d] += 0.01 * np.sin(2 * np.pi * kh * u + rng.uniform(0, 2 * np.pi))
+    return Y + 1e-3 * rng.standard_normal(Y.shape)
+
+
+def dataset(seed):
+    rng = np.random.default_rng(seed)
+    letter = make_letter(rng)
+    train, test = [], []
+    for _ in range(20):
+        T = int(rng.integers(400, 1001))
+        Y = movement(rng, letter, T)
+        g = int(rng.integers(0, T - 180))
+        Y[g:g + 180] = np.nan
+        train.append(Y)
+    for _ in range(20):
+        test.append(movement(rng, letter, int(rng.integers(400, 1001))))
+    return train, test
+
+
+def evaluate(model, test, **kw):
+    errs, sq, cov, n = [], 0.0, 0, 0
+    for Y in test:
+        T = Y.shape[0]
+        m = T // 2
+        p = model.predict(Y[:m], DT, n_samples=50, horizon=T, rng=0, **kw)
+        a_true = 1.0 / ((T - 1) * DT)
+        errs.append(abs(float(p.alpha_mean[0]) - a_true) / a_true)
+        e = Y[m:] - p.mean[m:]
+        sq += float(np.sum(e * e))
+        cov += int(np.sum(np.abs(e) <= 2 * np.sqrt(p.var[m:])))
+        n += e.size
+    return float(np.median(errs)), float(np.sqrt(sq / n)), cov / n
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--quick", action="store_true", help="defaults and calibrate=False only")
+    args = ap.parse_args(argv)
+    print("seed | condition | median alpha error | RMSE unobserved half | +-2 sigma coverage")
+    for seed in args.seeds:
+        train, test = dataset(seed)
+        t0 = time.perf_counter()
+        m0 = ProMP(2, n_basis=20).fit(train, DT, calibrate=False)
+        t_fit = time.perf_counter() - t0
+        with warnings.catch_warnings(record=True) as wl:
+            warnings.simplefilter("always")
+            t0 = time.perf_counter()
+            m = ProMP(2, n_basis=20).fit(train, DT)
+            t_cal = time.perf_counter() - t0
+        c = m.calibration_
+        conds = [
+            ("defaults (calibrated)", m, {}),
+            ("uncalibrated (calibrate=False)", m0, {}),
+            ("uncalibrated, noise_var=1e-4 by hand", ProMP(2, n_basis=20, noise_var=[1e-4, 1e-4]).fit(
+                train, DT, calibrate=False), {}),
+            ("uncalibrated, noise 1e-4, refine=4", None, {"refine": 4}),
+        ]
+        for name, model, kw in conds[:2] if args.quick else conds:
+            model = conds[2][1] if model is None else model
+            ae, rmse, cv = evaluate(model, test, **kw)
+            print(f"{seed} | {name} | {100 * ae:.2f} % | {rmse:.4f} | {cv:.3f}")
+        print(f"{seed} | calibrated: noise_var {np.array2string(m.predict_noise_var_, precision=3)} "
+              f"(EM residual {np.array2string(m.noise_var_, precision=3)}), kappa {m.prior_strength_:.3g}, "
+              f"{c['n_evals']} evaluations; fit(calibrate=False) {t_fit:.2f} s, fit() {t_cal:.2f} s "
+              f"(ratio {t_cal / t_fit:.2f}); warnings: {[str(w.message)[:80] for w in wl]}")
+
+
+if __name__ == "__main__":
+    main()
