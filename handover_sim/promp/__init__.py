@@ -1,14 +1,15 @@
 """The ProMP core (numpy + scipy only): Sec. III of Ewerton et al., IROS 2015.
 
 Basis and phase (eq. 1, 4, 11), learning by least squares or EM from partial demos (eq. 7-10,
-12-18), phase posterior and moment-matched prediction, batch and online (eq. 19-26), save / load.
+12-18), the observation model of inference calibrated on the demos (calibrate.py), phase posterior and moment-matched prediction, batch and online (eq. 19-26), save / load.
 """
 
 from handover_sim.promp.basis import GaussianBasis
+from handover_sim.promp.calibrate import CalibrationWarning, TooFewDemosError
 from handover_sim.promp.gaussian import JitterWarning
 from handover_sim.promp.infer import OnlinePredictor, Prediction
 from handover_sim.promp.model import ProMP
 from handover_sim.promp.phase import LinearPhase, MultiPhase
 
 __all__ = ["ProMP", "LinearPhase", "MultiPhase", "GaussianBasis", "Prediction", "OnlinePredictor",
-           "JitterWarning"]
+           "JitterWarning", "CalibrationWarning", "TooFewDemosError"]

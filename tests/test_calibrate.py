@@ -1,0 +1,158 @@
+"""The calibrated observation model of inference (promp/calibrate.py) and its plumbing."""
+
+import os
+import sys
+import warnings
+
+import numpy as np
+import pytest
+
+from handover_sim.errors import InvalidInputError
+from handover_sim.promp import ProMP
+from handover_sim.promp import calibrate as calib
+from handover_sim.promp.calibrate import CalibrationWarning, TooFewDemosError
+
+DT = 0.02
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "scripts"))
+
+
+def _demos(K, seed=0):
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(K):
+        T = int(rng.integers(50, 80))
+        t = np.linspace(0, 1, T)
+        a, b = 1 + 0.1 * rng.standard_normal(2)
+        Y = np.stack([a * np.sin(2 * np.pi * t), b * np.cos(np.pi * t)], 1)
+        Y += 0.02 * np.sin(2 * np.pi * 7 * t + rng.uniform(0, 6))[:, None]  # outside a 6-basis span
+        out.append(Y + 1e-3 * rng.standard_normal(Y.shape))
+    return out
+
+
+def test_calibrated_fit_sets_values_and_keeps_em_noise_apart():
+    demos = _demos(6)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CalibrationWarning)
+        m = ProMP(2, n_basis=6).fit(demos, DT)
+    m0 = ProMP(2, n_basis=6).fit(demos, DT, calibrate=False)
+    # the EM is untouched by calibration
+    np.testing.assert_array_equal(m.noise_var_, m0.noise_var_)
+    np.testing.assert_array_equal(m.Sigma_w_, m0.Sigma_w_)
+    assert m.predict_noise_var_.shape == (2,) and np.all(m.predict_noise_var_ > 0)
+    assert m.prior_strength_ > 0 and m.phase_sampling_ == "grid"
+    assert m0.prior_strength_ is None and m0.phase_sampling_ == "prior"
+    np.testing.assert_array_equal(m0.predict_noise_var_, m0.noise_var_)
+    # the out-of-span detail makes the predictive noise larger than the within-demo residual
+    assert np.all(m.predict_noise_var_ > m.noise_var_)
+    assert np.isfinite(m.calibration_["score"])
+
+
+def test_calibrate_false_is_the_uncalibrated_path_and_overrides_reach_it():
+    demos = _demos(6)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CalibrationWarning)
+        m = ProMP(2, n_basis=6).fit(demos, DT)
+    m0 = ProMP(2, n_basis=6).fit(demos, DT, calibrate=False)
+    y = demos[0][:30]
+    # the calibrated model with the EM's values, prior sampling and kappa = the EM's reproduces
+    # the uncalibrated prediction up to the one extra M-step behind Sigma(kappa)
+    p0 = m0.predict(y, DT, rng=3)
+    p = m.predict(y, DT, rng=3, sampling="prior", noise_var=m.noise_var_, prior_strength=m.cov_prior_)
+    np.testing.assert_array_equal(p.phase_samples, p0.phase_samples)
+    assert np.max(np.abs(p.mean - p0.mean)) < 1e-3 * np.max(np.abs(p0.mean))
+    # online with the calibrated values equals predict with them
+    op = m.online(rng=5)
+    for r in y:
+        op.update(r)
+    pb = m.predict(y, DT, rng=5)
+    po = op.predict()
+    np.testing.assert_allclose(po.mean, pb.mean, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(po.var, pb.var, rtol=0, atol=1e-9)
+    with pytest.raises(InvalidInputError):
+        m.predict(y, DT, prior_strength=-1.0)
+
+
+def test_user_fixed_values_are_not_calibrated():
+    demos = _demos(5)
+    m = ProMP(2, n_basis=6, noise_var=[1e-4, 1e-4], cov_prior=1e-3).fit(demos, DT)
+    assert m.calibration_ is None and m.phase_sampling_ == "prior"
+    np.testing.assert_array_equal(m.predict_noise_var_, [1e-4, 1e-4])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CalibrationWarning)
+        m2 = ProMP(2, n_basis=6, noise_var=[1e-4, 1e-4]).fit(demos, DT)
+    np.testing.assert_array_equal(m2.predict_noise_var_, [1e-4, 1e-4])
+    assert m2.prior_strength_ is not None
+
+
+def test_fewer_than_three_demos_falls_back_with_a_warning_never_nan():
+    demos = _demos(2)
+    with pytest.warns(CalibrationWarning, match="needs >= 3 demos"):
+        m = ProMP(2, n_basis=6).fit(demos, DT)
+    assert m.calibration_ is None
+    p = m.predict(demos[0][:20], DT, rng=0)
+    assert np.all(np.isfinite(p.mean)) and np.all(np.isfinite(p.var))
+    with pytest.raises(TooFewDemosError):
+        calib.calibrate(demos, DT, m.basis_, m.phase_, np.zeros((2, 12)), np.zeros((2, 12, 12)),
+                        np.ones(2), m.alphas_, alpha_floor=1e-6, a_min=0.1)
+
+
+def test_edge_of_range_warns_with_the_values(monkeypatch):
+    # the demos' out-of-span detail needs a noise far above 1e-6 v_d: a range that stops there
+    # makes the choice sit on its upper edge
+    monkeypatch.setattr(calib, "S_DECADES", np.array([-8.0, -7.0, -6.0]))
+    with pytest.warns(CalibrationWarning, match=r"edge of its search range: noise factor s = 1e-6"):
+        m = ProMP(2, n_basis=6).fit(_demos(5), DT)
+    assert m.calibration_["edge"]
+
+
+def test_save_load_round_trip_and_version_1_files(tmp_path):
+    demos = _demos(5)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CalibrationWarning)
+        m = ProMP(2, n_basis=6).fit(demos, DT)
+    m.save(tmp_path / "m.npz")
+    m2 = ProMP.load(tmp_path / "m.npz")
+    for k in ("predict_noise_var_", "Sigma_w_predict_", "weight_scatter_", "noise_var_"):
+        np.testing.assert_array_equal(getattr(m2, k), getattr(m, k))
+    assert m2.prior_strength_ == m.prior_strength_ and m2.phase_sampling_ == "grid"
+    y = demos[1][:30]
+    np.testing.assert_array_equal(m2.predict(y, DT, rng=1).mean, m.predict(y, DT, rng=1).mean)
+    # a version-1 file (written before calibration): inference uses the EM's values, prior sampling
+    z = dict(np.load(tmp_path / "m.npz"))
+    z["version"] = np.array(1)
+    for k in ("predict_noise_var_", "Sigma_w_predict_", "weight_scatter_"):
+        z.pop(k)
+    with open(tmp_path / "v1.npz", "wb") as f:
+        np.savez(f, **z)
+    m1 = ProMP.load(tmp_path / "v1.npz")
+    np.testing.assert_array_equal(m1.predict_noise_var_, m.noise_var_)
+    assert m1.phase_sampling_ == "prior" and m1.prior_strength_ is None
+    assert np.all(np.isfinite(m1.predict(y, DT, rng=1).mean))
+
+
+def test_phase_grid_quadrature():
+    a, lw = calib.phase_grid(1.0, 0.01, 201, a_min=0.1)
+    # mean_j p(a_j) / q is the prior's mass within +-3 std (0.9973) times (n - 1) / n (n points on
+    # an interval of n - 1 steps); 1e-3 is far above the rule's O(step^2) error at 201 points
+    assert abs(np.mean(np.exp(lw)) - 0.9973 * 200 / 201) < 1e-3
+    assert a[0, 0] == pytest.approx(0.7) and a[-1, 0] == pytest.approx(1.3)
+
+
+@pytest.mark.slow
+def test_synthetic_proxy_calibrated_defaults_estimate_the_phase():
+    """The issue's check on movements from another generator (scripts/calib_proxy.py, seed 0).
+
+    20 test movements: the median alpha error must be <= 5 % with the calibrated defaults and > 5 %
+    uncalibrated; the +-2 sigma coverage of the ~14000 unobserved entries must lie in 85-99 %
+    (the rows are strongly correlated, so the coverage is a property of the 20 movements, and the
+    band is the issue's, not derived from a sample size)."""
+    import calib_proxy as cp
+    train, test = cp.dataset(0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CalibrationWarning)
+        m = ProMP(2, n_basis=20).fit(train, cp.DT)
+    m0 = ProMP(2, n_basis=20).fit(train, cp.DT, calibrate=False)
+    ae, _, cov = cp.evaluate(m, test)
+    ae0, _, _ = cp.evaluate(m0, test)
+    assert ae <= 0.05 < ae0
+    assert 0.85 <= cov <= 0.99
