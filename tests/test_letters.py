@@ -154,7 +154,14 @@ def phase_run(tmp_path_factory):
 def missing_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("md")
     cfg = L.MissingDataConfig(data=SMALL, percents=PCTS, em_max_iter=50)
-    return out, L.run_missing_data(cfg, out, rng=0, progress=False)
+    # IV-B compares the learning methods (EM vs regression) under the same inference, the paper's:
+    # with the calibrated defaults each method would also get its own observation model, and the
+    # comparison would mix learning and calibration (the full run's calibrated figures are reported)
+    from functools import partialmethod
+    from handover_sim.promp import ProMP
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(ProMP, "fit", partialmethod(ProMP.fit, calibrate=False))
+        return out, L.run_missing_data(cfg, out, rng=0, progress=False)
 
 
 @pytest.fixture(scope="module")
