@@ -28,7 +28,7 @@ def _cmd_demos(a: argparse.Namespace) -> None:
 def _cmd_letters(a: argparse.Namespace) -> None:
     from threadpoolctl import threadpool_limits
 
-    from handover_sim.experiments.letters import run_letters
+    from handover_sim.experiments.letters.suite import run_letters
 
     with threadpool_limits(limits=1):  # many small matrices: one BLAS thread is several times faster
         run_letters(a.out, quick=a.quick, seed=a.seed, progress=not a.quiet)

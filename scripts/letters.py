@@ -14,7 +14,7 @@ import sys
 # multi-threaded OpenBLAS is up to ~75x slower on a loaded 2-core machine. Must precede numpy.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from handover_sim.experiments.letters import run_letters  # noqa: E402
+from handover_sim.experiments.letters.suite import run_letters  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -21,6 +21,7 @@ import pytest  # noqa: E402
 
 from handover_sim.errors import HandoverSimError, InvalidInputError, ShapeError, UnknownNameError
 from handover_sim.experiments import letters as L  # noqa: E402
+from handover_sim.experiments.letters import suite  # noqa: E402
 
 
 # --------------------------------------------------------------------------------------------------
@@ -58,7 +59,7 @@ def test_letter_shape_is_an_a():
     # before rising into the stem; the stem ends below the bowl's centre, to the right of it.
     w = L.letter_template(20)
     z = np.linspace(0, 1, 500)
-    y = L._render(w, z, 20)
+    y = L.render_letter(w, z, 20)
     start = y[0]
     later = y[150:400]
     assert np.min(np.linalg.norm(later - start, axis=1)) < 0.1
@@ -229,7 +230,7 @@ def test_run_letters_writes_summary(tmp_path, monkeypatch):
         L.PhaseParamsConfig(data=L.TwoPhaseDataConfig(letters=d), percents=(), em_max_iter=3,
                             em_phase_samples=5, n_samples=10),
     )
-    monkeypatch.setattr(L, "quick_configs", lambda: tiny)
+    monkeypatch.setattr(suite, "quick_configs", lambda: tiny)
     s = L.run_letters(tmp_path, quick=True, seed=5, progress=False)
     with open(tmp_path / "letters_summary.json") as f:
         j = json.load(f)
