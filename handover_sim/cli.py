@@ -34,6 +34,15 @@ def _cmd_letters(a: argparse.Namespace) -> None:
         run_letters(a.out, quick=a.quick, seed=a.seed, progress=not a.quiet)
 
 
+def _cmd_golf(a: argparse.Namespace) -> None:
+    from threadpoolctl import threadpool_limits
+
+    from handover_sim.experiments.golf import run_golf  # loads numpy's and scipy's BLAS before the limit
+
+    with threadpool_limits(limits=1):  # many small matrices: one BLAS thread is several times faster
+        run_golf(a.out, quick=a.quick, progress=not a.quiet)
+
+
 def _cmd_loocv(a: argparse.Namespace) -> None:
     from handover_sim.experiments.loocv import run_loocv_cli
 
@@ -79,6 +88,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quick", action="store_true", help="fewer trajectories, for a smoke run")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=_cmd_letters)
+
+    s = sub.add_parser("golf", help="the paper's golf-putting experiment (Sec. IV-C, Fig. 12)")
+    s.add_argument("--out", default="results/golf")
+    s.add_argument("--quick", action="store_true", help="2 seeds, fewer strokes, for a smoke run")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=_cmd_golf)
 
     s = sub.add_parser("loocv", help="leave-one-out closed-loop evaluation against baselines")
     s.add_argument("--out", default="results/loocv")
