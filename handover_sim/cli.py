@@ -25,6 +25,7 @@ def _cmd_demos(a: argparse.Namespace) -> None:
 def _cmd_letters(a: argparse.Namespace) -> None:
     from threadpoolctl import threadpool_limits
 
+    import handover_sim.promp  # noqa: F401  loads numpy's and scipy's BLAS, so the limit reaches both
     from handover_sim.experiments.letters.suite import run_letters
 
     with threadpool_limits(limits=1):  # many small matrices: one BLAS thread is several times faster
