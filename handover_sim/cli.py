@@ -36,7 +36,8 @@ def _cmd_loocv(a: argparse.Namespace) -> None:
 
     run_loocv_cli(out_dir=a.out, demos_path=a.demos, seed=a.seed, workers=a.workers,
                   stress=a.stress, folds=a.folds, progress=not a.quiet,
-                  phase_prior_scale=a.phase_prior_scale, refine=a.refine)
+                  phase_prior_scale=a.phase_prior_scale, refine=a.refine, methods=a.methods,
+                  conditions=a.conditions, terminal_correction=not a.no_terminal_correction)
 
 
 def _cmd_run(a: argparse.Namespace) -> None:
@@ -88,6 +89,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="factor on the phase prior's std before sampling (1 = the paper)")
     s.add_argument("--refine", type=int, default=4,
                    help="rounds of importance resampling of the phase (0 = the paper's prior samples)")
+    s.add_argument("--methods", nargs="+", default=None, help="policies to run (default: the config's)")
+    s.add_argument("--conditions", nargs="+", default=None,
+                   help="stress conditions to run (default: all with --stress, else nominal)")
+    s.add_argument("--no-terminal-correction", action="store_true",
+                   help="run the policies without the corrections (the ProMP alone)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=_cmd_loocv)
     return p

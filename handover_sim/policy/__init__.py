@@ -4,6 +4,7 @@
   needs to use it), :func:`fit_interaction_model`;
 - :mod:`~handover_sim.policy.phase`: phase estimators (plan once as the paper, continuous, the
   time-aligned oracle, a fixed phase);
+- :mod:`~handover_sim.policy.tracking`: the continuous mode with a phase tracker (speed changes, pauses);
 - :mod:`~handover_sim.policy.corrections`: small parts that correct the command near the handover;
 - :mod:`~handover_sim.policy.policy`: a policy = a phase estimator + a list of corrections,
   :func:`make_policy`.
@@ -45,6 +46,7 @@ from handover_sim.policy.policy import (
     arm_joint_range,
     make_policy,
 )
+from handover_sim.policy.tracking import Tracking
 from handover_sim.policy.wrist import WristHistory, window_length
 
 __all__ = [
@@ -53,5 +55,5 @@ __all__ = [
     "evidence_per_coord", "Correction", "CorrectionContext", "GraspServo", "TouchReflex", "Waiting",
     "TerminalCorrection", "EarlyAlignment", "default_corrections", "in_box", "POLICY_NAMES",
     "PlanBlend", "GripperRule", "Carry", "HandoverPolicy", "make_policy", "arm_joint_range",
-    "WristHistory", "window_length",
+    "WristHistory", "window_length", "Tracking",
 ]

@@ -27,13 +27,14 @@ from handover_sim.geometry import minimum_jerk_scalar
 from handover_sim.policy.corrections import CorrectionContext, default_corrections
 from handover_sim.policy.model import InteractionModel
 from handover_sim.policy.phase import Continuous, FixedPhase, PhaseEstimator, PlanOnce, TimeAligned
+from handover_sim.policy.tracking import Tracking
 from handover_sim.policy.wrist import WristHistory
 from handover_sim.sim.task import Action, Observation
 
 __all__ = ["POLICY_NAMES", "PlanBlend", "GripperRule", "Carry", "HandoverPolicy", "make_policy",
            "arm_joint_range"]
 
-POLICY_NAMES = ("online-paper", "online-continuous", "time-aligned", "fixed-phase")
+POLICY_NAMES = ("online-paper", "online-continuous", "time-aligned", "fixed-phase", "online-tracker")
 
 
 @functools.lru_cache(maxsize=1)
@@ -303,7 +304,8 @@ def make_policy(name: str, model: InteractionModel, *, alpha_true: float | None 
     observe_distance : float
         Wrist displacement (m) of the decision (where plan-once estimators plan).
     n_samples : int, optional
-        Phase samples; default the estimator's (15 plan-once, 20 continuous).
+        Phase samples; default the estimator's (15 plan-once, 20 continuous); for
+        "online-tracker" the tracker's particle count (default 32).
     refine : int
         Rounds of importance resampling of the phase (0: the paper's prior samples).
     terminal_correction : bool
@@ -324,6 +326,9 @@ def make_policy(name: str, model: InteractionModel, *, alpha_true: float | None 
         phase = TimeAligned(alpha_true=alpha_true, **kw)
     elif name == "fixed-phase":
         phase = FixedPhase(**kw)
+    elif name == "online-tracker":
+        phase = Tracking(observe_distance=observe_distance,
+                         **({} if n_samples is None else {"n_particles": n_samples}))
     else:
         raise UnknownNameError("policy", name, POLICY_NAMES)
     jr = arm_joint_range() if joint_range is None else np.asarray(joint_range, dtype=float)

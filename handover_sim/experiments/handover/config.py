@@ -6,11 +6,14 @@ from dataclasses import dataclass
 
 from handover_sim.errors import UnknownNameError
 from handover_sim.policy.phase import Continuous, PlanOnce
+from handover_sim.policy.policy import POLICY_NAMES
+from handover_sim.policy.tracking import Tracking
 
 __all__ = ["SCHEMA", "STRESS_CONDITIONS", "LoocvConfig", "sensor_noise"]
 
 SCHEMA = "handover_sim.loocv/1"
-STRESS_CONDITIONS = ("nominal", "noise_1cm", "occlusion_30pct", "duration_outside_30pct", "pause")
+STRESS_CONDITIONS = ("nominal", "noise_1cm", "occlusion_30pct", "duration_outside_30pct", "pause",
+                     "speed_change")
 
 
 @dataclass(frozen=True)
@@ -37,6 +40,8 @@ class LoocvConfig:
     paper_samples, continuous_samples : int
         Phase samples of the paper mode (15, as in the paper) and of the continuous mode (the
         continuous estimator's default).
+    tracker_particles : int
+        Particles of the "online-tracker" policy's phase tracker.
     obs_noise_std : float
         Motion-capture noise of the wrist observation, m (the "noise_1cm" condition uses 0.01).
     model_wrist_noise : float
@@ -51,6 +56,8 @@ class LoocvConfig:
         does.
     condition : str
         One of :data:`STRESS_CONDITIONS` ("nominal" is the plain LOOCV).
+    terminal_correction : bool
+        The policies use the corrections near the handover (False: the ProMP alone).
     """
 
     methods: tuple[str, ...] = ("online-paper", "online-continuous", "time-aligned", "fixed-phase")
@@ -61,15 +68,20 @@ class LoocvConfig:
     observe_distance: float = 0.5
     paper_samples: int = PlanOnce.DEFAULT_N_SAMPLES
     continuous_samples: int = Continuous.DEFAULT_N_SAMPLES
+    tracker_particles: int = Tracking.DEFAULT_N_PARTICLES
     obs_noise_std: float = 0.001
     model_wrist_noise: float = 0.003
     phase_prior_scale: float = 1.0
     refine: int = 4
     condition: str = "nominal"
+    terminal_correction: bool = True
 
     def __post_init__(self):
         if self.condition not in STRESS_CONDITIONS:
             raise UnknownNameError("condition", self.condition, STRESS_CONDITIONS)
+        for m in self.methods:
+            if m not in POLICY_NAMES:
+                raise UnknownNameError("policy", m, POLICY_NAMES)
 
     @classmethod
     def from_dict(cls, d: dict) -> "LoocvConfig":

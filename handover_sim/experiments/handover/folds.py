@@ -140,6 +140,10 @@ def test_motion(demo, condition: str, durations: np.ndarray, fold: int):
         d["duration"] = 0.7 * lo if fold % 2 == 0 else 1.3 * hi
     elif condition == "pause":
         d["pause_at"], d["pause_s"] = 0.5, 1.0
+    elif condition == "speed_change":
+        # the two-phase profiles: the phase rate runs from 1.5 to 0.5 of the mean (fast-slow) or
+        # back; the second half of the time is 1.67x slower (faster) than the first on average
+        d["profile"] = "fast-slow" if fold % 2 == 0 else "slow-fast"
     motion = HumanMotion(**d)
     if condition == "occlusion_30pct":
         # 30% of the observation window (start to 50 cm of wrist motion) occluded, in its middle
@@ -184,11 +188,13 @@ def fold_policy(name: str, model, motion, config: LoocvConfig, fold: int, *, joi
     from handover_sim.policy import make_policy
 
     j = config.methods.index(name) if name in config.methods else len(config.methods)
-    n_samples = config.continuous_samples if name == "online-continuous" else config.paper_samples
+    n_samples = {"online-continuous": config.continuous_samples,
+                 "online-tracker": config.tracker_particles}.get(name, config.paper_samples)
     return make_policy(name, model, alpha_true=1.0 / motion.t_end,
                        rng=fold_seed(config.seed, fold, STREAM_POLICY + j),
                        observe_distance=config.observe_distance, n_samples=n_samples,
-                       refine=config.refine, joint_range=joint_range)
+                       refine=config.refine, joint_range=joint_range,
+                       terminal_correction=config.terminal_correction)
 
 
 def recorded_trajectories(train, config: LoocvConfig, fold: int) -> list[np.ndarray]:

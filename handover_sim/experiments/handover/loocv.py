@@ -112,16 +112,22 @@ def _ensure_demos(path, *, seed: int, progress: bool) -> Path:
 
 def run_loocv_cli(*, out_dir="results/loocv", demos_path=None, seed=0, workers=None, stress=False,
                   folds=None, progress=True, phase_prior_scale: float = 1.0,
-                  refine: int = 4, keep_artifacts: tuple[int, ...] = ()) -> dict[str, Any]:
+                  refine: int = 4, keep_artifacts: tuple[int, ...] = (), methods=None,
+                  conditions=None, terminal_correction: bool = True) -> dict[str, Any]:
     """``handover-sim loocv``: nominal LOOCV (and the stress conditions), tables printed and written.
 
     ``keep_artifacts``: folds of the nominal condition whose artifacts to keep (see :func:`run_loocv`).
+    ``methods``: policy names (default the config's); ``conditions``: stress conditions to run
+    (default all with ``stress``, else nominal only); ``terminal_correction``: as the config's.
     """
     demos_path = demos_path or _ensure_demos("data/demos.npz", seed=seed, progress=progress)
-    conditions = STRESS_CONDITIONS if stress else ("nominal",)
+    if conditions is None:
+        conditions = STRESS_CONDITIONS if stress else ("nominal",)
+    extra = {} if methods is None else {"methods": tuple(methods)}
     results = {}
     for cond in conditions:
-        cfg = LoocvConfig(seed=seed, condition=cond, phase_prior_scale=phase_prior_scale, refine=refine)
+        cfg = LoocvConfig(seed=seed, condition=cond, phase_prior_scale=phase_prior_scale, refine=refine,
+                          terminal_correction=terminal_correction, **extra)
         t0 = time.perf_counter()
         res = run_loocv(demos_path, cfg, folds=folds, workers=workers, progress=progress,
                         keep_artifacts=keep_artifacts if cond == "nominal" else ())
@@ -131,7 +137,7 @@ def run_loocv_cli(*, out_dir="results/loocv", demos_path=None, seed=0, workers=N
         print(f"wall time: {wall:.1f} s ({len(set(r['fold'] for r in res['folds']))} folds, "
               f"{len(cfg.methods)} methods, workers={workers or os.cpu_count()})\n")
         results[cond] = res
-    if stress:
+    if stress or len(conditions) > 1:
         print(format_stress_summary(results))
         write_stress_summary(results, out_dir)
     return results

@@ -5,7 +5,9 @@ Per fold and method (the records of ``folds`` in ``loocv.json``):
 - ``outcome``: success or the failure kind (see :mod:`handover_sim.sim.episode`);
 - ``joint_rms``: RMS (rad) over the approach, ``t in [0, T_i]`` and the 7 joints, of the measured
   joints minus the taught ones (nominal condition only);
-- ``pred_joint_rms``: the same for the mean of the prediction made at the decision (50 cm);
+- ``pred_joint_rms``: the same for the mean of the prediction made at the decision (50 cm), over
+  the rows it covers (all for the ProMP predictors; from the decision on for the phase tracker,
+  which predicts forward only);
 - ``grasp_error``: distance (m) of the grasp site from the cup grasp point when the gripper was
   commanded closed;
 - ``timing_error``: close command time minus the human's arrival time (s; > 0 is late);
@@ -71,8 +73,10 @@ def episode_record(res, policy, test, motion, *, fold: int, method: str, conditi
         if nominal:
             mu, var = _on_grid(pred, T)
             mu, sd = mu[:, list(ROBOT_DIMS)], np.sqrt(var[:, list(ROBOT_DIMS)])
-            rec["pred_joint_rms"] = float(np.sqrt(np.mean((mu - q_true) ** 2)))
-            rec["coverage"] = float(np.mean(np.abs(q_true - mu) <= 2 * sd))
+            # over the rows the prediction covers (the tracker's predicts from the decision on)
+            ok = np.all(np.isfinite(mu), axis=1) & np.all(np.isfinite(sd), axis=1)
+            rec["pred_joint_rms"] = float(np.sqrt(np.mean((mu[ok] - q_true[ok]) ** 2)))
+            rec["coverage"] = float(np.mean(np.abs(q_true[ok] - mu[ok]) <= 2 * sd[ok]))
     for k in ("decision_t", "alpha_rel_error", "log_evidence_per_coord", "pred_joint_rms", "coverage"):
         rec.setdefault(k, None)
     return rec
