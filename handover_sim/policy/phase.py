@@ -57,11 +57,14 @@ class PhaseUpdate(NamedTuple):
     wrist_path : ndarray, shape (T, 3), or None
         A refreshed predicted wrist path (m) for the corrections, or None. A ``prediction`` whose
         wrist rows are finite replaces it.
+    hold : bool
+        The person stands still: the policy repeats its last command at this step.
     """
 
     prediction: Any = None
     final: bool = False
     wrist_path: np.ndarray | None = None
+    hold: bool = False
 
 
 _NOTHING = PhaseUpdate()

@@ -182,6 +182,7 @@ class HandoverPolicy:
         self.plan_ = None
         self.wrist_path_ = None  # (T, 3) predicted wrist path (m), from the last plan that has it
         self.closed_ = False
+        self.holding_ = False
         self.n_plans_ = 0
         self.history_: list[tuple[float, np.ndarray, np.ndarray]] = []
         self.phase.reset(self.model, dt=self.dt_, rng=check_random_state(self.rng),
@@ -217,10 +218,13 @@ class HandoverPolicy:
         if obs.cup_released:
             self.q_last_ = self.carry.step(obs.t, self.q_last_, self.q0_)
             return Action(q_target=self.q_last_.copy(), gripper=1.0)
+        self.holding_ = False
         if not self.declined and not self.closed_:
             self._update_plan(obs)
         if self.plan_ is None or self.declined:
             q = self.q0_
+        elif self.holding_:
+            q = self.q_last_  # the phase estimator sees the person stand still: wait in place
         else:
             plan = self.plan_
             k = min(obs.step + 1, plan.mean.shape[0] - 1)
@@ -254,6 +258,7 @@ class HandoverPolicy:
     # --- pieces ---------------------------------------------------------------------------
     def _update_plan(self, obs: Observation) -> None:
         upd = self.phase.update(obs, self.wrist_)
+        self.holding_ = bool(upd.hold) and self.plan_ is not None
         if upd.wrist_path is not None:
             self.wrist_path_ = upd.wrist_path
         if upd.prediction is not None:

@@ -12,7 +12,11 @@ Safe waiting: while the tracker's posterior probability that the person stands s
 ``hold_p_stopped`` (and the phase is before ``hold_until``), no new plan is handed over, so the
 robot keeps the last commanded posture and never advances toward the person; the tracker keeps
 taking in rows, and the first step at which the person is seen moving again brings a new plan
-(which starts from the robot's command, so the resumption is smooth). A row the tracker rejects as
+(which starts from the robot's command, so the resumption is smooth). A person who stands still
+where the demonstrations handed over (the cup estimate inside the model's ``cup_box``) is offering
+the cup, not pausing on the way: near the end of a reach the wrist barely moves and a stop cannot
+be told from a slower phase, so the robot then finishes its reach, from the tracked phase to 1 at
+the mean training speed (the tracker's mean at those phases), and stops re-planning. A row the tracker rejects as
 an outlier (degenerate weights: every particle at -inf log likelihood) and any non-finite
 prediction also hold the last plan; the commands never become NaN.
 """
@@ -28,7 +32,8 @@ from handover_sim.policy.model import ROBOT_DIMS, WRIST_DIMS, InteractionModel
 from handover_sim.policy.phase import PhaseUpdate, _check_int, _Estimator
 from handover_sim.policy.wrist import WristHistory
 from handover_sim.promp.infer import Prediction
-from handover_sim.promp.track import PhaseTracker
+from handover_sim.policy.corrections import in_box
+from handover_sim.promp.track import PhaseTracker, TrackPrediction
 
 __all__ = ["Tracking"]
 
@@ -65,6 +70,9 @@ class Tracking(_Estimator):
     hold_until : float
         The hold applies only before this phase: at the end of the reach the wrist barely moves
         and a stop cannot be told from arrival.
+    resume_speed : float
+        After a stop, the plan's phase advances at most at this factor times the tracked speed
+        before the stop.
     path_every : int
         Control steps between refreshes of the predicted wrist path (for the corrections that
         use it).
@@ -77,7 +85,8 @@ class Tracking(_Estimator):
     def __init__(self, *, observe_distance: float = 0.5, n_particles: int = DEFAULT_N_PARTICLES,
                  process_noise: float = 0.3, stop_rate: float = 1.0, resume_rate: float = 1.0,
                  resample_below: float = 0.5, start_distance: float = 0.03, start_window: int = 10,
-                 hold_p_stopped: float = 0.5, hold_until: float = 0.9, path_every: int = 10):
+                 hold_p_stopped: float = 0.5, hold_until: float = 0.9, resume_speed: float = 1.0,
+                 path_every: int = 10):
         super().__init__(observe_distance=observe_distance, n_samples=n_particles, refine=0,
                          refine_floor=0.0)
         self.n_particles = _check_int("n_particles", n_particles, 2)
@@ -90,6 +99,9 @@ class Tracking(_Estimator):
         self.hold_p_stopped = _check_unit("hold_p_stopped", hold_p_stopped)
         self.hold_until = _check_unit("hold_until", hold_until)
         self.path_every = _check_int("path_every (steps)", path_every, 1)
+        self.resume_speed = float(resume_speed)
+        if not math.isfinite(self.resume_speed) or self.resume_speed <= 0:
+            raise InvalidInputError(f"resume_speed must be a finite factor > 0, got {resume_speed!r}")
 
     def reset(self, model: InteractionModel, *, dt: float, rng: np.random.Generator,
               wrist_path: bool = False) -> None:
@@ -104,6 +116,10 @@ class Tracking(_Estimator):
         self._path_at = None
         self.n_outliers_ = 0
         self.n_held_ = 0
+        self.finished_ = False
+        self._zdot_ref = 0.0
+        self._z_plan = 0.0
+        self._z_last = 0.0
         #: per control step: (t, z_mean, z_sd, p_stopped, zdot_mean), the tracker's estimate
         self.log_: list[tuple[float, float, float, float, float]] = []
 
@@ -135,9 +151,8 @@ class Tracking(_Estimator):
         """Rows until the phase reaches 1 at the current mean speed (at most the model's longest
         duration)."""
         cap = int(math.ceil(self.model_.promp.max_duration_ / self.dt_))
-        if st.zdot_mean <= 0:
-            return cap
-        return int(min(cap, math.ceil((1.0 - st.z_mean) / st.zdot_mean / self.dt_))) + 1
+        rows = max(0.0, 1.0 - st.z_mean) / max(st.zdot_mean, 1e-12) / self.dt_
+        return int(min(cap, math.ceil(rows))) + 1 if math.isfinite(rows) else cap + 1
 
     def _prediction(self, k: int, tp, st, *, n_rows: int) -> Prediction | None:
         """A Prediction of ``n_rows`` rows from the tracker's prediction ``tp`` placed at rows k...;
@@ -170,6 +185,8 @@ class Tracking(_Estimator):
         return float(st.log_evidence / max(1, wrist.n_finite))
 
     def update(self, obs, wrist: WristHistory) -> PhaseUpdate:
+        if self.finished_:
+            return _NOTHING
         st = self.tracker_.update(np.asarray(obs.wrist, dtype=float), self.dt_)
         self.log_.append((float(obs.t), st.z_mean, st.z_sd, st.p_stopped, st.zdot_mean))
         if st.outlier:
@@ -198,15 +215,53 @@ class Tracking(_Estimator):
             if pred is not None:
                 self._record_decision(obs, pred, wrist)
                 self.decision_["log_evidence_per_coord"] = self._evidence(st, wrist)
-        if (not first and st.p_stopped >= self.hold_p_stopped and st.z_mean < self.hold_until):
+        if not first and st.p_stopped >= self.hold_p_stopped and st.z_mean < self.hold_until:
+            cup = wrist.cup_estimate(self.model_.cup_offset, window=self.start_window)
+            if cup is not None and in_box(cup, self.model_.cup_box):
+                # stopped where the demonstrations handed over: the person offers the cup
+                plan = self._finish(k, st)
+                if plan is not None:
+                    self.finished_ = True
+                    return PhaseUpdate(plan, final=True, wrist_path=path)
+            if self.n_held_ == 0:
+                self._z_plan = self._z_last
             self.n_held_ += 1
-            return PhaseUpdate(wrist_path=path)  # the person stands still: keep the posture
-        tp = self.tracker_.predict([0, 1], out_dims=list(ROBOT_DIMS), return_var=first, dt=self.dt_)
+            return PhaseUpdate(wrist_path=path, hold=True)  # the person stands still: keep the posture
+        if self.n_held_ == 0:
+            self._zdot_ref = st.zdot_mean  # the speed of the movement before any stop, 1/s
+            tp = self.tracker_.predict([0, 1], out_dims=list(ROBOT_DIMS), return_var=first, dt=self.dt_)
+        else:
+            tp = self._governed(st)
         pred = self._prediction(k, tp, st, n_rows=k + 2)
+        self._z_last = float(tp.z_mean[0])
         if pred is None:
             return PhaseUpdate(wrist_path=path)
         self.planned_ = True
         return PhaseUpdate(pred, wrist_path=path)
+
+    def _governed(self, st) -> TrackPrediction:
+        """Rows k, k + 1 after a stop: the plan's phase follows the tracker's but advances at most
+        at ``resume_speed`` times the speed before the stop (the person resumes at about the
+        speed they had; a tracker that runs ahead after a pause would bring the robot into the
+        handover place before the hand)."""
+        step = self.resume_speed * self._zdot_ref * self.dt_
+        z0 = min(st.z_mean, self._z_plan + step)
+        z = np.clip([z0, z0 + max(0.0, min(st.zdot_mean * self.dt_, step))], 0.0, 1.0)
+        self._z_plan = z0
+        mean = self.tracker_.predict_at(z, out_dims=list(ROBOT_DIMS))
+        return TrackPrediction(steps=np.arange(2), t=np.arange(2) * self.dt_, z_mean=z, z_var=np.zeros(2),
+                               mean=mean, var=np.full_like(mean, np.nan))
+
+    def _finish(self, k: int, st) -> Prediction | None:
+        """A plan from the current phase to 1 at the mean training speed, from row k on."""
+        n = int(math.ceil(max(0.0, 1.0 - st.z_mean) / (self.model_.mean_alpha * self.dt_))) + 2
+        z = np.minimum(1.0, st.z_mean + self.model_.mean_alpha * self.dt_ * np.arange(n))
+        mean = self.tracker_.predict_at(z, out_dims=list(ROBOT_DIMS))
+        if not np.all(np.isfinite(mean[:, list(ROBOT_DIMS)])):
+            return None
+        tp = TrackPrediction(steps=np.arange(n), t=np.arange(n) * self.dt_, z_mean=z, z_var=np.zeros(n),
+                             mean=mean, var=np.full_like(mean, np.nan))
+        return self._prediction(k, tp, st, n_rows=k + n)
 
     def complete(self, plan):
         """The plan as it is: a tracker plan holds the rows it is used for (the command of a step

@@ -451,3 +451,31 @@ class PhaseTracker:
             var_full[:, list(out)] = var + np.asarray(model.noise_var_, float)[list(out)]
         return TrackPrediction(steps=st, t=st * dt, z_mean=z_mean, z_var=z_var, mean=mean_full,
                                var=var_full)
+
+    def predict_at(self, z, *, out_dims=None) -> np.ndarray:
+        """Moment-matched mean (eq. 23, 25) of the DoFs at given phases, the same for every
+        particle: sum_s w_s Psi(z) E[w | particle s's rows].
+
+        Parameters
+        ----------
+        z : array_like, shape (R,), phases in [0, 1]
+        out_dims : sequence of int, DoFs to compute (default all); the others are NaN
+
+        Returns
+        -------
+        ndarray, shape (R, D)
+        """
+        model = self.model
+        D, N = model.n_dofs, self._N
+        z = np.atleast_1d(np.asarray(z, dtype=float))
+        if z.ndim != 1 or not z.size or not np.all(np.isfinite(z)) or np.any((z < 0) | (z > 1)):
+            raise InvalidInputError(f"z must be a 1-d array of phases in [0, 1], got {z!r}")
+        out = tuple(range(D)) if out_dims is None else tuple(int(d) for d in out_dims)
+        if not out or any(d < 0 or d >= D for d in out) or len(set(out)) != len(out):
+            raise InvalidInputError(f"out_dims must be distinct DoF indices in [0, {D}), got {list(out)}")
+        Ui = np.concatenate([d * N + np.arange(N) for d in out])
+        m_bar = self.weights @ self._m  # the mixture is linear in the weight means
+        mu_U = self._mu[Ui] + self._J[Ui] @ (m_bar - self._mu_o)
+        mean = np.full((z.size, D), np.nan)
+        mean[:, list(out)] = self._basis(z) @ mu_U.reshape(len(out), N).T
+        return mean

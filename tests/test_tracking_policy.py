@@ -1,0 +1,146 @@
+"""The continuous mode with the phase tracker ("online-tracker"): holding through a pause, outlier
+rows, the speed_change condition, and a closed-loop fold under a pause."""
+
+import numpy as np
+import pytest
+
+from handover_sim.demos import make_demos
+from handover_sim.errors import UnknownNameError
+from handover_sim.experiments.handover import LoocvConfig, run_fold
+from handover_sim.experiments.handover.folds import test_motion
+from handover_sim.policy import POLICY_NAMES, Tracking, fit_interaction_model, make_policy
+from handover_sim.promp.track import PhaseTracker
+from handover_sim.sim.human import HumanMotion, observe
+from handover_sim.sim.task import Observation
+
+
+@pytest.fixture(scope="module")
+def demos():
+    return make_demos(n=10, seed=2, progress=False)
+
+
+@pytest.fixture(scope="module")
+def model(demos):
+    train = list(demos)[1:]
+    return fit_interaction_model([d.trajectory() for d in train], demos.dt,
+                                 cup_offsets=np.array([d.cup_place - d.place for d in train]),
+                                 noise_std=(0.003, 0.003), max_iter=3)
+
+
+def _obs(k, dt, wrist, q):
+    return Observation(t=k * dt, step=k, wrist=wrist, q=q, qd=np.zeros(7), grasp_pos=np.zeros(3),
+                       grasp_jac=np.zeros((3, 7)), fingers_on_cup=(False, False), cup_released=False)
+
+
+def _drive(policy, wrist_rows, q0, dt):
+    policy.reset(q0=q0, dt=dt)
+    cmds = []
+    for k, w in enumerate(wrist_rows):
+        cmds.append(policy.act(_obs(k, dt, w, cmds[-1] if cmds else q0)).q_target)
+    return np.array(cmds)
+
+
+def _paused(demo, pause_s=1.0):
+    d = dict(demo.motion)
+    d["pause_at"], d["pause_s"] = 0.5, pause_s
+    return HumanMotion(**d)
+
+
+def test_the_tracker_policy_is_registered():
+    assert "online-tracker" in POLICY_NAMES
+    with pytest.raises(UnknownNameError, match="online-tracker"):
+        LoocvConfig(methods=("online-trackr",))
+
+
+def test_the_phase_and_the_robot_hold_during_a_pause_and_resume_after(model, demos):
+    d = demos[0]  # held out of the training set
+    motion = _paused(d)
+    t = motion.times(d.dt)
+    rows = observe(motion.wrist(t), 0, noise_std=0.001)
+    pol = make_policy("online-tracker", model, rng=0, terminal_correction=False)
+    cmds = _drive(pol, rows, d.q[0], d.dt)
+    log = pol.phase.track_log  # t, z mean, z sd, p(stopped), zdot mean
+    z_true = motion.phase(t)
+    still = np.flatnonzero(np.abs(np.diff(z_true, prepend=-1.0)) < 1e-12)
+    plateau = still[(t[still] > 0.2) & (t[still] < motion.t_end - 0.2)]  # the pause, not the end
+    # the tracker needs a few rows of a still wrist to tell a stop from a slow phase: judge the
+    # pause from 0.3 s after the wrist stood still on
+    held = plateau[t[plateau] >= t[plateau[0]] + 0.3]
+    assert held.size > 40
+    assert np.all(log[held, 3] > 0.5)  # p(stopped)
+    assert np.ptp(log[held, 1]) < 0.01  # the phase estimate stands still
+    # the robot stands still too. A re-plan's start offset decays with time constant replan_tau
+    # (0.2 s), so the command lags the plan by about that much; in the hold it settles onto the
+    # posture of the phase where the person stopped, and then stays: over the hold's second half
+    # it moves by < 1 mrad, and over the whole hold by < 10 % of what it moves in the same time of
+    # the unpaused reach
+    k0, k1 = held[0], held[-1]
+    km = held[held.size // 2]
+    moved = np.abs(cmds[k1] - cmds[k0]).max()
+    late = np.abs(cmds[k1] - cmds[km]).max()
+    plain = HumanMotion(**d.motion)
+    unpaused = _drive(make_policy("online-tracker", model, rng=0, terminal_correction=False),
+                      observe(plain.wrist(plain.times(d.dt)), 0, noise_std=0.001), d.q[0], d.dt)
+    free = np.abs(unpaused[k1] - unpaused[k0]).max()
+    assert late < 1e-3, (late, moved, free)
+    assert moved < 0.1 * free, (late, moved, free)
+    # and both resume: the phase reaches the end of the reach after the pause
+    assert log[-1, 1] > 0.95
+    assert np.all(np.isfinite(cmds))
+
+
+def test_outlier_rows_hold_the_command_and_never_make_it_nan(model, demos):
+    d = demos[0]
+    motion = HumanMotion(**d.motion)
+    rows = observe(motion.wrist(motion.times(d.dt)), 1, noise_std=0.001)
+    k_bad = rows.shape[0] // 2
+    rows[k_bad:k_bad + 5] = 1e160  # far beyond any particle's predictive density: -inf likelihood
+    pol = make_policy("online-tracker", model, rng=0, terminal_correction=False)
+    cmds = _drive(pol, rows, d.q[0], d.dt)
+    assert np.all(np.isfinite(cmds))
+    assert pol.phase.n_outliers_ == 5
+    assert np.all(pol.phase.track_log[k_bad:k_bad + 5, 1] == pol.phase.track_log[k_bad - 1, 1])
+    # held: the commands across the outlier rows move by no more than the plan's own last step
+    step = np.abs(cmds[k_bad - 1] - cmds[k_bad - 2]).max()
+    assert np.abs(cmds[k_bad + 4] - cmds[k_bad - 1]).max() <= 5 * step + 1e-9
+
+
+def test_predict_at_equals_predict_when_all_particles_share_the_phase(model, demos):
+    tr = PhaseTracker(model.promp, dims=(0, 1, 2), n_particles=8, rng=0)
+    tr.update(demos[0].wrist[0])  # the first row: every particle is at z = 0
+    a = tr.predict([0], return_var=False).mean
+    b = tr.predict_at([0.0])
+    np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("fold", [0, 1])
+def test_speed_change_motion_really_changes_speed(demos, fold):
+    d = demos[fold]
+    durations = np.array([x.duration for x in demos])
+    motion, occlusion = test_motion(d, "speed_change", durations, fold)
+    nominal, _ = test_motion(d, "nominal", durations, fold)
+    assert occlusion is None
+    assert motion.t_end == pytest.approx(nominal.t_end)  # same duration, same path ends
+    np.testing.assert_allclose(motion.wrist([motion.t_end])[0], nominal.wrist([nominal.t_end])[0])
+    half = motion.t_end / 2
+    z_half = float(motion.phase([half])[0])
+    first, second = z_half / half, (1.0 - z_half) / half  # mean phase rate per half, 1/s
+    ratio = first / second if fold % 2 == 0 else second / first
+    assert 1.5 <= ratio <= 2.0  # the second half 1.5-2x slower (even folds) or faster (odd)
+    # and the nominal one does not change speed
+    zn = float(nominal.phase([half])[0])
+    assert zn == pytest.approx(0.5)
+
+
+@pytest.fixture(scope="module")
+def demo_set12():
+    return make_demos(n=12, seed=0, progress=False)
+
+
+@pytest.mark.slow
+def test_closed_loop_fold_under_a_pause_takes_the_cup_without_contact(demo_set12):
+    order = np.argsort([x.duration for x in demo_set12], kind="stable")
+    fold = int(order[len(order) // 2])  # a median-speed fold
+    cfg = LoocvConfig(methods=("online-tracker",), condition="pause")
+    rec = run_fold(demo_set12, fold, cfg).records[0]
+    assert rec["outcome"] == "success", rec  # not "human_contact", "dropped" or a timeout
