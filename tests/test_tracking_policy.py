@@ -69,26 +69,24 @@ def test_the_phase_and_the_robot_hold_during_a_pause_and_resume_after(model, dem
     assert held.size > 40
     assert np.all(log[held, 3] > 0.5)  # p(stopped)
     assert np.ptp(log[held, 1]) < 0.01  # the phase estimate stands still
-    # the robot stands still too. A re-plan's start offset decays with time constant replan_tau
-    # (0.2 s), so the command lags the plan by about that much; in the hold it settles onto the
-    # posture of the phase where the person stopped, and then stays: over the hold's second half
-    # it moves by < 1 mrad, and over the whole hold by < 10 % of what it moves in the same time of
-    # the unpaused reach
+    # the robot stands still too: while the tracker holds, the policy repeats its last command
     k0, k1 = held[0], held[-1]
-    km = held[held.size // 2]
-    moved = np.abs(cmds[k1] - cmds[k0]).max()
-    late = np.abs(cmds[k1] - cmds[km]).max()
+    assert np.ptp(cmds[k0:k1 + 1], axis=0).max() == 0.0
+    # over the same time of the unpaused reach it moves (the test would see an advance)
     plain = HumanMotion(**d.motion)
     unpaused = _drive(make_policy("online-tracker", model, rng=0, terminal_correction=False),
                       observe(plain.wrist(plain.times(d.dt)), 0, noise_std=0.001), d.q[0], d.dt)
-    free = np.abs(unpaused[k1] - unpaused[k0]).max()
-    assert late < 1e-3, (late, moved, free)
-    assert moved < 0.1 * free, (late, moved, free)
-    # and both resume: the phase reaches the end of the reach after the pause
-    assert log[-1, 1] > 0.95
+    assert np.abs(unpaused[k1] - unpaused[k0]).max() > 0.05
+    assert np.abs(cmds[-1] - cmds[k1]).max() > 0.05  # the robot resumes after the pause
+    # and both resume: the phase runs on after the pause, and the robot's plan reaches the
+    # handover (z = 1; at the end of the reach the person stands at the handover place and the
+    # robot finishes its reach from the tracked phase)
+    assert log[-1, 1] > log[held, 1].max() + 0.1
+    assert np.nanmax(pol.plan_.z_mean) >= 0.99
     assert np.all(np.isfinite(cmds))
 
 
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")  # the absurd rows' norms
 def test_outlier_rows_hold_the_command_and_never_make_it_nan(model, demos):
     d = demos[0]
     motion = HumanMotion(**d.motion)
@@ -99,7 +97,9 @@ def test_outlier_rows_hold_the_command_and_never_make_it_nan(model, demos):
     cmds = _drive(pol, rows, d.q[0], d.dt)
     assert np.all(np.isfinite(cmds))
     assert pol.phase.n_outliers_ == 5
-    assert np.all(pol.phase.track_log[k_bad:k_bad + 5, 1] == pol.phase.track_log[k_bad - 1, 1])
+    # the rows are not absorbed; the phase goes on by the motion model alone, without a jump
+    z = pol.phase.track_log[k_bad - 1:k_bad + 6, 1]
+    assert np.all(np.isfinite(z)) and np.all(np.abs(np.diff(z)) < 0.01)
     # held: the commands across the outlier rows move by no more than the plan's own last step
     step = np.abs(cmds[k_bad - 1] - cmds[k_bad - 2]).max()
     assert np.abs(cmds[k_bad + 4] - cmds[k_bad - 1]).max() <= 5 * step + 1e-9

@@ -16,7 +16,11 @@ taking in rows, and the first step at which the person is seen moving again brin
 where the demonstrations handed over (the cup estimate inside the model's ``cup_box``) is offering
 the cup, not pausing on the way: near the end of a reach the wrist barely moves and a stop cannot
 be told from a slower phase, so the robot then finishes its reach, from the tracked phase to 1 at
-the mean training speed (the tracker's mean at those phases), and stops re-planning. A row the tracker rejects as
+the person's mean speed before any stop or the mean training speed, whichever is faster (the
+tracker's mean at those phases), and stops re-planning. After a stop, the plan's phase follows the
+tracker's but advances no faster than ``resume_speed`` times the person's mean speed before the
+stop: a tracker that runs ahead after a pause would bring the robot into the handover place before
+the hand. A row the tracker rejects as
 an outlier (degenerate weights: every particle at -inf log likelihood) and any non-finite
 prediction also hold the last plan; the commands never become NaN.
 """
@@ -228,7 +232,9 @@ class Tracking(_Estimator):
             self.n_held_ += 1
             return PhaseUpdate(wrist_path=path, hold=True)  # the person stands still: keep the posture
         if self.n_held_ == 0:
-            self._zdot_ref = st.zdot_mean  # the speed of the movement before any stop, 1/s
+            # the mean phase speed so far, 1/s (z / t, the linear phase fitting the movement until
+            # now): the speed just before a stop is that of the slowing down into it
+            self._zdot_ref = st.z_mean / max(obs.t, self.dt_)
             tp = self.tracker_.predict([0, 1], out_dims=list(ROBOT_DIMS), return_var=first, dt=self.dt_)
         else:
             tp = self._governed(st)
@@ -241,9 +247,7 @@ class Tracking(_Estimator):
 
     def _governed(self, st) -> TrackPrediction:
         """Rows k, k + 1 after a stop: the plan's phase follows the tracker's but advances at most
-        at ``resume_speed`` times the speed before the stop (the person resumes at about the
-        speed they had; a tracker that runs ahead after a pause would bring the robot into the
-        handover place before the hand)."""
+        at ``resume_speed`` times the mean speed before the stop."""
         step = self.resume_speed * self._zdot_ref * self.dt_
         z0 = min(st.z_mean, self._z_plan + step)
         z = np.clip([z0, z0 + max(0.0, min(st.zdot_mean * self.dt_, step))], 0.0, 1.0)
@@ -253,9 +257,11 @@ class Tracking(_Estimator):
                                mean=mean, var=np.full_like(mean, np.nan))
 
     def _finish(self, k: int, st) -> Prediction | None:
-        """A plan from the current phase to 1 at the mean training speed, from row k on."""
-        n = int(math.ceil(max(0.0, 1.0 - st.z_mean) / (self.model_.mean_alpha * self.dt_))) + 2
-        z = np.minimum(1.0, st.z_mean + self.model_.mean_alpha * self.dt_ * np.arange(n))
+        """A plan from the current phase to 1, from row k on, at the mean phase speed of the
+        movement before any stop or the mean training speed, whichever is faster."""
+        rate = max(self.model_.mean_alpha, self._zdot_ref)
+        n = int(math.ceil(max(0.0, 1.0 - st.z_mean) / (rate * self.dt_))) + 2
+        z = np.minimum(1.0, st.z_mean + rate * self.dt_ * np.arange(n))
         mean = self.tracker_.predict_at(z, out_dims=list(ROBOT_DIMS))
         if not np.all(np.isfinite(mean[:, list(ROBOT_DIMS)])):
             return None
