@@ -223,7 +223,7 @@ class Tracking(_Estimator):
             cup = wrist.cup_estimate(self.model_.cup_offset, window=self.start_window)
             if cup is not None and in_box(cup, self.model_.cup_box):
                 # stopped where the demonstrations handed over: the person offers the cup
-                plan = self._finish(k, st)
+                plan = self._finish(k, st, self._z_last)
                 if plan is not None:
                     self.finished_ = True
                     return PhaseUpdate(plan, final=True, wrist_path=path)
@@ -256,12 +256,12 @@ class Tracking(_Estimator):
         return TrackPrediction(steps=np.arange(2), t=np.arange(2) * self.dt_, z_mean=z, z_var=np.zeros(2),
                                mean=mean, var=np.full_like(mean, np.nan))
 
-    def _finish(self, k: int, st) -> Prediction | None:
-        """A plan from the current phase to 1, from row k on, at the mean phase speed of the
-        movement before any stop or the mean training speed, whichever is faster."""
+    def _finish(self, k: int, st, z0: float) -> Prediction | None:
+        """A plan from the last plan's phase ``z0`` to 1, from row k on, at the mean phase speed of
+        the movement before any stop or the mean training speed, whichever is faster."""
         rate = max(self.model_.mean_alpha, self._zdot_ref)
-        n = int(math.ceil(max(0.0, 1.0 - st.z_mean) / (rate * self.dt_))) + 2
-        z = np.minimum(1.0, st.z_mean + rate * self.dt_ * np.arange(n))
+        n = int(math.ceil(max(0.0, 1.0 - z0) / (rate * self.dt_))) + 2
+        z = np.clip(z0 + rate * self.dt_ * np.arange(n), 0.0, 1.0)
         mean = self.tracker_.predict_at(z, out_dims=list(ROBOT_DIMS))
         if not np.all(np.isfinite(mean[:, list(ROBOT_DIMS)])):
             return None
