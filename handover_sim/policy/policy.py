@@ -27,13 +27,14 @@ from handover_sim.geometry import minimum_jerk_scalar
 from handover_sim.policy.corrections import CorrectionContext, default_corrections
 from handover_sim.policy.model import InteractionModel
 from handover_sim.policy.phase import Continuous, FixedPhase, PhaseEstimator, PlanOnce, TimeAligned
+from handover_sim.policy.tracking import Tracking
 from handover_sim.policy.wrist import WristHistory
 from handover_sim.sim.task import Action, Observation
 
 __all__ = ["POLICY_NAMES", "PlanBlend", "GripperRule", "Carry", "HandoverPolicy", "make_policy",
            "arm_joint_range"]
 
-POLICY_NAMES = ("online-paper", "online-continuous", "time-aligned", "fixed-phase")
+POLICY_NAMES = ("online-paper", "online-continuous", "time-aligned", "fixed-phase", "online-tracker")
 
 
 @functools.lru_cache(maxsize=1)
@@ -181,6 +182,7 @@ class HandoverPolicy:
         self.plan_ = None
         self.wrist_path_ = None  # (T, 3) predicted wrist path (m), from the last plan that has it
         self.closed_ = False
+        self.holding_ = False
         self.n_plans_ = 0
         self.history_: list[tuple[float, np.ndarray, np.ndarray]] = []
         self.phase.reset(self.model, dt=self.dt_, rng=check_random_state(self.rng),
@@ -216,10 +218,13 @@ class HandoverPolicy:
         if obs.cup_released:
             self.q_last_ = self.carry.step(obs.t, self.q_last_, self.q0_)
             return Action(q_target=self.q_last_.copy(), gripper=1.0)
+        self.holding_ = False
         if not self.declined and not self.closed_:
             self._update_plan(obs)
         if self.plan_ is None or self.declined:
             q = self.q0_
+        elif self.holding_:
+            q = self.q_last_  # the phase estimator sees the person stand still: wait in place
         else:
             plan = self.plan_
             k = min(obs.step + 1, plan.mean.shape[0] - 1)
@@ -253,6 +258,7 @@ class HandoverPolicy:
     # --- pieces ---------------------------------------------------------------------------
     def _update_plan(self, obs: Observation) -> None:
         upd = self.phase.update(obs, self.wrist_)
+        self.holding_ = bool(upd.hold) and self.plan_ is not None
         if upd.wrist_path is not None:
             self.wrist_path_ = upd.wrist_path
         if upd.prediction is not None:
@@ -303,7 +309,8 @@ def make_policy(name: str, model: InteractionModel, *, alpha_true: float | None 
     observe_distance : float
         Wrist displacement (m) of the decision (where plan-once estimators plan).
     n_samples : int, optional
-        Phase samples; default the estimator's (15 plan-once, 20 continuous).
+        Phase samples; default the estimator's (15 plan-once, 20 continuous); for
+        "online-tracker" the tracker's particle count (default 32).
     refine : int
         Rounds of importance resampling of the phase (0: the paper's prior samples).
     terminal_correction : bool
@@ -324,6 +331,9 @@ def make_policy(name: str, model: InteractionModel, *, alpha_true: float | None 
         phase = TimeAligned(alpha_true=alpha_true, **kw)
     elif name == "fixed-phase":
         phase = FixedPhase(**kw)
+    elif name == "online-tracker":
+        phase = Tracking(observe_distance=observe_distance,
+                         **({} if n_samples is None else {"n_particles": n_samples}))
     else:
         raise UnknownNameError("policy", name, POLICY_NAMES)
     jr = arm_joint_range() if joint_range is None else np.asarray(joint_range, dtype=float)
