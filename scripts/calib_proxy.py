@@ -108,13 +108,14 @@ def main(argv=None):
         c = m.calibration_
         conds = [
             ("defaults (calibrated)", m, {}),
+            ("defaults, refine=2", m, {"refine": 2}),
             ("uncalibrated (calibrate=False)", m0, {}),
             ("uncalibrated, noise_var=1e-4 by hand", ProMP(2, n_basis=20, noise_var=[1e-4, 1e-4]).fit(
                 train, DT, calibrate=False), {}),
             ("uncalibrated, noise 1e-4, refine=4", None, {"refine": 4}),
         ]
-        for name, model, kw in conds[:2] if args.quick else conds:
-            model = conds[2][1] if model is None else model
+        for name, model, kw in [conds[0], conds[2]] if args.quick else conds:
+            model = conds[3][1] if model is None else model
             ae, rmse, cv = evaluate(model, test, **kw)
             print(f"{seed} | {name} | {100 * ae:.2f} % | {rmse:.4f} | {cv:.3f}")
         print(f"{seed} | calibrated: noise_var {np.array2string(m.predict_noise_var_, precision=3)} "

@@ -45,7 +45,9 @@ Search (cheap: the phase grids and the sufficient statistics of every fold are c
    kappa (1e-4..1e2) at the best s, and of s again at the best kappa;
 2. half-decade refinement of s, then of kappa;
 3. per-DoF factors: coordinate ascent on log10 s_d in half-decade steps (two passes, |step| <= 2
-   decades from the shared value).
+   decades from the shared value); a step is taken only if it raises the score by more than the
+   standard error of its per-held-out-demo differences (the one-standard-error rule: D - 1 more
+   free values must earn their place, else the shared factor stands).
 A choice on the edge of range 1 raises `CalibrationWarning` naming the values. A quantity the user
 fixed (`noise_var` or `cov_prior` given to `ProMP`) is not searched.
 Fewer than 3 demos: `TooFewDemosError` (leave-one-out needs >= 2 demos for each held-out prior);
@@ -296,9 +298,9 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
         """Mean Gaussian log score of the held-out entries under the predictions (eq. 19-26)."""
         nonlocal n_evals
         n_evals += 1
-        tot = 0.0
+        tot = np.zeros(len(data))  # per held-out demo
         no = noise[list(dims)]
-        for (mu_i, _, lw, items), (Lam_o, ld_o, J, Sc) in zip(data, priors(kappa)):
+        for f_i, ((mu_i, _, lw, items), (Lam_o, ld_o, J, Sc)) in enumerate(zip(data, priors(kappa))):
             G = lw.shape[0]
             for st, Pr, Yr, tg in items:
                 ll, m_o, C_o = _posterior(mu_i[oi], Lam_o, ld_o, st, no)
@@ -315,26 +317,36 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
                 mean = np.einsum("g,grd->rd", w, means)  # eq. (23)
                 v = np.einsum("g,grd->rd", w, np.maximum(var, 0.0) + (means - mean) ** 2)  # eq. (24)
                 e2 = (Yr - mean) ** 2
-                tot += float(np.sum(np.where(tg, -0.5 * (LOG2PI + np.log(v) + e2 / v), 0.0)))
-        return tot / max(n_pred, 1)
+                tot[f_i] += float(np.sum(np.where(tg, -0.5 * (LOG2PI + np.log(v) + e2 / v), 0.0)))
+        return tot / max(n_pred, 1) * len(data)  # mean over folds = the score per predicted value
 
     v = np.asarray(target_var, dtype=float)
     best = None
     results = {}
 
-    def consider(ls, lk, fac):
+    folds_of = {}
+
+    def consider(ls, lk, fac, guard=False):
+        """Score a candidate; it becomes the best if it scores higher (with ``guard``: higher by
+        more than the standard error of the per-fold differences, the one-standard-error rule)."""
         nonlocal best
         key = (round(ls, 6), round(lk, 6), tuple(np.round(fac, 6)))
         if key in results:
             return results[key]
         noise = noise_fixed if noise_fixed is not None else v * 10.0 ** (ls + fac)
         kappa = kappa_fixed if kappa_fixed is not None else 10.0 ** lk
-        val = score(noise, kappa)
+        per = score(noise, kappa)
+        val = float(np.mean(per))
         if not np.isfinite(val):
             val = -np.inf
         results[key] = val
-        if best is None or val > best[0]:
-            best = (val, ls, lk, fac.copy())
+        folds_of[key] = per
+        better = best is None or val > best[0]
+        if better and guard and np.isfinite(val):
+            d = per - folds_of[best[4]]
+            better = float(np.mean(d)) > float(np.std(d, ddof=1)) / math.sqrt(d.size)
+        if better:
+            best = (val, ls, lk, fac.copy(), key)
         return val
 
     fac0 = np.zeros(D)
@@ -378,7 +390,7 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
             consider(ls0, lk0 + step, fac0)
     # 3. per-DoF noise factors, coordinate ascent in half decades
     if noise_fixed is None and D > 1:
-        _, ls, lk, fac = best
+        _, ls, lk, fac, _ = best
         for _ in range(2):
             moved = False
             for d in range(D):
@@ -388,11 +400,11 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
                     if abs(f[d]) > 2.0:
                         continue
                     before = best[0]
-                    consider(ls, lk, f)
+                    consider(ls, lk, f, guard=True)
                     moved |= best[0] > before
             if not moved:
                 break
-    val, ls, lk, fac = best
+    val, ls, lk, fac, _ = best
     noise = noise_fixed.copy() if noise_fixed is not None else v * 10.0 ** (ls + fac)
     kappa = float(kappa_fixed) if kappa_fixed is not None else float(10.0 ** lk)
     if edge:

@@ -100,7 +100,8 @@ class ProMP:
     predict_noise_var_ : (D,) the noise inference assumes (calibrated; = noise_var_ or the given
         noise_var when not calibrated)
     prior_strength_ : float or None, calibrated kappa of inference (None: Sigma_w_ as fitted)
-    Sigma_w_predict_ : (D N, D N) the weight covariance inference uses
+    mu_w_predict_ : (D N,), Sigma_w_predict_ : (D N, D N) the weight mean and covariance inference
+        uses (refitted under the calibrated noise, see `fit`)
     weight_scatter_ : (D N, D N) or None, the final E-step's moment S (eq. 10) behind Sigma(kappa)
     cov_prior_ : float, the kappa the EM used
     phase_sampling_ : "grid" or "prior", the default of predict / online
@@ -193,7 +194,7 @@ class ProMP:
             else:
                 Sig = calib.shrunk(self.weight_scatter_, self.cov_prior_target_, len(self.durations_),
                                    prior_key)
-            self._cond_cache[key] = _Conditioner(self.mu_w_, Sig, self.n_basis, dims)
+            self._cond_cache[key] = _Conditioner(self.mu_w_predict_, Sig, self.n_basis, dims)
         return self._cond_cache[key]
 
     def _inference(self, noise_var, prior_strength):
@@ -349,14 +350,26 @@ class ProMP:
         self.method_ = method
         self.cov_prior_target_ = np.asarray(target, dtype=float)
         self.cov_prior_ = float(kappa_em)
-        self._calibrate(Ys, dt, stats, bool(calibrate), calibrate_dims, calibrate_fractions)
+        self._calibrate(Ys, dt, stats, bool(calibrate), calibrate_dims, calibrate_fractions,
+                        floor=floor, max_iter=int(max_iter), tol=tol)
         self._cond_cache = {}
         return self
 
-    def _calibrate(self, Ys, dt, stats, on, dims, fractions) -> None:
-        """Set the observation model of inference (see `fit`'s ``calibrate``)."""
+    def _calibrate(self, Ys, dt, stats, on, dims, fractions, *, floor, max_iter, tol) -> None:
+        """Set the observation model of inference (see `fit`'s ``calibrate``).
+
+        1. `calibrate.calibrate` chooses the noise r and kappa on the EM's per-demo moments;
+        2. when r was chosen (not fixed by the user), the weight distribution is refitted with the
+           noise fixed at r: the EM of eq. (7)-(10) (`learn.em_single`, warm-started at the EM's
+           result, on each demo's statistics at its phase) then attributes what the predictive
+           noise covers (detail outside the basis' span, within-demo speed variation) to noise
+           rather than to Sigma_w, exactly as a model fitted with ``noise_var=r`` does;
+        3. kappa is chosen again, with r fixed, on the refitted moments.
+        `mu_w_predict_`, `Sigma_w_predict_` and `weight_scatter_` are those of step 2-3.
+        """
         import warnings
         self.predict_noise_var_ = self.noise_var_.copy()
+        self.mu_w_predict_ = self.mu_w_
         self.Sigma_w_predict_ = self.Sigma_w_
         self.prior_strength_ = None
         self.weight_scatter_ = None
@@ -376,22 +389,38 @@ class ProMP:
             stats = [learn.demo_stats(self.basis_(self.phase_.z(a, Y.shape[0], dt)[0]), Y)
                      for a, Y in zip(self.alphas_, Ys)]
         mus, covs = calib.weight_moments(stats, self.mu_w_, self.Sigma_w_, self.noise_var_)
-        self.weight_scatter_ = calib.scatter(mus, covs)
         if isinstance(self.phase_, LinearPhase):
             a_cal = self.alphas_
         else:  # the grid is one-dimensional: each demo's mean rate stands for its phase
             a_cal = np.array([[1.0 / d] for d in self.durations_])
         a_floor = (1e-3 * float(np.mean(np.abs(a_cal)))) ** 2
-        rec = calib.calibrate(
-            Ys, dt, self.basis_, LinearPhase(), mus, covs, self.cov_prior_target_, a_cal,
-            alpha_floor=a_floor, a_min=1.0 / self.max_duration_, dims=dims, fractions=fractions,
-            noise_fixed=self.noise_var, kappa_fixed=self.cov_prior)
-        self.predict_noise_var_ = np.asarray(rec["noise_var"], dtype=float)
+        kw = dict(alpha_floor=a_floor, a_min=1.0 / self.max_duration_, dims=dims, fractions=fractions)
+        rec = calib.calibrate(Ys, dt, self.basis_, LinearPhase(), mus, covs, self.cov_prior_target_, a_cal,
+                              noise_fixed=self.noise_var, kappa_fixed=self.cov_prior, **kw)
+        r = np.asarray(rec["noise_var"], dtype=float)
+        mu_p = self.mu_w_
+        if self.noise_var is None:  # 2. the weight distribution under the predictive noise
+            res = learn.em_single(stats, self.mu_w_, self.Sigma_w_, r, target_var=self.cov_prior_target_,
+                                  kappa=self.cov_prior_, noise_fixed=r, noise_floor=floor,
+                                  max_iter=max_iter, tol=tol)
+            mu_p = res.mu
+            mus, covs = calib.weight_moments(stats, res.mu, res.Sigma, r)
+            rec["refit_iter"] = int(res.n_iter)
+            if self.cov_prior is None:  # 3. kappa again, on the refitted moments
+                rec2 = calib.calibrate(Ys, dt, self.basis_, LinearPhase(), mus, covs, self.cov_prior_target_,
+                                       a_cal, noise_fixed=r, kappa_fixed=None, **kw)
+                for k in ("prior_strength", "score", "log10_kappa", "edge"):
+                    rec[k] = rec2[k] if k != "edge" else rec[k] + rec2[k]
+                rec["n_evals"] += rec2["n_evals"]
+                rec["seconds"] += rec2["seconds"]
+        self.weight_scatter_ = calib.scatter(mus, covs)
+        self.mu_w_predict_ = np.asarray(mu_p, dtype=float)
+        self.predict_noise_var_ = r
         if self.cov_prior is None:
             self.prior_strength_ = float(rec["prior_strength"])
             self.Sigma_w_predict_ = calib.shrunk(self.weight_scatter_, self.cov_prior_target_, len(Ys),
                                                  self.prior_strength_)
-        rec["noise_var"] = [float(v) for v in rec["noise_var"]]
+        rec["noise_var"] = [float(v) for v in r]
         self.calibration_ = rec
         if self.phase_sampling == "auto":
             self.phase_sampling_ = "grid"
@@ -579,7 +608,7 @@ class ProMP:
     # ------------------------------------------------------------------------------------------
     _ARRAYS = ("mu_w_", "Sigma_w_", "noise_var_", "mu_alpha_", "Sigma_alpha_", "alphas_", "durations_",
                "cov_prior_target_")
-    _ARRAYS_V2 = ("predict_noise_var_", "Sigma_w_predict_")
+    _ARRAYS_V2 = ("predict_noise_var_", "Sigma_w_predict_", "mu_w_predict_")
 
     def save(self, path) -> None:
         """Write the model to an .npz file (atomic: temporary name, then rename)."""
@@ -624,7 +653,7 @@ class ProMP:
         version = int(data["version"]) if "version" in data else -1
         if version not in (1, FILE_VERSION):
             raise FileFormatError(f"{path!r} has ProMP file version {version}; this code reads 1 and {FILE_VERSION}")
-        need = cls._ARRAYS + (cls._ARRAYS_V2 if version >= 2 else ())
+        need = cls._ARRAYS + (cls._ARRAYS_V2[:2] if version >= 2 else ())
         missing = [k for k in ("config", "fitted", *need) if k not in data]
         if missing:
             raise FileFormatError(f"{path!r} lacks entries {missing}")
@@ -642,8 +671,8 @@ class ProMP:
             shapes = {"mu_w_": (D * N,), "Sigma_w_": (D * N, D * N), "noise_var_": (D,),
                       "mu_alpha_": (P,), "Sigma_alpha_": (P, P), "cov_prior_target_": (D,),
                       "predict_noise_var_": (D,), "Sigma_w_predict_": (D * N, D * N),
-                      "weight_scatter_": (D * N, D * N)}
-            opt = ("weight_scatter_",) if version >= 2 and "weight_scatter_" in data else ()
+                      "weight_scatter_": (D * N, D * N), "mu_w_predict_": (D * N,)}
+            opt = tuple(k for k in ("weight_scatter_", "mu_w_predict_") if version >= 2 and k in data)
             for k in need + opt:
                 a = np.asarray(data[k], dtype=float)
                 if k in shapes and a.shape != shapes[k]:
@@ -671,8 +700,10 @@ class ProMP:
                 if m.phase_sampling_ not in ("grid", "prior"):
                     raise FileFormatError(f"{path!r}: phase_sampling_ {m.phase_sampling_!r} is not grid or prior")
                 m.calibration_ = fit["calibration_"]
-            if not opt:
+            if "weight_scatter_" not in opt:
                 m.weight_scatter_ = None
+            if "mu_w_predict_" not in opt:  # version 1, or 2 before the refit under the calibrated noise
+                m.mu_w_predict_ = m.mu_w_
         except FileFormatError:
             raise
         except (KeyError, TypeError, ValueError, json.JSONDecodeError) as e:
