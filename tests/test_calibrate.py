@@ -44,6 +44,10 @@ def test_calibrated_fit_sets_values_and_keeps_em_noise_apart():
     np.testing.assert_array_equal(m0.predict_noise_var_, m0.noise_var_)
     # the out-of-span detail makes the predictive noise larger than the within-demo residual
     assert np.all(m.predict_noise_var_ > m.noise_var_)
+    # the weight distribution of inference is refitted under the predictive noise: the EM with
+    # that noise fixed, so its mean differs from the EM's with the residual noise
+    assert m.mu_w_predict_.shape == m.mu_w_.shape and not np.array_equal(m.mu_w_predict_, m.mu_w_)
+    assert m.calibration_["refit_iter"] >= 1
     assert np.isfinite(m.calibration_["score"])
 
 
@@ -54,12 +58,16 @@ def test_calibrate_false_is_the_uncalibrated_path_and_overrides_reach_it():
         m = ProMP(2, n_basis=6).fit(demos, DT)
     m0 = ProMP(2, n_basis=6).fit(demos, DT, calibrate=False)
     y = demos[0][:30]
-    # the calibrated model with the EM's values, prior sampling and kappa = the EM's reproduces
-    # the uncalibrated prediction up to the one extra M-step behind Sigma(kappa)
+    # prior sampling draws the uncalibrated model's samples; the calibrated values passed
+    # explicitly give the default prediction bit for bit; another noise changes it
     p0 = m0.predict(y, DT, rng=3)
-    p = m.predict(y, DT, rng=3, sampling="prior", noise_var=m.noise_var_, prior_strength=m.cov_prior_)
+    p = m.predict(y, DT, rng=3, sampling="prior")
     np.testing.assert_array_equal(p.phase_samples, p0.phase_samples)
-    assert np.max(np.abs(p.mean - p0.mean)) < 1e-3 * np.max(np.abs(p0.mean))
+    pd = m.predict(y, DT, rng=3)
+    pe = m.predict(y, DT, rng=3, noise_var=m.predict_noise_var_, prior_strength=m.prior_strength_)
+    np.testing.assert_array_equal(pe.mean, pd.mean)
+    pn = m.predict(y, DT, rng=3, noise_var=m.noise_var_, horizon=80)
+    assert np.max(np.abs(pn.var - m.predict(y, DT, rng=3, horizon=80).var)) > 0
     # online with the calibrated values equals predict with them
     op = m.online(rng=5)
     for r in y:
@@ -112,7 +120,7 @@ def test_save_load_round_trip_and_version_1_files(tmp_path):
         m = ProMP(2, n_basis=6).fit(demos, DT)
     m.save(tmp_path / "m.npz")
     m2 = ProMP.load(tmp_path / "m.npz")
-    for k in ("predict_noise_var_", "Sigma_w_predict_", "weight_scatter_", "noise_var_"):
+    for k in ("predict_noise_var_", "Sigma_w_predict_", "mu_w_predict_", "weight_scatter_", "noise_var_"):
         np.testing.assert_array_equal(getattr(m2, k), getattr(m, k))
     assert m2.prior_strength_ == m.prior_strength_ and m2.phase_sampling_ == "grid"
     y = demos[1][:30]
@@ -120,7 +128,7 @@ def test_save_load_round_trip_and_version_1_files(tmp_path):
     # a version-1 file (written before calibration): inference uses the EM's values, prior sampling
     z = dict(np.load(tmp_path / "m.npz"))
     z["version"] = np.array(1)
-    for k in ("predict_noise_var_", "Sigma_w_predict_", "weight_scatter_"):
+    for k in ("predict_noise_var_", "Sigma_w_predict_", "mu_w_predict_", "weight_scatter_"):
         z.pop(k)
     with open(tmp_path / "v1.npz", "wb") as f:
         np.savez(f, **z)

@@ -43,7 +43,7 @@ def run(tracker, Y):
 def test_equals_online_predictor_without_motion_noise(data):
     demos, m = data
     Y = demos[4]
-    op = m.online(n_samples=30, rng=5)
+    op = m.online(n_samples=30, rng=5, sampling="prior")  # the tracker's particles: prior draws
     tr = PhaseTracker(m, n_particles=30, process_noise=0, stop_rate=0, resample_below=0, rng=5)
     for k in range(40):
         op.update(Y[k])
@@ -61,7 +61,7 @@ def test_multiphase_equals_online_predictor(data):
     demos, _ = data
     m = ProMP(3, n_basis=10, phase=MultiPhase(2, 3.0)).fit(demos, DT, max_iter=3, rng=0)
     Y = demos[2]
-    op = m.online(n_samples=20, rng=2)
+    op = m.online(n_samples=20, rng=2, sampling="prior")
     tr = PhaseTracker(m, n_particles=20, process_noise=0, stop_rate=0, resample_below=0, rng=2)
     for k in range(50):
         op.update(Y[k])
@@ -132,14 +132,17 @@ def test_speed_change(data):
     st = run(PhaseTracker(m, n_particles=64, rng=0), Y)
     z = np.array([s.z_mean for s in st])
     late = slice(n1 + 50, len(z_true) - 5)  # from 1 s after the change
-    assert np.max(np.abs(z[late] - z_true[late])) < Z_TOL
+    err_tr = np.max(np.abs(z[late] - z_true[late]))
+    assert err_tr < Z_TOL
     zd = np.array([s.zdot_mean for s in st])
     assert abs(np.median(zd[late]) - a2) < 0.25 * a2
     op = m.online(n_samples=32, rng=0)
     for y in Y[:late.stop]:
         op.update(y)
     pr = op.predict(horizon=late.stop)
-    assert np.max(np.abs(pr.z_mean[late] - z_true[late])) > Z_TOL
+    # a constant rate cannot follow the change: the one-rate predictor's phase error exceeds the
+    # tracker's (its calibrated noise keeps it near Z_TOL, so the bound is relative)
+    assert np.max(np.abs(pr.z_mean[late] - z_true[late])) > 2 * err_tr
 
 
 def test_determinism_by_seed(data):

@@ -172,7 +172,8 @@ class PhaseTracker:
         self._basis = model.basis_
         # the prior restricted to the observed block o and the map to all weights (as in infer)
         oi = np.concatenate([d * N + np.arange(N) for d in dims])
-        mu, Sigma = model.mu_w_, model.Sigma_w_
+        # the observation model of inference (calibrated by `ProMP.fit`, else the EM's values)
+        mu, Sigma = model.mu_w_predict_, model.Sigma_w_predict_
         self._mu = mu
         self._mu_o = mu[oi]
         self._S_oo = Sigma[np.ix_(oi, oi)]
@@ -180,7 +181,7 @@ class PhaseTracker:
         self._J = Sigma[:, oi] @ Lam  # (D N, oN)
         S_cond = symmetrize(Sigma - self._J @ Sigma[oi, :])
         self._S_cond_blocks = np.stack([S_cond[d * N:(d + 1) * N, d * N:(d + 1) * N] for d in range(D)])
-        self._noise_o = np.asarray(model.noise_var_, float)[list(dims)]
+        self._noise_o = np.asarray(model.predict_noise_var_, float)[list(dims)]
         self._gates: dict = {}
         self._buf = None
         self.reset()
@@ -448,6 +449,6 @@ class PhaseTracker:
             v1 = np.einsum("sio,sio->si", np.matmul(V, self._C), V).reshape(S, R, nu)
             dev = means - mean[None]
             var = np.einsum("s,srd->rd", w, np.maximum(v0 + v1, 0.0) + dev * dev)  # eq. (24)
-            var_full[:, list(out)] = var + np.asarray(model.noise_var_, float)[list(out)]
+            var_full[:, list(out)] = var + np.asarray(model.predict_noise_var_, float)[list(out)]
         return TrackPrediction(steps=st, t=st * dt, z_mean=z_mean, z_var=z_var, mean=mean_full,
                                var=var_full)
