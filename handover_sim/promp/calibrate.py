@@ -48,7 +48,16 @@ Search (cheap: the phase grids and the sufficient statistics of every fold are c
    decades from the shared value); a step is taken only if it raises the score by more than the
    standard error of its per-held-out-demo differences (the one-standard-error rule: D - 1 more
    free values must earn their place, else the shared factor stands).
-A choice on the edge of range 1 raises `CalibrationWarning` naming the values. A quantity the user
+A choice on the edge of range 1 raises `CalibrationWarning` naming the values.
+
+The refit (`ProMP.fit`, after this search)
+------------------------------------------
+With the EM's residual noise, Sigma_w carries the demos' detail outside the movement's common
+shape. Once the noise r is chosen, `ProMP.fit` reruns the EM of eq. (7)-(10) with the noise fixed
+at r (warm start at the EM's result, each demo's statistics at its phase: linear-phase cost, also
+for MultiPhase models), so that this detail is counted as noise; then it chooses kappa again on the
+refitted moments (the kappa sweep and its refinement only, r fixed). Inference uses the refitted
+mean `mu_w_predict_` and Sigma(kappa) of the refitted moments. A quantity the user
 fixed (`noise_var` or `cov_prior` given to `ProMP`) is not searched.
 Fewer than 3 demos: `TooFewDemosError` (leave-one-out needs >= 2 demos for each held-out prior);
 `ProMP.fit` catches it and falls back, with a `CalibrationWarning`, to the EM's values.
