@@ -89,6 +89,10 @@ def evaluate(model, test, **kw):
     return float(np.median(errs)), float(np.sqrt(sq / n)), cov / n
 
 
+def _fmt(a):
+    return "[" + " ".join(f"{x:.3g}" for x in a) + "]"
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
@@ -118,8 +122,8 @@ def main(argv=None):
             model = conds[3][1] if model is None else model
             ae, rmse, cv = evaluate(model, test, **kw)
             print(f"{seed} | {name} | {100 * ae:.2f} % | {rmse:.4f} | {cv:.3f}")
-        print(f"{seed} | calibrated: noise_var {np.array2string(m.predict_noise_var_, precision=3)} "
-              f"(EM residual {np.array2string(m.noise_var_, precision=3)}), kappa {m.prior_strength_:.3g}, "
+        print(f"{seed} | calibrated: noise_var {_fmt(m.predict_noise_var_)} "
+              f"(EM residual {_fmt(m.noise_var_)}), kappa {m.prior_strength_:.3g}, "
               f"{c['n_evals']} evaluations; fit(calibrate=False) {t_fit:.2f} s, fit() {t_cal:.2f} s "
               f"(ratio {t_cal / t_fit:.2f}); warnings: {[str(w.message)[:80] for w in wl]}")
 
