@@ -172,13 +172,10 @@ class PhaseTracker:
         self._basis = model.basis_
         # the prior restricted to the observed block o and the map to all weights (as in infer)
         oi = np.concatenate([d * N + np.arange(N) for d in dims])
-        # the observation model of inference, as predict / online use it: the calibrated prior and
-        # noise when the model was calibrated, else the EM's Sigma_w_ and noise_var_
-        mu = model.mu_w_
-        Sigma = getattr(model, "Sigma_w_predict_", None)
-        Sigma = model.Sigma_w_ if Sigma is None else Sigma
-        noise = getattr(model, "predict_noise_var_", None)
-        self._noise = np.asarray(model.noise_var_ if noise is None else noise, float)
+        # the observation model of inference, as predict / online use it (calibrated by
+        # `ProMP.fit`, else the EM's values)
+        mu, Sigma = model.mu_w_predict_, model.Sigma_w_predict_
+        self._noise = np.asarray(model.predict_noise_var_, float)
         self._mu = mu
         self._mu_o = mu[oi]
         self._S_oo = Sigma[np.ix_(oi, oi)]
