@@ -1,36 +1,37 @@
-"""Speed of the ProMP core at the handover's problem size, fast path vs the literal oracle.
+"""Speed of the ProMP core on the calls that run: the policy's re-plan, a full prediction, the EM.
 
-Usage:  python scripts/bench_promp.py [--quick] [--demos PATH] [--hot-only]
+Usage:  python scripts/bench_promp.py [--quick] [--no-mp]
 
-``--demos PATH`` (a DemoSet .npz) runs the closed-loop hot-call benchmark on real handover demos
-(fit on demos 1.., replay demo 0) instead of the synthetic ones; ``--hot-only`` skips the EM and
-batch sections. The hot call is the one the online policy makes at every 10 ms control step:
-``op.update(wrist); op.predict(via=[(t_now, robot, q_now, 1e-6)], out_dims=robot, return_var=False)``;
-its "before" figure is the online predictor of git revision 8e7b916 (loaded with ``git show``,
-skipped if git or the revision is unavailable), run on the same model, samples and rows.
+Every figure is a median measured in this one run, with numpy's default threading (whatever the
+user's OpenBLAS does; nothing is set before numpy loads), printed beside
 
-Prints medians (ms or s) and fast/literal ratios measured in this one run, on one core
-(OPENBLAS_NUM_THREADS=1 is set before numpy loads). Problem: D = 10 (3 observed wrist DoFs + 7
-robot joints), N = 20, 22 demos of ~300 steps at dt = 0.01 s, S = 50 phase samples, 200 observed
-steps, 400 predicted steps. The literal oracle (tests/oracle_promp.py) builds the paper's full
-matrices; where it would take minutes its time is measured on a subset and scaled linearly (said
-so in the output).
+* its floor: the call's floating-point work counted from the matrix shapes, divided by this
+  machine's dgemm rate measured here on one thread (a 400 x 400 product); for the EM the measured
+  time of the exact posterior's LAPACK core alone (potrf + potri of the 22 per-demo precisions);
+* movement_primitives (the ``bench`` extra: ``pip install -e .[bench]``) on the same work where it
+  has the operation: ``ProMP.imitate`` (its EM) on the same demos resampled to its common time
+  grid, and a per-phase-sample loop of ``condition_position`` via points giving the same full
+  prediction (mean and variance of every DoF over 400 rows); skipped with ``--no-mp`` or when it
+  is not installed (said so);
+* the issue-16 target.
+
+The calls are the policy's (handover_sim/policy/phase.py, ``Continuous.update``):
+``op.update(wrist)`` then ``op.predict(out_dims=robot, return_var=False, horizon=k + 2,
+steps=[k, k + 1])`` at every control step, and a library user's ``ProMP.predict(rows, dt,
+dims=wrist, n_samples=S, horizon=400)`` (mean and variance of all DoFs).
+
+Problem (the handover's size): D = 10 (3 observed wrist DoFs + 7 robot joints), N = 20 basis
+functions, 22 synthetic demos of 250-350 steps at dt = 0.01 s (tests/oracle_promp.py's sampler).
 """
 
 from __future__ import annotations
 
+import argparse
 import os
+import sys
+import time
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-os.environ.setdefault("OMP_NUM_THREADS", "1")
-
-import argparse  # noqa: E402
-import subprocess  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-import types  # noqa: E402
-
-import numpy as np  # noqa: E402
+import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests"))
 import oracle_promp as O  # noqa: E402
@@ -38,23 +39,21 @@ import oracle_promp as O  # noqa: E402
 from handover_sim.promp import MultiPhase, ProMP  # noqa: E402
 
 D, N, DT = 10, 20, 0.01
-ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
-OLD_REV = "8e7b916"  # the online predictor before the hot-call work (sequential scalar updates)
-ROBOT = list(range(3, 10))
+WRIST, ROBOT = [0, 1, 2], list(range(3, 10))
+MP_ITERS = 10
 
 
 def data(seed=0, K=22):
     rng = np.random.default_rng(seed)
     mu, Sigma = O.smooth_prior(rng, D, N, n_factors=5)
-    noise = np.concatenate([np.full(3, 1e-5), np.full(7, 1e-5)])
+    noise = np.full(D, 1e-5)
     demos, _ = O.sample_demos(rng, mu=mu, Sigma=Sigma, noise=noise, durations=rng.uniform(2.5, 3.5, K),
                               dt=DT, N=N)
     return demos
 
 
-def timed(f, reps):
-    ts = []
-    out = None
+def med(f, reps):
+    ts, out = [], None
     for _ in range(reps):
         t0 = time.perf_counter()
         out = f()
@@ -62,157 +61,181 @@ def timed(f, reps):
     return float(np.median(ts)), out
 
 
-def old_online_class():
-    """OnlinePredictor of git revision OLD_REV, or None if it cannot be loaded."""
+def gemm_rate() -> float:
+    """dgemm flops per second on one BLAS thread (400 x 400 x 400)."""
+    from threadpoolctl import threadpool_limits
+    a = np.random.default_rng(0).standard_normal((400, 400))
+    with threadpool_limits(limits=1):
+        t, _ = med(lambda: a @ a, 15)
+    return 2 * 400 ** 3 / t
+
+
+def row(name, t, unit, floor, target, mp=None, note=""):
+    sc = 1e3 if unit == "ms" else 1.0
+    s = f"  {name:<58s} {t * sc:9.3f} {unit}   floor {floor * sc:8.3f} {unit} (x{t / floor:6.1f})   target {target}"
+    if mp is not None:
+        s += f"   movement_primitives {mp * sc:9.3f} {unit} (ours x{mp / t:.0f} faster)"
+    print(s + (f"   {note}" if note else ""), flush=True)
+
+
+# ---- the policy's re-plan ----------------------------------------------------------------------
+def replan_times(m, wrist, S, n_steps, reps):
+    """Per-step time of update + predict as Continuous makes them (after its start; the calls are
+    the same from the first step on)."""
+    ts = []
+    for rep in range(reps):
+        op = m.online(dims=WRIST, n_samples=S, rng=rep)
+        for k in range(n_steps):
+            t0 = time.perf_counter()
+            op.update(wrist[k])
+            pred = op.predict(out_dims=ROBOT, return_var=False, horizon=k + 2, steps=[k, k + 1])
+            _ = pred.mean[k + 1, 3:10], pred.z_mean[k + 1]
+            ts.append(time.perf_counter() - t0)
+    return float(np.median(ts))
+
+
+def replan_flops(S, o=3, no=7):
+    oN, UN = o * N, no * N
+    upd = S * (2 * oN * o * N + 2 * o * N * o + 2 * oN * oN * o + 2 * o * o * oN)  # gains, Sv, C -= V^T V
+    pred = S * (2 * oN * UN + 2 * 2 * N * no)  # mu_U = dm J^T, two rows
+    return upd + pred
+
+
+def full_predict_flops(S, m_rows=200, T=400, o=3):
+    oN, DN = o * N, D * N
+    stats = S * (o * 2 * m_rows * N * N + 2 * m_rows * N * o)  # A, b
+    post = S * (oN ** 3 / 3 + oN ** 3 + 2 * oN ** 2 * 2)  # chol, triangular inverse, products
+    mean = S * 2 * oN * DN + S * T * 2 * N * D
+    blocks = S * (2 * DN * oN * oN + D * 2 * N * oN * N)  # J C, (J C) J_d^T
+    var = S * T * D * (2 * N * N + 2 * N)
+    return stats + post + mean + blocks + var
+
+
+# ---- movement_primitives -----------------------------------------------------------------------
+def mp_module(disabled):
+    if disabled:
+        print("  (movement_primitives skipped: --no-mp)")
+        return None
     try:
-        src = subprocess.run(["git", "-C", ROOT, "show", f"{OLD_REV}:handover_sim/promp/infer.py"],
-                             capture_output=True, text=True, check=True, timeout=30).stdout
-        mod = types.ModuleType("_infer_old")
-        sys.modules[mod.__name__] = mod  # dataclasses look their module up
-        exec(compile(src, f"{OLD_REV}:infer.py", "exec"), mod.__dict__)
-        return mod.OnlinePredictor
-    except (OSError, subprocess.SubprocessError, SyntaxError, AttributeError, ImportError, TypeError) as e:
-        print(f"  (old code of {OLD_REV} not available: {type(e).__name__}: {e})")
+        import movement_primitives.promp as mpp
+        return mpp
+    except ImportError as e:
+        print(f"  (movement_primitives not installed: {e}; pip install -e .[bench])")
         return None
 
 
-def hot_call(m, wrist, q, S, n_steps, reps, *, cls=None, return_var=False, steps=False, via=True):
-    """Median / 90th-percentile / mean time (ms) of update + predict, one closed-loop replay per rep."""
-    ts = []
-    for rep in range(reps):
-        op = m.online(dims=[0, 1, 2], n_samples=S, rng=rep)
-        if cls is not None:
-            op = cls(m, op.dims, op.alphas, op.dt)
-        for k in range(n_steps):
-            kw = {"steps": [k, k + 1]} if steps else {}
-            t0 = time.perf_counter()
-            op.update(wrist[k])
-            if via:
-                kw["via"] = [(k * DT, ROBOT, q[k], 1e-6)]
-            pred = op.predict(out_dims=ROBOT, return_var=return_var, **kw)
-            _ = pred.mean[k + 1, 3:10], pred.z_mean[k]
-            ts.append(time.perf_counter() - t0)
-    ts = np.array(ts) * 1e3
-    return float(np.median(ts)), float(np.percentile(ts, 90)), float(np.mean(ts))
+def mp_prior(mpp, demos):
+    """movement_primitives' ProMP learned on the demos resampled to a common grid (a few EM steps)."""
+    L = min(d.shape[0] for d in demos)
+    Ts = np.tile(np.linspace(0, 1, L), (len(demos), 1))
+    Ys = np.array([d[np.round(np.linspace(0, d.shape[0] - 1, L)).astype(int)] for d in demos])
+    p = mpp.ProMP(n_dims=D, n_weights_per_dim=N)
+    p.imitate(Ts, Ys, n_iter=5)
+    return p
 
 
-def hot_section(m, test, reps, label):
-    n_steps = min(test.shape[0] - 2, 300)
-    wrist, q = test[:, :3], test[:, 3:10]
-    old = old_online_class()
-    print(f"hot call, {label}: update(wrist) + predict(via=[(t, robot, q, 1e-6)], out_dims=robot), "
-          f"median over {n_steps} steps x {reps} replays (p90, mean in brackets)  (issue target <= 0.5 ms)")
-    for S in (50, 15):
-        new = hot_call(m, wrist, q, S, n_steps, reps)
-        line = f"  S={S}, return_var=False: {new[0]:.3f} ms ({new[1]:.3f}, {new[2]:.3f})"
-        if old is not None:
-            o = hot_call(m, wrist, q, S, n_steps, reps, cls=old)
-            line += f"   old code ({OLD_REV}): {o[0]:.3f} ms ({o[1]:.3f}, {o[2]:.3f}), x{o[0] / new[0]:.1f}"
-        print(line)
-        st = hot_call(m, wrist, q, S, n_steps, reps, steps=True)
-        print(f"  S={S}, return_var=False, steps=[k, k+1]: {st[0]:.3f} ms ({st[1]:.3f}, {st[2]:.3f})")
-        nv = hot_call(m, wrist, q, S, n_steps, reps, via=False)
-        line = f"  S={S}, return_var=False, no via: {nv[0]:.3f} ms ({nv[1]:.3f}, {nv[2]:.3f})"
-        if old is not None:
-            o = hot_call(m, wrist, q, S, n_steps, reps, cls=old, via=False)
-            line += f"   old code: {o[0]:.3f} ms ({o[1]:.3f}, {o[2]:.3f}), x{o[0] / nv[0]:.1f}"
-        print(line)
-        v = hot_call(m, wrist, q, S, n_steps, reps, return_var=True)
-        line = f"  S={S}, return_var=True: {v[0]:.3f} ms ({v[1]:.3f}, {v[2]:.3f})"
-        if old is not None:
-            o = hot_call(m, wrist, q, S, n_steps, reps, cls=old, return_var=True)
-            line += f"   old code: {o[0]:.3f} ms ({o[1]:.3f}, {o[2]:.3f}), x{o[0] / v[0]:.1f}"
-        print(line)
+def mp_full_predict(p, Y, alphas, T=400):
+    """The same output by movement_primitives: per phase sample, condition on the observed rows as
+    via points (condition_position, one call per row, the robot DoFs with a huge variance: only
+    the wrist is observed), then mean and variance of every DoF over T rows; averaged over the
+    samples (its ProMP has no phase posterior; the weighting is cheap and left out)."""
+    cov = np.diag([1e-5] * 3 + [1e6] * (D - 3))
+    means, vars_ = [], []
+    for a in alphas:
+        q = p
+        for k in range(Y.shape[0]):
+            y = np.concatenate([Y[k], np.zeros(D - 3)])
+            q = q.condition_position(y, y_cov=cov, t=min(1.0, k * DT * a), t_max=1.0)
+        t = np.clip(np.arange(T) * DT * a, 0, 1)
+        means.append(q.mean_trajectory(t))
+        vars_.append(q.var_trajectory(t))
+    return np.mean(means, axis=0), np.mean(vars_, axis=0)
+
+
+def mp_imitate(mpp, demos, n_iter):
+    L = min(d.shape[0] for d in demos)
+    Ts = np.tile(np.linspace(0, 1, L), (len(demos), 1))
+    Ys = np.array([d[np.round(np.linspace(0, d.shape[0] - 1, L)).astype(int)] for d in demos])
+    p = mpp.ProMP(n_dims=D, n_weights_per_dim=N)
+    t0 = time.perf_counter()
+    p.imitate(Ts, Ys, n_iter=n_iter, min_delta=0.0)
+    return time.perf_counter() - t0
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repetitions")
-    ap.add_argument("--demos", default=None, help="DemoSet .npz for the hot-call benchmark (real demos)")
-    ap.add_argument("--hot-only", action="store_true", help="only the closed-loop hot-call benchmark")
+    ap.add_argument("--no-mp", action="store_true", help="skip movement_primitives")
     args = ap.parse_args(argv)
     reps = 1 if args.quick else 3
-    if args.demos is not None:
-        from handover_sim.demos import DemoSet
-        tr = [d.trajectory() for d in DemoSet.load(args.demos)]
-        mr = ProMP(D, cov_prior=1e-3, noise_var=np.full(D, 9e-6)).fit(tr[1:], DT)
-        print(f"problem: {len(tr)} demos from {args.demos}, {min(len(t) for t in tr)}-"
-              f"{max(len(t) for t in tr)} steps; fit on demos 1.. ({mr.n_iter_} EM iterations)")
-        hot_section(mr, tr[0], reps, f"real demos, replaying demo 0 ({tr[0].shape[0]} rows)")
+    from threadpoolctl import threadpool_info, threadpool_limits
+    blas = ", ".join(f"{i['internal_api']} {i['num_threads']} threads" for i in threadpool_info()
+                     if i.get("user_api") == "blas")
+    load = os.getloadavg()
+    rate = gemm_rate()
     demos = data()
-    if args.hot_only:
-        if args.demos is None:
-            m = ProMP(D, n_basis=N).fit(demos[:21], DT)
-            hot_section(m, demos[21], reps, "synthetic demos, replaying demo 21")
-        return
-    train, test = demos[:21], demos[21]
     print(f"problem: D={D} N={N} K={len(demos)} demos of {min(len(d) for d in demos)}-"
-          f"{max(len(d) for d in demos)} steps, dt={DT}")
+          f"{max(len(d) for d in demos)} steps, dt={DT}; BLAS: {blas}; load {load[0]:.1f}; "
+          f"dgemm {rate / 1e9:.1f} GFLOP/s (one thread)", flush=True)
+    mpp = mp_module(args.no_mp)
 
-    # ---- EM fit, single phase, 100 iterations ------------------------------------------------
-    t_fit, m = timed(lambda: ProMP(D, n_basis=N).fit(demos, DT, max_iter=100, tol=None), reps)
-    print(f"EM fit, LinearPhase, 100 iterations: median {t_fit:.3f} s  (issue target <= 0.3 s)")
-    t_conv, mc = timed(lambda: ProMP(D, n_basis=N).fit(demos, DT), reps)
-    print(f"EM fit, LinearPhase, to convergence (tol 1e-7, {mc.n_iter_} iterations): median {t_conv:.3f} s")
-    # literal vs fast on one reduced problem (2 demos cropped to 100 steps): Sigma_D is 1000 x 1000
-    sub = [d[:100] for d in demos[:2]]
-    m0 = ProMP(D, n_basis=N).fit(sub, DT, max_iter=0)
-    t_lit, _ = timed(lambda: O.em_single(sub, DT, N, mu0=m0.mu_w_, Sigma0=m0.Sigma_w_, noise0=m0.noise_var_,
-                                         kappa=1.0, target_var=m0.cov_prior_target_,
-                                         noise_floor=np.full(D, 1e-12), n_iter=2), 1)
-    t_fast_sub, _ = timed(lambda: ProMP(D, n_basis=N).fit(sub, DT, max_iter=2, tol=None), reps)
-    print(f"  2 demos x 100 steps, 2 iterations: fast {t_fast_sub * 1e3:.1f} ms, literal oracle {t_lit:.2f} s, "
-          f"fast/literal = {t_fast_sub / t_lit:.2e}")
+    # ---- EM ----------------------------------------------------------------------------------
+    print("EM (fit with calibrate=False: the EM alone; default threading unless said)")
+    t_conv, mc = med(lambda: ProMP(D, n_basis=N).fit(demos, DT, calibrate=False), reps)
+    t100, m100 = med(lambda: ProMP(D, n_basis=N).fit(demos, DT, max_iter=100, tol=None, calibrate=False), reps)
+    with threadpool_limits(limits=1):
+        t100_1, _ = med(lambda: ProMP(D, n_basis=N).fit(demos, DT, max_iter=100, tol=None, calibrate=False), reps)
+    # floor: the exact posterior's LAPACK core, 22 x (potrf + potri) on the 200 x 200 precisions
+    import scipy.linalg.lapack as lapack
+    Ps = [np.cov(np.random.default_rng(i).standard_normal((D * N, 3 * D * N))) for i in range(len(demos))]
 
-    # ---- EM fit, two phase parameters -------------------------------------------------------
+    def core():
+        for P in Ps:
+            c, _ = lapack.dpotrf(P, lower=1, clean=1)
+            lapack.dpotri(c, lower=1)
+    with threadpool_limits(limits=1):
+        t_core, _ = med(core, 7)
+    mp100 = None
+    if mpp is not None:
+        # its iterations cost the same each (fixed-size E and M steps): MP_ITERS timed, scaled to 100
+        mp100 = mp_imitate(mpp, demos, MP_ITERS) * 100 / MP_ITERS
+    row(f"EM to convergence (tol 1e-7, {mc.n_iter_} iterations)", t_conv, "s", t_core * (mc.n_iter_ + 1),
+        "<= 0.3 s")
+    row("EM, 100 iterations (tol=None)", t100, "s", t_core * 101, "<= 1.5 s, >= 8x m_p", mp=mp100,
+        note=f"(m_p imitate on the demos resampled to a common grid, {MP_ITERS} iterations timed, x{100 // MP_ITERS})"
+        if mp100 else "")
+    row("EM, 100 iterations, one BLAS thread", t100_1, "s", t_core * 101, "")
     ph = MultiPhase(2, 4.0)
-    it_multi = 10
-    t_multi, mm = timed(lambda: ProMP(D, n_basis=N, phase=ph).fit(demos, DT, max_iter=it_multi, tol=None, rng=0), 1)
-    print(f"EM fit, MultiPhase(2), S={mm.n_phase_samples} samples, {it_multi} iterations: {t_multi:.2f} s "
-          f"({t_multi / it_multi:.2f} s / iteration)  (issue target <= 5 s)")
-    sub1 = [d[:100] for d in demos[:2]]
-    t_mlit, (_, _, _, mu_a, _, _, _) = timed(lambda: O.em_multi_step(
-        sub1, DT, N, 4.0, np.array([[1.0, 1.0], [0.9, 1.1]]), m0.mu_w_, m0.Sigma_w_, m0.noise_var_,
-        kappa=1.0, target_var=m0.cov_prior_target_, noise_floor=np.full(D, 1e-12)), 1)
-    t_mfast, _ = timed(lambda: ProMP(D, n_basis=N, phase=MultiPhase(2, 4.0), n_phase_samples=2,
-                                     phase_proposal="prior").fit(sub1, DT, max_iter=1, tol=None, rng=0), reps)
-    print(f"  2 demos x 100 steps, S=2, 1 iteration: fast {t_mfast * 1e3:.1f} ms, literal oracle {t_mlit:.2f} s, "
-          f"fast/literal = {t_mfast / t_mlit:.2e}")
+    t_multi, mm = med(lambda: ProMP(D, n_basis=N, phase=ph).fit(demos, DT, calibrate=False, rng=0), 1)
+    row(f"MultiPhase(2) EM to convergence (S={mm.n_phase_samples}, {mm.n_iter_} iterations)", t_multi, "s",
+        t_core * mm.n_phase_samples * (mm.n_iter_ + 1), "<= 5 s",
+        note="(floor: the LAPACK core per demo and sample)")
 
-    # ---- online update + prediction of the robot DoFs ---------------------------------------
-    m = ProMP(D, n_basis=N).fit(train, DT)
-    if args.demos is None:
-        hot_section(m, test, reps, "synthetic demos, replaying demo 21")
+    # ---- the policy's re-plan and the full prediction -----------------------------------------
+    m = ProMP(D, n_basis=N).fit(demos[:21], DT)  # with calibration, as the policy's model
+    test = demos[21]
+    n_steps = min(test.shape[0], 300)
+    print(f"inference (model fit on demos 0-20 with calibration; replaying demo 21, {n_steps} steps)")
+    for S in (20, 50):
+        t = replan_times(m, test[:, :3], S, n_steps, reps)
+        row(f"re-plan (policy's call), S={S}", t, "ms", replan_flops(S) / rate,
+            "<= 0.1 ms" if S == 20 else "<= 0.2 ms")
     Y = test[:200, :3]
-    robot = list(range(3, 10))
-    for S in (50, 15):
-        ts = []
-        for rep in range(reps):
-            op = m.online(dims=[0, 1, 2], n_samples=S, rng=rep)
-            for k in range(Y.shape[0]):
-                t0 = time.perf_counter()
-                op.update(Y[k])
-                p = op.predict(horizon=400, out_dims=robot)
-                ts.append(time.perf_counter() - t0)
-        ts = np.array(ts).reshape(reps, -1)
-        act = int(np.sum(p.weights >= 1e-12))
-        print(f"online update + predict (robot mean and var, horizon 400, S={S}): median {np.median(ts) * 1e3:.2f} ms "
-              f"over 200 steps (steps 1-20: {np.median(ts[:, :20]) * 1e3:.2f} ms, steps 181-200: "
-              f"{np.median(ts[:, 180:]) * 1e3:.2f} ms; {act} samples above 1e-12 at the end)  "
-              f"(issue target <= 0.5 ms)")
-    # literal: recompute eq. (19)-(26) from all rows, S = 5, horizon 400, after 100 rows
-    S5 = 5
-    p5 = m.predict(Y[:100], DT, dims=[0, 1, 2], n_samples=S5, rng=0, horizon=400)
-    a = p5.phase_samples[:, 0]
-    zo = [O.z_linear(x, 100, DT) for x in a]
-    zt = [O.z_linear(x, 400, DT) for x in a]
-    t_plit, _ = timed(lambda: O.predict(m.mu_w_, m.Sigma_w_, m.noise_var_, N, zo, zt, Y[:100], (0, 1, 2)), 1)
-
-    def fast5():
-        return m.predict(Y[:100], DT, dims=[0, 1, 2], n_samples=S5, rng=0, horizon=400, out_dims=robot)
-    t_pf, _ = timed(fast5, max(reps, 5))
-    print(f"  batch predict after 100 rows, S={S5}, horizon 400: fast {t_pf * 1e3:.2f} ms, literal {t_plit:.2f} s, "
-          f"fast/literal = {t_pf / t_plit:.2e}")
+    for S in (20, 50):
+        t, p = med(lambda: m.predict(Y, DT, dims=WRIST, n_samples=S, rng=0, horizon=400), max(reps, 5))
+        op = m.online(dims=WRIST, n_samples=S, rng=0, observed=Y)
+        tp, _ = med(lambda: op.predict(horizon=400), max(reps, 5))
+        mpt = None
+        if mpp is not None and S == 50:
+            S_mp = 2 if args.quick else 5
+            pm = mp_prior(mpp, demos[:21])
+            t_mp, _ = med(lambda: mp_full_predict(pm, Y, p.phase_samples[:S_mp, 0]), 1)
+            mpt = t_mp * S / S_mp
+        row(f"full predict(), 200 rows observed, 400 out, S={S}", t, "ms", full_predict_flops(S) / rate,
+            "<= 3 ms" if S == 50 else "", mp=mpt,
+            note=f"(m_p: {S_mp} samples timed, scaled to {S})" if mpt else "")
+        row(f"  of which OnlinePredictor.predict(horizon=400), S={S}", tp, "ms",
+            (full_predict_flops(S) - S * 3 * 2 * 200 * N * N) / rate, "")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,13 @@
 """Speed of the handover scene: physics real-time factor and render frames per second.
 
-    python scripts/bench_sim.py [--repeats 5] [--physics]
+    python scripts/bench_sim.py [--repeats 5] [--physics] [--episodes DEMOS.npz] [--folds 0,7,14]
+
+With ``--episodes DEMOS.npz`` (a DemoSet, e.g. run/demos.npz of ``handover-sim run``) it prints the
+episode loop's real-time factor (simulated seconds per wall second, one core: one BLAS thread, as
+the LOOCV runs) of whole closed-loop episodes of the nominal LOOCV folds given, policy included,
+for the continuous and the paper-mode policy and for a policy that only holds the home posture
+(the runner and physics alone), beside bare ``mj_step`` on the same scene over the same simulated
+time; and the policy's share of the wall time.
 
 With ``--physics`` it also prints the physics figures of issue 3: flange drift at home over 5 s,
 0.2 rad joint-step tracking errors after 1 s, grasp slip at three handover places, and the
@@ -106,13 +113,84 @@ def physics_figures() -> None:
     print(f"10 s of random bounded control: warnings {s.warnings() or 'none'}")
 
 
+class _Hold:
+    """A policy that holds its start posture (the episode runner and physics without a ProMP)."""
+
+    declined = False
+
+    def reset(self, *, q0, dt):
+        self.q0 = np.array(q0, dtype=float)
+
+    def act(self, obs):
+        from handover_sim.sim.task import Action
+        return Action(q_target=self.q0.copy(), gripper=0.0)
+
+
+def episode_figures(demos_path: str, folds: list[int], repeats: int) -> None:
+    """Real-time factor of whole episodes (policy included) beside bare mj_step, per fold."""
+    import mujoco
+    from threadpoolctl import threadpool_limits
+
+    from handover_sim.demos import DemoSet
+    from handover_sim.experiments.handover import LoocvConfig, fold_policy, fold_seed, fold_setup
+    from handover_sim.experiments.handover.folds import STREAM_EPISODE, sensor_noise
+    from handover_sim.sim.episode import TaskConfig, run_episode
+    from handover_sim.sim.scene import HandoverScene
+
+    demos = DemoSet.load(demos_path)
+    cfg = LoocvConfig()
+    scene = HandoverScene()
+    rows = {}
+    with threadpool_limits(limits=1):
+        for fold in folds:
+            _, _, model, motion, occl = fold_setup(demos, fold, cfg, scene=scene)
+            ep_cfg = TaskConfig(obs_noise_std=sensor_noise(cfg), occlusion=occl)
+            for name in ("online-continuous", "online-paper", "hold"):
+                j = cfg.methods.index(name) if name in cfg.methods else len(cfg.methods)
+                for _ in range(repeats):
+                    pol = _Hold() if name == "hold" else fold_policy(name, model, motion, cfg, fold,
+                                                                       joint_range=scene.joint_range)
+                    t0 = time.perf_counter()
+                    res = run_episode(scene, motion, pol, config=ep_cfg,
+                                      rng=fold_seed(cfg.seed, fold, STREAM_EPISODE + j))
+                    wall = time.perf_counter() - t0
+                    sim = res.t.shape[0] * res.dt
+                    rows.setdefault(name, []).append((sim / wall, float(res.policy_ms.sum()) / 1e3 / wall,
+                                                      res.outcome))
+            # bare mj_step over the same simulated time (cup in hand, arm at rest)
+            n = int(round(res.t.shape[0] * res.dt / scene.model.opt.timestep))
+            for _ in range(repeats):
+                scene.reset()
+                t0 = time.perf_counter()
+                mujoco.mj_step(scene.model, scene.data, nstep=n)
+                rows.setdefault("bare mj_step", []).append(
+                    (n * scene.model.opt.timestep / (time.perf_counter() - t0), 0.0, ""))
+    print(f"episode loop, nominal LOOCV folds {folds} of {demos_path} ({repeats} repeat(s) each), one "
+          f"BLAS thread; real-time factor = simulated s / wall s  (issue target >= 50x, continuous)")
+    for name, v in rows.items():
+        rtf = np.array([r[0] for r in v])
+        share = np.array([r[1] for r in v])
+        outs = sorted({r[2] for r in v if r[2]})
+        print(f"  {name:<18s} median {np.median(rtf):6.1f}x (min {rtf.min():.1f}, max {rtf.max():.1f})"
+              + (f"   policy {np.median(share) * 100:4.1f}% of the wall time, outcomes {outs}"
+                 if name not in ("bare mj_step", "hold") else ""))
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--sim-seconds", type=float, default=5.0)
     p.add_argument("--frames", type=int, default=60)
     p.add_argument("--physics", action="store_true", help="also print drift, tracking, slip, warnings")
+    p.add_argument("--episodes", default=None, metavar="DEMOS.npz",
+                   help="also time whole closed-loop episodes of these demos' LOOCV folds")
+    p.add_argument("--folds", default="0,7,14", help="folds of --episodes (comma-separated)")
+    p.add_argument("--episodes-only", action="store_true", help="only the episode figures")
     a = p.parse_args(argv)
+    if a.episodes:
+        episode_figures(a.episodes, [int(f) for f in a.folds.split(",")], max(1, min(a.repeats, 3)))
+        if a.episodes_only:
+            return
     if a.physics:
         physics_figures()
 

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from handover_sim.errors import InvalidInputError, ShapeError
+from handover_sim.promp._threads import single_blas_thread
 from handover_sim.promp.gaussian import (
     chol, chol_batched, inv_from_chol, logdet_from_chol, symmetrize)
 
@@ -271,6 +272,7 @@ class OnlinePredictor:
         if np.isinf(Y).any():
             raise InvalidInputError(f"{what} must be finite or NaN (unobserved); got inf")
 
+    @single_blas_thread
     def update(self, y) -> None:
         """Add one time step.
 
@@ -409,6 +411,7 @@ class OnlinePredictor:
             v = self._cache[key] = make()
         return v
 
+    @single_blas_thread
     def predict(self, *, horizon: int | None = None, via=None, out_dims=None,
                 return_cov: bool = False, return_var: bool = True, steps=None) -> Prediction:
         """Moment-matched prediction (eq. 23-26) from the rows seen so far.

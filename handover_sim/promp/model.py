@@ -13,6 +13,7 @@ from handover_sim.errors import (
     FileFormatError, InvalidInputError, NotFittedError, ShapeError, UnknownNameError)
 from handover_sim.promp import calibrate as calib
 from handover_sim.promp import learn
+from handover_sim.promp._threads import single_blas_thread
 from handover_sim.promp.basis import GaussianBasis
 from handover_sim.promp.gaussian import as_rng, mvn_logpdf, sample_mvn, symmetrize
 from handover_sim.promp.infer import OnlinePredictor, Prediction, _Conditioner, _check_dims
@@ -253,6 +254,7 @@ class ProMP:
             raise InvalidInputError(f"DoFs {allnan} are unobserved in every demo; nothing to learn")
         return out
 
+    @single_blas_thread
     def fit(self, demos, dt: float, *, method: str = "em", max_iter: int = 100,
             tol: float | None = 1e-7, rng=None, calibrate: bool = True, calibrate_dims=None,
             calibrate_fractions=(0.3, 0.5, 0.7)) -> "ProMP":
@@ -493,6 +495,7 @@ class ProMP:
         C = (w[:, None] * d).T @ d + min_std ** 2 * self.Sigma_alpha_
         return m, symmetrize(C * inflate ** 2)
 
+    @single_blas_thread
     def online(self, *, dims=None, n_samples: int = 50, rng=None, alpha=None,
                dt: float | None = None, proposal=None, observed=None, sampling: str | None = None,
                noise_var=None, prior_strength=None) -> OnlinePredictor:
@@ -519,6 +522,7 @@ class ProMP:
                 op._set_batch(Y)
         return op
 
+    @single_blas_thread
     def predict(self, observed, dt: float, *, dims=None, n_samples: int = 50, rng=None, alpha=None,
                 horizon: int | None = None, via=None, out_dims=None,
                 return_cov: bool = False, return_var: bool = True, steps=None,
