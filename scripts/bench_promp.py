@@ -157,15 +157,19 @@ def mp_imitate(mpp, demos, n_iter):
     Ts = np.tile(np.linspace(0, 1, L), (len(demos), 1))
     Ys = np.array([d[np.round(np.linspace(0, d.shape[0] - 1, L)).astype(int)] for d in demos])
     p = mpp.ProMP(n_dims=D, n_weights_per_dim=N)
-    t0 = time.perf_counter()
-    p.imitate(Ts, Ys, n_iter=n_iter, min_delta=0.0)
-    return time.perf_counter() - t0
+    from threadpoolctl import threadpool_limits
+    with threadpool_limits(limits=1):  # its best setting too (its E-step is small matrices as well)
+        t0 = time.perf_counter()
+        p.imitate(Ts, Ys, n_iter=n_iter, min_delta=0.0)
+        return time.perf_counter() - t0
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repetitions")
     ap.add_argument("--no-mp", action="store_true", help="skip movement_primitives")
+    ap.add_argument("--em-iters", type=int, default=100,
+                    help="iterations timed for the '100 iterations' figures, scaled to 100 (each costs the same)")
     args = ap.parse_args(argv)
     reps = 1 if args.quick else 3
     from threadpoolctl import threadpool_info, threadpool_limits
@@ -182,9 +186,11 @@ def main(argv=None):
     # ---- EM ----------------------------------------------------------------------------------
     print("EM (fit with calibrate=False: the EM alone; default threading unless said)")
     t_conv, mc = med(lambda: ProMP(D, n_basis=N).fit(demos, DT, calibrate=False), reps)
-    t100, m100 = med(lambda: ProMP(D, n_basis=N).fit(demos, DT, max_iter=100, tol=None, calibrate=False), reps)
+    it = args.em_iters
+    t100, _ = med(lambda: ProMP(D, n_basis=N).fit(demos, DT, max_iter=it, tol=None, calibrate=False), reps)
     with threadpool_limits(limits=1):
-        t100_1, _ = med(lambda: ProMP(D, n_basis=N).fit(demos, DT, max_iter=100, tol=None, calibrate=False), reps)
+        t100_1, _ = med(lambda: ProMP(D, n_basis=N).fit(demos, DT, max_iter=it, tol=None, calibrate=False), reps)
+    t100, t100_1 = t100 * 100 / it, t100_1 * 100 / it
     # floor: the exact posterior's LAPACK core, 22 x (potrf + potri) on the 200 x 200 precisions
     import scipy.linalg.lapack as lapack
     Ps = [np.cov(np.random.default_rng(i).standard_normal((D * N, 3 * D * N))) for i in range(len(demos))]
@@ -201,10 +207,11 @@ def main(argv=None):
         mp100 = mp_imitate(mpp, demos, MP_ITERS) * 100 / MP_ITERS
     row(f"EM to convergence (tol 1e-7, {mc.n_iter_} iterations)", t_conv, "s", t_core * (mc.n_iter_ + 1),
         "<= 0.3 s")
-    row("EM, 100 iterations (tol=None)", t100, "s", t_core * 101, "<= 1.5 s, >= 8x m_p", mp=mp100,
-        note=f"(m_p imitate on the demos resampled to a common grid, {MP_ITERS} iterations timed, x{100 // MP_ITERS})"
+    sc = "" if it == 100 else f" ({it} timed, x{100 / it:g})"
+    row("EM, 100 iterations (tol=None)" + sc, t100, "s", t_core * 101, "<= 1.5 s, >= 8x m_p", mp=mp100,
+        note=f"(m_p imitate on the demos resampled to a common grid, {MP_ITERS} iterations timed on one BLAS thread, x{100 // MP_ITERS})"
         if mp100 else "")
-    row("EM, 100 iterations, one BLAS thread", t100_1, "s", t_core * 101, "")
+    row("EM, 100 iterations, one BLAS thread" + sc, t100_1, "s", t_core * 101, "")
     ph = MultiPhase(2, 4.0)
     t_multi, mm = med(lambda: ProMP(D, n_basis=N, phase=ph).fit(demos, DT, calibrate=False, rng=0), 1)
     row(f"MultiPhase(2) EM to convergence (S={mm.n_phase_samples}, {mm.n_iter_} iterations)", t_multi, "s",

@@ -23,12 +23,28 @@ __all__ = ["single_blas_thread"]
 _LIBS = None
 
 
+class _Lib:
+    """get / set of one BLAS library's thread count: the library's own C functions when
+    threadpoolctl exposes them (a ctypes call, ~0.1 us), else threadpoolctl's methods (~5 us)."""
+
+    def __init__(self, ctl):
+        self.get_num_threads, self.set_num_threads = ctl.get_num_threads, ctl.set_num_threads
+        if getattr(ctl, "internal_api", None) == "openblas":
+            try:
+                get = ctl._get_symbol("openblas_get_num_threads")
+                set_ = ctl._get_symbol("openblas_set_num_threads")
+            except Exception:  # pragma: no cover - another threadpoolctl layout
+                get = set_ = None
+            if get is not None and set_ is not None:
+                self.get_num_threads, self.set_num_threads = get, set_
+
+
 def _blas_libs() -> list:
     global _LIBS
     if _LIBS is None:
         try:
             from threadpoolctl import ThreadpoolController
-            _LIBS = [c for c in ThreadpoolController().lib_controllers if c.user_api == "blas"]
+            _LIBS = [_Lib(c) for c in ThreadpoolController().lib_controllers if c.user_api == "blas"]
         except Exception:  # pragma: no cover - threadpoolctl missing or unable to read a library
             _LIBS = []
     return _LIBS

@@ -272,7 +272,6 @@ class OnlinePredictor:
         if np.isinf(Y).any():
             raise InvalidInputError(f"{what} must be finite or NaN (unobserved); got inf")
 
-    @single_blas_thread
     def update(self, y) -> None:
         """Add one time step.
 
@@ -411,7 +410,6 @@ class OnlinePredictor:
             v = self._cache[key] = make()
         return v
 
-    @single_blas_thread
     def predict(self, *, horizon: int | None = None, via=None, out_dims=None,
                 return_cov: bool = False, return_var: bool = True, steps=None) -> Prediction:
         """Moment-matched prediction (eq. 23-26) from the rows seen so far.
@@ -435,6 +433,16 @@ class OnlinePredictor:
             (shapes, t, z_mean and the weights are unchanged). The values at these rows equal the
             full prediction's up to rounding; the cost no longer grows with T. Default: all rows.
         """
+        if return_var or return_cov:  # rows x samples x DoFs products: one BLAS thread
+            return self._predict_1t(horizon, via, out_dims, return_cov, return_var, steps)
+        # the mean alone is a few tiny products, cheaper than switching the thread count
+        return self._predict(horizon, via, out_dims, return_cov, return_var, steps)
+
+    @single_blas_thread
+    def _predict_1t(self, *args):
+        return self._predict(*args)
+
+    def _predict(self, horizon, via, out_dims, return_cov, return_var, steps) -> Prediction:
         model = self._model
         D = model.n_dofs
         out = _check_dims(out_dims, D, "out_dims")
@@ -454,6 +462,8 @@ class OnlinePredictor:
             T = int(horizon)
         if steps is None:
             rows = None
+        elif type(steps) in (list, tuple) and steps and all(type(k) is int and 0 <= k < T for k in steps):
+            rows = np.array(sorted(set(steps)))  # the policy's call: a few int rows; same as below
         else:
             try:
                 st = np.asarray(steps)
@@ -494,10 +504,11 @@ class OnlinePredictor:
                 cov_full = np.full((T, D, D), np.nan)
                 cov_full[np.ix_(np.arange(T), oi, oi)] = C[rep]
         else:
-            src = rep[rows] if return_cov else np.arange(rows.shape[0])
-            mean_full[np.ix_(rows, oi)] = mean[src]
+            src = rep[rows] if return_cov else slice(None)
+            rc = (rows, cols) if isinstance(cols, slice) else np.ix_(rows, oi)  # same entries
+            mean_full[rc] = mean[src]
             if return_var or return_cov:
-                var_full[np.ix_(rows, oi)] = np.maximum(var[src], 0.0)
+                var_full[rc] = np.maximum(var[src], 0.0)
             if return_cov:
                 cov_full = np.full((T, D, D), np.nan)
                 cov_full[np.ix_(rows, oi, oi)] = C[src]
