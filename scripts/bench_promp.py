@@ -168,6 +168,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repetitions")
     ap.add_argument("--no-mp", action="store_true", help="skip movement_primitives")
+    ap.add_argument("--no-em", action="store_true", help="skip the EM figures")
     ap.add_argument("--em-iters", type=int, default=100,
                     help="iterations timed for the '100 iterations' figures, scaled to 100 (each costs the same)")
     args = ap.parse_args(argv)
@@ -184,6 +185,13 @@ def main(argv=None):
     mpp = mp_module(args.no_mp)
 
     # ---- EM ----------------------------------------------------------------------------------
+    if not args.no_em:
+        em_section(args, demos, reps, mpp)
+    infer_section(args, demos, reps, mpp, rate)
+
+
+def em_section(args, demos, reps, mpp):
+    from threadpoolctl import threadpool_limits
     print("EM (fit with calibrate=False: the EM alone; default threading unless said)")
     t_conv, mc = med(lambda: ProMP(D, n_basis=N).fit(demos, DT, calibrate=False), reps)
     it = args.em_iters
@@ -218,6 +226,9 @@ def main(argv=None):
         t_core * mm.n_phase_samples * (mm.n_iter_ + 1), "<= 5 s",
         note="(floor: the LAPACK core per demo and sample)")
 
+
+
+def infer_section(args, demos, reps, mpp, rate):
     # ---- the policy's re-plan and the full prediction -----------------------------------------
     m = ProMP(D, n_basis=N).fit(demos[:21], DT)  # with calibration, as the policy's model
     test = demos[21]
