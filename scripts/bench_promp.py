@@ -230,10 +230,12 @@ def em_section(args, demos, reps, mpp):
 
 def infer_section(args, demos, reps, mpp, rate):
     # ---- the policy's re-plan and the full prediction -----------------------------------------
-    m = ProMP(D, n_basis=N).fit(demos[:21], DT)  # with calibration, as the policy's model
+    # as the policy's interaction model (policy/model.py): given noise and prior strength
+    m = ProMP(D, n_basis=N, cov_prior=1e-3, noise_var=np.full(D, 9e-6)).fit(demos[:21], DT)
     test = demos[21]
     n_steps = min(test.shape[0], 300)
-    print(f"inference (model fit on demos 0-20 with calibration; replaying demo 21, {n_steps} steps)")
+    print(f"inference (model fit on demos 0-20 with noise_var and cov_prior given, as the policy's; "
+          f"replaying demo 21, {n_steps} steps)")
     for S in (20, 50):
         t = replan_times(m, test[:, :3], S, n_steps, reps)
         row(f"re-plan (policy's call), S={S}", t, "ms", replan_flops(S) / rate,
