@@ -101,13 +101,16 @@ def replan_flops(S, o=3, no=7):
     return upd + pred
 
 
-def full_predict_flops(S, m_rows=200, T=400, o=3):
+def full_predict_flops(S, Sa, T, m_rows=200, o=3):
+    """Flops of a full prediction: the statistics and posteriors of all S samples, the moments of
+    the Sa samples that carry weight (>= 1e-12) over the T rows where some active phase moves (the
+    later rows are copies)."""
     oN, DN = o * N, D * N
     stats = S * (o * 2 * m_rows * N * N + 2 * m_rows * N * o)  # A, b
     post = S * (oN ** 3 / 3 + oN ** 3 + 2 * oN ** 2 * 2)  # chol, triangular inverse, products
-    mean = S * 2 * oN * DN + S * T * 2 * N * D
-    blocks = S * (2 * DN * oN * oN + D * 2 * N * oN * N)  # J C, (J C) J_d^T
-    var = S * T * D * (2 * N * N + 2 * N)
+    mean = Sa * 2 * oN * DN + Sa * T * 2 * N * D
+    blocks = Sa * (2 * DN * oN * oN + D * 2 * N * oN * N)  # J C, (J C) J_d^T
+    var = Sa * T * D * (2 * N * N + 2 * N)
     return stats + post + mean + blocks + var
 
 
@@ -251,11 +254,15 @@ def infer_section(args, demos, reps, mpp, rate):
             pm = mp_prior(mpp, demos[:21])
             t_mp, _ = med(lambda: mp_full_predict(pm, Y, p.phase_samples[:S_mp, 0]), 1)
             mpt = t_mp * S / S_mp
-        row(f"full predict(), 200 rows observed, 400 out, S={S}", t, "ms", full_predict_flops(S) / rate,
+        Sa = int(np.sum(p.weights >= 1e-12))
+        Te = int(np.argmax(p.z_mean == p.z_mean[-1])) + 1
+        fl = full_predict_flops(S, Sa, Te)
+        row(f"full predict(), 200 rows observed, 400 out, S={S} ({Sa} active, {Te} rows move)", t, "ms",
+            fl / rate,
             "<= 3 ms" if S == 50 else "", mp=mpt,
             note=f"(m_p: {S_mp} samples timed, scaled to {S})" if mpt else "")
         row(f"  of which OnlinePredictor.predict(horizon=400), S={S}", tp, "ms",
-            (full_predict_flops(S) - S * 3 * 2 * 200 * N * N) / rate, "")
+            (fl - S * 3 * (2 * 200 * N * N + 2 * 200 * N) - S * (60 ** 3 / 3 + 60 ** 3 + 4 * 60 ** 2)) / rate, "")
 
 
 if __name__ == "__main__":
