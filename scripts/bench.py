@@ -1,7 +1,8 @@
 """All benchmarks, one after the other: the ProMP core (scripts/bench_promp.py) and the simulator
-(scripts/bench_sim.py). Each prints figures and ratios measured in its own run; nothing is asserted.
+(scripts/bench_sim.py, with the episode loop when a demo set is given). Each prints figures, floors
+and ratios measured in its own run; nothing is asserted.
 
-Usage:  python scripts/bench.py [--quick]
+Usage:  python scripts/bench.py [--quick] [--demos run/demos.npz]
 """
 
 import subprocess
@@ -9,10 +10,15 @@ import sys
 from pathlib import Path
 
 here = Path(__file__).resolve().parent
-quick = "--quick" in sys.argv[1:]
+args = sys.argv[1:]
+quick = "--quick" in args
+demos = args[args.index("--demos") + 1] if "--demos" in args else None
+sim = [sys.executable, str(here / "bench_sim.py")] + (["--repeats", "2"] if quick else [])
+if demos:
+    sim += ["--episodes", demos]
 runs = [
-    [sys.executable, str(here / "bench_promp.py")] + (["--quick"] if quick else []),
-    [sys.executable, str(here / "bench_sim.py")] + (["--repeats", "2"] if quick else []),
+    [sys.executable, str(here / "bench_promp.py")] + (["--quick", "--em-iters", "10"] if quick else []),
+    sim,
 ]
 rc = 0
 for cmd in runs:
