@@ -36,13 +36,25 @@ def _cmd_loocv(a: argparse.Namespace) -> None:
 
     run_loocv_cli(out_dir=a.out, demos_path=a.demos, seed=a.seed, workers=a.workers,
                   stress=a.stress, folds=a.folds, progress=not a.quiet,
-                  phase_prior_scale=a.phase_prior_scale, refine=a.refine)
+                  phase_prior_scale=a.phase_prior_scale, refine=a.refine,
+                  representation=a.representation, terminal_correction=a.terminal_correction,
+                  methods=tuple(a.methods) if a.methods else None, n_demos=a.n_demos, n_folds=a.n_folds)
 
 
 def _cmd_run(a: argparse.Namespace) -> None:
     from handover_sim.experiments.handover import run_main
 
-    run_main(out_dir=a.out, seed=a.seed, workers=a.workers, progress=not a.quiet)
+    run_main(out_dir=a.out, seed=a.seed, workers=a.workers, progress=not a.quiet,
+             representation=a.representation, baseline=None if a.baseline == "none" else a.baseline,
+             terminal_correction=a.terminal_correction)
+
+
+def _model_flags(s: argparse.ArgumentParser, *, default: str) -> None:
+    s.add_argument("--representation", default=default,
+                   help=f"interaction model: joint (the paper's: predicted joints) or task (predicted grasp "
+                        f"pose followed by differential IK); default {default}")
+    s.add_argument("--terminal-correction", action=argparse.BooleanOptionalAction, default=False,
+                   help="the corrections toward the observed cup (default off: the ProMP alone)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -53,6 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default="results")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--workers", type=int, default=None, help="processes (default: CPU count)")
+    _model_flags(s, default="task")
+    s.add_argument("--baseline", default="joint",
+                   help="representation also evaluated, side by side (results in OUT/baseline_<name>); none: skip")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=_cmd_run)
 
@@ -88,6 +103,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="factor on the phase prior's std before sampling (1 = the paper)")
     s.add_argument("--refine", type=int, default=4,
                    help="rounds of importance resampling of the phase (0 = the paper's prior samples)")
+    _model_flags(s, default="task")
+    s.add_argument("--methods", nargs="*", default=None, help="only these policies (default all four)")
+    s.add_argument("--n-demos", type=int, default=None,
+                   help="a demo set of this many from the same generator (data/demos_n<K>_seed<S>.npz); "
+                        "above 22 evaluated by 10-fold cross-validation")
+    s.add_argument("--n-folds", type=int, default=None,
+                   help="K-fold cross-validation with this many folds (default: leave-one-out up to 22 demos)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=_cmd_loocv)
     return p

@@ -1,4 +1,4 @@
-"""Geometry helpers shared by the simulator and the policies: the SO(3) log map and minimum jerk.
+"""Geometry helpers shared by the simulator and the policies: the SO(3) log and exp maps, minimum jerk.
 
 Pure numpy (no simulator import), so the ProMP side and the MuJoCo side can both use them.
 """
@@ -11,7 +11,7 @@ import numpy as np
 
 from handover_sim.errors import InvalidInputError, ShapeError
 
-__all__ = ["check_vector", "so3_log", "minimum_jerk", "minimum_jerk_scalar"]
+__all__ = ["check_vector", "so3_log", "so3_exp", "minimum_jerk", "minimum_jerk_scalar"]
 
 
 def check_vector(x: object, n: int, name: str) -> np.ndarray:
@@ -46,6 +46,17 @@ def so3_log(R: np.ndarray) -> np.ndarray:
         a = a / np.linalg.norm(a)
         return th * (a if a @ v >= 0 else -a)
     return v * (th / math.sin(th))
+
+
+def so3_exp(w: np.ndarray) -> np.ndarray:
+    """The rotation matrix (3, 3) of a rotation vector ``w`` (3,), rad (Rodrigues' formula): the
+    inverse of :func:`so3_log` for angles below a half turn."""
+    w = np.asarray(w, dtype=float)
+    th = math.sqrt(float(w @ w))
+    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    if th < 1e-9:
+        return np.eye(3) + K
+    return np.eye(3) + (math.sin(th) / th) * K + ((1.0 - math.cos(th)) / th**2) * (K @ K)
 
 
 def minimum_jerk(z: np.ndarray) -> np.ndarray:

@@ -3,29 +3,112 @@
 An interaction ProMP is a ProMP over the handover DoFs in the house order: human wrist x, y, z
 (world, m), then robot joints q1..q7 (rad), learned by EM from the demonstrations (Sec. IV-A.2 of
 the paper; Maeda et al. 2014 for interaction ProMPs). During a handover the wrist is observed, the
-phase of the movement is inferred from it (eq. 19-22), and the robot's joints are predicted as the
+phase of the movement is inferred from it (eq. 19-22), and the robot's DoFs are predicted as the
 moment-matched mixture over phase samples (eq. 23-26).
+
+Two representations of the robot (:data:`REPRESENTATIONS`):
+
+``joint`` (the paper's)
+    DoFs 3-9 are the joints q1..q7; the policy commands the predicted joints.
+``task``
+    The ProMP also carries the grasp site's pose, DoFs 10-15 (:data:`POSE_DIMS`): grasp-site
+    position (world, m) at 10-12 and orientation at 13-15, the rotation vector (rad, world) of
+    ``R R_ref^T`` with ``R_ref`` the demonstrations' mean grasp orientation at the handover
+    (:attr:`InteractionModel.grasp_rotation`). The pose DoFs are forward kinematics of the taught
+    joints (:func:`task_trajectory`); all 16 DoFs are learned jointly by the same EM, and the
+    joints 3-9 stay in the model as the approach posture. The map from the wrist to where the
+    grasp site must be is close to rigid (the cup hangs in the hand), while the map from the
+    handover place to seven joint angles is nonlinear across the handover region. The policy
+    follows the predicted pose by differential IK (:mod:`handover_sim.policy.execution`).
+
+The observation noise the ProMP assumes per DoF is set in one place, :func:`observation_noise_var`.
 """
 
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 
 from handover_sim._rng import check_random_state
 from handover_sim.errors import InvalidInputError, UnknownNameError
+from handover_sim.geometry import so3_exp, so3_log
 from handover_sim.promp import ProMP
 from handover_sim.policy.wrist import window_length
 
-__all__ = ["WRIST_DIMS", "ROBOT_DIMS", "REPRESENTATIONS", "InteractionModel", "fit_interaction_model"]
+__all__ = ["WRIST_DIMS", "ROBOT_DIMS", "POSE_POS_DIMS", "POSE_ROT_DIMS", "POSE_DIMS", "REPRESENTATIONS",
+           "check_representation", "robot_dims", "observation_noise_var", "task_trajectory",
+           "InteractionModel", "fit_interaction_model"]
 
 WRIST_DIMS = (0, 1, 2)
 ROBOT_DIMS = (3, 4, 5, 6, 7, 8, 9)
-#: what the robot DoFs of the interaction ProMP are: "joint" = q1..q7 (rad)
-REPRESENTATIONS = ("joint",)
+#: task representation: grasp-site position (world, m) and orientation (rotation vector, rad)
+POSE_POS_DIMS = (10, 11, 12)
+POSE_ROT_DIMS = (13, 14, 15)
+POSE_DIMS = POSE_POS_DIMS + POSE_ROT_DIMS
+#: what the robot DoFs of the interaction ProMP are: "joint" = q1..q7 (rad); "task" = q1..q7 and
+#: the grasp-site pose
+REPRESENTATIONS = ("joint", "task")
+
+
+def check_representation(name) -> str:
+    """``name`` if it is one of :data:`REPRESENTATIONS`, else :class:`UnknownNameError` listing them."""
+    if name not in REPRESENTATIONS:
+        raise UnknownNameError("representation", name, REPRESENTATIONS)
+    return str(name)
+
+
+def robot_dims(representation: str) -> tuple[int, ...]:
+    """The robot DoFs of the interaction ProMP (the policies predict these) in ``representation``."""
+    return ROBOT_DIMS if check_representation(representation) == "joint" else ROBOT_DIMS + POSE_DIMS
+
+
+def observation_noise_var(representation: str, noise_std: tuple[float, float] | None) -> np.ndarray | None:
+    """The fixed observation noise variance per DoF of the interaction ProMP, shape (D,), or None
+    (learned by EM).
+
+    ``noise_std`` = (wrist std m, joint std rad). The task representation's pose DoFs take the same
+    values, with no constant of their own: the grasp-site position the wrist's (m), the rotation
+    vector the joints' (rad).
+    """
+    if noise_std is None:
+        return None
+    pos, ang = float(noise_std[0]), float(noise_std[1])
+    var = [pos ** 2] * 3 + [ang ** 2] * 7
+    if check_representation(representation) == "task":
+        var += [pos ** 2] * 3 + [ang ** 2] * 3
+    return np.array(var)
+
+
+def task_trajectory(x: np.ndarray, pose: Callable, R_ref: np.ndarray) -> np.ndarray:
+    """A trajectory (T, 10) of wrist and joints extended by the grasp-site pose of its joints: (T, 16).
+
+    Parameters
+    ----------
+    x : ndarray, shape (T, 10)
+    pose : callable
+        ``pose(q (7,)) -> (position (3,), orientation (3, 3))`` of the grasp site (forward kinematics).
+    R_ref : ndarray, shape (3, 3)
+        Reference orientation of the rotation-vector DoFs.
+
+    The rotation vectors must stay continuous along the trajectory: a jump of more than pi between
+    rows (a grasp a half turn from the reference) raises :class:`InvalidInputError`.
+    """
+    x = np.asarray(x, dtype=float)
+    out = np.empty((x.shape[0], 16))
+    out[:, :10] = x
+    for i, q in enumerate(x[:, 3:10]):
+        p, R = pose(q)
+        out[i, 10:13] = p
+        out[i, 13:16] = so3_log(R @ R_ref.T)
+    jumps = np.linalg.norm(np.diff(out[:, 13:16], axis=0), axis=1)
+    if jumps.size and jumps.max() > math.pi:
+        raise InvalidInputError(f"the grasp orientation's rotation vector jumps by {jumps.max():.2f} rad "
+                                "between rows (a half turn from the reference), expected a continuous path")
+    return out
 
 
 @dataclass(frozen=True)
@@ -50,7 +133,8 @@ class InteractionModel:
         The observation window used in the calibration, m.
     grasp_rotation : ndarray, shape (3, 3), optional
         The grasp site's orientation at the end of the demonstrations (their mean, projected onto
-        the rotations), which the corrections hold; None: position only.
+        the rotations), which the corrections hold; None: position only. In the task
+        representation it is ``R_ref``, the reference of the rotation-vector DoFs (always set).
     cup_box : ndarray, shape (3, 2), optional
         Where the demonstrations handed the cup over (per axis low, high; world, m), widened by
         ``box_margin``: the corrections reach only for a cup estimated inside it.
@@ -73,8 +157,9 @@ class InteractionModel:
     phase_prior_scale: float = 1.0
 
     def __post_init__(self):
-        if self.representation not in REPRESENTATIONS:
-            raise UnknownNameError("representation", self.representation, REPRESENTATIONS)
+        check_representation(self.representation)
+        if self.representation == "task" and self.grasp_rotation is None:
+            raise InvalidInputError("the task representation needs grasp_rotation (R_ref), got None")
         object.__setattr__(self, "_sampler", _scaled_prior(self.promp, self.phase_prior_scale))
 
     @property
@@ -82,6 +167,17 @@ class InteractionModel:
         """The ProMP the policies predict with: ``promp`` itself for ``phase_prior_scale`` 1, else a
         copy whose phase prior's std is widened by that factor (the learned model is unchanged)."""
         return self._sampler
+
+    @property
+    def robot_dims(self) -> tuple[int, ...]:
+        """The robot DoFs the policies predict (:func:`robot_dims` of the representation)."""
+        return robot_dims(self.representation)
+
+    def pose_of(self, row: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Task representation: (grasp position (3,) m, orientation (3, 3)) of a prediction row (16,)."""
+        if self.representation != "task":
+            raise InvalidInputError(f"pose_of needs the task representation, the model is {self.representation!r}")
+        return row[10:13], so3_exp(row[13:16]) @ self.grasp_rotation
 
     @property
     def mean_alpha(self) -> float:
@@ -118,6 +214,8 @@ def fit_interaction_model(
     refine: int = 4,
     grasp_rotations: np.ndarray | None = None,
     box_margin: float = 0.1,
+    representation: str = "joint",
+    kinematics=None,
     **promp_kwargs,
 ) -> InteractionModel:
     """Learn the interaction ProMP from demonstrations.
@@ -151,7 +249,9 @@ def fit_interaction_model(
         components uncorrelated with the robot, which blurs the robot's prediction; a weak one
         keeps the learned wrist-robot correlation.
     noise_std : (float, float) or None
-        Fixed observation noise std of the wrist (m) and of the joints (rad); None learns it by EM.
+        Fixed observation noise std of the wrist (m) and of the joints (rad), per DoF as
+        :func:`observation_noise_var` says (the task representation's pose DoFs reuse them); None
+        learns it by EM.
         A few mm / mrad rather than the sensor's noise: with a rank-deficient Sigma_w the exact
         noise over-fits the observed part.
     max_iter : int
@@ -169,9 +269,16 @@ def fit_interaction_model(
         last taught joints); their mean rotation becomes ``InteractionModel.grasp_rotation``.
     box_margin : float
         Margin (m) around the demonstrations' handover places of ``InteractionModel.cup_box``.
+    representation : str
+        One of :data:`REPRESENTATIONS` (see the module docstring).
+    kinematics : object, optional
+        Task representation: the grasp site's forward kinematics, an object with
+        ``pose(q (7,)) -> (position (3,), orientation (3, 3))``; default
+        :class:`handover_sim.sim.ik.ArmKinematics` of the handover scene.
     **promp_kwargs
         Passed to :class:`ProMP`.
     """
+    representation = check_representation(representation)
     trajectories = [np.asarray(x, dtype=float) for x in trajectories]
     for i, x in enumerate(trajectories):
         if x.ndim != 2 or x.shape[1] != 10:
@@ -189,8 +296,18 @@ def fit_interaction_model(
         grasp_rotation = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
     places = np.array([x[-1, :3] for x in trajectories]) + cup_offsets  # cup at each handover
     rng = check_random_state(rng)
-    noise_var = None if noise_std is None else np.r_[[noise_std[0] ** 2] * 3, [noise_std[1] ** 2] * 7]
-    promp = ProMP(10, n_basis=n_basis, cov_prior=cov_prior, noise_var=noise_var,
+    if representation == "task":
+        if kinematics is None:
+            from handover_sim.sim.ik import ArmKinematics
+            from handover_sim.sim.scene import HandoverScene
+
+            kinematics = ArmKinematics(HandoverScene())
+        if grasp_rotation is None:  # the mean of the taught grasps' orientations
+            U, _, Vt = np.linalg.svd(np.mean([kinematics.pose(x[-1, 3:10])[1] for x in trajectories], axis=0))
+            grasp_rotation = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+        trajectories = [task_trajectory(x, kinematics.pose, grasp_rotation) for x in trajectories]
+    noise_var = observation_noise_var(representation, noise_std)
+    promp = ProMP(trajectories[0].shape[1], n_basis=n_basis, cov_prior=cov_prior, noise_var=noise_var,
                   **promp_kwargs).fit(trajectories, dt, method=method, max_iter=max_iter)
     sampler = _scaled_prior(promp, phase_prior_scale)
     ev = []
@@ -205,5 +322,5 @@ def fit_interaction_model(
         evidence_threshold=float(ev.min() - evidence_margin), train_evidence=ev,
         observe_distance=float(observe_distance), grasp_rotation=grasp_rotation,
         cup_box=np.column_stack([places.min(axis=0) - box_margin, places.max(axis=0) + box_margin]),
-        phase_prior_scale=float(phase_prior_scale),
+        representation=representation, phase_prior_scale=float(phase_prior_scale),
     )

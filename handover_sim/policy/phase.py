@@ -31,7 +31,7 @@ from typing import Any, NamedTuple, Protocol, runtime_checkable
 import numpy as np
 
 from handover_sim.errors import HandoverSimError, InvalidInputError
-from handover_sim.policy.model import ROBOT_DIMS, WRIST_DIMS, InteractionModel
+from handover_sim.policy.model import WRIST_DIMS, InteractionModel
 from handover_sim.policy.wrist import WristHistory
 
 __all__ = [
@@ -345,12 +345,13 @@ class Continuous(_Estimator):
             self._resample(wrist)
         at_decision = self.decision_ is None and wrist.displacement_reached(self.observe_distance) is not None
         if at_decision or not self.planned_:
-            pred = self.online_.predict(out_dims=None if at_decision else list(ROBOT_DIMS), return_var=True)
+            pred = self.online_.predict(out_dims=None if at_decision else list(self.model_.robot_dims),
+                                        return_var=True)
         else:
             # a re-plan is used for one step (rows k and k + 1) before the next replaces it: only
             # those rows are computed (the other rows of pred.mean are NaN; see complete)
             k = obs.step
-            pred = self.online_.predict(out_dims=list(ROBOT_DIMS), return_var=False, horizon=k + 2,
+            pred = self.online_.predict(out_dims=list(self.model_.robot_dims), return_var=False, horizon=k + 2,
                                         steps=[k, k + 1])
         if not self.planned_ and not self._check_evidence(pred, wrist):
             return PhaseUpdate(wrist_path=self._wrist_path)
@@ -366,4 +367,4 @@ class Continuous(_Estimator):
         rest from the same posterior); None before the first plan."""
         if plan is None or np.all(np.isfinite(plan.mean[:, 3:10])):
             return plan
-        return self.online_.predict(out_dims=list(ROBOT_DIMS), return_var=False)
+        return self.online_.predict(out_dims=list(self.model_.robot_dims), return_var=False)

@@ -1,6 +1,8 @@
-"""A handover policy: a phase estimator plus a list of corrections, and :func:`make_policy`.
+"""A handover policy: a phase estimator, an execution, a list of corrections, and :func:`make_policy`.
 
-Every plan starts where the robot is: the commanded trajectory is the prediction plus the offset
+The execution (:mod:`handover_sim.policy.execution`) turns a plan row into a joint command: the
+predicted joints (``joint`` representation) or differential IK toward the predicted grasp-site
+pose (``task``). Every plan starts where the robot is: the commanded trajectory is the prediction plus the offset
 (last command - prediction now), faded out by a minimum-jerk profile over ``blend_fraction`` of
 the predicted time to go (at least ``min_blend``); a re-plan's offset decays exponentially (time
 constant ``replan_tau``) instead. A start or re-plan never makes the command jump, and the robot
@@ -25,6 +27,7 @@ from handover_sim._rng import check_random_state
 from handover_sim.errors import InvalidInputError, UnknownNameError
 from handover_sim.geometry import minimum_jerk_scalar
 from handover_sim.policy.corrections import CorrectionContext, default_corrections
+from handover_sim.policy.execution import Execution, execution_for
 from handover_sim.policy.model import InteractionModel
 from handover_sim.policy.phase import Continuous, FixedPhase, PhaseEstimator, PlanOnce, TimeAligned
 from handover_sim.policy.wrist import WristHistory
@@ -67,8 +70,8 @@ class PlanBlend:
         self.replan_tau = float(replan_tau)
 
     def start(self, *, t: float, duration: float, offset: np.ndarray, replan: bool) -> None:
-        """A plan begins at time ``t`` (s) with the start offset (7,) rad; it predicts the
-        handover at ``duration`` s."""
+        """A plan begins at time ``t`` (s) with the joint start offset (7,) rad (kept for reading;
+        the execution holds the offsets it fades); it predicts the handover at ``duration`` s."""
         self.offset_ = offset
         self.t0_ = t
         self.t1_ = t + max(self.min_blend, self.blend_fraction * (duration - t))
@@ -130,6 +133,9 @@ class HandoverPolicy:
     corrections : sequence of Correction
         In precedence order: at each step before the gripper closes, the first that acts sets the
         joint correction added to the plan.
+    execution : Execution, optional
+        Turns a plan row into a joint command; default the one of ``model.representation``
+        (:func:`~handover_sim.policy.execution.execution_for`).
     gripper : GripperRule, optional
     blend : PlanBlend, optional
     carry : Carry, optional
@@ -153,7 +159,7 @@ class HandoverPolicy:
     """
 
     def __init__(self, model: InteractionModel, phase: PhaseEstimator, corrections: Sequence = (), *,
-                 gripper: GripperRule | None = None, blend: PlanBlend | None = None,
+                 execution: Execution | None = None, gripper: GripperRule | None = None, blend: PlanBlend | None = None,
                  carry: Carry | None = None, joint_range=None, cup_window: int = 10,
                  rng: int | np.random.Generator = 0, name: str | None = None):
         if not isinstance(phase, PhaseEstimator):
@@ -161,6 +167,9 @@ class HandoverPolicy:
         self.model = model
         self.phase = phase
         self.corrections = tuple(corrections)
+        self.execution = execution_for(model.representation) if execution is None else execution
+        if not isinstance(self.execution, Execution):
+            raise InvalidInputError(f"execution must be an Execution, got {type(self.execution).__name__}")
         self.gripper = GripperRule() if gripper is None else gripper
         self.blend = PlanBlend() if blend is None else blend
         self.carry = Carry() if carry is None else carry
@@ -187,6 +196,7 @@ class HandoverPolicy:
                          wrist_path=any(getattr(c, "needs_wrist_path", False) for c in self.corrections))
         for c in self.corrections:
             c.reset()
+        self.execution.reset(self.model, joint_range=self.joint_range)
         self.carry.reset()
 
     @property
@@ -207,6 +217,11 @@ class HandoverPolicy:
                 return e
         return None
 
+    @property
+    def execution_metrics(self) -> dict:
+        """The execution's per-episode metrics (``IK_METRICS``; None for the joint execution)."""
+        return self.execution.metrics
+
     def full_plan(self):
         """The current plan with all its rows, or None before the first plan."""
         return self.phase.complete(self.plan_)
@@ -220,10 +235,13 @@ class HandoverPolicy:
             self._update_plan(obs)
         if self.plan_ is None or self.declined:
             q = self.q0_
+        elif self.closed_:
+            q = self.q_last_  # hold where the gripper closed
         else:
             plan = self.plan_
             k = min(obs.step + 1, plan.mean.shape[0] - 1)
-            q = plan.mean[k, 3:10] + self.blend.weight(obs.t + self.dt_) * self.blend.offset_
+            q = self.execution.command(plan.mean[k], self.blend.weight(obs.t + self.dt_),
+                                       self.q_last_ - self.q_corr_)
             z = plan.z_mean[k]
             cup = None
             if self.corrections and not self.closed_:
@@ -264,7 +282,7 @@ class HandoverPolicy:
         # start from the robot's command: the plan is offset by (last command without the
         # correction, which is added separately - plan now)
         k = min(obs.step, pred.mean.shape[0] - 1)
-        offset = (self.q_last_ - self.q_corr_) - pred.mean[k, 3:10]
+        offset = self.execution.start(pred.mean[k], self.q_last_ - self.q_corr_)
         if np.all(np.isfinite(pred.mean[:, :3])):  # plans of the robot DoFs only keep the last one
             self.wrist_path_ = pred.mean[:, :3].copy()
         self.blend.start(t=obs.t, duration=pred.duration, offset=offset, replan=self.plan_ is not None)
@@ -289,7 +307,7 @@ class HandoverPolicy:
 def make_policy(name: str, model: InteractionModel, *, alpha_true: float | None = None,
                 rng: int | np.random.Generator = 0, observe_distance: float = 0.5,
                 n_samples: int | None = None, refine: int = 4, terminal_correction: bool = True,
-                joint_range=None) -> HandoverPolicy:
+                joint_range=None, kinematics=None) -> HandoverPolicy:
     """A policy by name (one of :data:`POLICY_NAMES`) with the handover's default parts.
 
     Parameters
@@ -310,6 +328,12 @@ def make_policy(name: str, model: InteractionModel, *, alpha_true: float | None 
         Use the corrections (:func:`default_corrections`); False runs the pure ProMP.
     joint_range : array_like (7, 2), optional
         Arm joint ranges (rad); default the scene's MJCF.
+    kinematics : object, optional
+        The grasp site's kinematics for the task representation's differential IK (see
+        :class:`~handover_sim.policy.execution.TaskExecution`); default the scene's.
+
+    The execution follows ``model.representation``: the predicted joints, or the predicted grasp
+    pose by differential IK.
     """
     kw = dict(observe_distance=observe_distance, refine=refine)
     if n_samples is not None:
@@ -328,4 +352,5 @@ def make_policy(name: str, model: InteractionModel, *, alpha_true: float | None 
         raise UnknownNameError("policy", name, POLICY_NAMES)
     jr = arm_joint_range() if joint_range is None else np.asarray(joint_range, dtype=float)
     corrections = default_corrections(joint_range=jr) if terminal_correction else ()
-    return HandoverPolicy(model, phase, corrections, joint_range=jr, rng=rng, name=name)
+    return HandoverPolicy(model, phase, corrections, execution=execution_for(model.representation, kinematics=kinematics),
+                          joint_range=jr, rng=rng, name=name)

@@ -1,6 +1,8 @@
-"""Inverse kinematics of a site of the handover scene by damped least squares, and the SO(3) log.
+"""Kinematics of the arm: a site's pose and Jacobian at any joints, IK by damped least squares, SO(3) log.
 
-A small, dependency-free solver for tests and scripts (the robot teacher uses mink).
+:class:`ArmKinematics` is the robot's own model of its kinematics (a private ``MjData``), for
+controllers that run at the control rate. :func:`solve_site_ik` is a small, dependency-free
+solver for tests and scripts (the robot teacher uses mink).
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import numpy as np
 from handover_sim.errors import ShapeError
 from handover_sim.geometry import check_vector
 
-__all__ = ["IKResult", "rotation_log", "solve_site_ik"]
+__all__ = ["ArmKinematics", "IKResult", "rotation_log", "solve_site_ik"]
 
 
 class IKResult(NamedTuple):
@@ -22,6 +24,47 @@ class IKResult(NamedTuple):
     q: np.ndarray
     error: float
     iterations: int
+
+
+class ArmKinematics:
+    """Forward kinematics and Jacobian of a site of the arm at any joint vector.
+
+    Works on a private ``MjData`` of the scene's model (the simulation state is not touched), as a
+    real controller computes its kinematics from its own model. The other joints (human, cup,
+    fingers) stay at the model's ``qpos0``; they do not move the arm's sites.
+
+    Parameters
+    ----------
+    scene : HandoverScene
+    site : str
+        Site alias or name whose pose is computed.
+    """
+
+    def __init__(self, scene, site: str = "grasp"):
+        self.model = scene.model
+        self.data = mujoco.MjData(self.model)
+        self.data.qpos[:] = self.model.qpos0
+        self.qpos_adr = np.asarray(scene.arm_qpos_adr)
+        self.dof_adr = np.asarray(scene.arm_dof_adr)
+        self.site = scene.site_id(site)
+        self._jp = np.zeros((3, self.model.nv))
+        self._jr = np.zeros((3, self.model.nv))
+
+    def pose(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(position (3,) m, orientation (3, 3), world) of the site at arm joints ``q`` (7,) rad."""
+        d = self.data
+        d.qpos[self.qpos_adr] = q
+        mujoco.mj_kinematics(self.model, d)
+        return d.site_xpos[self.site].copy(), d.site_xmat[self.site].reshape(3, 3).copy()
+
+    def pose_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(position (3,), orientation (3, 3), Jacobian (6, 7)) at joints ``q`` (7,): the Jacobian's
+        first three rows are translational (m/rad), the last three rotational (world angular
+        velocity per joint velocity)."""
+        p, R = self.pose(q)
+        mujoco.mj_comPos(self.model, self.data)
+        mujoco.mj_jacSite(self.model, self.data, self._jp, self._jr, self.site)
+        return p, R, np.vstack([self._jp[:, self.dof_adr], self._jr[:, self.dof_adr]])
 
 
 def rotation_log(R: np.ndarray) -> np.ndarray:

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from handover_sim.errors import UnknownNameError
+from handover_sim.errors import InvalidInputError, UnknownNameError
+from handover_sim.policy.model import check_representation
 from handover_sim.policy.phase import Continuous, PlanOnce
 
-__all__ = ["SCHEMA", "STRESS_CONDITIONS", "LoocvConfig", "sensor_noise"]
+__all__ = ["SCHEMA", "STRESS_CONDITIONS", "LoocvConfig", "sensor_noise", "fold_group"]
 
 SCHEMA = "handover_sim.loocv/1"
 STRESS_CONDITIONS = ("nominal", "noise_1cm", "occlusion_30pct", "duration_outside_30pct", "pause")
@@ -51,6 +52,17 @@ class LoocvConfig:
         does.
     condition : str
         One of :data:`STRESS_CONDITIONS` ("nominal" is the plain LOOCV).
+    representation : str
+        The interaction model's representation (``handover_sim.policy.REPRESENTATIONS``): "joint"
+        (the paper's: wrist -> 7 joint angles, commanded as predicted) or "task" (wrist -> joints
+        and grasp-site pose, the pose followed by differential IK).
+    terminal_correction : bool
+        Run the policies' corrections (early alignment, terminal servo toward the observed cup,
+        touch reflex, waiting for a cup out of reach); False runs the ProMP alone.
+    n_folds : int or None
+        None: leave-one-out (fold i holds out demo i). An int: K-fold cross-validation with that
+        many folds of consecutive demos; every demo is still tested once, by the model learned
+        without its fold (for large demo sets, where K models would cost too much).
     """
 
     methods: tuple[str, ...] = ("online-paper", "online-continuous", "time-aligned", "fixed-phase")
@@ -66,10 +78,16 @@ class LoocvConfig:
     phase_prior_scale: float = 1.0
     refine: int = 4
     condition: str = "nominal"
+    representation: str = "joint"
+    terminal_correction: bool = False
+    n_folds: int | None = None
 
     def __post_init__(self):
         if self.condition not in STRESS_CONDITIONS:
             raise UnknownNameError("condition", self.condition, STRESS_CONDITIONS)
+        check_representation(self.representation)  # a wrong name fails here, not in a worker
+        if self.n_folds is not None and (not isinstance(self.n_folds, int) or self.n_folds < 2):
+            raise InvalidInputError(f"n_folds must be None (leave-one-out) or an int >= 2, got {self.n_folds!r}")
 
     @classmethod
     def from_dict(cls, d: dict) -> "LoocvConfig":
@@ -80,3 +98,12 @@ class LoocvConfig:
 def sensor_noise(config: LoocvConfig) -> float:
     """Std of the wrist observation noise under ``config.condition``, m."""
     return 0.01 if config.condition == "noise_1cm" else config.obs_noise_std
+
+
+def fold_group(config: LoocvConfig, n_demos: int, i: int) -> int:
+    """The cross-validation fold of demo ``i`` of ``n_demos``: ``i`` itself for leave-one-out, else
+    the index of its block of consecutive demos (``config.n_folds`` blocks)."""
+    if config.n_folds is None:
+        return int(i)
+    k = min(config.n_folds, n_demos)
+    return int(i * k // n_demos)

@@ -133,7 +133,7 @@ def render_fold_video(art: FoldArtifacts, path: Path, *, config: LoocvConfig | N
     mp4 with the observed wrist path and the predicted grasp-site path drawn."""
     import mujoco
 
-    from handover_sim.policy import ROBOT_DIMS
+    from handover_sim.policy import POSE_POS_DIMS, ROBOT_DIMS
     from handover_sim.sim.episode import TaskConfig, run_episode
     from handover_sim.sim.render import Overlay, Renderer, VideoWriter
     from handover_sim.sim.scene import HandoverScene
@@ -157,6 +157,9 @@ def render_fold_video(art: FoldArtifacts, path: Path, *, config: LoocvConfig | N
             cache.clear()
             plan = policy.full_plan()  # continuous re-plans compute only the rows they use
             pts = []
+            if model.representation == "task":  # the predicted grasp-site path itself
+                cache[key] = plan.mean[::5][:, list(POSE_POS_DIMS)].copy()
+                return cache[key]
             for q in plan.mean[::5][:, list(ROBOT_DIMS)]:
                 fk.qpos[:] = scene.data.qpos
                 fk.qpos[scene.arm_qpos_adr] = q

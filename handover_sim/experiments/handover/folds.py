@@ -1,6 +1,7 @@
 """One fold of the handover leave-one-out evaluation: set up, run every method, keep artifacts.
 
-For fold i of the K demonstrations, an interaction ProMP is learned by EM from the other K-1, the
+For fold i of the K demonstrations, an interaction ProMP is learned by EM from the other K-1 (or, in
+K-fold mode, ``config.n_folds``, from the demos outside demo i's block), the
 human replays demonstration i's motion in physics (under ``config.condition``), and every policy of
 ``config.methods`` runs the handover in closed loop (``run_episode``): the robot really has to take
 the cup from the human's hand. The taught joint trajectory of demo i is the ground truth of the
@@ -21,7 +22,7 @@ import numpy as np
 
 from handover_sim._rng import derive_seed
 from handover_sim.errors import InvalidInputError
-from handover_sim.experiments.handover.config import LoocvConfig, sensor_noise
+from handover_sim.experiments.handover.config import LoocvConfig, fold_group, sensor_noise
 from handover_sim.experiments.handover.metrics import episode_record
 
 __all__ = [
@@ -76,7 +77,8 @@ class FoldResult:
     artifacts: FoldArtifacts | None = None
 
 
-def run_fold(demos, fold: int, config: LoocvConfig, *, keep_artifacts: bool = False) -> FoldResult:
+def run_fold(demos, fold: int, config: LoocvConfig, *, keep_artifacts: bool = False,
+             model_cache: dict | None = None) -> FoldResult:
     """Train on all demos but ``fold``, run every method of ``config`` on the held-out one.
 
     Runs with one BLAS thread (threadpoolctl, restored afterwards): the ProMP core works on many
@@ -91,6 +93,9 @@ def run_fold(demos, fold: int, config: LoocvConfig, *, keep_artifacts: bool = Fa
     config : LoocvConfig
     keep_artifacts : bool
         Also return :class:`FoldArtifacts` (predictions and logs for figures).
+    model_cache : dict, optional
+        Reuse the interaction model fitted for the same training set and config (K-fold mode: the
+        demos of a block share one; the fit is deterministic, so reuse changes no result).
     """
     from threadpoolctl import threadpool_limits
 
@@ -101,23 +106,27 @@ def run_fold(demos, fold: int, config: LoocvConfig, *, keep_artifacts: bool = Fa
     # results would then depend on whether scipy had been imported before (a fresh worker process
     # or not) - in the last bits, which the closed loop amplifies to whole outcomes
     with threadpool_limits(limits=1):
-        return _run_fold(demos, fold, config, keep_artifacts=keep_artifacts)
+        return _run_fold(demos, fold, config, keep_artifacts=keep_artifacts, model_cache=model_cache)
 
 
-def _run_fold(demos, fold: int, config: LoocvConfig, *, keep_artifacts: bool) -> FoldResult:
+def _run_fold(demos, fold: int, config: LoocvConfig, *, keep_artifacts: bool, model_cache) -> FoldResult:
     from handover_sim.sim.episode import TaskConfig, run_episode
+    from handover_sim.sim.ik import ArmKinematics
     from handover_sim.sim.scene import HandoverScene
 
     scene = HandoverScene()
-    train, test, model, motion, occlusion = fold_setup(demos, fold, config, scene=scene)
+    kin = ArmKinematics(scene)
+    train, test, model, motion, occlusion = fold_setup(demos, fold, config, scene=scene, kinematics=kin,
+                                                       model_cache=model_cache)
     ep_cfg = TaskConfig(obs_noise_std=sensor_noise(config), occlusion=occlusion)
     records, timing = [], {}
     art = None
     if keep_artifacts:
-        art = FoldArtifacts(fold=fold, test_demo=test, train_trajectories=recorded_trajectories(train, config, fold),
+        art = FoldArtifacts(fold=fold, test_demo=test, train_trajectories=recorded_trajectories(
+                                train, config, fold_group(config, len(demos), fold)),
                             model=model, motion=motion)
     for j, name in enumerate(config.methods):
-        policy = fold_policy(name, model, motion, config, fold, joint_range=scene.joint_range)
+        policy = fold_policy(name, model, motion, config, fold, joint_range=scene.joint_range, kinematics=kin)
         res = run_episode(scene, motion, policy, config=ep_cfg,
                           rng=fold_seed(config.seed, fold, STREAM_EPISODE + j))
         records.append(episode_record(res, policy, test, motion, fold=fold, method=name,
@@ -153,34 +162,55 @@ def test_motion(demo, condition: str, durations: np.ndarray, fold: int):
 test_motion.__test__ = False  # not a pytest test
 
 
-def fold_setup(demos, fold: int, config: LoocvConfig, *, scene=None):
+def fold_setup(demos, fold: int, config: LoocvConfig, *, scene=None, kinematics=None,
+               model_cache: dict | None = None):
     """Fold ``fold``: (train demos, test demo, interaction model learned on train, test motion under
-    ``config.condition``, its occlusion window or None). ``scene``: a HandoverScene to reuse for
-    the forward kinematics of the demos' grasps (its state is left alone); default a new one."""
+    ``config.condition``, its occlusion window or None).
+
+    ``scene``: a HandoverScene to reuse for the forward kinematics of the demos' grasps (its state
+    is left alone); default a new one. ``kinematics``: the arm's (``ArmKinematics``), for the task
+    representation; default one of ``scene``. The training set is every demo outside test demo
+    ``fold``'s cross-validation fold (:func:`fold_group`); the model's seeds are the fold's.
+    """
     from handover_sim.policy import fit_interaction_model
+    from handover_sim.sim.ik import ArmKinematics
     from handover_sim.sim.scene import HandoverScene
 
     if not 0 <= fold < len(demos):
         raise InvalidInputError(f"fold must be in [0, {len(demos)}), got {fold}")
-    train = [d for i, d in enumerate(demos) if i != fold]
+    g = fold_group(config, len(demos), fold)
+    train = [d for i, d in enumerate(demos) if fold_group(config, len(demos), i) != g]
     test = demos[fold]
-    scene = HandoverScene() if scene is None else scene  # forward kinematics of the demos' grasps
-    model = fit_interaction_model(
-        recorded_trajectories(train, config, fold), test.dt,
-        cup_offsets=np.array([d.cup_place - d.place for d in train]),
-        n_basis=config.n_basis, method=config.method, max_iter=config.em_iters,
-        observe_distance=config.observe_distance, rng=fold_seed(config.seed, fold, STREAM_MODEL),
-        noise_std=(max(config.model_wrist_noise, sensor_noise(config)), 0.003),
-        phase_prior_scale=config.phase_prior_scale, refine=config.refine,
-        grasp_rotations=np.array([scene.site_pose_at(d.q[-1])[1] for d in train]),
-    )
+    key = (len(demos), g, config)
+    if model_cache is not None and key in model_cache:
+        model = model_cache[key]
+    else:
+        scene = HandoverScene() if scene is None else scene  # forward kinematics of the demos' grasps
+        if config.representation == "task" and kinematics is None:
+            kinematics = ArmKinematics(scene)
+        model = fit_interaction_model(
+            recorded_trajectories(train, config, g), test.dt,
+            cup_offsets=np.array([d.cup_place - d.place for d in train]),
+            n_basis=config.n_basis, method=config.method, max_iter=config.em_iters,
+            observe_distance=config.observe_distance, rng=fold_seed(config.seed, g, STREAM_MODEL),
+            noise_std=(max(config.model_wrist_noise, sensor_noise(config)), 0.003),
+            phase_prior_scale=config.phase_prior_scale, refine=config.refine,
+            grasp_rotations=np.array([scene.site_pose_at(d.q[-1])[1] for d in train]),
+            representation=config.representation, kinematics=kinematics,
+        )
+        if model_cache is not None:
+            model_cache.clear()  # one model at a time: consecutive test demos share a fold
+            model_cache[key] = model
     motion, occlusion = test_motion(test, config.condition, np.array([d.duration for d in demos]), fold)
     return train, test, model, motion, occlusion
 
 
-def fold_policy(name: str, model, motion, config: LoocvConfig, fold: int, *, joint_range=None):
+def fold_policy(name: str, model, motion, config: LoocvConfig, fold: int, *, joint_range=None,
+                kinematics=None):
     """The policy ``name`` of fold ``fold``, seeded as in the LOOCV (``joint_range``: the arm's,
-    rad, (7, 2); default the scene MJCF's)."""
+    rad, (7, 2); default the scene MJCF's; ``kinematics``: the arm's, for the task
+    representation's differential IK, default the scene's). The execution follows the model's
+    representation; the corrections run if ``config.terminal_correction``."""
     from handover_sim.policy import make_policy
 
     j = config.methods.index(name) if name in config.methods else len(config.methods)
@@ -188,7 +218,8 @@ def fold_policy(name: str, model, motion, config: LoocvConfig, fold: int, *, joi
     return make_policy(name, model, alpha_true=1.0 / motion.t_end,
                        rng=fold_seed(config.seed, fold, STREAM_POLICY + j),
                        observe_distance=config.observe_distance, n_samples=n_samples,
-                       refine=config.refine, joint_range=joint_range)
+                       refine=config.refine, joint_range=joint_range,
+                       terminal_correction=config.terminal_correction, kinematics=kinematics)
 
 
 def recorded_trajectories(train, config: LoocvConfig, fold: int) -> list[np.ndarray]:
@@ -196,7 +227,7 @@ def recorded_trajectories(train, config: LoocvConfig, fold: int) -> list[np.ndar
     noise, joints exact.
 
     The demonstrations store the noise-free wrist; a motion-capture system would have added about
-    ``config.obs_noise_std`` of noise, seeded per fold.
+    ``config.obs_noise_std`` of noise, seeded per cross-validation fold (``fold``: its index).
     """
     rng = np.random.default_rng(fold_seed(config.seed, fold, STREAM_RECORDING))
     out = []

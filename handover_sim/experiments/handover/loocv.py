@@ -17,14 +17,18 @@ from typing import Any
 
 import numpy as np
 
-from handover_sim.errors import InvalidInputError
+from handover_sim.errors import InvalidInputError, UnknownNameError
 from handover_sim.experiments.handover.config import SCHEMA, STRESS_CONDITIONS, LoocvConfig
 from handover_sim.experiments.handover.folds import run_fold
 from handover_sim.experiments.handover.metrics import summarize
-from handover_sim.experiments.handover.report import format_stress_summary, format_table, write_results, \
-    write_stress_summary
+from handover_sim.experiments.handover.report import format_comparison, format_stress_summary, format_table, \
+    write_results, write_stress_summary, write_text
+from handover_sim.policy.model import check_representation
 
 __all__ = ["run_loocv", "run_loocv_cli", "run_main"]
+
+
+_MODELS: dict = {}  # per worker process: the last fitted model (K-fold: a block's demos share it)
 
 
 def _fold_job(args):
@@ -32,7 +36,11 @@ def _fold_job(args):
     from handover_sim.demos import DemoSet
 
     demos = DemoSet.load(demos_path)
-    return run_fold(demos, fold, config, keep_artifacts=keep)
+    cache = _MODELS.setdefault(str(demos_path), {})
+    if len(_MODELS) > 1:  # another demo set: forget the old one's model
+        for k in [k for k in _MODELS if k != str(demos_path)]:
+            del _MODELS[k]
+    return run_fold(demos, fold, config, keep_artifacts=keep, model_cache=cache if config.n_folds else None)
 
 
 def run_loocv(demos_path: str | os.PathLike, config: LoocvConfig = LoocvConfig(), *,
@@ -98,30 +106,58 @@ def _progress(total: int, enabled: bool, desc: str):
     return tqdm(total=total, desc=desc, disable=not enabled, unit="fold")
 
 
-def _ensure_demos(path, *, seed: int, progress: bool) -> Path:
-    """The demo set for ``seed`` at ``path``, made if the file is missing or was made otherwise."""
+def _ensure_demos(path, *, seed: int, progress: bool, n: int = 22) -> Path:
+    """The demo set of ``n`` for ``seed`` at ``path``, made if the file is missing or was made otherwise."""
     from handover_sim.demos import ensure_demos
 
-    got = ensure_demos(path, seed=seed, progress=progress)
+    got = ensure_demos(path, n=n, seed=seed, progress=progress)
     if got.made:
-        print(f"made a new demo set (seed {seed}) at {got.path}: {got.reason}")
+        print(f"made a new demo set ({n} demos, seed {seed}) at {got.path}: {got.reason}")
     else:
-        print(f"reusing the demo set at {got.path} (seed {seed}, same generator and scene)")
+        print(f"reusing the demo set at {got.path} ({n} demos, seed {seed}, same generator and scene)")
     return got.path
+
+
+#: demo sets up to this size are evaluated leave-one-out; larger ones by K-fold (``LARGE_SET_FOLDS``)
+LOOCV_MAX_DEMOS = 22
+LARGE_SET_FOLDS = 10
 
 
 def run_loocv_cli(*, out_dir="results/loocv", demos_path=None, seed=0, workers=None, stress=False,
                   folds=None, progress=True, phase_prior_scale: float = 1.0,
-                  refine: int = 4, keep_artifacts: tuple[int, ...] = ()) -> dict[str, Any]:
+                  refine: int = 4, keep_artifacts: tuple[int, ...] = (), representation: str = "joint",
+                  terminal_correction: bool = False, methods: tuple[str, ...] | None = None,
+                  n_demos: int | None = None, n_folds: int | None = None) -> dict[str, Any]:
     """``handover-sim loocv``: nominal LOOCV (and the stress conditions), tables printed and written.
 
     ``keep_artifacts``: folds of the nominal condition whose artifacts to keep (see :func:`run_loocv`).
+    ``n_demos``: a demo set of that many from the same generator (``data/demos_n<K>_seed<S>.npz``,
+    made or reused; default ``data/demos.npz`` of 22); sets above :data:`LOOCV_MAX_DEMOS` are
+    evaluated by :data:`LARGE_SET_FOLDS`-fold cross-validation unless ``n_folds`` says otherwise.
     """
+    from handover_sim.policy import POLICY_NAMES
+
+    check_representation(representation)  # before any demos are made
+    if methods is not None:
+        for m in methods:
+            if m not in POLICY_NAMES:
+                raise UnknownNameError("policy", m, POLICY_NAMES)
+    if n_demos is not None:
+        if not isinstance(n_demos, int) or n_demos < 3:
+            raise InvalidInputError(f"n_demos must be an int >= 3, got {n_demos!r}")
+        if demos_path is not None:
+            raise InvalidInputError("give either a demo set (demos_path) or n_demos, got both")
+        demos_path = _ensure_demos(f"data/demos_n{n_demos}_seed{seed}.npz", n=n_demos, seed=seed,
+                                   progress=progress)
+        if n_folds is None and n_demos > LOOCV_MAX_DEMOS:
+            n_folds = LARGE_SET_FOLDS
     demos_path = demos_path or _ensure_demos("data/demos.npz", seed=seed, progress=progress)
     conditions = STRESS_CONDITIONS if stress else ("nominal",)
     results = {}
     for cond in conditions:
-        cfg = LoocvConfig(seed=seed, condition=cond, phase_prior_scale=phase_prior_scale, refine=refine)
+        cfg = LoocvConfig(seed=seed, condition=cond, phase_prior_scale=phase_prior_scale, refine=refine,
+                          representation=representation, terminal_correction=terminal_correction,
+                          n_folds=n_folds, **({} if methods is None else {"methods": tuple(methods)}))
         t0 = time.perf_counter()
         res = run_loocv(demos_path, cfg, folds=folds, workers=workers, progress=progress,
                         keep_artifacts=keep_artifacts if cond == "nominal" else ())
@@ -137,11 +173,18 @@ def run_loocv_cli(*, out_dir="results/loocv", demos_path=None, seed=0, workers=N
     return results
 
 
-def run_main(*, out_dir="results", seed=0, workers=None, progress=True) -> dict[str, Any]:
+def run_main(*, out_dir="results", seed=0, workers=None, progress=True, representation: str = "task",
+             baseline: str | None = "joint", terminal_correction: bool = False) -> dict[str, Any]:
     """``handover-sim run``: make or reuse the demos, LOOCV, table, figures and a video in ``out_dir``.
 
+    The main LOOCV uses ``representation`` (its results in ``out_dir``, with the figures); the
+    ``baseline`` representation (None: none) is evaluated the same way into
+    ``out_dir/baseline_<name>/``, and ``comparison.txt`` puts their success counts side by side.
     The figures' folds keep their artifacts in the LOOCV, so the figures need not run them again.
     """
+    check_representation(representation)
+    if baseline is not None:
+        check_representation(baseline)
     from handover_sim.demos import DemoSet
     from handover_sim.experiments.handover.figures import choose_folds, make_all
 
@@ -150,8 +193,16 @@ def run_main(*, out_dir="results", seed=0, workers=None, progress=True) -> dict[
     demos_path = _ensure_demos(out / "demos.npz", seed=seed, progress=progress)
     shown = choose_folds(DemoSet.load(demos_path))
     res = run_loocv_cli(out_dir=out, demos_path=demos_path, seed=seed, workers=workers, progress=progress,
-                        keep_artifacts=tuple(shown.values()))
+                        keep_artifacts=tuple(shown.values()), representation=representation,
+                        terminal_correction=terminal_correction)
     nominal = res["nominal"]
+    if baseline is not None and baseline != representation:
+        base = run_loocv_cli(out_dir=out / f"baseline_{baseline}", demos_path=demos_path, seed=seed,
+                             workers=workers, progress=progress, representation=baseline,
+                             terminal_correction=terminal_correction)["nominal"]
+        text = format_comparison({representation: nominal, f"{baseline} (baseline)": base})
+        write_text(out / "comparison.txt", text + "\n")
+        print(text)
     paths = make_all(nominal, out, shown=shown)
     for p in paths:
         print(f"wrote {p}")

@@ -15,7 +15,10 @@ Per fold and method (the records of ``folds`` in ``loocv.json``):
   prediction's mean +- 2 sigma;
 - ``max_velocity_ratio``, ``limit_clips``: peak |qd| / limit, control steps rate-limited;
 - ``correction_start_distance``: grasp site to cup estimate (m) when the terminal correction
-  began: how far the ProMP alone brought the gripper.
+  began: how far the ProMP alone brought the gripper;
+- ``ik_lag_steps``, ``ik_max_residual``, ``ik_limit_steps`` (task representation, else None): the
+  control steps in which the differential IK left the grasp site more than 5 mm from the predicted
+  pose, the largest such distance (m), the steps in which a joint was held at its range.
 """
 
 from __future__ import annotations
@@ -24,12 +27,12 @@ from typing import Any
 
 import numpy as np
 
-from handover_sim.policy import ROBOT_DIMS
+from handover_sim.policy import IK_METRICS, ROBOT_DIMS
 
 __all__ = ["METRICS", "episode_record", "summarize", "stats"]
 
 METRICS = ("joint_rms", "pred_joint_rms", "grasp_error", "timing_error", "alpha_rel_error", "coverage",
-           "max_velocity_ratio", "correction_start_distance")
+           "max_velocity_ratio", "correction_start_distance") + IK_METRICS
 
 
 def episode_record(res, policy, test, motion, *, fold: int, method: str, condition: str) -> dict[str, Any]:
@@ -59,6 +62,7 @@ def episode_record(res, policy, test, motion, *, fold: int, method: str, conditi
         "max_velocity_ratio": float(res.max_velocity_ratio), "limit_clips": res.limit_clips,
         "n_plans": int(policy.n_plans_),
         "correction_start_distance": policy.correction_start_error,
+        **policy.execution_metrics,
     }
     n = min(T, res.q.shape[0])
     rec["joint_rms"] = float(np.sqrt(np.mean((res.q[:n] - q_true[:n]) ** 2))) if nominal and n == T else None
@@ -85,11 +89,12 @@ def _on_grid(pred, T: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def stats(values) -> dict[str, float | None]:
-    """Mean, std, median and count of the values that are not None."""
+    """Mean, std, median, max, sum and count of the values that are not None."""
     v = np.array([x for x in values if x is not None], dtype=float)
     if v.size == 0:
-        return {"mean": None, "std": None, "median": None, "n": 0}
-    return {"mean": float(v.mean()), "std": float(v.std()), "median": float(np.median(v)), "n": int(v.size)}
+        return {"mean": None, "std": None, "median": None, "max": None, "sum": None, "n": 0}
+    return {"mean": float(v.mean()), "std": float(v.std()), "median": float(np.median(v)),
+            "max": float(v.max()), "sum": float(v.sum()), "n": int(v.size)}
 
 
 def summarize(records: list[dict], methods) -> dict[str, Any]:

@@ -15,7 +15,7 @@ from handover_sim._io import atomic_path
 from handover_sim.experiments.handover.metrics import METRICS
 
 __all__ = ["RESULT_KEYS", "format_table", "write_results", "format_stress_summary", "write_stress_summary",
-           "rounded"]
+           "format_comparison", "write_text", "rounded"]
 
 #: the keys of a LOOCV result written to ``<stem>.json`` (``timing`` goes to its own file)
 RESULT_KEYS = ("schema", "config", "demos", "folds", "summary")
@@ -32,19 +32,31 @@ def format_table(result: dict[str, Any]) -> str:
         return (fmt + " +- " + fmt).format(st["mean"] * scale, st["std"] * scale)
 
     head = f"{'method':<18} {'success':>8} {'joint RMS (rad)':>17} {'pred RMS (rad)':>17} " \
-           f"{'grasp err (cm)':>15} {'timing err (s)':>16} {'alpha err med':>13} {'coverage':>15} {'ms/update':>9}"
-    lines = [f"condition: {result['config']['condition']}", head, "-" * len(head)]
+           f"{'grasp err (cm)':>15} {'grasp med':>9} {'timing err (s)':>16} {'alpha err med':>13} " \
+           f"{'coverage':>15} {'ms/update':>9}"
+    c = result["config"]
+    lines = [f"condition: {c['condition']}, representation: {c.get('representation', 'joint')}, "
+             f"terminal correction: {'on' if c.get('terminal_correction', True) else 'off'}", head, "-" * len(head)]
     for m, st in s.items():
         a = st["alpha_rel_error"]["median"]
         t = timing.get(m, {}).get("policy_ms_median")
         lines.append(
             f"{m:<18} {st['successes']:>3}/{st['n']:<4} {ms(st['joint_rms']):>17} {ms(st['pred_joint_rms']):>17} "
-            f"{ms(st['grasp_error'], 100, '{:.2f}'):>15} {ms(st['timing_error'], 1, '{:.2f}'):>16} "
+            f"{ms(st['grasp_error'], 100, '{:.2f}'):>15} {_cm(st['grasp_error']['median']):>9} "
+            f"{ms(st['timing_error'], 1, '{:.2f}'):>16} "
             f"{'-' if a is None else f'{100 * a:.1f}%':>13} {ms(st['coverage'], 1, '{:.2f}'):>15} "
             f"{'-' if t is None else f'{t:.2f}':>9}")
         if st["outcomes"].keys() - {"success"}:
             lines.append(f"{'':<18} outcomes: {st['outcomes']}")
+        if st.get("ik_lag_steps", {}).get("n"):  # differential IK: the steps it could not follow
+            lines.append(f"{'':<18} IK: {st['ik_lag_steps']['sum']:.0f} steps > 5 mm behind the predicted pose, "
+                         f"{st['ik_limit_steps']['sum']:.0f} at a joint range, largest lag "
+                         f"{_cm(st['ik_max_residual']['max'])} cm")
     return "\n".join(lines)
+
+
+def _cm(x) -> str:
+    return "-" if x is None else f"{100 * x:.2f}"
 
 
 def rounded(obj, sig: int = 6):
@@ -56,6 +68,30 @@ def rounded(obj, sig: int = 6):
     if isinstance(obj, (list, tuple)):
         return [rounded(v, sig) for v in obj]
     return obj
+
+
+def format_comparison(results: dict[str, dict]) -> str:
+    """Successes and median grasp error per method (rows) for several LOOCV results (columns,
+    label -> result), e.g. the representations side by side."""
+    labels = list(results)
+    methods = list(next(iter(results.values()))["summary"])
+    lines = ["successes (median grasp error, cm) per method: " + ", ".join(
+        f"{k}: terminal correction {'on' if r['config'].get('terminal_correction') else 'off'}"
+        for k, r in results.items())]
+    lines.append(f"{'method':<18} " + " ".join(f"{k:>22}" for k in labels))
+    for m in methods:
+        cells = []
+        for k in labels:
+            st = results[k]["summary"].get(m)
+            cells.append("-" if st is None else f"{st['successes']}/{st['n']} ({_cm(st['grasp_error']['median'])})")
+        lines.append(f"{m:<18} " + " ".join(f"{c:>22}" for c in cells))
+    return "\n".join(lines)
+
+
+def write_text(path, text: str) -> Path:
+    """Write ``text`` to ``path`` atomically."""
+    _atomic_write(Path(path), text)
+    return Path(path)
 
 
 def _atomic_write(path: Path, text: str) -> None:
