@@ -29,7 +29,9 @@ def extreme_folds(demos_path):
     return ds, int(order[1]), int(order[-2])
 
 
-CFG = LoocvConfig(methods=("online-continuous", "fixed-phase"))
+# the joint representation with its corrections (the ProMP alone, and the task representation, are
+# tests/test_policy_task.py)
+CFG = LoocvConfig(methods=("online-continuous", "fixed-phase"), terminal_correction=True)
 
 
 @pytest.fixture(scope="module")
@@ -77,7 +79,7 @@ def test_a_fold_is_deterministic(extreme_folds, fold_results):
 def test_json_schema_and_worker_independence(demos_path, tmp_path):
     # workers=1 runs the folds in this process, workers=2 in two fresh worker processes: the online
     # policies (phase sampling, resampling, re-planning) must give the same records bit for bit
-    cfg = LoocvConfig(methods=("online-paper", "online-continuous", "time-aligned"))
+    cfg = LoocvConfig(methods=("online-paper", "online-continuous", "time-aligned"), terminal_correction=True)
     a = run_loocv(demos_path, cfg, folds=[1, 2], workers=1, progress=False)
     b = run_loocv(demos_path, cfg, folds=[1, 2], workers=2, progress=False)
     paths = write_results(a, tmp_path)
@@ -87,9 +89,11 @@ def test_json_schema_and_worker_independence(demos_path, tmp_path):
     assert doc["schema"] == SCHEMA
     assert set(doc) == {"schema", "config", "demos", "folds", "summary"}
     assert doc["config"]["methods"] == ["online-paper", "online-continuous", "time-aligned"]
+    assert doc["config"]["representation"] == "joint" and doc["config"]["terminal_correction"] is True
     rec = doc["folds"][0]
     for key in ("fold", "method", "outcome", "success", "joint_rms", "grasp_error", "timing_error",
-                "alpha_rel_error", "coverage", "pred_joint_rms", "max_velocity_ratio"):
+                "alpha_rel_error", "coverage", "pred_joint_rms", "max_velocity_ratio", "ik_lag_steps",
+                "ik_max_residual", "ik_limit_steps"):
         assert key in rec
     assert all(doc["summary"][m]["n"] == 2 for m in doc["config"]["methods"])
     assert paths["csv"].read_text().splitlines()[0].startswith("fold,method")

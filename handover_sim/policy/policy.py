@@ -2,7 +2,9 @@
 
 The execution (:mod:`handover_sim.policy.execution`) turns a plan row into a joint command: the
 predicted joints (``joint`` representation) or differential IK toward the predicted grasp-site
-pose (``task``). Every plan starts where the robot is: the commanded trajectory is the prediction plus the offset
+pose (``task``).
+
+Every plan starts where the robot is: the commanded trajectory is the prediction plus the offset
 (last command - prediction now), faded out by a minimum-jerk profile over ``blend_fraction`` of
 the predicted time to go (at least ``min_blend``); a re-plan's offset decays exponentially (time
 constant ``replan_tau``) instead. A start or re-plan never makes the command jump, and the robot
@@ -159,7 +161,8 @@ class HandoverPolicy:
     """
 
     def __init__(self, model: InteractionModel, phase: PhaseEstimator, corrections: Sequence = (), *,
-                 execution: Execution | None = None, gripper: GripperRule | None = None, blend: PlanBlend | None = None,
+                 execution: Execution | None = None, gripper: GripperRule | None = None,
+                 blend: PlanBlend | None = None,
                  carry: Carry | None = None, joint_range=None, cup_window: int = 10,
                  rng: int | np.random.Generator = 0, name: str | None = None):
         if not isinstance(phase, PhaseEstimator):
@@ -352,5 +355,5 @@ def make_policy(name: str, model: InteractionModel, *, alpha_true: float | None 
         raise UnknownNameError("policy", name, POLICY_NAMES)
     jr = arm_joint_range() if joint_range is None else np.asarray(joint_range, dtype=float)
     corrections = default_corrections(joint_range=jr) if terminal_correction else ()
-    return HandoverPolicy(model, phase, corrections, execution=execution_for(model.representation, kinematics=kinematics),
-                          joint_range=jr, rng=rng, name=name)
+    execution = execution_for(model.representation, kinematics=kinematics)
+    return HandoverPolicy(model, phase, corrections, execution=execution, joint_range=jr, rng=rng, name=name)

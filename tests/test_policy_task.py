@@ -1,0 +1,194 @@
+"""The task representation: names, SO(3) maps, the arm's kinematics, the executions, the learned
+grasp pose, the closed loop without the corrections, K-fold grouping and the CLI flags."""
+
+import numpy as np
+import pytest
+
+from handover_sim.errors import InvalidInputError, UnknownNameError
+from handover_sim.experiments.handover import LoocvConfig, fold_setup, run_fold, run_loocv
+from handover_sim.experiments.handover.config import fold_group
+from handover_sim.geometry import so3_exp, so3_log
+from handover_sim.policy import (
+    REPRESENTATIONS,
+    JointExecution,
+    TaskExecution,
+    check_representation,
+    fit_interaction_model,
+    make_policy,
+    observation_noise_var,
+)
+from handover_sim.sim.ik import ArmKinematics
+from handover_sim.sim.scene import HandoverScene
+
+
+def test_an_unknown_representation_is_a_named_error_listing_the_valid_ones():
+    for call in (lambda: check_representation("cartesian"),
+                 lambda: LoocvConfig(representation="cartesian"),
+                 lambda: fit_interaction_model([np.zeros((5, 10))], 0.01, cup_offsets=np.zeros((1, 3)),
+                                               representation="cartesian")):
+        with pytest.raises(UnknownNameError) as e:
+            call()
+        for name in REPRESENTATIONS:
+            assert name in str(e.value)
+
+
+def test_the_cli_reports_an_unknown_representation(capsys):
+    from handover_sim.cli import main
+
+    assert main(["loocv", "--representation", "cartesian", "--out", "unused"]) == 2
+    assert "joint, task" in capsys.readouterr().err
+
+
+def test_so3_exp_inverts_so3_log():
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        w = rng.normal(size=3)
+        w *= rng.uniform(0, 3.0) / np.linalg.norm(w)
+        R = so3_exp(w)
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+        assert np.linalg.det(R) == pytest.approx(1.0, abs=1e-12)
+        np.testing.assert_allclose(so3_log(R), w, atol=1e-9)
+
+
+def test_the_arm_kinematics_match_the_scene_and_finite_differences():
+    scene = HandoverScene()
+    kin = ArmKinematics(scene)
+    q = np.array([0.1, 0.6, -0.2, -1.4, 0.3, 0.5, -0.1])
+    p, R, J = kin.pose_jacobian(q)
+    p_s, R_s = scene.site_pose_at(q)
+    np.testing.assert_allclose(p, p_s, atol=1e-12)
+    np.testing.assert_allclose(R, R_s, atol=1e-12)
+    h = 1e-6  # forward differences: error ~ h * curvature (< 1e-5 for an arm of ~1 m)
+    for j in range(7):
+        dq = np.zeros(7)
+        dq[j] = h
+        p1, R1 = kin.pose(q + dq)
+        np.testing.assert_allclose((p1 - p) / h, J[:3, j], atol=1e-5)
+        np.testing.assert_allclose(so3_log(R1 @ R.T) / h, J[3:, j], atol=1e-5)
+
+
+def test_the_pose_dofs_reuse_the_wrist_and_joint_noise():
+    v = observation_noise_var("task", (0.003, 0.002))
+    np.testing.assert_allclose(v, [0.003 ** 2] * 3 + [0.002 ** 2] * 7 + [0.003 ** 2] * 3 + [0.002 ** 2] * 3)
+    assert observation_noise_var("joint", (0.003, 0.002)).shape == (10,)
+    assert observation_noise_var("task", None) is None
+
+
+@pytest.fixture(scope="module")
+def demos():
+    from handover_sim.demos import make_demos
+
+    return make_demos(n=10, seed=5, progress=False)
+
+
+@pytest.fixture(scope="module")
+def task_fold(demos):
+    return fold_setup(demos, 0, LoocvConfig(representation="task"))
+
+
+def test_the_joint_execution_commands_the_predicted_joints_plus_the_faded_offset():
+    ex = JointExecution()
+    ex.reset(None, joint_range=np.tile([-3.0, 3.0], (7, 1)))
+    row = np.arange(10, dtype=float) / 10
+    q_from = np.full(7, 0.5)
+    off = ex.start(row, q_from)
+    np.testing.assert_allclose(ex.command(row, 1.0, q_from), q_from)  # the plan starts where the robot is
+    np.testing.assert_allclose(ex.command(row, 0.0, q_from), row[3:10])
+    np.testing.assert_allclose(ex.command(row, 0.25, q_from), row[3:10] + 0.25 * off)
+    assert all(v is None for v in ex.metrics.values())
+
+
+def test_the_task_execution_follows_a_reachable_pose_and_counts_an_unreachable_one(task_fold):
+    _, test, model, _, _ = task_fold
+    scene = HandoverScene()
+    kin = ArmKinematics(scene)
+    ex = TaskExecution(kinematics=kin)
+    ex.reset(model, joint_range=scene.joint_range)
+    q0 = test.q[-1]
+    p0, R0 = kin.pose(q0)
+    row = np.zeros(16)
+    row[3:10] = q0
+    row[10:13] = p0
+    row[13:16] = so3_log(R0 @ model.grasp_rotation.T)
+    ex.start(row, q0)
+    # 2 cm away along x: two Gauss-Newton steps of a smooth map land within a fraction of a mm
+    near = row.copy()
+    near[10] += 0.02
+    q = ex.command(near, 0.0, q0)
+    assert np.linalg.norm(kin.pose(q)[0] - near[10:13]) < 5e-4
+    assert ex.metrics["ik_lag_steps"] == 0
+    # 2 m away: out of reach; the step is counted, not hidden, and the joints stay in range
+    far = row.copy()
+    far[10] += 2.0
+    q = ex.command(far, 0.0, q0)
+    m = ex.metrics
+    assert m["ik_lag_steps"] == 1 and m["ik_max_residual"] > 1.0
+    assert np.all(q >= scene.joint_range[:, 0]) and np.all(q <= scene.joint_range[:, 1])
+
+
+def test_the_task_execution_needs_a_task_model(demos):
+    _, _, joint_model, _, _ = fold_setup(demos, 0, LoocvConfig())
+    pol = make_policy("online-continuous", joint_model)
+    assert isinstance(pol.execution, JointExecution)
+    with pytest.raises(InvalidInputError):
+        TaskExecution().reset(joint_model, joint_range=np.tile([-3.0, 3.0], (7, 1)))
+
+
+def test_the_learned_grasp_pose_follows_the_wrist_rigidly(demos):
+    # Conditioned on a held-out demo's whole wrist path at its true phase, the predicted grasp
+    # position at the handover must land near the taught one. The map is close to rigid, so 9
+    # training demos give millimetres; 1 cm is the gripper's tolerance (the closing gate's 2 cm
+    # halved), which the joint representation misses on this set.
+    cfg = LoocvConfig(representation="task")
+    kin = ArmKinematics(HandoverScene())
+    errs = []
+    for fold in (0, 3, 7):
+        _, test, model, motion, _ = fold_setup(demos, fold, cfg)
+        pred = model.promp.predict(test.trajectory()[:, :3], test.dt, dims=[0, 1, 2],
+                                   alpha=1.0 / motion.t_end, return_var=False)
+        errs.append(np.linalg.norm(pred.mean[-1, 10:13] - kin.pose(test.q[-1])[0]))
+    assert max(errs) < 0.01, errs
+
+
+def test_the_continuous_task_policy_takes_the_cup_without_the_corrections(demos):
+    # the ProMP alone (no terminal correction, alignment, reflex or waiting), closed loop in physics
+    cfg = LoocvConfig(representation="task", methods=("online-continuous",))
+    assert cfg.terminal_correction is False
+    for fold in (2, 6):
+        rec = run_fold(demos, fold, cfg).records[0]
+        assert rec["outcome"] == "success", (fold, rec["outcome"], rec["detail"])
+        # the differential IK followed the predicted pose at every step (to 5 mm)
+        assert rec["ik_lag_steps"] == 0 and rec["ik_max_residual"] < 0.005
+        assert rec["correction_start_distance"] is None  # no correction ran
+
+
+@pytest.mark.slow
+def test_a_task_fold_is_the_same_in_a_worker_process(demos, tmp_path):
+    path = tmp_path / "demos.npz"
+    demos.save(path)
+    cfg = LoocvConfig(representation="task", methods=("online-continuous",))
+    a = run_loocv(path, cfg, folds=[4], workers=1, progress=False)["folds"]
+    b = run_loocv(path, cfg, folds=[4, 5], workers=2, progress=False)["folds"]
+    assert a[0] == b[0]
+
+
+def test_k_fold_groups_consecutive_demos_and_loocv_holds_out_one():
+    loo, k10 = LoocvConfig(), LoocvConfig(n_folds=10)
+    assert [fold_group(loo, 22, i) for i in range(22)] == list(range(22))
+    g = [fold_group(k10, 100, i) for i in range(100)]
+    assert g == sorted(g) and set(g) == set(range(10)) and all(g.count(x) == 10 for x in range(10))
+    with pytest.raises(InvalidInputError):
+        LoocvConfig(n_folds=1)
+
+
+def test_cli_flags_reach_the_config():
+    from handover_sim.cli import build_parser
+
+    a = build_parser().parse_args(["loocv", "--representation", "joint", "--terminal-correction",
+                                   "--n-demos", "50"])
+    assert a.representation == "joint" and a.terminal_correction is True and a.n_demos == 50
+    a = build_parser().parse_args(["loocv"])
+    assert a.representation == "task" and a.terminal_correction is False
+    a = build_parser().parse_args(["run"])
+    assert a.representation == "task" and a.baseline == "joint" and a.terminal_correction is False
+    assert LoocvConfig().terminal_correction is False  # the primary results: the ProMP alone
