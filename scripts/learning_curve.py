@@ -62,6 +62,7 @@ def main(argv=None) -> int:
         tmp.write_text(json.dumps({"seed": a.seed, "terminal_correction": a.terminal_correction, "rows": rows}, indent=1))
 
     import matplotlib
+    import matplotlib.ticker
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -84,6 +85,7 @@ def main(argv=None) -> int:
     ax1.axhline(0.8, color="0.3", ls="--", lw=0.8, label="0.8 cm")
     for ax in (ax0, ax1):
         ax.set_xscale("log")
+        ax.xaxis.set_minor_locator(matplotlib.ticker.NullLocator())
         ax.set_xticks(a.ks, [str(k) for k in a.ks])
     ax0.legend(fontsize=7)
     fig.suptitle(f"ProMP {'with' if a.terminal_correction else 'alone (no terminal correction)'}, seed {a.seed}; "
