@@ -73,7 +73,8 @@ def _cmd_sweep(a: argparse.Namespace) -> None:
 
     cfg = SweepConfig(seeds=tuple(a.seeds), conditions=tuple(a.conditions), methods=tuple(a.methods),
                       folds=None if a.folds is None else tuple(a.folds), n_demos=a.n_demos,
-                      refine=a.refine, phase_prior_scale=a.phase_prior_scale)
+                      refine=a.refine, phase_prior_scale=a.phase_prior_scale,
+                      representation=a.representation, terminal_correction=a.terminal_correction)
     summary = run_sweep(cfg, a.out, executor=a.executor, workers=a.workers, progress=not a.quiet)
     if summary["n_failed_tasks"]:
         print(f"handover-sim sweep: {summary['n_failed_tasks']} task(s) failed (see {a.out}/summary.json)",
@@ -158,6 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", type=int, default=None, help="processes / local Ray CPUs (default: CPU count)")
     s.add_argument("--refine", type=int, default=4, help="rounds of importance resampling of the phase")
     s.add_argument("--phase-prior-scale", type=float, default=1.0)
+    _model_flags(s, default="task")
     s.add_argument("--out", default="results/sweep")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=_cmd_sweep)

@@ -60,7 +60,8 @@ def test_sweep_task_equals_the_loocv_fold(reference, demo_file, tmp_path):
     d, summary = reference
     assert summary["n_failed_tasks"] == 0 and summary["n_tasks"] == 2
     task = json.loads((d / "tasks" / "seed0_nominal_fold00.json").read_text())
-    cfg = LoocvConfig(seed=0, methods=CFG.methods)
+    cfg = LoocvConfig(seed=0, methods=CFG.methods, representation=CFG.representation,
+                      terminal_correction=CFG.terminal_correction)
     loocv = run_loocv(demo_file, cfg, folds=[0], workers=1, progress=False)
     assert task["records"] == loocv["folds"]  # every float, bit for bit
     assert task["loocv_config"] == json.loads(json.dumps(loocv["config"]))

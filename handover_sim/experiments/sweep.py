@@ -62,7 +62,8 @@ class SweepConfigMismatchError(HandoverSimError, ValueError):
 
 
 def fold_records(demos, fold: int, *, seed: int, condition: str, methods: tuple[str, ...],
-                 refine: int, phase_prior_scale: float) -> tuple[list[dict], dict]:
+                 refine: int, phase_prior_scale: float, representation: str = "task",
+                 terminal_correction: bool = False) -> tuple[list[dict], dict]:
     """The handover experiment's fold runner, as the sweep uses it (the one adapter to port).
 
     Returns
@@ -75,7 +76,8 @@ def fold_records(demos, fold: int, *, seed: int, condition: str, methods: tuple[
     from handover_sim.experiments.handover import LoocvConfig, run_fold
 
     cfg = LoocvConfig(methods=tuple(methods), seed=int(seed), condition=condition, refine=int(refine),
-                      phase_prior_scale=float(phase_prior_scale))
+                      phase_prior_scale=float(phase_prior_scale), representation=representation,
+                      terminal_correction=bool(terminal_correction))
     return run_fold(demos, int(fold), cfg).records, asdict(cfg)
 
 
@@ -100,6 +102,10 @@ class SweepConfig:
         Rounds of importance resampling of the phase (``LoocvConfig.refine``).
     phase_prior_scale : float
         Factor on the phase prior's std (``LoocvConfig.phase_prior_scale``).
+    representation : str
+        The interaction model's representation (``LoocvConfig.representation``; "task" as the CLI).
+    terminal_correction : bool
+        The corrections toward the observed cup (``LoocvConfig.terminal_correction``; off as the CLI).
     """
 
     seeds: tuple[int, ...] = (0,)
@@ -109,6 +115,8 @@ class SweepConfig:
     n_demos: int = 22
     refine: int = 4
     phase_prior_scale: float = 1.0
+    representation: str = "task"
+    terminal_correction: bool = False
 
     def __post_init__(self):
         def ints(name, vals):
@@ -314,7 +322,8 @@ def _write_json(path: Path, obj: Any) -> None:
 
 
 def _settings(config: SweepConfig) -> dict[str, Any]:
-    return {"methods": config.methods, "refine": config.refine, "phase_prior_scale": config.phase_prior_scale}
+    return {"methods": config.methods, "refine": config.refine, "phase_prior_scale": config.phase_prior_scale,
+            "representation": config.representation, "terminal_correction": config.terminal_correction}
 
 
 def _task_fingerprint(config: SweepConfig) -> dict[str, Any]:
