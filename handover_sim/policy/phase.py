@@ -32,7 +32,7 @@ import numpy as np
 
 from handover_sim.errors import HandoverSimError, InvalidInputError
 from handover_sim.policy.model import WRIST_DIMS, InteractionModel
-from handover_sim.policy.wrist import WristHistory
+from handover_sim.policy.wrist import MotionStart, WristHistory
 
 __all__ = [
     "PhaseUpdate",
@@ -277,9 +277,7 @@ class Continuous(_Estimator):
         self.frozen_ = False
         self.n_resamples_ = 0
         self._resampled_at = 0
-        self._start_ref = None  # mean of the first observed rows, m
-        self._start_rows: list[np.ndarray] = []  # finite rows seen before the start
-        self._start_scanned = 0  # rows of the history looked at for them
+        self._start = MotionStart(distance=self.start_distance, window=self.start_window)
         self._wrist_path = None
         self.online_ = model.sampler.online(dims=list(WRIST_DIMS), n_samples=self.n_samples, rng=rng)
 
@@ -297,19 +295,6 @@ class Continuous(_Estimator):
     def n_resamples(self) -> int:
         """Resampling rounds so far in this episode."""
         return self.n_resamples_
-
-    def _started(self, wrist: WristHistory) -> bool:
-        rows = self._start_rows  # the finite rows so far, scanned once each
-        for y in wrist.rows[self._start_scanned:]:
-            if math.isfinite(float(y.sum())):
-                rows.append(y)
-        self._start_scanned = len(wrist)
-        w = self.start_window
-        if len(rows) < 2 * w:
-            return False
-        if self._start_ref is None:
-            self._start_ref = np.mean(rows[:w], axis=0)
-        return float(np.linalg.norm(np.mean(rows[-w:], axis=0) - self._start_ref)) >= self.start_distance
 
     def _resample(self, wrist: WristHistory) -> None:
         """Draw the phase samples anew around the current posterior (importance resampling) and
@@ -336,7 +321,7 @@ class Continuous(_Estimator):
             # the observation outlasts every sampled duration: the movement is over, keep the plan
             self.frozen_ = True
             return PhaseUpdate(final=True)
-        if not self.planned_ and not self._started(wrist):
+        if not self.planned_ and not self._start.reached(wrist):
             return _NOTHING
         if not self.planned_:
             # the first plan (and its evidence check, calibrated on refined samples) uses refined

@@ -34,7 +34,7 @@ import numpy as np
 from handover_sim.errors import InvalidInputError
 from handover_sim.policy.model import ROBOT_DIMS, WRIST_DIMS, InteractionModel
 from handover_sim.policy.phase import PhaseUpdate, _check_int, _Estimator
-from handover_sim.policy.wrist import WristHistory
+from handover_sim.policy.wrist import MotionStart, WristHistory
 from handover_sim.promp.infer import Prediction
 from handover_sim.policy.corrections import in_box
 from handover_sim.promp.track import PhaseTracker, TrackPrediction
@@ -114,9 +114,7 @@ class Tracking(_Estimator):
             model.sampler, dims=WRIST_DIMS, n_particles=self.n_particles,
             process_noise=self.process_noise, stop_rate=self.stop_rate, resume_rate=self.resume_rate,
             resample_below=self.resample_below, rng=rng)
-        self._start_ref = None
-        self._start_rows: list[np.ndarray] = []
-        self._start_scanned = 0
+        self._start = MotionStart(distance=self.start_distance, window=self.start_window)
         self._path_at = None
         self.n_outliers_ = 0
         self.n_held_ = 0
@@ -137,19 +135,6 @@ class Tracking(_Estimator):
         """The tracker's estimate per control step, shape (T, 5): t (s), z mean, z sd, p(stopped),
         zdot mean (1/s)."""
         return np.array(self.log_, dtype=float).reshape(-1, 5)
-
-    def _started(self, wrist: WristHistory) -> bool:
-        rows = self._start_rows
-        for y in wrist.rows[self._start_scanned:]:
-            if math.isfinite(float(y.sum())):
-                rows.append(y)
-        self._start_scanned = len(wrist)
-        w = self.start_window
-        if len(rows) < 2 * w:
-            return False
-        if self._start_ref is None:
-            self._start_ref = np.mean(rows[:w], axis=0)
-        return float(np.linalg.norm(np.mean(rows[-w:], axis=0) - self._start_ref)) >= self.start_distance
 
     def _rows_to_end(self, st) -> int:
         """Rows until the phase reaches 1 at the current mean speed (at most the model's longest
@@ -196,7 +181,7 @@ class Tracking(_Estimator):
         if st.outlier:
             self.n_outliers_ += 1
             return _NOTHING  # hold: the row was not absorbed, the last plan stays
-        if not self.planned_ and not self._started(wrist):
+        if not self.planned_ and not self._start.reached(wrist):
             return _NOTHING
         k = int(obs.step)
         first = not self.planned_

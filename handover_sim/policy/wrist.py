@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-__all__ = ["window_length", "WristHistory"]
+__all__ = ["window_length", "WristHistory", "MotionStart"]
 
 
 def window_length(wrist: np.ndarray, distance: float) -> int | None:
@@ -95,3 +95,37 @@ class WristHistory:
         if not ok.any():
             return None
         return rows[ok].mean(axis=0) + cup_offset
+
+
+class MotionStart:
+    """Has the person started to move? The mean of the last ``window`` finite wrist rows lies at
+    least ``distance`` (m) from the mean of the first ``window`` (row means, so that sensor noise
+    alone does not start a movement). One per episode; each history row is scanned once.
+
+    Parameters
+    ----------
+    distance : float
+        Displacement of the windowed mean that counts as a start (m).
+    window : int
+        Rows averaged at each end.
+    """
+
+    def __init__(self, *, distance: float, window: int):
+        self.distance = float(distance)
+        self.window = int(window)
+        self._ref = None  # mean of the first observed rows, m
+        self._rows: list[np.ndarray] = []  # finite rows seen so far
+        self._scanned = 0  # rows of the history looked at for them
+
+    def reached(self, wrist: "WristHistory") -> bool:
+        """True once the windowed displacement reaches ``distance``."""
+        for y in wrist.rows[self._scanned:]:
+            if math.isfinite(float(y.sum())):
+                self._rows.append(y)
+        self._scanned = len(wrist)
+        w = self.window
+        if len(self._rows) < 2 * w:
+            return False
+        if self._ref is None:
+            self._ref = np.mean(self._rows[:w], axis=0)
+        return float(np.linalg.norm(np.mean(self._rows[-w:], axis=0) - self._ref)) >= self.distance
