@@ -29,6 +29,18 @@ _SAMPLINGS = ("auto", "grid", "prior")
 _EM_KAPPA = 1.0  # the EM's prior strength when cov_prior is not given
 
 
+def _check_noise_var(noise_var, n_dofs: int) -> np.ndarray:
+    """Per-DoF noise variances as a new (D,) array (a scalar is broadcast); finite and > 0."""
+    nv = np.asarray(noise_var, dtype=float)
+    if nv.ndim == 0:
+        nv = np.full(n_dofs, float(nv))
+    if nv.shape != (n_dofs,):
+        raise ShapeError(f"noise_var must have shape ({n_dofs},), got {nv.shape}")
+    if not np.all(np.isfinite(nv)) or np.any(nv <= 0):
+        raise InvalidInputError(f"noise_var must be finite and > 0, got {nv}")
+    return nv.copy()
+
+
 def _check_dt(dt) -> float:
     try:
         dt = float(dt)
@@ -133,14 +145,7 @@ class ProMP:
         self.phase = phase
         self.phase_ = phase
         if noise_var is not None:
-            nv = np.asarray(noise_var, dtype=float)
-            if nv.ndim == 0:
-                nv = np.full(self.n_dofs, float(nv))
-            if nv.shape != (self.n_dofs,):
-                raise ShapeError(f"noise_var must have shape ({self.n_dofs},), got {nv.shape}")
-            if not np.all(np.isfinite(nv)) or np.any(nv <= 0):
-                raise InvalidInputError(f"noise_var must be finite and > 0, got {nv}")
-            noise_var = nv.copy()
+            noise_var = _check_noise_var(noise_var, self.n_dofs)
         self.noise_var = noise_var
         for name, v in (("cov_prior", _EM_KAPPA if cov_prior is None else cov_prior),
                         ("noise_floor", noise_floor), ("ridge", ridge),
@@ -202,14 +207,7 @@ class ProMP:
         """(noise (D,) or None, prior key) of one predict / online call: the caller's values, else
         the calibrated ones (None)."""
         if noise_var is not None:
-            nv = np.asarray(noise_var, dtype=float)
-            if nv.ndim == 0:
-                nv = np.full(self.n_dofs, float(nv))
-            if nv.shape != (self.n_dofs,):
-                raise ShapeError(f"noise_var must have shape ({self.n_dofs},), got {nv.shape}")
-            if not np.all(np.isfinite(nv)) or np.any(nv <= 0):
-                raise InvalidInputError(f"noise_var must be finite and > 0, got {nv}")
-            noise_var = nv.copy()
+            noise_var = _check_noise_var(noise_var, self.n_dofs)
         if prior_strength is not None:
             try:
                 k = float(prior_strength)
