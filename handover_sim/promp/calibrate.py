@@ -65,7 +65,6 @@ Fewer than 3 demos: `TooFewDemosError` (leave-one-out needs >= 2 demos for each 
 
 from __future__ import annotations
 
-import contextlib
 import math
 import time
 import warnings
@@ -74,12 +73,8 @@ import numpy as np
 
 from handover_sim.errors import InvalidInputError
 from handover_sim.promp import learn
+from handover_sim.promp._threads import single_blas_thread
 from handover_sim.promp.gaussian import chol, inv_from_chol, logdet_from_chol, logsumexp, symmetrize
-
-try:  # small matrices: one BLAS thread is faster than several and independent of the user's setting
-    from threadpoolctl import threadpool_limits as _limits
-except ImportError:  # pragma: no cover - optional
-    _limits = None
 
 __all__ = ["CalibrationWarning", "TooFewDemosError", "phase_grid", "weight_moments", "calibrate",
            "MAX_FOLDS", "N_GRID"]
@@ -207,6 +202,7 @@ def _block_idx(dims, N):
     return np.concatenate([d * N + np.arange(N) for d in dims])
 
 
+@single_blas_thread  # small matrices: one BLAS thread is faster, whatever the user's setting
 def calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_floor, a_min,
               dims=None, fractions=(0.3, 0.5, 0.7), noise_fixed=None, kappa_fixed=None,
               n_grid: int = N_GRID, max_folds: int = MAX_FOLDS) -> dict:
@@ -235,10 +231,9 @@ def calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_f
     K = len(demos)
     if K < 3:
         raise TooFewDemosError(f"leave-one-demo-out calibration needs >= 3 demos, got {K}")
-    with (_limits(1) if _limits is not None else contextlib.nullcontext()):
-        return _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, alpha_floor=alpha_floor,
-                          a_min=a_min, dims=dims, fractions=fractions, noise_fixed=noise_fixed,
-                          kappa_fixed=kappa_fixed, n_grid=n_grid, max_folds=max_folds)
+    return _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, alpha_floor=alpha_floor,
+                      a_min=a_min, dims=dims, fractions=fractions, noise_fixed=noise_fixed,
+                      kappa_fixed=kappa_fixed, n_grid=n_grid, max_folds=max_folds)
 
 
 def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_floor, a_min, dims,

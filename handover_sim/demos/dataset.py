@@ -1,10 +1,4 @@
-"""A data set of handover demonstrations: generate, validate in physics, save, load.
-
-The stand-in for the paper's 22 recorded handovers (Sec. IV-A.2): a scripted human reaches toward
-the robot at different speeds and places (:mod:`handover_sim.sim.human`); the robot's reaction is
-taught by differential IK along the human's phase (:mod:`handover_sim.sim.teacher`); each
-demonstration is played back in the MuJoCo scene and kept only if the cup ends in the gripper and
-stays there for 1 s after the human lets go. Rejections are counted with their reasons.
+"""A set of handover demonstrations in memory and on disk: validated arrays, provenance, file format.
 
 The trajectory given to the interaction ProMP is the approach, from the human's start to the
 handover: ``T = round(t_end / dt) + 1`` rows of (wrist x, y, z, q1..q7) (:meth:`DemoSet.trajectories`).
@@ -22,24 +16,22 @@ from __future__ import annotations
 import io
 import json
 import os
-import time
 import zipfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NamedTuple, overload
+from typing import Any, overload
 
 import numpy as np
 
 from handover_sim._io import atomic_path
-from handover_sim.errors import FileFormatError, InvalidInputError, ShapeError, UnknownNameError
+from handover_sim.errors import FileFormatError, InvalidInputError, ShapeError
 
-__all__ = ["Demonstration", "DemoSet", "make_demos", "ensure_demos", "EnsuredDemos", "SCHEMA_VERSION",
-           "GENERATOR_VERSION", "FORMAT_NAME", "N_JOINTS"]
+__all__ = ["Demonstration", "DemoSet", "SCHEMA_VERSION", "GENERATOR_VERSION", "FORMAT_NAME", "N_JOINTS"]
 
 #: Version of the file layout; bump on any incompatible change.
 SCHEMA_VERSION = 1
-#: Version of what :func:`make_demos` produces for a given (n, seed, scene): bump whenever a change
+#: Version of what :func:`handover_sim.demos.generate.make_demos` produces for a given (n, seed, scene): bump whenever a change
 #: of the generator (human, teacher, playback, design) can change a set's contents. Files written
 #: before this field existed read as version 1. Version 2 stores each motion's bulge as drawn;
 #: version 3 plays each demo back through the evaluation's task loop (its release rule and outcomes).
@@ -409,207 +401,3 @@ def _npy_bytes(a: np.ndarray) -> bytes:
     buf = io.BytesIO()
     np.lib.format.write_array(buf, np.ascontiguousarray(a), allow_pickle=False)
     return buf.getvalue()
-
-
-def _demo_seed(seed: int, i: int) -> int:
-    """Seed of candidate i: a 32-bit integer drawn from SeedSequence([seed, i])."""
-    return int(np.random.SeedSequence([seed, i]).generate_state(1)[0])
-
-
-_PROFILE_CHOICES = ("minjerk", "slow-fast", "fast-slow", "mixed")
-
-
-def make_demos(
-    n: int = 22,
-    seed: int = 0,
-    progress: bool = True,
-    *,
-    duration_range: tuple[float, float] = (2.0, 5.0),
-    box: Any = None,
-    profile: str = "minjerk",
-    dt: float = 0.01,
-    max_attempts: int | None = None,
-    scene: Any = None,
-) -> DemoSet:
-    """Generate ``n`` validated handover demonstrations.
-
-    The set is designed as a Latin hypercube over the n slots: slot j gets the duration
-    ``linspace(low, high, n)[perm_d[j]]`` (so the kept set spans the whole range, 2.5x for the
-    default) and a handover cell that is the ``perm_x[j]``-th, ``perm_y[j]``-th and ``perm_z[j]``-th
-    of n equal slices of the box along x, y and z (the permutations drawn from ``seed``). Candidate
-    i (filling the next open slot; a rejected candidate's replacement fills the same slot) draws
-    its place within the cell (a replacement: within the whole box, in case the cell is out of
-    reach), its via point and start jitter by ``sample_motion(_demo_seed(seed, i), ...)``. Each candidate is taught (:func:`handover_sim.sim.teacher.teach`)
-    and played back in physics (:func:`handover_sim.sim.teacher.playback`); failures are recorded
-    in ``DemoSet.rejected`` with the stage and reason.
-
-    Parameters
-    ----------
-    n : int
-        Number of demonstrations to keep, >= 1.
-    seed : int
-        Seed of the whole set; same seed -> identical set (and file bytes).
-    progress : bool
-        Show a tqdm progress bar.
-    duration_range : (float, float)
-        Range of human movement times (s).
-    box : ((xlo, xhi), (ylo, yhi), (zlo, zhi)), optional
-        Box of cup handover places (world, m); default :data:`handover_sim.sim.human.HANDOVER_BOX`.
-    profile : {"minjerk", "slow-fast", "fast-slow", "mixed"}
-        Human speed profile; "mixed" cycles through the three.
-    dt : float
-        Time step (s) of the recorded trajectories; the scene's control step.
-    max_attempts : int, optional
-        Give up after this many candidates (default 3 n + 5) and raise.
-    scene : HandoverScene, optional
-        Scene to reuse (it is reset for every candidate); default a new one.
-
-    Returns
-    -------
-    DemoSet
-
-    Raises
-    ------
-    UnreachableError
-        Fewer than ``n`` candidates passed within ``max_attempts``.
-    """
-    from handover_sim.errors import UnreachableError
-    from handover_sim.sim import human, teacher
-    from handover_sim.sim.scene import HandoverScene
-
-    if isinstance(n, bool) or int(n) != n or n < 1:
-        raise InvalidInputError(f"n must be an integer >= 1, got {n!r}")
-    if isinstance(seed, bool) or int(seed) != seed:
-        raise InvalidInputError(f"seed must be an integer, got {seed!r}")
-    n, seed = int(n), int(seed)
-    if profile not in _PROFILE_CHOICES:
-        raise UnknownNameError("speed profile", profile, _PROFILE_CHOICES)
-    lo, hi = (float(v) for v in duration_range)
-    if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo <= hi):
-        raise InvalidInputError(f"duration_range must be 0 < low <= high seconds, got {duration_range!r}")
-    max_attempts = 3 * n + 5 if max_attempts is None else int(max_attempts)
-    from handover_sim.sim.human import HANDOVER_BOX
-
-    box = HANDOVER_BOX if box is None else box
-    b = np.array(box, dtype=float)
-    if b.shape != (3, 2) or not np.all(np.isfinite(b)) or np.any(b[:, 0] > b[:, 1]):
-        raise ShapeError(f"box must be ((xlo, xhi), (ylo, yhi), (zlo, zhi)) with lo <= hi, got {box!r}")
-    design = np.random.default_rng(np.random.SeedSequence([seed, 2**31]))
-    durations = np.linspace(lo, hi, n)[design.permutation(n)]
-    perm_xyz = np.array([design.permutation(n) for _ in range(3)])  # (3, n) cell index per axis
-    t0 = time.perf_counter()
-    scene = HandoverScene() if scene is None else scene
-    if abs(float(dt) - float(scene.control_dt)) > 1e-12:
-        raise InvalidInputError(f"dt must equal the scene's control step {scene.control_dt}, got {dt!r}")
-    cup_offset = teacher.cup_offset_world(scene)
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=n, desc="demos", unit="demo")
-    kept: list[Demonstration] = []
-    rejected: list[dict] = []
-    i = 0
-    tries_in_slot = 0
-    try:
-        while len(kept) < n:
-            if i >= max_attempts:
-                raise UnreachableError(
-                    f"only {len(kept)} of {n} demonstrations passed after {i} candidates; "
-                    f"rejections: {[r['reason'] for r in rejected]}")
-            j = len(kept)  # the next slot to fill: a replacement redraws within the same slot
-            prof = profile if profile != "mixed" else human.PROFILES[j % len(human.PROFILES)]
-            cell = b[:, :1] + (b[:, 1:] - b[:, :1]) * (perm_xyz[:, j:j + 1] + np.array([[0.0, 1.0]])) / n
-            if tries_in_slot:  # a replacement may come from anywhere in the box (the cell may be unreachable)
-                cell = b
-            s = _demo_seed(seed, i)
-            i += 1
-            motion = human.sample_motion(s, duration_range=(durations[j], durations[j]),
-                                         box=cell, profile=prof, cup_offset=cup_offset)
-            tries_in_slot += 1
-            try:
-                taught = teacher.teach(motion, scene=scene, dt=dt)
-            except teacher.TeachingError as e:
-                rejected.append({"seed": s, "stage": "teach", "reason": e.reason, "detail": str(e)})
-                continue
-            result = teacher.playback(taught, scene)
-            if not result.ok:
-                rejected.append({"seed": s, "stage": "playback", "reason": result.reason})
-                continue
-            kept.append(Demonstration(
-                t=taught.t, wrist=taught.wrist, q=taught.q, gripper=taught.gripper,
-                hold_q=taught.hold_q, hold_gripper=taught.hold_gripper, hold_wrist=taught.hold_wrist,
-                place=motion.place, cup_place=taught.cup_place, duration=motion.duration,
-                profile=motion.profile, seed=s, motion=motion.to_dict(),
-                info={**taught.info, **result.info}))
-            tries_in_slot = 0
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix(rejected=len(rejected))
-    finally:
-        if bar is not None:
-            bar.close()
-    config = {"n": n, "seed": seed, "duration_range": [lo, hi], "box": b.tolist(),
-              "profile": profile, "dt": float(dt), "candidates": i,
-              "velocity_limits": np.asarray(scene.velocity_limits, float).tolist(),
-              "joint_range": np.asarray(scene.joint_range, float).tolist()}
-    ds = DemoSet(kept, scene_version=teacher.scene_version(scene), rejected=rejected, config=config)
-    ds.elapsed_s = time.perf_counter() - t0
-    return ds
-
-
-class EnsuredDemos(NamedTuple):
-    """Result of :func:`ensure_demos`."""
-
-    path: Path
-    #: True if a new set was made (and saved at ``path``), False if the file was reused.
-    made: bool
-    #: Why a new set was made ("" if reused): no file, unreadable, or which provenance fields differ.
-    reason: str
-
-
-def ensure_demos(path: str | os.PathLike, *, n: int = 22, seed: int = 0, progress: bool = True,
-                 scene: Any = None) -> EnsuredDemos:
-    """Reuse the demo set at ``path`` only if it was made by this code with these settings; else make it.
-
-    The file is reused when its :attr:`DemoSet.provenance` equals ``(n, seed, GENERATOR_VERSION,
-    the current scene version)``. Otherwise (no file, a corrupt or foreign file, or any field
-    different) a new set is made and saved atomically over it: the old file stays untouched until
-    the new one is complete.
-
-    Parameters
-    ----------
-    path : path-like
-        The cache file (.npz).
-    n, seed : int
-        As for :func:`make_demos`.
-    progress : bool
-        Progress bar while making a set.
-    scene : HandoverScene, optional
-        Scene to use for the scene version and for making the set (default a new one).
-
-    Returns
-    -------
-    EnsuredDemos
-    """
-    from handover_sim.sim import teacher
-    from handover_sim.sim.scene import HandoverScene
-
-    path = Path(path)
-    scene = HandoverScene() if scene is None else scene
-    want = {"n": int(n), "seed": int(seed), "generator_version": GENERATOR_VERSION,
-            "scene_version": teacher.scene_version(scene)}
-    if not path.exists():
-        reason = f"no demo set at {path}"
-    else:
-        try:
-            have = DemoSet.load(path).provenance
-        except FileFormatError as e:
-            reason = f"{path} is not a usable demo set ({e})"
-        else:
-            diff = [f"{k} {have[k]!r} (wanted {want[k]!r})" for k in want if have.get(k) != want[k]]
-            if not diff:
-                return EnsuredDemos(path, False, "")
-            reason = f"{path} was made with " + ", ".join(diff)
-    make_demos(n=n, seed=seed, progress=progress, scene=scene).save(path)
-    return EnsuredDemos(path, True, reason)
