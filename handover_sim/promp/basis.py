@@ -49,10 +49,15 @@ class GaussianBasis:
             Normalized features; each row sums to 1.
         """
         z = np.asarray(z, dtype=float)
-        e = -0.5 * ((z[..., None] - self.centers) / self.width) ** 2
-        e = e - e.max(axis=-1, keepdims=True)  # stable normalisation (log-sum-exp style)
-        b = np.exp(e)
-        return b / b.sum(axis=-1, keepdims=True)
+        # -0.5 ((z - c) / h)^2, in place (one array for all the steps)
+        e = np.subtract(z[..., None], self.centers)
+        e /= self.width
+        np.square(e, out=e)
+        e *= -0.5
+        e -= e.max(axis=-1, keepdims=True)  # stable normalisation (log-sum-exp style)
+        np.exp(e, out=e)
+        e /= e.sum(axis=-1, keepdims=True)
+        return e
 
     def __repr__(self) -> str:
         return f"GaussianBasis(n_basis={self.n_basis}, width={self.width:.6g})"

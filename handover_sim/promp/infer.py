@@ -102,27 +102,60 @@ class _Conditioner:
 class _Grid:
     """Phase and basis of each sample on the time grid k dt, k = 0..n_max-1 (z held afterwards).
 
-    ``Z`` has all n_max rows; ``Psi`` only the first ``n_store`` (the rows up to the last change
+    ``Z`` has all n_max rows; the basis only the first ``n_store`` (the rows up to the last change
     of any sample's z, plus one): later rows equal row n_store - 1, so indices are clamped with
-    :meth:`clamp` (most rows of a long grid lie past every sample's end).
+    :meth:`clamp` (most rows of a long grid lie past every sample's end). The basis rows are
+    evaluated when first asked for (:meth:`psi`, :meth:`psi_row`): a running prediction reads the
+    rows seen so far and the next few, seldom the whole grid.
     """
+
+    _CHUNK = 64  # rows evaluated at least per extension
 
     def __init__(self, phase, basis, alphas: np.ndarray, dt: float, n_max: int):
         self.n_max = n_max
         self.Z = Z = phase.z(alphas, n_max, dt)  # (S, n_max)
-        last = Z[:, -1]
-        moving = Z != last[:, None]
+        self._last = last = Z[:, -1]
+        self._moving = moving = Z != last[:, None]
         col = np.flatnonzero(moving.any(axis=0))
         self.n_store = n = int(col[-1]) + 2 if col.size else 1
-        # evaluate the basis only where z still moves; a sample's later rows take its final value
-        Psi = np.empty((Z.shape[0], n, basis.n_basis))
-        Psi[:] = basis(last)[:, None, :]
-        mv = moving[:, :n]
-        Psi[mv] = basis(Z[:, :n][mv])
-        self.Psi = Psi  # (S, n_store, N)
+        self._basis = basis
+        self._Psi = np.empty((Z.shape[0], n, basis.n_basis))  # rows [0, _done) evaluated
+        self._done = 0
+        self._psi_last = None
+
+    def _extend(self, r: int) -> None:
+        """Evaluate the basis rows up to row r - 1 (a sample's rows after its z stopped moving take
+        its final value; each row is computed exactly as if all were computed at once)."""
+        a, n = self._done, self.n_store
+        b = min(n, max(r, a + self._CHUNK))
+        if self._psi_last is None:
+            self._psi_last = self._basis(self._last)[:, None, :]
+        P = self._Psi[:, a:b]
+        P[:] = self._psi_last
+        mv = self._moving[:, a:b]
+        P[mv] = self._basis(self.Z[:, a:b][mv])
+        self._done = b
+
+    @property
+    def Psi(self) -> np.ndarray:
+        """The basis of every stored row, (S, n_store, N)."""
+        if self._done < self.n_store:
+            self._extend(self.n_store)
+        return self._Psi
+
+    def psi(self, r: int) -> np.ndarray:
+        """The stored basis array with at least rows 0..min(r, n_store) - 1 evaluated."""
+        if r > self._done:
+            self._extend(min(r, self.n_store))
+        return self._Psi
+
+    def psi_rows(self, idx, rows) -> np.ndarray:
+        """Basis of samples ``idx`` at grid rows ``rows`` (int or int array, clamped)."""
+        k = self.clamp(rows)
+        return self.psi(int(np.max(k)) + 1)[idx, k]
 
     def clamp(self, k):
-        """Row index (int or int array) into ``Psi``."""
+        """Row index (int or int array) into the stored basis."""
         return np.minimum(k, self.n_store - 1)
 
     def rows(self, idx, T: int):
@@ -131,9 +164,10 @@ class _Grid:
             Z = self.Z[idx, :T]
         else:
             Z = np.concatenate([self.Z[idx], np.repeat(self.Z[idx, -1:], T - self.n_max, axis=1)], axis=1)
+        Psi = self.psi(T)
         if T <= self.n_store:
-            return Z, self.Psi[idx, :T]
-        P = self.Psi[idx]
+            return Z, Psi[idx, :T]
+        P = Psi[idx]
         return Z, np.concatenate([P, np.repeat(P[:, -1:], T - self.n_store, axis=1)], axis=1)
 
 
@@ -297,7 +331,9 @@ class OnlinePredictor:
             # observed DoFs' blocks; exact Gaussian update of every sample's posterior (eq. 12-13,
             # covariance form) and of log p(D | alpha_j) (eq. 20-22) by the chain rule
             # p(D) = prod_k p(y_k | y_<k): a rank-|obs| update, one batched product per step
-            psi = self._grid.Psi[:, min(k, self._grid.n_store - 1)]  # (S, N)
+            g = self._grid
+            kk = min(k, g.n_store - 1)
+            psi = (g._Psi if kk < g._done else g.psi(kk + 1))[:, kk]  # (S, N)
             N = self._N
             C, m = self._C, self._m
             S, oN = m.shape
@@ -559,7 +595,7 @@ class OnlinePredictor:
         Sa = act.shape[0]
         ne = len(de)
         if all(k == kr[0] for k in kr):  # one row for every entry: one plain matrix product
-            psi1 = self._grid.Psi[act, self._grid.clamp(kr[0])]  # (Sa, N)
+            psi1 = self._grid.psi_rows(act, kr[0])  # (Sa, N)
             psi_e = None if pos is None else np.broadcast_to(psi1[:, None, :], (Sa, ne, N))
             GS = psi1 @ JS_f
             G = GS[:, :ne * oN].reshape(Sa, ne, oN)
@@ -567,7 +603,7 @@ class OnlinePredictor:
         else:
             psi1 = None
             kv = np.repeat(kr, [len(dv) for _, dv, _, _ in vias])  # row per entry
-            psi_e = self._grid.Psi[act[:, None], self._grid.clamp(kv)[None, :]]  # (Sa, ne, N)
+            psi_e = self._grid.psi_rows(act[:, None], kv[None, :])  # (Sa, ne, N)
             G = np.einsum("sen,eno->seo", psi_e, Jv)
             SH = np.einsum("sen,enu->seu", psi_e, Scv)
         return psi1, psi_e, pos, G, SH, yv, Rv
@@ -642,9 +678,10 @@ class OnlinePredictor:
         (or the given rows), without forming per-row covariances across DoFs."""
         mu_out, blocks = self._posterior_U(vias, out, act, return_var)
         Sa, no, N = mu_out.shape
-        Psi = self._grid.Psi
         if rows is not None:
-            P = Psi[act[:, None], self._grid.clamp(rows)[None, :]]  # (Sa, R, N)
+            P = self._grid.psi_rows(act[:, None], rows[None, :])  # (Sa, R, N)
+        else:
+            Psi = self._grid.psi(T_eff)
         Y = np.ascontiguousarray((w[:, None, None] * mu_out).transpose(0, 2, 1))  # (Sa, N, no)
         if rows is not None:
             mean = np.einsum("srn,snd->rd", P, Y)  # eq. (23) with (25)

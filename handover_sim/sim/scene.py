@@ -319,6 +319,26 @@ def build_model_xml(*, assets_dir: Path | str | None = None) -> str:
     return ET.tostring(root, encoding="unicode")
 
 
+_XML_CACHE: dict = {}
+
+
+def _cached_model_xml(assets_dir) -> str:
+    """`build_model_xml` of ``assets_dir``, composed once per process for the same MJCF files
+    (their paths, sizes and modification times): composing takes ~0.15 s, and every LOOCV fold
+    builds scenes."""
+    d = Path(assets_dir) if assets_dir is not None else ASSETS_DIR
+    files = ("scene.xml", "iiwa14.xml", "gripper.xml", "human.xml", "cup.xml")
+    try:
+        key = (str(d.resolve()),) + tuple(
+            (st.st_size, st.st_mtime_ns) for st in ((d / f).stat() for f in files))
+    except OSError:  # a file is missing: build_model_xml says which
+        return build_model_xml(assets_dir=assets_dir)
+    xml = _XML_CACHE.get(key)
+    if xml is None:
+        xml = _XML_CACHE[key] = build_model_xml(assets_dir=assets_dir)
+    return xml
+
+
 class HandoverScene:
     """The compiled handover scene with named handles and the queries an episode needs.
 
@@ -345,7 +365,7 @@ class HandoverScene:
     """
 
     def __init__(self, *, assets_dir: Path | str | None = None):
-        self.xml = build_model_xml(assets_dir=assets_dir)
+        self.xml = _cached_model_xml(assets_dir)
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(self.model)
         m = self.model
@@ -400,6 +420,14 @@ class HandoverScene:
         self.velocity_limits = np.array(m.numeric("iiwa14/velocity_limits").data, dtype=float)
         self._ctrl_range = m.actuator_ctrlrange[self.arm_actuator_ids].copy()
         self.cup_offset_in_wrist = CUP_OFFSET_IN_WRIST
+        self._site_ids: dict = {}
+        # one label per geom for the contact queries: bit 0 left finger, 1 right finger, 2 cup,
+        # 3 robot, 4 human, 5 floor or pedestal (one pass over the contacts answers them all)
+        lab = np.zeros(m.ngeom, dtype=np.int64)
+        for bit, geoms in enumerate((self._left_geoms, self._right_geoms, self._cup_geoms,
+                                     self._robot_geoms, self._human_geoms, self._table_geoms)):
+            lab[np.asarray(geoms, dtype=int)] |= 1 << bit
+        self._geom_label = lab
         self.reset()
 
     def _descends(self, b: int, root: int) -> bool:
@@ -498,11 +526,16 @@ class HandoverScene:
 
     def site_id(self, name: str) -> int:
         """Site id of an alias (flange, grasp, cup_grasp, cup, wrist) or a full site name."""
+        i = self._site_ids.get(name)
+        if i is not None:
+            return i
         full = _SITE_ALIASES.get(name, name)
         i = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, str(full))
         if i < 0:
             valid = list(_SITE_ALIASES) + [self.model.site(k).name for k in range(self.model.nsite)]
             raise UnknownNameError("site", name, valid)
+        if isinstance(name, str):
+            self._site_ids[name] = i  # names are fixed once the model is compiled
         return i
 
     def site_pos(self, name: str) -> np.ndarray:
@@ -556,39 +589,36 @@ class HandoverScene:
             raise UnknownNameError("camera", name, self.camera_names)
         return i
 
-    def _contact_pairs(self) -> tuple[np.ndarray, np.ndarray]:
+    def contact_flags(self) -> tuple[bool, bool, bool, bool]:
+        """(left finger on the cup, right finger on the cup, robot on the person, robot on the floor
+        or pedestal) from one pass over the current contacts."""
         n = self.data.ncon
+        if n == 0:
+            return False, False, False, False
         c = self.data.contact
-        return np.asarray(c.geom1[:n]), np.asarray(c.geom2[:n])
+        lab = self._geom_label
+        a, b = lab[c.geom1[:n]], lab[c.geom2[:n]]
+        # pairs (x, y) present in either order: bits x of one geom and y of the other
+        ab = (a[:, None] & (1 << np.arange(6))) != 0  # (n, 6)
+        bb = (b[:, None] & (1 << np.arange(6))) != 0
 
-    def _mask(self, geoms: np.ndarray) -> np.ndarray:
-        """Boolean (ngeom,) membership table of a geom group, cached (contact checks run every step)."""
-        key = id(geoms)
-        cache = self.__dict__.setdefault("_mask_cache", {})
-        if key not in cache:
-            m = np.zeros(self.model.ngeom, dtype=bool)
-            m[np.asarray(geoms, dtype=int)] = True
-            cache[key] = (geoms, m)  # keep `geoms` alive so its id stays unique
-        return cache[key][1]
+        def pair(x: int, y: int) -> bool:
+            return bool(np.any((ab[:, x] & bb[:, y]) | (bb[:, x] & ab[:, y])))
 
-    def _touching(self, ga: np.ndarray, gb: np.ndarray) -> bool:
-        g1, g2 = self._contact_pairs()
-        if g1.size == 0:
-            return False
-        ma, mb = self._mask(ga), self._mask(gb)
-        return bool(np.any((ma[g1] & mb[g2]) | (mb[g1] & ma[g2])))
+        return pair(0, 2), pair(1, 2), pair(3, 4), pair(3, 5)
 
     def finger_cup_contacts(self) -> tuple[bool, bool]:
         """(left, right): whether each finger touches the cup."""
-        return self._touching(self._left_geoms, self._cup_geoms), self._touching(self._right_geoms, self._cup_geoms)
+        left, right, _, _ = self.contact_flags()
+        return left, right
 
     def robot_human_contact(self) -> bool:
         """Whether any robot geom (arm or gripper) touches the person."""
-        return self._touching(self._robot_geoms, self._human_geoms)
+        return self.contact_flags()[2]
 
     def robot_table_contact(self) -> bool:
         """Whether any robot geom touches the floor or the pedestal."""
-        return self._touching(self._robot_geoms, self._table_geoms)
+        return self.contact_flags()[3]
 
     def cup_height(self) -> float:
         """Height of the cup's centre above the floor (m)."""
@@ -597,8 +627,12 @@ class HandoverScene:
     def cup_in_gripper(self, *, tol: float = 0.03) -> bool:
         """Both fingers touch the cup and its centre is within ``tol`` (m) of the grasp site."""
         left, right = self.finger_cup_contacts()
-        near = np.linalg.norm(self.site_pos("cup") - self.site_pos("grasp")) < tol
-        return bool(left and right and near)
+        return self.cup_near_grasp(tol=tol) and bool(left and right)
+
+    def cup_near_grasp(self, *, tol: float = 0.03) -> bool:
+        """The cup's centre is within ``tol`` (m) of the grasp site."""
+        d = self.data.site_xpos
+        return bool(np.linalg.norm(d[self.site_id("cup")] - d[self.site_id("grasp")]) < tol)
 
     def warnings(self) -> dict[str, int]:
         """Nonzero MuJoCo warning counters by name (``mjtWarning``), e.g. ``{"mjWARN_BADQACC": 1}``."""

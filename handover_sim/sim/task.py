@@ -265,6 +265,11 @@ class HandoverTask:
         self._withdraw_from: np.ndarray | None = None
         self.warnings: dict[str, int] = {}
         self._k = -1
+        # the scripted wrist at every control step, in one call (row k at time k dt)
+        self._wrist_script = np.asarray(self.human.wrist(np.arange(self.n_max) * self.dt), dtype=float)
+        self._grasp_site = scene.site_id("grasp")
+        self._cup_grasp_site = scene.site_id("cup_grasp")
+        self._flags = scene.contact_flags()  # contacts of the current state, one pass per step
         return q0
 
     def observe(self, k: int) -> Observation:
@@ -272,7 +277,10 @@ class HandoverTask:
         scene, c = self.scene, self.config
         t = k * self.dt
         self._k, self._t = k, t
-        p_wrist = np.asarray(self.human.wrist(np.array([t]))[0], dtype=float)
+        if k < self._wrist_script.shape[0]:
+            p_wrist = self._wrist_script[k]
+        else:
+            p_wrist = np.asarray(self.human.wrist(np.array([t]))[0], dtype=float)
         if self.t_release is not None:
             s = min(1.0, (t - self.t_release) / c.withdraw_time)
             s = s * s * (3 - 2 * s)
@@ -282,14 +290,15 @@ class HandoverTask:
         y = p_wrist + c.obs_noise_std * self._rng.standard_normal(3)
         if c.occlusion is not None and c.occlusion[0] <= t < c.occlusion[1]:
             y = np.full(3, np.nan)
-        left, right = scene.finger_cup_contacts()
+        left, right = self._flags[0], self._flags[1]
         jac = scene.site_jacobian("grasp", rotation=True)
+        d, g = scene.data, self._grasp_site
         return Observation(
-            t=t, step=k, wrist=y, q=scene.arm_qpos().copy(), qd=scene.arm_qvel().copy(),
-            grasp_pos=scene.site_pos("grasp").copy(), grasp_jac=jac[:3],
+            t=t, step=k, wrist=y, q=scene.arm_qpos(), qd=scene.arm_qvel(),
+            grasp_pos=d.site_xpos[g].copy(), grasp_jac=jac[:3],
             fingers_on_cup=(bool(left), bool(right)),
             cup_released=self.t_release is not None,
-            grasp_rot=scene.site_xmat("grasp"), grasp_jac_rot=jac[3:],
+            grasp_rot=d.site_xmat[g].reshape(3, 3).copy(), grasp_jac_rot=jac[3:],
         )
 
     def step(self, obs: Observation, action: Action, *, policy_ms: float = 0.0) -> None:
@@ -298,18 +307,20 @@ class HandoverTask:
         cmd = self.controller.step(action.q_target, float(np.clip(action.gripper, 0.0, 1.0)))
         q_cmd, g = cmd.q, cmd.gripper
         self._g = g
+        xpos = scene.data.site_xpos
         if action.gripper > 0.5 and self.t_close is None:
             self.t_close = obs.t
-            self.grasp_error = float(np.linalg.norm(scene.site_pos("grasp") - scene.site_pos("cup_grasp")))
+            self.grasp_error = float(np.linalg.norm(xpos[self._grasp_site] - xpos[self._cup_grasp_site]))
         scene.set_arm_target(q_cmd)
         scene.set_gripper(g)
         logs = self.logs
         logs["policy_ms"].append(policy_ms)
         for name, v in (("t", obs.t), ("wrist_true", self._p_wrist), ("wrist_obs", obs.wrist), ("q", obs.q),
                         ("q_cmd", q_cmd), ("gripper", g), ("grasp_pos", obs.grasp_pos),
-                        ("cup_grasp_pos", scene.site_pos("cup_grasp").copy())):
+                        ("cup_grasp_pos", xpos[self._cup_grasp_site].copy())):
             logs[name].append(v)
         scene.step_control()
+        self._flags = scene.contact_flags()
         self.cup_height.append(scene.cup_height())
 
     def outcome(self, *, declined: bool = False) -> tuple[str, str] | None:
@@ -320,9 +331,10 @@ class HandoverTask:
         if w:
             self.warnings = dict(w)
             return "physics_warning", ", ".join(f"{n}={k}" for n, k in w.items())
-        if scene.robot_human_contact():
+        left, right, human, table = self._flags
+        if human:
             return "human_contact", f"at t={t + dt:.2f} s"
-        if scene.robot_table_contact():
+        if table:
             return "table_contact", f"at t={t + dt:.2f} s"
         q_now, qd_now = scene.arm_qpos(), scene.arm_qvel()
         vel_lim, jr = self._vel_lim, self._jr
@@ -337,7 +349,6 @@ class HandoverTask:
             return "limit_violation", f"joint {j + 1} at {q_now[j]:.3f} rad outside {jr[j]}"
         t_next = t + dt
         if self.t_release is None:
-            left, right = scene.finger_cup_contacts()
             if left and right and self._g >= 0.5:  # held: both fingers on the cup, gripper closing
                 self._both_since = t_next if self._both_since is None else self._both_since
                 if t_next - self._both_since >= c.release_hold - 1e-9:
@@ -351,7 +362,7 @@ class HandoverTask:
             if self.t_release is None and t_next > self.human.t_end + c.timeout_after:
                 return "timeout", f"no handover {c.timeout_after:.1f} s after the human arrived"
         else:
-            if not scene.cup_in_gripper():
+            if not (left and right and scene.cup_near_grasp()):  # scene.cup_in_gripper()
                 return "dropped", f"cup left the gripper {t_next - self.t_release:.2f} s after release"
             if t_next - self.t_release >= c.settle:
                 return "success", ""
