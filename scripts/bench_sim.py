@@ -1,6 +1,7 @@
 """Speed of the handover scene: physics real-time factor and render frames per second.
 
     python scripts/bench_sim.py [--repeats 5] [--physics] [--episodes DEMOS.npz] [--folds 0,7,14]
+                                [--representation joint|task]
 
 With ``--episodes DEMOS.npz`` (a DemoSet, e.g. run/demos.npz of ``handover-sim run``) it prints the
 episode loop's real-time factor (simulated seconds per wall second, one core: one BLAS thread, as
@@ -126,7 +127,7 @@ class _Hold:
         return Action(q_target=self.q0.copy(), gripper=0.0)
 
 
-def episode_figures(demos_path: str, folds: list[int], repeats: int) -> None:
+def episode_figures(demos_path: str, folds: list[int], repeats: int, representation: str = "joint") -> None:
     """Real-time factor of whole episodes (policy included) beside bare mj_step, per fold."""
     import mujoco
     from threadpoolctl import threadpool_limits
@@ -138,18 +139,22 @@ def episode_figures(demos_path: str, folds: list[int], repeats: int) -> None:
     from handover_sim.sim.scene import HandoverScene
 
     demos = DemoSet.load(demos_path)
-    cfg = LoocvConfig()
+    from handover_sim.sim.ik import ArmKinematics
+
+    cfg = LoocvConfig(representation=representation)
     scene = HandoverScene()
+    kin = ArmKinematics(scene)
     rows = {}
     with threadpool_limits(limits=1):
         for fold in folds:
-            _, _, model, motion, occl = fold_setup(demos, fold, cfg, scene=scene)
+            _, _, model, motion, occl = fold_setup(demos, fold, cfg, scene=scene, kinematics=kin)
             ep_cfg = TaskConfig(obs_noise_std=sensor_noise(cfg), occlusion=occl)
             for name in ("online-continuous", "online-paper", "hold"):
                 j = cfg.methods.index(name) if name in cfg.methods else len(cfg.methods)
                 for _ in range(repeats):
                     pol = _Hold() if name == "hold" else fold_policy(name, model, motion, cfg, fold,
-                                                                       joint_range=scene.joint_range)
+                                                                       joint_range=scene.joint_range,
+                                                                       kinematics=kin)
                     t0 = time.perf_counter()
                     res = run_episode(scene, motion, pol, config=ep_cfg,
                                       rng=fold_seed(cfg.seed, fold, STREAM_EPISODE + j))
@@ -165,7 +170,8 @@ def episode_figures(demos_path: str, folds: list[int], repeats: int) -> None:
                 mujoco.mj_step(scene.model, scene.data, nstep=n)
                 rows.setdefault("bare mj_step", []).append(
                     (n * scene.model.opt.timestep / (time.perf_counter() - t0), 0.0, ""))
-    print(f"episode loop, nominal LOOCV folds {folds} of {demos_path} ({repeats} repeat(s) each), one "
+    print(f"episode loop, {representation} representation, nominal LOOCV folds {folds} of {demos_path} "
+          f"({repeats} repeat(s) each), one "
           f"BLAS thread; real-time factor = simulated s / wall s  (issue target >= 50x, continuous)")
     for name, v in rows.items():
         rtf = np.array([r[0] for r in v])
@@ -185,10 +191,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--episodes", default=None, metavar="DEMOS.npz",
                    help="also time whole closed-loop episodes of these demos' LOOCV folds")
     p.add_argument("--folds", default="0,7,14", help="folds of --episodes (comma-separated)")
+    p.add_argument("--representation", default="joint", help="interaction model of --episodes: joint or task")
     p.add_argument("--episodes-only", action="store_true", help="only the episode figures")
     a = p.parse_args(argv)
     if a.episodes:
-        episode_figures(a.episodes, [int(f) for f in a.folds.split(",")], max(1, min(a.repeats, 3)))
+        episode_figures(a.episodes, [int(f) for f in a.folds.split(",")], max(1, min(a.repeats, 3)),
+                        a.representation)
         if a.episodes_only:
             return
     if a.physics:
