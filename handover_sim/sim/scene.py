@@ -597,15 +597,16 @@ class HandoverScene:
             return False, False, False, False
         c = self.data.contact
         lab = self._geom_label
-        a, b = lab[c.geom1[:n]], lab[c.geom2[:n]]
-        # pairs (x, y) present in either order: bits x of one geom and y of the other
-        ab = (a[:, None] & (1 << np.arange(6))) != 0  # (n, 6)
-        bb = (b[:, None] & (1 << np.arange(6))) != 0
-
-        def pair(x: int, y: int) -> bool:
-            return bool(np.any((ab[:, x] & bb[:, y]) | (bb[:, x] & ab[:, y])))
-
-        return pair(0, 2), pair(1, 2), pair(3, 4), pair(3, 5)
+        left = right = human = table = False
+        # a few contacts at a time: a plain loop over the pairs' labels, either order
+        for x, y in zip(lab[c.geom1[:n]].tolist(), lab[c.geom2[:n]].tolist()):
+            if x == 0 or y == 0:
+                continue
+            left = left or (x & 1 and y & 4) or (y & 1 and x & 4)
+            right = right or (x & 2 and y & 4) or (y & 2 and x & 4)
+            human = human or (x & 8 and y & 16) or (y & 8 and x & 16)
+            table = table or (x & 8 and y & 32) or (y & 8 and x & 32)
+        return bool(left), bool(right), bool(human), bool(table)
 
     def finger_cup_contacts(self) -> tuple[bool, bool]:
         """(left, right): whether each finger touches the cup."""
