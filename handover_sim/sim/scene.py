@@ -421,6 +421,7 @@ class HandoverScene:
         self._ctrl_range = m.actuator_ctrlrange[self.arm_actuator_ids].copy()
         self.cup_offset_in_wrist = CUP_OFFSET_IN_WRIST
         self._site_ids: dict = {}
+        self._pose_cache: dict = {}  # wrist position bytes -> HumanPose (a pure function of it)
         # one label per geom for the contact queries: bit 0 left finger, 1 right finger, 2 cup,
         # 3 robot, 4 human, 5 floor or pedestal (one pass over the contacts answers them all)
         lab = np.zeros(m.ngeom, dtype=np.int64)
@@ -458,9 +459,20 @@ class HandoverScene:
     def set_wrist(self, p_wrist_world: np.ndarray) -> HumanPose:
         """Move the human's wrist mocap body to ``p_wrist_world`` (3,); torso and arm follow.
 
-        Takes effect in the next :meth:`step` (the weld then pulls the cup along). Returns the pose.
+        Takes effect in the next :meth:`step` (the weld then pulls the cup along). Returns the pose
+        (read-only arrays: poses are cached per wrist position).
         """
-        hp = human_pose(p_wrist_world)
+        p = np.asarray(p_wrist_world, dtype=float)
+        key = p.tobytes() if p.shape == (3,) else None
+        hp = self._pose_cache.get(key) if key is not None else None
+        if hp is None:
+            hp = human_pose(p_wrist_world)
+            for a in hp:
+                a.setflags(write=False)  # shared by the cache
+            if key is not None:
+                if len(self._pose_cache) >= 20000:  # episodes of one motion replay the same wrist rows
+                    self._pose_cache.clear()
+                self._pose_cache[key] = hp
         d = self.data
         d.mocap_pos[self.wrist_mocap] = hp.wrist
         d.mocap_pos[self.torso_mocap] = hp.torso_pos
