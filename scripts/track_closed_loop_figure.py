@@ -1,11 +1,13 @@
 """The phase estimate of the "online-tracker" policy over time in the closed loop, under a pause.
 
 Runs one LOOCV fold (the model learned on the other demos, the held-out motion under the
-condition, physics in the loop) and plots the true phase of the human, the tracker's estimate
-+- 2 sd, the phase the robot's plan follows, and the tracker's p(stopped).
+condition, physics in the loop; the task representation without corrections unless asked) and
+plots the true phase of the human, the policy's phase estimate +- 2 sd (with the default
+``phase_source="clock"`` the continuous mode's posterior on the movement clock), the phase the
+robot's plan follows, and the particle tracker's p(stopped).
 
-    python scripts/track_closed_loop_figure.py --demos /work/baseline/run/demos.npz --fold 11 \
-        --condition pause --out results/track_closed_loop_fold11.png
+    python scripts/track_closed_loop_figure.py --demos results/demos.npz --fold 1 \
+        --condition pause --out results/track_closed_loop_fold01.png
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ def main() -> None:
     p.add_argument("--condition", default="pause")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="track_closed_loop.png")
+    p.add_argument("--representation", default="task")
+    p.add_argument("--terminal-correction", action="store_true")
     a = p.parse_args()
 
     import matplotlib
@@ -34,13 +38,16 @@ def main() -> None:
     from handover_sim.experiments.handover.config import LoocvConfig, sensor_noise
     from handover_sim.experiments.handover.folds import STREAM_EPISODE, fold_policy, fold_seed, fold_setup
     from handover_sim.sim.episode import TaskConfig, run_episode
+    from handover_sim.sim.ik import ArmKinematics
     from handover_sim.sim.scene import HandoverScene
 
     demos = DemoSet.load(a.demos)
-    cfg = LoocvConfig(seed=a.seed, condition=a.condition, methods=("online-tracker",))
+    cfg = LoocvConfig(seed=a.seed, condition=a.condition, methods=("online-tracker",),
+                      representation=a.representation, terminal_correction=a.terminal_correction)
     scene = HandoverScene()
-    _, _, model, motion, occlusion = fold_setup(demos, a.fold, cfg, scene=scene)
-    pol = fold_policy("online-tracker", model, motion, cfg, a.fold, joint_range=scene.joint_range)
+    kin = ArmKinematics(scene)
+    _, _, model, motion, occlusion = fold_setup(demos, a.fold, cfg, scene=scene, kinematics=kin)
+    pol = fold_policy("online-tracker", model, motion, cfg, a.fold, joint_range=scene.joint_range, kinematics=kin)
     plan_z: dict[int, float] = {}
     update = pol.phase.update
 
@@ -51,8 +58,11 @@ def main() -> None:
         return u
 
     pol.phase.update = logged
-    res = run_episode(scene, motion, pol, config=TaskConfig(obs_noise_std=sensor_noise(cfg), occlusion=occlusion),
-                      rng=fold_seed(cfg.seed, a.fold, STREAM_EPISODE))
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):  # as the LOOCV runs a fold
+        res = run_episode(scene, motion, pol, config=TaskConfig(obs_noise_std=sensor_noise(cfg), occlusion=occlusion),
+                          rng=fold_seed(cfg.seed, a.fold, STREAM_EPISODE))
     log = pol.phase.track_log
     t, z, sd, p_stop = log[:, 0], log[:, 1], log[:, 2], log[:, 3]
     z_true = motion.phase(t)
@@ -66,7 +76,8 @@ def main() -> None:
 
     fig, (ax, ax2) = plt.subplots(2, 1, figsize=(7, 5), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
     ax.plot(t, z_true, "k-", lw=1.5, label="true phase")
-    ax.plot(t, z, "C0-", lw=1.2, label="tracker estimate")
+    ax.plot(t, z, "C0-", lw=1.2, label="estimate (movement clock)" if pol.phase.phase_source == "clock"
+            else "tracker estimate")
     ax.fill_between(t, z - 2 * sd, z + 2 * sd, color="C0", alpha=0.25, lw=0, label="$\\pm$2 sd")
     ks = np.array(sorted(plan_z))
     if ks.size:

@@ -204,3 +204,48 @@ def test_bad_input(data):
         tr.predict(steps=-1)
     s = tr.update([np.nan, 0.1])  # a partly occluded row is fine
     assert np.isfinite(s.z_mean) and issubclass(PhaseModelError, HandoverSimError)
+
+
+def test_a_proposal_equal_to_the_prior_changes_nothing(data):
+    demos, m = data
+    a = PhaseTracker(m, n_particles=16, rng=3)
+    b = PhaseTracker(m, n_particles=16, rng=3)
+    b.reset(3, proposal=(m.mu_alpha_, m.Sigma_alpha_))  # p(alpha) / q(alpha) = 1
+    for y in demos[1][:40]:
+        sa, sb = a.update(y, DT), b.update(y, DT)
+    np.testing.assert_array_equal(a.weights, b.weights)
+    assert sa.log_evidence == sb.log_evidence and sa.z_mean == sb.z_mean
+
+
+def test_a_proposal_tracks_a_movement_faster_than_any_learned(data):
+    _, m = data
+    alpha_fast = 1.3 / 1.6  # 30 % faster than the fastest training demo (1.6-2.4 s)
+    n = int(round(1.0 / (alpha_fast * DT))) + 1
+    z_true = np.minimum(np.arange(n) * DT * alpha_fast, 1.0)
+    Y = movement(z_true, seed=4)
+    k0 = n // 3  # a third observed: the posterior of these rows is near the true speed
+    # a proposal around the phase posterior of the first rows (as the policy makes it)
+    pred = m.predict(Y[:k0], DT, n_samples=20, rng=0, refine=4)
+    err = {}
+    for name, prop in (("prior", None), ("proposal", m.proposal_from(pred))):
+        tr = PhaseTracker(m, n_particles=32, process_noise=0.0, stop_rate=0.0, rng=0)
+        tr.reset(0, proposal=prop)
+        st = run(tr, Y)
+        z = np.array([s.z_mean for s in st])
+        err[name] = float(np.max(np.abs(z[k0:] - z_true[k0:])))
+        assert np.isfinite(st[-1].log_evidence)
+    # none of 32 prior particles is as fast: the prior's estimate lags by more than Z_TOL at some
+    # point (asserted, so the check below can fail); the proposal's stays within it
+    assert err["prior"] > Z_TOL
+    assert err["proposal"] < Z_TOL
+
+
+def test_a_bad_proposal_is_a_named_error(data):
+    _, m = data
+    tr = PhaseTracker(m, n_particles=4, rng=0)
+    with pytest.raises(PhaseModelError, match="proposal"):
+        tr.reset(proposal=(np.array([np.nan]), np.eye(1)))
+    with pytest.raises(PhaseModelError, match="positive definite"):
+        tr.reset(proposal=(np.array([0.5]), np.zeros((1, 1))))
+    with pytest.raises(ShapeError):
+        tr.reset(proposal=(np.array([0.5, 0.5]), np.eye(2)))

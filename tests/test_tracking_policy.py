@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from handover_sim.demos import make_demos
-from handover_sim.errors import UnknownNameError
+from handover_sim.errors import InvalidInputError, PhaseModelError, UnknownNameError
 from handover_sim.experiments.handover import LoocvConfig, run_fold
 from handover_sim.experiments.handover.folds import test_motion
 from handover_sim.policy import POLICY_NAMES, Tracking, fit_interaction_model, make_policy
@@ -52,12 +52,37 @@ def test_the_tracker_policy_is_registered():
         LoocvConfig(methods=("online-trackr",))
 
 
-def test_the_phase_and_the_robot_hold_during_a_pause_and_resume_after(model, demos):
+@pytest.mark.parametrize("kwargs", [dict(n_particles=1), dict(n_particles=1.5), dict(process_noise=-0.1),
+                                    dict(stop_rate=float("nan")), dict(resume_rate=-1.0),
+                                    dict(resample_below=1.5)])
+def test_bad_settings_are_named_errors_when_the_policy_is_made(kwargs):
+    with pytest.raises(InvalidInputError):
+        Tracking(**kwargs)
+
+
+def test_an_unknown_phase_source_lists_the_valid_ones():
+    with pytest.raises(UnknownNameError, match="clock"):
+        Tracking(phase_source="particle")
+
+
+def test_a_phase_model_that_cannot_be_integrated_is_a_named_error(model):
+    import copy
+
+    bad = copy.deepcopy(model)
+    bad.promp.mu_alpha_ = np.array([np.inf])
+    pol = make_policy("online-tracker", bad, rng=0, terminal_correction=False)
+    with pytest.raises(PhaseModelError, match="integrated"):
+        pol.reset(q0=np.zeros(7), dt=model.dt)
+
+
+@pytest.mark.parametrize("source", ["clock", "particles"])
+def test_the_phase_and_the_robot_hold_during_a_pause_and_resume_after(model, demos, source):
     d = demos[0]  # held out of the training set
     motion = _paused(d)
     t = motion.times(d.dt)
     rows = observe(motion.wrist(t), 0, noise_std=0.001)
     pol = make_policy("online-tracker", model, rng=0, terminal_correction=False)
+    pol.phase.phase_source = source
     cmds = _drive(pol, rows, d.q[0], d.dt)
     log = pol.phase.track_log  # t, z mean, z sd, p(stopped), zdot mean
     z_true = motion.phase(t)
@@ -74,26 +99,30 @@ def test_the_phase_and_the_robot_hold_during_a_pause_and_resume_after(model, dem
     assert np.ptp(cmds[k0:k1 + 1], axis=0).max() == 0.0
     # over the same time of the unpaused reach it moves (the test would see an advance)
     plain = HumanMotion(**d.motion)
-    unpaused = _drive(make_policy("online-tracker", model, rng=0, terminal_correction=False),
-                      observe(plain.wrist(plain.times(d.dt)), 0, noise_std=0.001), d.q[0], d.dt)
+    pol_plain = make_policy("online-tracker", model, rng=0, terminal_correction=False)
+    pol_plain.phase.phase_source = source
+    unpaused = _drive(pol_plain, observe(plain.wrist(plain.times(d.dt)), 0, noise_std=0.001), d.q[0], d.dt)
     assert np.abs(unpaused[k1] - unpaused[k0]).max() > 0.05
     assert np.abs(cmds[-1] - cmds[k1]).max() > 0.05  # the robot resumes after the pause
     # and both resume: the phase runs on after the pause, and the robot's plan reaches the
     # handover (z = 1; at the end of the reach the person stands at the handover place and the
     # robot finishes its reach from the tracked phase)
     assert log[-1, 1] > log[held, 1].max() + 0.1
-    assert np.nanmax(pol.plan_.z_mean) >= 0.99
+    if source == "clock":  # the particles' phase may stand still short of 1 at the end of the reach
+        assert np.nanmax(pol.plan_.z_mean) >= 0.99
     assert np.all(np.isfinite(cmds))
 
 
 @pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")  # the absurd rows' norms
-def test_outlier_rows_hold_the_command_and_never_make_it_nan(model, demos):
+@pytest.mark.parametrize("source", ["clock", "particles"])
+def test_outlier_rows_hold_the_command_and_never_make_it_nan(model, demos, source):
     d = demos[0]
     motion = HumanMotion(**d.motion)
     rows = observe(motion.wrist(motion.times(d.dt)), 1, noise_std=0.001)
     k_bad = rows.shape[0] // 2
     rows[k_bad:k_bad + 5] = 1e160  # far beyond any particle's predictive density: -inf likelihood
     pol = make_policy("online-tracker", model, rng=0, terminal_correction=False)
+    pol.phase.phase_source = source
     cmds = _drive(pol, rows, d.q[0], d.dt)
     assert np.all(np.isfinite(cmds))
     assert pol.phase.n_outliers_ == 5

@@ -27,19 +27,23 @@ prediction also hold the last plan; the commands never become NaN.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 
-from handover_sim.errors import InvalidInputError
-from handover_sim.policy.model import ROBOT_DIMS, WRIST_DIMS, InteractionModel
-from handover_sim.policy.phase import PhaseUpdate, _check_int, _Estimator
+from handover_sim.errors import InvalidInputError, UnknownNameError
+from handover_sim.policy.model import WRIST_DIMS, InteractionModel
+from handover_sim.policy.phase import Continuous, PhaseUpdate, _check_int, _Estimator, evidence_per_coord
 from handover_sim.policy.wrist import MotionStart, WristHistory
 from handover_sim.promp.infer import Prediction
 from handover_sim.policy.corrections import in_box
 from handover_sim.promp.track import PhaseTracker, TrackPrediction
 
-__all__ = ["Tracking"]
+__all__ = ["Tracking", "PHASE_SOURCES"]
+
+#: where the plan's phase comes from (see :class:`Tracking`)
+PHASE_SOURCES = ("clock", "particles")
 
 _NOTHING = PhaseUpdate()
 
@@ -48,6 +52,16 @@ def _check_unit(name: str, value) -> float:
     v = float(value)
     if not math.isfinite(v) or not 0.0 <= v <= 1.0:
         raise InvalidInputError(f"{name} must lie in [0, 1], got {value!r}")
+    return v
+
+
+def _check_rate(name: str, value) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InvalidInputError(f"{name} must be a finite float >= 0, got {value!r}") from None
+    if not math.isfinite(v) or v < 0:
+        raise InvalidInputError(f"{name} must be a finite float >= 0, got {value!r}")
     return v
 
 
@@ -80,6 +94,10 @@ class Tracking(_Estimator):
     path_every : int
         Control steps between refreshes of the predicted wrist path (for the corrections that
         use it).
+    refine, refine_floor, start_samples : int, float, int
+        The start of the robot's motion judges the movement's evidence and starts the particles
+        from the phase posterior of ``start_samples`` phases refined as the continuous mode's
+        first plan refines them (see :meth:`_begin`).
     """
 
     name = "online-tracker"
@@ -90,14 +108,20 @@ class Tracking(_Estimator):
                  process_noise: float = 0.3, stop_rate: float = 1.0, resume_rate: float = 1.0,
                  resample_below: float = 0.5, start_distance: float = 0.03, start_window: int = 10,
                  hold_p_stopped: float = 0.5, hold_until: float = 0.9, resume_speed: float = 1.0,
-                 path_every: int = 10):
-        super().__init__(observe_distance=observe_distance, n_samples=n_particles, refine=0,
-                         refine_floor=0.0)
+                 path_every: int = 10, refine: int = 4, refine_floor: float = 0.3,
+                 start_samples: int = Continuous.DEFAULT_N_SAMPLES, phase_source: str = "clock"):
+        super().__init__(observe_distance=observe_distance, n_samples=n_particles, refine=refine,
+                         refine_floor=refine_floor)
+        self.start_samples = _check_int("start_samples", start_samples, 1)
+        if phase_source not in PHASE_SOURCES:
+            raise UnknownNameError("phase source", phase_source, PHASE_SOURCES)
+        self.phase_source = phase_source
         self.n_particles = _check_int("n_particles", n_particles, 2)
-        self.process_noise = float(process_noise)
-        self.stop_rate = float(stop_rate)
-        self.resume_rate = float(resume_rate)
-        self.resample_below = float(resample_below)
+        # the tracker's motion model, checked here so that a bad value fails when the policy is made
+        self.process_noise = _check_rate("process_noise (1/sqrt(s))", process_noise)
+        self.stop_rate = _check_rate("stop_rate (1/s)", stop_rate)
+        self.resume_rate = _check_rate("resume_rate (1/s)", resume_rate)
+        self.resample_below = _check_unit("resample_below", resample_below)
         self.start_distance = float(start_distance)
         self.start_window = _check_int("start_window (rows)", start_window, 1)
         self.hold_p_stopped = _check_unit("hold_p_stopped", hold_p_stopped)
@@ -110,6 +134,14 @@ class Tracking(_Estimator):
     def reset(self, model: InteractionModel, *, dt: float, rng: np.random.Generator,
               wrist_path: bool = False) -> None:
         super().reset(model, dt=dt, rng=rng, wrist_path=wrist_path)
+        # the "clock" phase: the continuous mode on the rows in which the person moves
+        self._clock = Continuous(observe_distance=self.observe_distance, n_samples=self.start_samples,
+                                 refine=self.refine, refine_floor=self.refine_floor,
+                                 start_distance=self.start_distance, start_window=self.start_window)
+        self._clock.reset(model, dt=dt, rng=rng, wrist_path=wrist_path)
+        self._moved = WristHistory()  # the rows fed to it
+        self._offset = 0  # control steps the clock stood still so far
+        self.n_skipped_ = 0
         self.tracker_ = PhaseTracker(
             model.sampler, dims=WRIST_DIMS, n_particles=self.n_particles,
             process_noise=self.process_noise, stop_rate=self.stop_rate, resume_rate=self.resume_rate,
@@ -118,10 +150,9 @@ class Tracking(_Estimator):
         self._path_at = None
         self.n_outliers_ = 0
         self.n_held_ = 0
-        self.finished_ = False
+        self.n_offering_ = 0
         self._zdot_ref = 0.0
         self._z_plan = 0.0
-        self._z_last = 0.0
         #: per control step: (t, z_mean, z_sd, p_stopped, zdot_mean), the tracker's estimate
         self.log_: list[tuple[float, float, float, float, float]] = []
 
@@ -147,8 +178,9 @@ class Tracking(_Estimator):
         """A Prediction of ``n_rows`` rows from the tracker's prediction ``tp`` placed at rows k...;
         None if it is not finite where it was computed."""
         rows = k + tp.steps
-        mean = np.full((n_rows, 10), np.nan)
-        var = np.full((n_rows, 10), np.nan)
+        D = tp.mean.shape[1]
+        mean = np.full((n_rows, D), np.nan)
+        var = np.full((n_rows, D), np.nan)
         z = np.full(n_rows, np.nan)
         mean[rows] = tp.mean
         var[rows] = tp.var
@@ -174,8 +206,75 @@ class Tracking(_Estimator):
         return float(st.log_evidence / max(1, wrist.n_finite))
 
     def update(self, obs, wrist: WristHistory) -> PhaseUpdate:
-        if self.finished_:
-            return _NOTHING
+        if self.phase_source == "clock":
+            return self._update_clock(obs, wrist)
+        return self._update_particles(obs, wrist)
+
+    def _update_clock(self, obs, wrist: WristHistory) -> PhaseUpdate:
+        """The continuous mode's linear phase on the movement clock: rows in which the tracker
+        sees the person stand still (p(stopped) >= ``hold_p_stopped``, the cup outside the
+        demonstrations' handover region) are not fed to it, its clock stands still and the robot
+        holds; otherwise as :class:`~handover_sim.policy.phase.Continuous`."""
+        y = np.asarray(obs.wrist, dtype=float)
+        st = self.tracker_.update(y, self.dt_)
+        if st.outlier:
+            self.n_outliers_ += 1
+        upd = None
+        if self._clock.planned_ and not st.outlier and st.p_stopped >= self.hold_p_stopped:
+            cup = wrist.cup_estimate(self.model_.cup_offset, window=self.start_window)
+            if cup is None or not in_box(cup, self.model_.cup_box):
+                self._offset += 1
+                self.n_held_ += 1
+                upd = PhaseUpdate(hold=True)  # the person stands still: keep the posture
+        if upd is None and self._clock.frozen_:
+            upd = _NOTHING
+        if upd is not None:
+            self.log_.append((float(obs.t), *self._clock_phase(), st.p_stopped, 0.0))
+            return upd
+        # a row the tracker rejects (no particle can explain it) reaches the clock as occluded
+        y_clock = np.full_like(y, np.nan) if st.outlier else y
+        self._moved.append(y_clock)
+        k = len(self._moved) - 1
+        upd = self._clock.update(dataclasses.replace(obs, step=k, t=k * self.dt_, wrist=y_clock), self._moved)
+        z, sd = self._clock_phase()
+        self.log_.append((float(obs.t), z, sd, st.p_stopped, float(self._clock.online_.phase_samples[:, 0]
+                                                                   @ self._clock.online_.weights)))
+        self.declined_ = self._clock.declined_
+        self.planned_ = self._clock.planned_
+        if self.decision_ is None and self._clock.decision_ is not None:
+            self.decision_ = dict(self._clock.decision_, t=obs.t, step=obs.step)
+            self.decision_["prediction"] = self._shift(self.decision_["prediction"])
+        return upd._replace(prediction=self._shift(upd.prediction),
+                            wrist_path=self._shift_rows(upd.wrist_path))
+
+    def _clock_phase(self) -> tuple[float, float]:
+        """Posterior mean and sd of the phase now on the movement clock (z_j = alpha_j tau, eq. 1,
+        over the continuous mode's weighted phase samples)."""
+        on = self._clock.online_
+        tau = max(len(self._moved) - 1, 0) * self.dt_
+        z = np.minimum(on.phase_samples[:, 0] * tau, 1.0)
+        w = on.weights
+        m = float(w @ z)
+        return m, math.sqrt(max(float(w @ (z - m) ** 2), 0.0))
+
+    def _shift_rows(self, a):
+        """Rows on the movement clock -> rows on the control steps (the first row repeated)."""
+        if a is None or self._offset == 0:
+            return a
+        return np.concatenate([np.repeat(a[:1], self._offset, axis=0), a], axis=0)
+
+    def _shift(self, pred):
+        """A prediction on the movement clock as a plan on the control steps."""
+        if pred is None or self._offset == 0:
+            return pred
+        o = self._offset
+        n = pred.mean.shape[0] + o
+        return dataclasses.replace(
+            pred, t=np.arange(n) * self.dt_, mean=self._shift_rows(pred.mean), var=self._shift_rows(pred.var),
+            z_mean=self._shift_rows(pred.z_mean), duration=pred.duration + o * self.dt_,
+            durations=pred.durations + o * self.dt_)
+
+    def _update_particles(self, obs, wrist: WristHistory) -> PhaseUpdate:
         st = self.tracker_.update(np.asarray(obs.wrist, dtype=float), self.dt_)
         self.log_.append((float(obs.t), st.z_mean, st.z_sd, st.p_stopped, st.zdot_mean))
         if st.outlier:
@@ -185,9 +284,11 @@ class Tracking(_Estimator):
             return _NOTHING
         k = int(obs.step)
         first = not self.planned_
-        if first and self._evidence(st, wrist) < self.model_.evidence_threshold:
-            self.declined_ = True
-            return _NOTHING
+        if first:
+            st = self._begin(wrist)
+            if st is None:
+                self.declined_ = True
+                return _NOTHING
         path = None
         if self.want_wrist_path_ and (self._path_at is None or k - self._path_at >= self.path_every):
             tp = self.tracker_.predict(self._rows_to_end(st), out_dims=list(WRIST_DIMS), return_var=False,
@@ -204,57 +305,78 @@ class Tracking(_Estimator):
             if pred is not None:
                 self._record_decision(obs, pred, wrist)
                 self.decision_["log_evidence_per_coord"] = self._evidence(st, wrist)
-        if not first and st.p_stopped >= self.hold_p_stopped and st.z_mean < self.hold_until:
+        stopped = not first and st.p_stopped >= self.hold_p_stopped
+        if stopped:
             cup = wrist.cup_estimate(self.model_.cup_offset, window=self.start_window)
             if cup is not None and in_box(cup, self.model_.cup_box):
-                # stopped where the demonstrations handed over: the person offers the cup
-                plan = self._finish(k, st, self._z_last)
-                if plan is not None:
-                    self.finished_ = True
-                    return PhaseUpdate(plan, final=True, wrist_path=path)
-            if self.n_held_ == 0:
-                self._z_plan = self._z_last
-            self.n_held_ += 1
-            return PhaseUpdate(wrist_path=path, hold=True)  # the person stands still: keep the posture
-        if self.n_held_ == 0:
+                # stopped where the demonstrations handed over: the person offers the cup; the
+                # plan's phase goes on to 1 (re-planned every step from the tracker's posterior)
+                self.n_offering_ += 1
+                rate = max(self.model_.mean_alpha, self._zdot_ref)
+                return self._plan_at(k, st, self._z_plan + rate * self.dt_, rate * self.dt_, path)
+            if st.z_mean < self.hold_until:
+                self.n_held_ += 1
+                return PhaseUpdate(wrist_path=path, hold=True)  # the person stands still: keep the posture
+        if self.n_held_ == 0 and self.n_offering_ == 0:
             # the mean phase speed so far, 1/s (z / t, the linear phase fitting the movement until
             # now): the speed just before a stop is that of the slowing down into it
             self._zdot_ref = st.z_mean / max(obs.t, self.dt_)
-            tp = self.tracker_.predict([0, 1], out_dims=list(ROBOT_DIMS), return_var=first, dt=self.dt_)
-        else:
-            tp = self._governed(st)
+            tp = self.tracker_.predict([0, 1], out_dims=list(self.model_.robot_dims), return_var=first,
+                                       dt=self.dt_)
+            pred = self._prediction(k, tp, st, n_rows=k + 2)
+            if pred is None:
+                return PhaseUpdate(wrist_path=path)
+            self._z_plan = float(tp.z_mean[0])
+            self.planned_ = True
+            return PhaseUpdate(pred, wrist_path=path)
+        # after a stop: the plan's phase follows the tracker's, never backward, and advances at
+        # most at resume_speed times the mean speed before the stop
+        cap = self.resume_speed * self._zdot_ref * self.dt_
+        z0 = min(max(st.z_mean, self._z_plan), self._z_plan + cap)
+        return self._plan_at(k, st, z0, max(0.0, min(st.zdot_mean * self.dt_, cap)), path)
+
+    def _plan_at(self, k: int, st, z0: float, dz: float, path) -> PhaseUpdate:
+        """A plan of rows k, k + 1 at phases z0 and z0 + dz (clipped to [0, 1]) from the tracker's
+        moment-matched weights (:meth:`PhaseTracker.predict_at`); the last plan stays if it is not
+        finite."""
+        z = np.clip([z0, z0 + dz], 0.0, 1.0)
+        mean = self.tracker_.predict_at(z, out_dims=list(self.model_.robot_dims))
+        tp = TrackPrediction(steps=np.arange(2), t=np.arange(2) * self.dt_, z_mean=z, z_var=np.zeros(2),
+                             mean=mean, var=np.full_like(mean, np.nan))
         pred = self._prediction(k, tp, st, n_rows=k + 2)
-        self._z_last = float(tp.z_mean[0])
         if pred is None:
             return PhaseUpdate(wrist_path=path)
-        self.planned_ = True
+        self._z_plan = float(z[0])
         return PhaseUpdate(pred, wrist_path=path)
 
-    def _governed(self, st) -> TrackPrediction:
-        """Rows k, k + 1 after a stop: the plan's phase follows the tracker's but advances at most
-        at ``resume_speed`` times the mean speed before the stop."""
-        step = self.resume_speed * self._zdot_ref * self.dt_
-        z0 = min(st.z_mean, self._z_plan + step)
-        z = np.clip([z0, z0 + max(0.0, min(st.zdot_mean * self.dt_, step))], 0.0, 1.0)
-        self._z_plan = z0
-        mean = self.tracker_.predict_at(z, out_dims=list(ROBOT_DIMS))
-        return TrackPrediction(steps=np.arange(2), t=np.arange(2) * self.dt_, z_mean=z, z_var=np.zeros(2),
-                               mean=mean, var=np.full_like(mean, np.nan))
+    def _begin(self, wrist: WristHistory):
+        """The start of the robot's motion: judge the movement and start the particles on it.
 
-    def _finish(self, k: int, st, z0: float) -> Prediction | None:
-        """A plan from the last plan's phase ``z0`` to 1, from row k on, at the mean phase speed of
-        the movement before any stop or the mean training speed, whichever is faster."""
-        rate = max(self.model_.mean_alpha, self._zdot_ref)
-        n = int(math.ceil(max(0.0, 1.0 - z0) / (rate * self.dt_))) + 2
-        z = np.clip(z0 + rate * self.dt_ * np.arange(n), 0.0, 1.0)
-        mean = self.tracker_.predict_at(z, out_dims=list(ROBOT_DIMS))
-        if not np.all(np.isfinite(mean[:, list(ROBOT_DIMS)])):
+        The evidence of the rows so far is estimated as the continuous mode's first plan estimates
+        it (``start_samples`` phases refined by ``refine`` rounds of importance resampling), the
+        estimate the model's evidence threshold is calibrated with; a movement below it fits no
+        learned phase (None: decline). Then the particles are drawn anew from a proposal around
+        that phase posterior, weighted by p(alpha) / q(alpha), and the rows so far fed again: the
+        prior's particles alone would leave a movement faster or slower than any learned one
+        without a particle that follows it. Returns the tracker's state after the rows.
+        """
+        promp, rows = self.model_.sampler, wrist.array()
+        pred = promp.predict(rows, self.dt_, dims=list(WRIST_DIMS), n_samples=self.start_samples,
+                             rng=self.rng_, refine=self.refine, refine_floor=self.refine_floor,
+                             return_var=False, out_dims=[0], steps=[0])  # evidence and phase posterior
+        if evidence_per_coord(pred, wrist) < self.model_.evidence_threshold:
             return None
-        tp = TrackPrediction(steps=np.arange(n), t=np.arange(n) * self.dt_, z_mean=z, z_var=np.zeros(n),
-                             mean=mean, var=np.full_like(mean, np.nan))
-        return self._prediction(k, tp, st, n_rows=k + n)
+        self.tracker_.reset(self.rng_, proposal=promp.proposal_from(pred))
+        st = None
+        for y in rows:
+            st = self.tracker_.update(y, self.dt_)
+        self.log_[-1] = (self.log_[-1][0], st.z_mean, st.z_sd, st.p_stopped, st.zdot_mean)
+        return st
 
     def complete(self, plan):
-        """The plan as it is: a tracker plan holds the rows it is used for (the command of a step
-        beyond them is its last row)."""
+        """The plan with all its rows ("clock": as the continuous mode completes it, on the control
+        steps); a "particles" plan holds the rows it is used for (the command of a step beyond
+        them is its last row)."""
+        if self.phase_source == "clock" and plan is not None and not np.all(np.isfinite(plan.mean[:, 3:10])):
+            return self._shift(self._clock.complete(plan))
         return plan

@@ -42,7 +42,7 @@ import scipy.stats
 from handover_sim.errors import (
     InvalidInputError, NotFittedError, PhaseModelError, ShapeError)
 from handover_sim.promp.gaussian import (
-    as_rng, chol, chol_batched, inv_from_chol, sample_mvn, symmetrize)
+    as_rng, chol, chol_batched, inv_from_chol, mvn_logpdf, sample_mvn, symmetrize)
 from handover_sim.promp.phase import LinearPhase, MultiPhase
 
 __all__ = ["PhaseTracker", "TrackState", "TrackPrediction"]
@@ -189,7 +189,7 @@ class PhaseTracker:
         self.reset()
 
     # ------------------------------------------------------------------------------------------
-    def reset(self, rng=None) -> None:
+    def reset(self, rng=None, *, proposal=None) -> None:
         """Start a new movement: fresh particles at z = 0.
 
         Parameters
@@ -197,25 +197,61 @@ class PhaseTracker:
         rng : int seed or Generator, optional; default the constructor's `rng`: an int seed is
             re-seeded (reset() then replays the same particles and motion noise), a Generator
             goes on from its state, None draws fresh entropy
+        proposal : (mean (P,), cov (P, P)), optional
+            Draw the particles' alpha from this Gaussian instead of the prior (for example
+            ``ProMP.proposal_from`` of a prediction on the rows seen so far, which are then fed
+            again): each particle starts with the importance weight p(alpha) / q(alpha), so the
+            filter's posterior and its evidence estimate stay those of the prior (eq. 19-22 with
+            importance sampling). A movement faster or slower than any learned one, which no
+            prior sample follows, is then tracked from its first rows.
         """
         self._rng = as_rng(self._rng_arg if rng is None else rng)
         S = self.n_particles
         m = self.model
-        # the phase samples exactly as ProMP.online draws them from the prior
-        a = sample_mvn(m.mu_alpha_, m.Sigma_alpha_, S, self._rng)
+        log_iw = None
+        if proposal is None:
+            # the phase samples exactly as ProMP.online draws them from the prior
+            a = sample_mvn(m.mu_alpha_, m.Sigma_alpha_, S, self._rng)
+        else:
+            pm, pC = self._check_proposal(proposal)
+            a = sample_mvn(pm, pC, S, self._rng)
         a = self._phase.clip_samples(a, m.max_duration_)
         if not np.all(np.isfinite(a)):
             raise PhaseModelError("the phase model cannot be integrated: non-finite sampled alpha")
+        if proposal is not None:
+            # importance weights at the (rarely) clipped values
+            log_iw = mvn_logpdf(a, m.mu_alpha_, m.Sigma_alpha_) - mvn_logpdf(a, pm, pC)
         self._alpha = a  # (S, P)
         self._z = np.zeros(S)
         self._tau = np.zeros(S)
         self._moving = np.ones(S, dtype=bool)
-        self._logw = np.full(S, -math.log(S))
+        if log_iw is None:
+            self._logw = np.full(S, -math.log(S))
+            self._log_ev = 0.0
+        else:
+            lse = float(np.logaddexp.reduce(log_iw))
+            self._logw = log_iw - lse
+            self._log_ev = lse - math.log(S)  # log of the mean importance weight
         self._m = np.broadcast_to(self._mu_o, (S, self._mu_o.shape[0])).copy()
         self._C = np.broadcast_to(self._S_oo, (S,) + self._S_oo.shape).copy()
-        self._log_ev = 0.0
         self.n_rows = 0
         self._state = None
+
+    def _check_proposal(self, proposal):
+        P = self.model.mu_alpha_.shape[0]
+        try:
+            pm, pC = proposal
+            pm = np.atleast_1d(np.asarray(pm, dtype=float))
+            pC = np.atleast_2d(np.asarray(pC, dtype=float))
+        except (TypeError, ValueError):
+            raise InvalidInputError(f"proposal must be (mean (P,), cov (P, P)), got {proposal!r}") from None
+        if pm.shape != (P,) or pC.shape != (P, P):
+            raise ShapeError(f"proposal must be (mean ({P},), cov ({P}, {P})), got shapes {pm.shape}, {pC.shape}")
+        if not (np.all(np.isfinite(pm)) and np.all(np.isfinite(pC))) or np.any(
+                np.linalg.eigvalsh(symmetrize(pC)) <= 0):
+            raise PhaseModelError(f"the phase model cannot be integrated: the proposal needs a finite mean and a "
+                                  f"positive definite covariance, got {pm}, {pC.tolist()}")
+        return pm, symmetrize(pC)
 
     # ------------------------------------------------------------------------------------------
     def _zdot(self, tau: np.ndarray, alpha: np.ndarray) -> np.ndarray:
