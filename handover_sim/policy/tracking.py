@@ -1,28 +1,37 @@
-"""The continuous mode with a phase tracker: re-plan every control step from a particle filter.
+"""The continuous mode with a phase tracker: a phase that can stop, and a robot that waits.
 
-:class:`Tracking` is a phase estimator (see :mod:`handover_sim.policy.phase`) that follows the
-phase with :class:`handover_sim.promp.track.PhaseTracker` instead of the online predictor's fixed
-phase samples. The tracker's particles carry a phase z, a moving / stopped mode and a speed that
-drifts, so a person who slows down, speeds up or pauses half-way stays matched; at every control
-step the robot's joints for rows k and k + 1 are the tracker's moment-matched mixture over its
-particles (eq. 23-26), handed to :class:`~handover_sim.policy.policy.HandoverPolicy` as a re-plan
-exactly as :class:`~handover_sim.policy.phase.Continuous` hands its plans.
+:class:`Tracking` is a phase estimator (see :mod:`handover_sim.policy.phase`) that runs
+:class:`handover_sim.promp.track.PhaseTracker` (a particle filter over the phase with moving /
+stopped modes and a drifting speed, the ProMP as its observation model) on every wrist row. Where
+the plan's phase comes from is ``phase_source``:
 
-Safe waiting: while the tracker's posterior probability that the person stands still is at least
-``hold_p_stopped`` (and the phase is before ``hold_until``), no new plan is handed over, so the
-robot keeps the last commanded posture and never advances toward the person; the tracker keeps
-taking in rows, and the first step at which the person is seen moving again brings a new plan
-(which starts from the robot's command, so the resumption is smooth). A person who stands still
-where the demonstrations handed over (the cup estimate inside the model's ``cup_box``) is offering
-the cup, not pausing on the way: near the end of a reach the wrist barely moves and a stop cannot
-be told from a slower phase, so the robot then finishes its reach, from the tracked phase to 1 at
-the person's mean speed before any stop or the mean training speed, whichever is faster (the
-tracker's mean at those phases), and stops re-planning. After a stop, the plan's phase follows the
-tracker's but advances no faster than ``resume_speed`` times the person's mean speed before the
-stop: a tracker that runs ahead after a pause would bring the robot into the handover place before
-the hand. A row the tracker rejects as
-an outlier (degenerate weights: every particle at -inf log likelihood) and any non-finite
-prediction also hold the last plan; the commands never become NaN.
+``"clock"`` (the default)
+    The continuous mode (:class:`~handover_sim.policy.phase.Continuous`: the paper's linear phase,
+    re-planned every control step, samples redrawn around the posterior) on a *movement clock*:
+    a row in which the tracker sees the person stand still (p(stopped) >= ``hold_p_stopped``) is
+    not fed to it, its clock stands still, and the robot holds its last command, so it never
+    advances toward a person who waits; when the tracker sees the person move again, the rows
+    reach the continuous mode again and the robot resumes from its command. Its plans are on the
+    clock's rows and are shifted onto the control steps. A person who stands still where the
+    demonstrations handed over (the cup estimate inside the model's ``cup_box``) is offering the
+    cup, not pausing on the way: those rows are fed, as the continuous mode takes them. With no
+    stop seen, the policy is the continuous mode.
+``"particles"``
+    The robot's rows k and k + 1 from the tracker's moment-matched mixture over its particles
+    (eq. 23-26). While stopped (before phase ``hold_until``) the robot holds; stopped in the
+    handover region its plan's phase goes on to 1 at the person's mean speed before the stop or
+    the mean training speed, whichever is faster; after a stop the plan's phase follows the
+    tracker's, never backward, and at most at ``resume_speed`` times the mean speed before it.
+    Measured worse in the closed loop than ``"clock"`` (the particles' phase lags or runs ahead
+    late in the reach, where the wrist barely moves and each particle's weight posterior absorbs
+    a wrong phase).
+
+Both start the robot as the continuous mode does, and judge the movement then with the continuous
+mode's refined evidence estimate (a movement faster or slower than any learned one is not declined
+for lack of a prior particle that follows it; :meth:`Tracking._begin` for ``"particles"``). A row
+the tracker rejects as an outlier (degenerate weights: every particle at -inf log likelihood)
+reaches the clock as an occluded row, or holds the last plan (``"particles"``); a non-finite
+prediction keeps the last plan; the commands never become NaN.
 """
 
 from __future__ import annotations
@@ -66,7 +75,8 @@ def _check_rate(name: str, value) -> float:
 
 
 class Tracking(_Estimator):
-    """Re-plan at every control step from a :class:`PhaseTracker` (see the module text).
+    """Re-plan at every control step, holding while a :class:`PhaseTracker` sees the person stopped
+    (see the module text).
 
     Parameters
     ----------
@@ -95,9 +105,12 @@ class Tracking(_Estimator):
         Control steps between refreshes of the predicted wrist path (for the corrections that
         use it).
     refine, refine_floor, start_samples : int, float, int
-        The start of the robot's motion judges the movement's evidence and starts the particles
-        from the phase posterior of ``start_samples`` phases refined as the continuous mode's
-        first plan refines them (see :meth:`_begin`).
+        The continuous mode's refinement and sample count: of the clock (``"clock"``), or of the
+        start, which judges the movement's evidence and starts the particles from the refined
+        phase posterior (``"particles"``, see :meth:`_begin`).
+    phase_source : str
+        ``"clock"`` or ``"particles"`` (:data:`PHASE_SOURCES`; see the module text).
+        ``hold_until`` and ``resume_speed`` apply to ``"particles"`` only.
     """
 
     name = "online-tracker"
