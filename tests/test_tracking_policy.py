@@ -176,3 +176,29 @@ def test_closed_loop_fold_under_a_pause_takes_the_cup_without_contact(demo_set12
                       terminal_correction=True)
     rec = run_fold(demo_set12, fold, cfg).records[0]
     assert rec["outcome"] == "success", rec  # not "human_contact", "dropped" or a timeout
+
+
+@pytest.mark.parametrize("fold", [0, 1])  # fast then slow, slow then fast
+def test_the_speed_warped_clock_follows_a_change_of_speed(model, demos, fold):
+    d = demos[fold]
+    durations = np.array([x.duration for x in demos])
+    motion, _ = test_motion(d, "speed_change", durations, fold)
+    t = motion.times(d.dt)
+    rows = observe(motion.wrist(t), 3, noise_std=0.001)
+    z_true = motion.phase(t)
+    err = {}
+    for warp in (False, True):
+        pol = make_policy("online-tracker", model, rng=0, terminal_correction=False)
+        pol.phase.speed_warp = warp
+        cmds = _drive(pol, rows, d.q[0], d.dt)
+        assert np.all(np.isfinite(cmds))
+        log = pol.phase.track_log
+        second = (z_true >= 0.6) & (z_true < 0.95)  # after the change, before the end of the reach
+        err[warp] = float(np.sqrt(np.mean((log[second, 1] - z_true[second]) ** 2)))
+    # the clock that runs at the person's speed relative to the first part of the reach brings the
+    # linear phase nearer the true one after the change; by far when the person speeds up, less
+    # when they slow down (the tracker's speed follows a slowdown late: its moving particles'
+    # speed drifts down by the log-speed random walk only)
+    assert err[True] < err[False], err
+    if fold == 1:
+        assert err[True] < 0.5 * err[False], err

@@ -122,13 +122,16 @@ class Tracking(_Estimator):
                  resample_below: float = 0.5, start_distance: float = 0.03, start_window: int = 10,
                  hold_p_stopped: float = 0.5, hold_until: float = 0.9, resume_speed: float = 1.0,
                  path_every: int = 10, refine: int = 4, refine_floor: float = 0.3,
-                 start_samples: int = Continuous.DEFAULT_N_SAMPLES, phase_source: str = "clock"):
+                 start_samples: int = Continuous.DEFAULT_N_SAMPLES, phase_source: str = "clock",
+                 speed_warp: bool = True, max_warp: float = 2.5):
         super().__init__(observe_distance=observe_distance, n_samples=n_particles, refine=refine,
                          refine_floor=refine_floor)
         self.start_samples = _check_int("start_samples", start_samples, 1)
         if phase_source not in PHASE_SOURCES:
             raise UnknownNameError("phase source", phase_source, PHASE_SOURCES)
         self.phase_source = phase_source
+        self.speed_warp = bool(speed_warp)
+        self.max_warp = _check_rate("max_warp", max_warp)
         self.n_particles = _check_int("n_particles", n_particles, 2)
         # the tracker's motion model, checked here so that a bad value fails when the policy is made
         self.process_noise = _check_rate("process_noise (1/sqrt(s))", process_noise)
@@ -153,7 +156,10 @@ class Tracking(_Estimator):
                                  start_distance=self.start_distance, start_window=self.start_window)
         self._clock.reset(model, dt=dt, rng=rng, wrist_path=wrist_path)
         self._moved = WristHistory()  # the rows fed to it
-        self._offset = 0  # control steps the clock stood still so far
+        self._offset = 0  # control step minus clock step
+        self._tau = -1.0  # clock position, in clock steps (the first row is clock step 0)
+        self._y_prev = None  # the last row given to the clock
+        self._zdot_base, self._zdot_sum, self._zdot_n = None, 0.0, 0
         self.n_skipped_ = 0
         self.tracker_ = PhaseTracker(
             model.sampler, dims=WRIST_DIMS, n_particles=self.n_particles,
@@ -233,10 +239,13 @@ class Tracking(_Estimator):
         if st.outlier:
             self.n_outliers_ += 1
         upd = None
+        offering = False
         if self._clock.planned_ and not st.outlier and st.p_stopped >= self.hold_p_stopped:
             cup = wrist.cup_estimate(self.model_.cup_offset, window=self.start_window)
-            if cup is None or not in_box(cup, self.model_.cup_box):
-                self._offset += 1
+            offering = cup is not None and in_box(cup, self.model_.cup_box)
+            if not offering:
+                self._offset = int(obs.step) - (len(self._moved) - 1)
+                self._y_prev = None  # the clock resumes from the next row
                 self.n_held_ += 1
                 upd = PhaseUpdate(hold=True)  # the person stands still: keep the posture
         if upd is None and self._clock.frozen_:
@@ -246,9 +255,21 @@ class Tracking(_Estimator):
             return upd
         # a row the tracker rejects (no particle can explain it) reaches the clock as occluded
         y_clock = np.full_like(y, np.nan) if st.outlier else y
-        self._moved.append(y_clock)
-        k = len(self._moved) - 1
-        upd = self._clock.update(dataclasses.replace(obs, step=k, t=k * self.dt_, wrist=y_clock), self._moved)
+        rate = 1.0 if offering else self._clock_rate(st)
+        tau0, tau1 = self._tau, self._tau + rate
+        upd = _NOTHING
+        while len(self._moved) <= tau1 + 1e-9 and not self._clock.frozen_:
+            # the clock's rows passed in this step, the wrist interpolated in time between rows
+            s = 1.0 if tau1 - tau0 < 1e-12 else min(1.0, (len(self._moved) - tau0) / (tau1 - tau0))
+            row = y_clock if s >= 1.0 or self._y_prev is None else self._y_prev + s * (y_clock - self._y_prev)
+            self._moved.append(row)
+            k = len(self._moved) - 1
+            u = self._clock.update(dataclasses.replace(obs, step=k, t=k * self.dt_, wrist=row), self._moved)
+            if u.prediction is not None or u.final or upd.prediction is None:
+                upd = u
+        self._tau = tau1
+        self._y_prev = y_clock
+        self._offset = int(obs.step) - (len(self._moved) - 1)
         z, sd = self._clock_phase()
         self.log_.append((float(obs.t), z, sd, st.p_stopped, float(self._clock.online_.phase_samples[:, 0]
                                                                    @ self._clock.online_.weights)))
@@ -259,6 +280,24 @@ class Tracking(_Estimator):
             self.decision_["prediction"] = self._shift(self.decision_["prediction"])
         return upd._replace(prediction=self._shift(upd.prediction),
                             wrist_path=self._shift_rows(upd.wrist_path))
+
+    def _clock_rate(self, st) -> float:
+        """Clock steps per control step: 1, or with ``speed_warp`` the tracker's phase speed of
+        its moving particles over their mean speed early in the reach (clock phase 0.1-0.3), so
+        that the clock's linear phase sees a person who slows down or speeds up at the speed it
+        saw first."""
+        if not self.speed_warp or not self._clock.planned_:
+            return 1.0
+        speed = st.zdot_mean / max(1.0 - st.p_stopped, 1e-6)  # stopped particles have zdot 0
+        if self._zdot_base is None:
+            z, _ = self._clock_phase()
+            if z >= 0.1:
+                self._zdot_sum += speed
+                self._zdot_n += 1
+            if z >= 0.3 and self._zdot_n:
+                self._zdot_base = self._zdot_sum / self._zdot_n
+            return 1.0
+        return float(np.clip(speed / max(self._zdot_base, 1e-9), 0.0, self.max_warp))
 
     def _clock_phase(self) -> tuple[float, float]:
         """Posterior mean and sd of the phase now on the movement clock (z_j = alpha_j tau, eq. 1,
@@ -274,6 +313,8 @@ class Tracking(_Estimator):
         """Rows on the movement clock -> rows on the control steps (the first row repeated)."""
         if a is None or self._offset == 0:
             return a
+        if self._offset < 0:
+            return a[-self._offset:]
         return np.concatenate([np.repeat(a[:1], self._offset, axis=0), a], axis=0)
 
     def _shift(self, pred):
