@@ -14,8 +14,13 @@ the plan's phase comes from is ``phase_source``:
     reach the continuous mode again and the robot resumes from its command. Its plans are on the
     clock's rows and are shifted onto the control steps. A person who stands still where the
     demonstrations handed over (the cup estimate inside the model's ``cup_box``) is offering the
-    cup, not pausing on the way: those rows are fed, as the continuous mode takes them. With no
-    stop seen, the policy is the continuous mode.
+    cup, not pausing on the way: those rows are fed, as the continuous mode takes them. With
+    ``speed_warp`` the clock also runs at the person's speed relative to the first part of the
+    reach (the tracker's phase speed of its moving particles over their mean while the clock's
+    phase was 0.1-0.3; the rows interpolated in time onto the clock's grid), so that the linear
+    phase sees a person who slows down or speeds up at the speed it saw first; at the handover
+    place and after a stop the clock runs at 1. With no stop and no change of speed seen, the policy is the
+    continuous mode.
 ``"particles"``
     The robot's rows k and k + 1 from the tracker's moment-matched mixture over its particles
     (eq. 23-26). While stopped (before phase ``hold_until``) the robot holds; stopped in the
@@ -111,6 +116,10 @@ class Tracking(_Estimator):
     phase_source : str
         ``"clock"`` or ``"particles"`` (:data:`PHASE_SOURCES`; see the module text).
         ``hold_until`` and ``resume_speed`` apply to ``"particles"`` only.
+    speed_warp : bool
+        ``"clock"``: let the clock run at the person's relative speed (see the module text).
+    max_warp : float
+        Largest clock rate (clock steps per control step).
     """
 
     name = "online-tracker"
@@ -286,7 +295,9 @@ class Tracking(_Estimator):
         its moving particles over their mean speed early in the reach (clock phase 0.1-0.3), so
         that the clock's linear phase sees a person who slows down or speeds up at the speed it
         saw first."""
-        if not self.speed_warp or not self._clock.planned_:
+        if not self.speed_warp or not self._clock.planned_ or self.n_held_:
+            # after a stop the clock runs at 1: the resumed particles carry the speed they had
+            # before the stop, not the person's after it
             return 1.0
         speed = st.zdot_mean / max(1.0 - st.p_stopped, 1e-6)  # stopped particles have zdot 0
         if self._zdot_base is None:
