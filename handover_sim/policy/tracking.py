@@ -15,7 +15,7 @@ the plan's phase comes from is ``phase_source``:
     clock's rows and are shifted onto the control steps. A person who stands still where the
     demonstrations handed over (the cup estimate inside the model's ``cup_box``) is offering the
     cup, not pausing on the way: those rows are fed, as the continuous mode takes them. With
-    ``speed_warp`` the clock also runs at the person's speed relative to the first part of the
+    ``speed_warp`` (off by default) the clock also runs at the person's speed relative to the first part of the
     reach (the tracker's phase speed of its moving particles over their mean while the clock's
     phase was 0.1-0.3; the rows interpolated in time onto the clock's grid), so that the linear
     phase sees a person who slows down or speeds up at the speed it saw first; at the handover
@@ -117,7 +117,10 @@ class Tracking(_Estimator):
         ``"clock"`` or ``"particles"`` (:data:`PHASE_SOURCES`; see the module text).
         ``hold_until`` and ``resume_speed`` apply to ``"particles"`` only.
     speed_warp : bool
-        ``"clock"``: let the clock run at the person's relative speed (see the module text).
+        ``"clock"``: let the clock run at the person's relative speed (see the module text). Off
+        by default: the tracker's speed, started from the prior, catches up with a movement
+        faster or slower than any learned one only slowly, and the clock it drives then distorts
+        the movement the continuous mode sees.
     max_warp : float
         Largest clock rate (clock steps per control step).
     """
@@ -132,7 +135,7 @@ class Tracking(_Estimator):
                  hold_p_stopped: float = 0.5, hold_until: float = 0.9, resume_speed: float = 1.0,
                  path_every: int = 10, refine: int = 4, refine_floor: float = 0.3,
                  start_samples: int = Continuous.DEFAULT_N_SAMPLES, phase_source: str = "clock",
-                 speed_warp: bool = True, max_warp: float = 2.5):
+                 speed_warp: bool = False, max_warp: float = 2.5):
         super().__init__(observe_distance=observe_distance, n_samples=n_particles, refine=refine,
                          refine_floor=refine_floor)
         self.start_samples = _check_int("start_samples", start_samples, 1)
