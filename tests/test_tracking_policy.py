@@ -65,6 +65,7 @@ def test_an_unknown_phase_source_lists_the_valid_ones():
         Tracking(phase_source="particle")
 
 
+@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")  # inf * 0 in the phase grid
 def test_a_phase_model_that_cannot_be_integrated_is_a_named_error(model):
     import copy
 
