@@ -6,7 +6,7 @@ the share of control steps with the true phase inside the tracker's +-2 sd band,
 error over the last part of the reach (true z >= 0.7). The same configuration as
 ``handover-sim loocv`` (task representation, corrections off unless asked).
 
-    python scripts/track_phase_error.py --demos /work/baseline/run/demos.npz --seed 0 \
+    python scripts/track_phase_error.py --demos results/demos.npz --seed 0 \
         --folds 0 1 2 --conditions nominal pause
 """
 
