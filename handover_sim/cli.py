@@ -49,7 +49,7 @@ def _cmd_loocv(a: argparse.Namespace) -> None:
                   phase_prior_scale=a.phase_prior_scale, refine=a.refine,
                   representation=a.representation, terminal_correction=a.terminal_correction,
                   methods=tuple(a.methods) if a.methods else None, conditions=a.conditions,
-                  n_demos=a.n_demos, n_folds=a.n_folds)
+                  n_demos=a.n_demos, n_folds=a.n_folds, observation_model=a.observation_model)
 
 
 def _cmd_run(a: argparse.Namespace) -> None:
@@ -141,6 +141,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--n-demos", type=int, default=None,
                    help="a demo set of this many from the same generator (data/demos_n<K>_seed<S>.npz); "
                         "above 22 evaluated by 10-fold cross-validation")
+    s.add_argument("--observation-model", choices=["calibrated", "hand-set"], default="calibrated",
+                   help="the interaction ProMP's noise and prior strength: learned from the training demos "
+                        "(default) or the values set by hand before (3 mm / 3 mrad, cov_prior 1e-3)")
     s.add_argument("--n-folds", type=int, default=None,
                    help="K-fold cross-validation with this many folds (default: leave-one-out up to 22 demos)")
     s.add_argument("--quiet", action="store_true")

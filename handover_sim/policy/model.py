@@ -21,7 +21,13 @@ Two representations of the robot (:data:`REPRESENTATIONS`):
     handover place to seven joint angles is nonlinear across the handover region. The policy
     follows the predicted pose by differential IK (:mod:`handover_sim.policy.execution`).
 
-The observation noise the ProMP assumes per DoF is set in one place, :func:`observation_noise_var`.
+The observation model of inference (the noise the ProMP assumes per DoF and the strength of its
+Sigma_w prior) is learned from the training demos by the core's calibration
+(:mod:`handover_sim.promp.calibrate`), set up for how the policies use the model: held-out demos
+are observed on the wrist only (prefixes from the paper mode's decision point, ``observe_distance``
+of wrist motion, on: the continuous mode re-plans on every longer prefix) and the robot DoFs' rest
+is scored. ``fit_interaction_model(..., noise_std=HAND_SET_NOISE_STD, cov_prior=HAND_SET_COV_PRIOR)``
+restores the values set by hand before (:func:`observation_noise_var`).
 """
 
 from __future__ import annotations
@@ -41,7 +47,8 @@ from handover_sim.policy.wrist import window_length
 
 __all__ = ["WRIST_DIMS", "ROBOT_DIMS", "POSE_POS_DIMS", "POSE_ROT_DIMS", "POSE_DIMS", "REPRESENTATIONS",
            "check_representation", "robot_dims", "observation_noise_var", "task_trajectory",
-           "InteractionModel", "fit_interaction_model"]
+           "InteractionModel", "fit_interaction_model", "HAND_SET_NOISE_STD", "HAND_SET_COV_PRIOR",
+           "calibration_fractions"]
 
 WRIST_DIMS = (0, 1, 2)
 ROBOT_DIMS = (3, 4, 5, 6, 7, 8, 9)
@@ -52,6 +59,12 @@ POSE_DIMS = POSE_POS_DIMS + POSE_ROT_DIMS
 #: what the robot DoFs of the interaction ProMP are: "joint" = q1..q7 (rad); "task" = q1..q7 and
 #: the grasp-site pose
 REPRESENTATIONS = ("joint", "task")
+#: the observation model set by hand before it was calibrated (wrist m, joints rad; pseudo-demos)
+HAND_SET_NOISE_STD = (0.003, 0.003)
+HAND_SET_COV_PRIOR = 1e-3
+#: held-out demos (evenly spaced) of the calibration: each scores 3 prefixes of 13 robot DoFs, and
+#: the fit is repeated for every cross-validation fold, so 10 rather than the core's 20
+CALIBRATION_FOLDS = 10
 
 
 def check_representation(name) -> str:
@@ -81,6 +94,33 @@ def observation_noise_var(representation: str, noise_std: tuple[float, float] | 
     if check_representation(representation) == "task":
         var += [pos ** 2] * 3 + [ang ** 2] * 3
     return np.array(var)
+
+
+def calibration_fractions(trajectories: Sequence[np.ndarray], observe_distance: float, n: int = 3) -> list:
+    """Per demonstration, the observed fractions of its held-out prefixes in the calibration.
+
+    The paper mode predicts once, after ``observe_distance`` of wrist motion (fraction f of the
+    demo); the continuous mode re-plans on every longer prefix. The calibration observes f and
+    ``n - 1`` evenly spaced fractions between f and the end: f + k (1 - f) / n, k = 0..n-1.
+
+    Parameters
+    ----------
+    trajectories : sequence of ndarray (T_i, D), wrist xyz in columns 0-2
+    observe_distance : float, m
+    n : int, fractions per demo
+
+    Returns
+    -------
+    list of K tuples of n floats in (0, 1)
+    """
+    out = []
+    for x in trajectories:
+        T = x.shape[0]
+        m = window_length(x[:, :3], observe_distance)
+        f = min(m if m is not None else T // 2, T - 1) / T
+        f = max(f, 1.0 / T)
+        out.append(tuple(f + k * (1.0 - f) / n for k in range(n)))
+    return out
 
 
 def task_trajectory(x: np.ndarray, pose: Callable, R_ref: np.ndarray) -> np.ndarray:
@@ -207,8 +247,9 @@ def fit_interaction_model(
     evidence_margin: float = 1.0,
     n_samples: int = 15,
     rng: int | np.random.Generator = 0,
-    cov_prior: float = 1e-3,
-    noise_std: tuple[float, float] | None = (0.003, 0.003),
+    cov_prior: float | None = None,
+    noise_std: tuple[float, float] | None = None,
+    wrist_noise_floor: float = 0.0,
     max_iter: int = 100,
     phase_prior_scale: float = 1.0,
     refine: int = 4,
@@ -243,17 +284,22 @@ def fit_interaction_model(
         Phase samples per round (of ``refine`` + 1) in the calibration (as the paper mode).
     rng : int or Generator
         Seed for the phase samples of the calibration.
-    cov_prior : float
-        Strength (pseudo-demos) of the isotropic prior on Sigma_w (see :class:`ProMP`). With about
-        20 demos and 200 weights a strong isotropic prior lets the observed wrist be explained by
-        components uncorrelated with the robot, which blurs the robot's prediction; a weak one
-        keeps the learned wrist-robot correlation.
+    cov_prior : float or None
+        Strength (pseudo-demos) of the isotropic prior on Sigma_w (see :class:`ProMP`); None
+        (default): calibrated (``ProMP.prior_strength_``). :data:`HAND_SET_COV_PRIOR` is the value
+        set by hand before: with about 20 demos and 200 weights a strong isotropic prior lets the
+        observed wrist be explained by components uncorrelated with the robot, which blurs the
+        robot's prediction.
     noise_std : (float, float) or None
         Fixed observation noise std of the wrist (m) and of the joints (rad), per DoF as
-        :func:`observation_noise_var` says (the task representation's pose DoFs reuse them); None
-        learns it by EM.
-        A few mm / mrad rather than the sensor's noise: with a rank-deficient Sigma_w the exact
-        noise over-fits the observed part.
+        :func:`observation_noise_var` says (the task representation's pose DoFs reuse them), used
+        by the EM and by inference; None (default): the EM learns its residual noise and the noise
+        of inference is calibrated (``ProMP.predict_noise_var_``). :data:`HAND_SET_NOISE_STD` is
+        the value set by hand before. Both ``noise_std`` and ``cov_prior`` given: no calibration
+        (the model as before it existed).
+    wrist_noise_floor : float
+        Std (m) below which the calibrated wrist noise is not taken: the sensor's known noise
+        (default 0). Not used when ``noise_std`` is given.
     max_iter : int
         EM iterations at most.
     phase_prior_scale : float
@@ -308,7 +354,14 @@ def fit_interaction_model(
         trajectories = [task_trajectory(x, kinematics.pose, grasp_rotation) for x in trajectories]
     noise_var = observation_noise_var(representation, noise_std)
     promp = ProMP(trajectories[0].shape[1], n_basis=n_basis, cov_prior=cov_prior, noise_var=noise_var,
-                  **promp_kwargs).fit(trajectories, dt, method=method, max_iter=max_iter)
+                  **promp_kwargs)
+    promp.fit(trajectories, dt, method=method, max_iter=max_iter, calibrate_dims=list(WRIST_DIMS),
+              calibrate_target_dims=list(robot_dims(representation)),
+              calibrate_fractions=calibration_fractions(trajectories, observe_distance),
+              calibrate_refine=refine, calibrate_search="climb", calibrate_max_folds=CALIBRATION_FOLDS)
+    if noise_var is None and promp.calibration_ is not None:
+        w = list(WRIST_DIMS)
+        promp.predict_noise_var_[w] = np.maximum(promp.predict_noise_var_[w], float(wrist_noise_floor) ** 2)
     sampler = _scaled_prior(promp, phase_prior_scale)
     ev = []
     for x in trajectories:

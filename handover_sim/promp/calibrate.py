@@ -72,7 +72,7 @@ import warnings
 
 import numpy as np
 
-from handover_sim.errors import InvalidInputError
+from handover_sim.errors import InvalidInputError, UnknownNameError
 from handover_sim.promp import learn
 from handover_sim.promp.gaussian import chol, inv_from_chol, logdet_from_chol, logsumexp, symmetrize
 
@@ -89,8 +89,10 @@ MAX_FOLDS = 20  # held-out demos evaluated (evenly spaced) when there are more d
 MAX_ROWS = 100  # scored rows per held-out prefix (evenly spaced over the predicted rows)
 N_GRID = 24  # phase grid points per held-out demo
 S_DECADES = np.arange(-7.0, 0.5, 1.0)  # log10 s, noise in units of v_d
-KAPPA_DECADES = np.arange(-4.0, 2.5, 1.0)  # log10 kappa, pseudo-demos
+KAPPA_DECADES = np.arange(-6.0, 2.5, 1.0)  # log10 kappa, pseudo-demos
 GRID_SPAN = 3.0  # the phase grid covers mean +- GRID_SPAN std of the phase prior (and the demos)
+PROFILE_DECADES = np.arange(-8.0, 2.01, 0.25)  # log10 s of a never-observed target DoF
+PRUNE = 1e-10  # posterior mass of the phase grid left out of the predictive moments
 
 
 class CalibrationWarning(RuntimeWarning):
@@ -173,12 +175,12 @@ def _stats_grid(Psi: np.ndarray, Y: np.ndarray):
 
 
 def _posterior(mu_o, Lam, logdet_S, st, noise):
-    """log p(Y | alpha_g) (eq. 20-22) and the posterior of the weights (eq. 12-13) for every grid
-    phase g, information form as `learn.e_step`.
+    """log p(Y | alpha_g) (eq. 20-22) for every grid phase g, and the posterior of the weights
+    (eq. 12-13) on demand, information form as `learn.e_step`.
 
     mu_o (oN,), Lam (oN, oN) prior precision, logdet_S its covariance's log-determinant,
     st = (A, b, c, n) of `_stats_grid`, noise (o,).
-    Returns ll (G,), mean (G, oN), cov (G, oN, oN)."""
+    Returns ll (G,) and ``moments(sel)`` -> mean (g, oN), cov (g, oN, oN) of the grid points sel."""
     A, b, c, n = st
     G, o, N = b.shape
     P = np.broadcast_to(Lam, (G, o * N, o * N)).copy()
@@ -188,19 +190,22 @@ def _posterior(mu_o, Lam, logdet_S, st, noise):
         L = np.linalg.cholesky(P)
     except np.linalg.LinAlgError:
         L = np.stack([chol(p, what="posterior precision in calibration") for p in P])
-    Linv = np.linalg.inv(L)
-    C = np.matmul(np.swapaxes(Linv, 1, 2), Linv)
-    h = Lam @ mu_o + (b / noise[None, :, None]).reshape(G, o * N)  # eq. (13)
-    mean = np.einsum("gij,gj->gi", C, h)
     m = mu_o.reshape(o, N)
     Am = np.einsum("gknm,km->gkn", A, m)
     r = c[None] - 2.0 * np.einsum("kn,gkn->gk", m, b) + np.einsum("kn,gkn->gk", m, Am)
     cv = ((b - Am) / noise[None, :, None]).reshape(G, o * N)
-    y = np.einsum("gij,gj->gi", Linv, cv)
+    y = np.linalg.solve(L, cv[..., None])[..., 0]
     quad = np.sum(r / noise, axis=1) - np.sum(y * y, axis=1)
     logdet = float(np.sum(n * np.log(noise))) + logdet_S + logdet_from_chol(L)
     ll = -0.5 * (float(np.sum(n)) * LOG2PI + logdet + quad)  # eq. (21)-(22)
-    return ll, mean, C
+
+    def moments(sel):
+        Linv = np.linalg.inv(L[sel])
+        C = np.matmul(np.swapaxes(Linv, 1, 2), Linv)
+        h = Lam @ mu_o + (b[sel] / noise[None, :, None]).reshape(len(sel), o * N)  # eq. (13)
+        return np.einsum("gij,gj->gi", C, h), C
+
+    return ll, moments
 
 
 def _block_idx(dims, N):
@@ -208,8 +213,9 @@ def _block_idx(dims, N):
 
 
 def calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_floor, a_min,
-              dims=None, fractions=(0.3, 0.5, 0.7), noise_fixed=None, kappa_fixed=None,
-              n_grid: int = N_GRID, max_folds: int = MAX_FOLDS) -> dict:
+              dims=None, target_dims=None, fractions=(0.3, 0.5, 0.7), noise_fixed=None, kappa_fixed=None,
+              profile_targets: bool = False, n_grid: int = N_GRID, max_folds: int = MAX_FOLDS,
+              grid_rounds: int = 0, search: str = "sweep", kappa_start=None) -> dict:
     """Choose the inference noise r (D,) and the prior strength kappa by leave-one-demo-out.
 
     Parameters
@@ -223,36 +229,76 @@ def calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_f
     alpha_floor : float, variance added to the leave-one-out phase variance (as the model's)
     a_min : float, smallest alpha (1 / longest allowed duration)
     dims : observed DoFs of the held-out prefixes (default all)
-    fractions : observed fractions of each held-out demo, each in (0, 1)
+    target_dims : DoFs whose unobserved rest is scored (default all); a target DoF outside ``dims``
+        is never observed, so its noise only widens its own prediction: it is chosen per DoF on its
+        own entries (the score is separable in it), see the module docstring
+    fractions : observed fractions of each held-out demo, each in (0, 1): one tuple for every demo,
+        or a list of K tuples (demo i's own fractions)
     noise_fixed : (D,) or None, use this noise (do not search it)
     kappa_fixed : float or None, use this kappa (do not search it)
+    profile_targets : bool, with ``noise_fixed``: still choose the noise of the target DoFs outside
+        ``dims`` (`ProMP.fit`'s second pass, after the refit)
+    search : "sweep" (every decade of each range in stage 1, two passes of per-DoF steps) or
+        "climb" (from the start value, decade steps while the score rises; one per-DoF pass)
+    kappa_start : float or None, where the kappa search starts (default 1, the EM's)
+    grid_rounds : int, at most this many rounds of grid refinement per held-out prefix (default 0,
+        as `ProMP.predict` with ``refine=0``): while the posterior mass (all but PRUNE) lies on
+        fewer than 3 grid points, the phase is integrated again on ``n_grid`` points spanning
+        those points plus one spacing on either side (the quadrature of an application that
+        refines its phase samples, ``predict(refine=R)``)
 
     Returns
     -------
     dict with "noise_var" (D,), "prior_strength" (float), "score" (nats per predicted value),
-    "n_evals", "seconds", "folds", "fractions", "dims", "log10_s", "log10_kappa".
+    "n_evals" (predictions of all held-out prefixes), "seconds", "folds", "fractions", "dims",
+    "target_dims", "log10_s", "log10_s_dof", "log10_kappa", "edge".
     """
     K = len(demos)
     if K < 3:
         raise TooFewDemosError(f"leave-one-demo-out calibration needs >= 3 demos, got {K}")
     with (_limits(1) if _limits is not None else contextlib.nullcontext()):
         return _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, alpha_floor=alpha_floor,
-                          a_min=a_min, dims=dims, fractions=fractions, noise_fixed=noise_fixed,
-                          kappa_fixed=kappa_fixed, n_grid=n_grid, max_folds=max_folds)
+                          a_min=a_min, dims=dims, target_dims=target_dims, fractions=fractions,
+                          noise_fixed=noise_fixed, kappa_fixed=kappa_fixed, profile_targets=profile_targets,
+                          n_grid=n_grid, max_folds=max_folds, grid_rounds=int(grid_rounds), search=search,
+                          kappa_start=kappa_start)
+
+
+def _fractions_of(fractions, K):
+    """K tuples of observed fractions (one per demo) from a shared tuple or a per-demo list."""
+    try:
+        per_demo = len(fractions) > 0 and all(np.ndim(f) == 1 for f in fractions)
+        out = [tuple(float(x) for x in f) for f in fractions] if per_demo else [tuple(float(x) for x in fractions)] * K
+    except (TypeError, ValueError):
+        raise InvalidInputError(f"calibration fractions must be floats in (0, 1) or K tuples of them, got {fractions!r}")
+    if len(out) != K or any(not f or any(not (0.0 < x < 1.0) for x in f) for f in out):
+        raise InvalidInputError(f"calibration fractions must lie in (0, 1), one tuple or {K} (one per demo), "
+                                f"got {fractions!r}")
+    return out
 
 
 def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_floor, a_min, dims,
-               fractions, noise_fixed, kappa_fixed, n_grid, max_folds) -> dict:
+               target_dims, fractions, noise_fixed, kappa_fixed, profile_targets, n_grid, max_folds,
+               grid_rounds, search, kappa_start) -> dict:
+    if search not in ("sweep", "climb"):
+        raise UnknownNameError("calibration search", search, ("sweep", "climb"))
     t0 = time.perf_counter()
     K = len(demos)
     D = demos[0].shape[1]
     N = basis.n_basis
     dims = tuple(range(D)) if dims is None else tuple(int(d) for d in dims)
-    fr = tuple(float(f) for f in fractions)
-    if not fr or any(not (0.0 < f < 1.0) for f in fr):
-        raise InvalidInputError(f"calibration fractions must lie in (0, 1), got {fractions!r}")
+    tdims = tuple(range(D)) if target_dims is None else tuple(sorted({int(d) for d in target_dims}))
+    if not tdims or any(not 0 <= d < D for d in tdims):
+        raise InvalidInputError(f"calibration target_dims must be DoFs in [0, {D}), got {target_dims!r}")
+    # target DoFs never observed: their noise only adds to their predicted variance (eq. 26)
+    prof = tuple(d for d in tdims if d not in dims) if (noise_fixed is None or profile_targets) else ()
+    prof_col = [tdims.index(d) for d in prof]
+    fr_of = _fractions_of(fractions, K)
     folds = np.arange(K) if K <= max_folds else np.unique(np.round(np.linspace(0, K - 1, max_folds)).astype(int))
     oi = _block_idx(dims, N)
+    ti = _block_idx(tdims, N)
+    nT = len(tdims)
+    obs_cols = [j for j, d in enumerate(tdims) if d in dims]
     a = alphas[:, 0]
     sumC = covs.sum(axis=0)
     data = []
@@ -260,30 +306,31 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
     for i in folds:
         rest = np.delete(np.arange(K), i)
         ar = a[rest]
-        g, lw = phase_grid(float(ar.mean()), float(np.var(ar, ddof=1)) + alpha_floor, n_grid,
-                           a_min=a_min, span=(float(ar.min()), float(ar.max())))
+        a_mean, a_var = float(ar.mean()), float(np.var(ar, ddof=1)) + alpha_floor
+        g, lw = phase_grid(a_mean, a_var, n_grid, a_min=a_min, span=(float(ar.min()), float(ar.max())))
         lw = lw - logsumexp(lw)  # normalised quadrature weights of p(alpha_j)
         Y = demos[i]
         T = Y.shape[0]
         Psi = basis(phase.z(g, T, dt))  # (G, T, N)
         items = []
-        for f in fr:
+        for f in fr_of[i]:
             m = max(1, int(round(f * T)))
             st = _stats_grid(Psi[:, :m], Y[:m, list(dims)])
-            # targets: every observed entry that is not evidence (rows >= m; all rows of the DoFs
-            # not observed), scored on at most MAX_ROWS evenly spaced rows
-            tgt = ~np.isnan(Y)
-            tgt[:m, list(dims)] = False
+            # targets: every observed entry of the target DoFs that is not evidence (rows >= m of
+            # the observed DoFs, all rows of the others), scored on at most MAX_ROWS evenly spaced rows
+            tgt = ~np.isnan(Y[:, list(tdims)])
+            tgt[:m, obs_cols] = False
             rows = np.flatnonzero(tgt.any(axis=1))
             if rows.size > MAX_ROWS:
                 rows = rows[np.unique(np.round(np.linspace(0, rows.size - 1, MAX_ROWS)).astype(int))]
             if rows.size == 0:
                 continue
-            items.append((st, Psi[:, rows], np.where(tgt[rows], Y[rows], 0.0), tgt[rows]))
+            items.append((st, Psi[:, rows], np.where(tgt[rows], Y[rows][:, list(tdims)], 0.0), tgt[rows],
+                          m, rows))
             n_pred += int(tgt[rows].sum())
         E = mus[rest] - mus[rest].mean(axis=0)
         S_i = symmetrize((E.T @ E + sumC - covs[i]) / (K - 1))
-        data.append((mus[rest].mean(axis=0), S_i, lw, items))
+        data.append((mus[rest].mean(axis=0), S_i, lw, items, (a_mean, a_var, g[:, 0], Y)))
     prior_cache: dict = {}
 
     def priors(kappa):
@@ -293,43 +340,110 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
                 Sig = shrunk(S_i, target_var, K - 1, kappa)
                 Lo = chol(Sig[np.ix_(oi, oi)], what="leave-one-out Sigma_w (observed block)")
                 Lam_o = inv_from_chol(Lo)
-                J = Sig[:, oi] @ Lam_o  # w = mu + J (w_o - mu_o) + eps (Gaussian conditioning)
-                Sc = Sig - J @ Sig[oi, :]
-                blocks = np.stack([Sc[d * N:(d + 1) * N, d * N:(d + 1) * N] for d in range(D)])
+                J = Sig[ti][:, oi] @ Lam_o  # w_t = mu_t + J (w_o - mu_o) + eps (Gaussian conditioning)
+                Sc = Sig[np.ix_(ti, ti)] - J @ Sig[oi][:, ti]
+                blocks = np.stack([Sc[j * N:(j + 1) * N, j * N:(j + 1) * N] for j in range(nT)])
                 out.append((Lam_o, float(logdet_from_chol(Lo)), J, symmetrize(blocks)))
             prior_cache.clear()  # one kappa at a time in the loops below: keep memory flat
             prior_cache[kappa] = out
         return prior_cache[kappa]
 
     n_evals = 0
+    pred_cache: dict = {}
 
-    def score(noise, kappa):
-        """Mean Gaussian log score of the held-out entries under the predictions (eq. 19-26)."""
+    def predictions(no, kappa):
+        """Per held-out demo and prefix: squared errors e2 and predicted variances A without the
+        target DoFs' noise, (R, nT) each, under the observed DoFs' noise ``no`` and ``kappa``
+        (eq. 19-26). Phase grid points outside 1 - PRUNE of the posterior mass are dropped."""
         nonlocal n_evals
+        key = (float(kappa), no.tobytes())
+        if key in pred_cache:
+            return pred_cache[key]
         n_evals += 1
-        tot = np.zeros(len(data))  # per held-out demo
-        no = noise[list(dims)]
-        for f_i, ((mu_i, _, lw, items), (Lam_o, ld_o, J, Sc)) in enumerate(zip(data, priors(kappa))):
-            G = lw.shape[0]
-            for st, Pr, Yr, tg in items:
-                ll, m_o, C_o = _posterior(mu_i[oi], Lam_o, ld_o, st, no)
-                lwp = ll + lw
-                w = np.exp(lwp - logsumexp(lwp))  # eq. (19)
-                mw = (mu_i + (m_o - mu_i[oi]) @ J.T).reshape(G, D, N)
-                JC = np.matmul(J, C_o)  # (G, D N, oN)
-                means = np.einsum("grn,gdn->grd", Pr, mw)  # eq. (25)
-                var = np.empty_like(means)
-                for d in range(D):
-                    Jd = J[d * N:(d + 1) * N]
-                    Cd = Sc[d] + np.matmul(JC[:, d * N:(d + 1) * N], Jd.T)  # (G, N, N)
-                    var[:, :, d] = np.einsum("grn,gnm,grm->gr", Pr, Cd, Pr) + noise[d]  # eq. (26)
-                mean = np.einsum("g,grd->rd", w, means)  # eq. (23)
-                v = np.einsum("g,grd->rd", w, np.maximum(var, 0.0) + (means - mean) ** 2)  # eq. (24)
-                e2 = (Yr - mean) ** 2
+        out = []
+        for (mu_i, _, lw0, items, (a_mean, a_var, g0, Y)), (Lam_o, ld_o, J, Sc) in zip(data, priors(kappa)):
+            res = []
+            Jb = J.reshape(nT, N, -1)
+            T = Y.shape[0]
+            for st, Pr, Yr, tg, m, rows in items:
+                grid, lw = g0, lw0
+                for rnd in range(grid_rounds + 1):
+                    ll, moments = _posterior(mu_i[oi], Lam_o, ld_o, st, no)
+                    lwp = ll + lw
+                    w = np.exp(lwp - logsumexp(lwp))  # eq. (19)
+                    order = np.argsort(-w, kind="stable")
+                    keep = order[:int(np.searchsorted(np.cumsum(w[order]), 1.0 - PRUNE)) + 1]
+                    if rnd == grid_rounds or keep.size >= 3:
+                        break
+                    h = grid[1] - grid[0]  # the posterior is not resolved: integrate again, finer
+                    lo = max(float(grid[keep].min() - h), a_min)
+                    hi = max(float(grid[keep].max() + h), lo * (1 + 1e-9))
+                    grid = np.linspace(lo, hi, n_grid)
+                    lw = -0.5 * (grid - a_mean) ** 2 / a_var
+                    lw = lw - logsumexp(lw)
+                    z = phase.z(grid[:, None], T, dt)
+                    st = _stats_grid(basis(z[:, :m]), Y[:m, list(dims)])
+                    Pr = basis(z[:, rows])
+                wk = w[keep] / w[keep].sum()
+                P = Pr[keep]  # (g, R, N)
+                g = keep.size
+                m_o, C_o = moments(keep)
+                mw = (mu_i[ti] + (m_o - mu_i[oi]) @ J.T).reshape(g, nT, N)
+                means = np.matmul(P, np.swapaxes(mw, 1, 2))  # (g, R, nT), eq. (25)
+                JC = np.matmul(J, C_o).reshape(g, nT, N, -1)
+                Cd = np.matmul(JC, np.swapaxes(Jb, 1, 2)) + Sc  # (g, nT, N, N)
+                var0 = np.swapaxes(np.sum(np.matmul(P[:, None], Cd) * P[:, None], axis=-1), 1, 2)  # eq. (26)
+                mean = np.einsum("g,grd->rd", wk, means)  # eq. (23)
+                A = np.einsum("g,grd->rd", wk, np.maximum(var0, 0.0) + (means - mean) ** 2)  # eq. (24)
+                res.append(((Yr - mean) ** 2, A, tg))
+            out.append(res)
+        if len(pred_cache) >= 8:
+            pred_cache.pop(next(iter(pred_cache)))
+        pred_cache[key] = out
+        return out
+
+    def per_fold(pred, nt):
+        """Gaussian log score of the held-out entries per held-out demo, target noise nt (nT,)."""
+        tot = np.zeros(len(data))
+        for f_i, res in enumerate(pred):
+            for e2, A, tg in res:
+                v = A + nt
                 tot[f_i] += float(np.sum(np.where(tg, -0.5 * (LOG2PI + np.log(v) + e2 / v), 0.0)))
         return tot / max(n_pred, 1) * len(data)  # mean over folds = the score per predicted value
 
     v = np.asarray(target_var, dtype=float)
+    prof_ls = {}
+
+    def profile(pred):
+        """log10 s_d of each never-observed target DoF: the best of PROFILE_DECADES on its own entries."""
+        out = {}
+        for d, j in zip(prof, prof_col):
+            nc = v[d] * 10.0 ** PROFILE_DECADES
+            tot = np.zeros(PROFILE_DECADES.size)
+            for res in pred:
+                for e2, A, tg in res:
+                    vv = A[:, j][None, :] + nc[:, None]
+                    tot += np.sum(np.where(tg[:, j][None], -0.5 * (np.log(vv) + e2[:, j][None] / vv), 0.0), axis=1)
+            out[d] = float(PROFILE_DECADES[int(np.argmax(tot))])
+        return out
+
+    def noise_of(ls, fac):
+        noise = noise_fixed.copy() if noise_fixed is not None else v * 10.0 ** (ls + fac)
+        return noise
+
+    def score(noise, kappa):
+        """Mean Gaussian log score of the held-out entries under the predictions (eq. 19-26); the
+        never-observed target DoFs' noise is profiled (returned in prof_ls)."""
+        no = np.ascontiguousarray(noise[list(dims)])
+        pred = predictions(no, kappa)
+        noise = noise.copy()
+        if prof:
+            pl = profile(pred)
+            for d, l in pl.items():
+                noise[d] = v[d] * 10.0 ** l
+            prof_ls[(float(kappa), no.tobytes())] = pl
+        return per_fold(pred, noise[list(tdims)]), noise
+
     best = None
     results = {}
 
@@ -342,9 +456,8 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
         key = (round(ls, 6), round(lk, 6), tuple(np.round(fac, 6)))
         if key in results:
             return results[key]
-        noise = noise_fixed if noise_fixed is not None else v * 10.0 ** (ls + fac)
         kappa = kappa_fixed if kappa_fixed is not None else 10.0 ** lk
-        per = score(noise, kappa)
+        per, noise = score(noise_of(ls, fac), kappa)
         val = float(np.mean(per))
         if not np.isfinite(val):
             val = -np.inf
@@ -355,15 +468,32 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
             d = per - folds_of[best[4]]
             better = float(np.mean(d)) > float(np.std(d, ddof=1)) / math.sqrt(d.size)
         if better:
-            best = (val, ls, lk, fac.copy(), key)
+            best = (val, ls, lk, fac.copy(), key, noise)
         return val
 
     fac0 = np.zeros(D)
-    lk_start = 0.0 if kappa_fixed is None else 0.0  # kappa = 1, the EM's
+    lk_start = 0.0 if kappa_start is None else float(np.log10(kappa_start))  # kappa = 1, the EM's
     ls_start = 0.0
+    search_s = noise_fixed is None
+
+    def climb(values, start, f):
+        """From the grid value nearest ``start``, step along ``values`` in each direction while the
+        score rises (a unimodal profile is searched in a few evaluations)."""
+        i0 = int(np.argmin(np.abs(values - start)))
+        f(values[i0])
+        for step in (-1, 1):
+            j = i0 + step
+            while 0 <= j < values.size:
+                before = best[0]
+                f(values[j])
+                if not best[0] > before:
+                    break
+                j += step
 
     def sweep_s(lk):
-        if noise_fixed is None:
+        if search_s and search == "climb":
+            climb(S_DECADES, best[1] if best is not None else ls_start, lambda x: consider(x, lk, fac0))
+        elif search_s:
             for ls in S_DECADES:
                 consider(ls, lk, fac0)
         else:
@@ -371,7 +501,9 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
         return best[1]
 
     def sweep_k(ls):
-        if kappa_fixed is None:
+        if kappa_fixed is None and search == "climb":
+            climb(KAPPA_DECADES, best[2] if best is not None else lk_start, lambda x: consider(ls, x, fac0))
+        elif kappa_fixed is None:
             for lk in KAPPA_DECADES:
                 consider(ls, lk, fac0)
         else:
@@ -383,13 +515,13 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
     lk = sweep_k(ls)
     ls = sweep_s(lk)
     edge = []
-    if noise_fixed is None and best[1] in (S_DECADES[0], S_DECADES[-1]):
+    if search_s and best[1] in (S_DECADES[0], S_DECADES[-1]):
         edge.append(f"noise factor s = 1e{best[1]:+.0f} (range 1e{S_DECADES[0]:+.0f}..1e{S_DECADES[-1]:+.0f})")
     if kappa_fixed is None and best[2] in (KAPPA_DECADES[0], KAPPA_DECADES[-1]):
         edge.append(f"prior strength kappa = 1e{best[2]:+.0f} (range 1e{KAPPA_DECADES[0]:+.0f}.."
                     f"1e{KAPPA_DECADES[-1]:+.0f})")
     # 2. half-decade refinement, one coordinate at a time
-    if noise_fixed is None:
+    if search_s:
         ls0, lk0 = best[1], best[2]
         for step in (-0.5, 0.5):
             consider(ls0 + step, lk0, fac0)
@@ -397,12 +529,13 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
         ls0, lk0 = best[1], best[2]
         for step in (-0.5, 0.5):
             consider(ls0, lk0 + step, fac0)
-    # 3. per-DoF noise factors, coordinate ascent in half decades
-    if noise_fixed is None and D > 1:
-        _, ls, lk, fac, _ = best
-        for _ in range(2):
+    # 3. per-DoF noise factors (of the DoFs not profiled), coordinate ascent in half decades
+    free = [d for d in range(D) if d not in prof]
+    if search_s and len(free) > 1:
+        _, ls, lk, fac, _, _ = best
+        for _ in range(2 if search == "sweep" else 1):
             moved = False
-            for d in range(D):
+            for d in free:
                 for step in (-0.5, 0.5):
                     f = best[3].copy()
                     f[d] += step
@@ -413,15 +546,24 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
                     moved |= best[0] > before
             if not moved:
                 break
-    val, ls, lk, fac, _ = best
-    noise = noise_fixed.copy() if noise_fixed is not None else v * 10.0 ** (ls + fac)
+    val, ls, lk, fac, _, noise = best
     kappa = float(kappa_fixed) if kappa_fixed is not None else float(10.0 ** lk)
+    ls_dof = np.log10(noise / v)
+    # a never-observed DoF's noise at the grid's floor: its predicted band needs no noise at all
+    floor = [d for d in prof if ls_dof[d] <= PROFILE_DECADES[0] + 1e-9]
+    for d in prof:
+        if ls_dof[d] >= PROFILE_DECADES[-1] - 1e-9:
+            edge.append(f"noise factor of never-observed DoF {d} s = 1e{ls_dof[d]:+.2f} (range "
+                        f"1e{PROFILE_DECADES[0]:+.0f}..1e{PROFILE_DECADES[-1]:+.0f})")
     if edge:
         warnings.warn("calibration chose a value at the edge of its search range: " + "; ".join(edge)
                       + f" (noise_var {np.array2string(noise, precision=3)}, kappa {kappa:.3g})",
                       CalibrationWarning, stacklevel=3)
     return {"noise_var": noise, "prior_strength": kappa, "score": float(val), "n_evals": n_evals,
-            "seconds": time.perf_counter() - t0, "folds": [int(i) for i in folds], "fractions": list(fr),
-            "dims": list(dims), "log10_s": float(ls) if noise_fixed is None else None,
-            "log10_s_dof": [float(ls + f) for f in fac] if noise_fixed is None else None,
-            "log10_kappa": float(lk) if kappa_fixed is None else None, "edge": edge}
+            "seconds": time.perf_counter() - t0, "folds": [int(i) for i in folds],
+            "fractions": [list(f) for f in fr_of] if len(set(fr_of)) > 1 else list(fr_of[0]),
+            "dims": list(dims), "target_dims": list(tdims), "profiled_dims": list(prof),
+            "log10_s": float(ls) if search_s else None,
+            "log10_s_dof": [float(x) for x in ls_dof] if (search_s or prof) else None,
+            "log10_kappa": float(lk) if kappa_fixed is None else None, "edge": edge,
+            "noise_at_floor": floor, "search": search}

@@ -256,7 +256,9 @@ class ProMP:
     @single_blas_thread
     def fit(self, demos, dt: float, *, method: str = "em", max_iter: int = 100,
             tol: float | None = 1e-7, rng=None, calibrate: bool = True, calibrate_dims=None,
-            calibrate_fractions=(0.3, 0.5, 0.7)) -> "ProMP":
+            calibrate_fractions=(0.3, 0.5, 0.7), calibrate_target_dims=None,
+            calibrate_refine: int = 0, calibrate_search: str = "sweep",
+            calibrate_max_folds: int = calib.MAX_FOLDS) -> "ProMP":
         """Learn mu_w, Sigma_w, sigma_d^2 and the phase distribution from demos.
 
         Parameters
@@ -276,7 +278,15 @@ class ProMP:
             False with a CalibrationWarning.
         calibrate_dims : list of int, the DoFs observed in the held-out prefixes (default all);
             e.g. the DoFs the application observes when it predicts the others
-        calibrate_fractions : tuple of float in (0, 1), observed fractions of each held-out demo
+        calibrate_fractions : tuple of float in (0, 1), observed fractions of each held-out demo;
+            or a list of one such tuple per demo
+        calibrate_target_dims : list of int, the DoFs whose unobserved rest is scored (default all);
+            e.g. the DoFs the application predicts. Those outside ``calibrate_dims`` are never
+            observed: their noise only widens their predicted band and is chosen per DoF
+        calibrate_refine : int, rounds of phase-grid refinement in the calibration (default 0, as
+            ``predict(refine=0)``); an application that predicts with ``refine=R`` passes R
+        calibrate_search : "sweep" (default) or "climb" (fewer evaluations; see `calibrate.calibrate`)
+        calibrate_max_folds : int, held-out demos scored at most (evenly spaced over the demos)
 
         Returns
         -------
@@ -351,11 +361,15 @@ class ProMP:
         self.cov_prior_target_ = np.asarray(target, dtype=float)
         self.cov_prior_ = float(kappa_em)
         self._calibrate(Ys, dt, stats, bool(calibrate), calibrate_dims, calibrate_fractions,
-                        floor=floor, max_iter=int(max_iter), tol=tol)
+                        calibrate_target_dims, int(calibrate_refine), calibrate_search, int(calibrate_max_folds),
+                        floor=floor,
+                        max_iter=int(max_iter), tol=tol)
         self._cond_cache = {}
         return self
 
-    def _calibrate(self, Ys, dt, stats, on, dims, fractions, *, floor, max_iter, tol) -> None:
+    def _calibrate(self, Ys, dt, stats, on, dims, fractions, target_dims, rounds, search, max_folds, *, floor,
+                   max_iter,
+                   tol) -> None:
         """Set the observation model of inference (see `fit`'s ``calibrate``).
 
         1. `calibrate.calibrate` chooses the noise r and kappa on the EM's per-demo moments;
@@ -363,8 +377,12 @@ class ProMP:
            noise fixed at r: the EM of eq. (7)-(10) (`learn.em_single`, warm-started at the EM's
            result, on each demo's statistics at its phase) then attributes what the predictive
            noise covers (detail outside the basis' span, within-demo speed variation) to noise
-           rather than to Sigma_w, exactly as a model fitted with ``noise_var=r`` does;
-        3. kappa is chosen again, with r fixed, on the refitted moments.
+           rather than to Sigma_w, exactly as a model fitted with ``noise_var=r`` does. A target DoF
+           that is never observed (outside ``dims``) keeps the EM's noise in this refit: its
+           calibrated noise is the spread of its prediction given the observed DoFs, not noise on
+           its demonstrations;
+        3. kappa is chosen again, with r fixed (the never-observed DoFs' noise chosen again), on
+           the refitted moments.
         `mu_w_predict_`, `Sigma_w_predict_` and `weight_scatter_` are those of step 2-3.
         """
         import warnings
@@ -379,6 +397,8 @@ class ProMP:
         if not on or not todo:
             return
         dims = None if dims is None else list(_check_dims(dims, self.n_dofs, "calibrate_dims"))
+        if target_dims is not None:
+            target_dims = list(_check_dims(target_dims, self.n_dofs, "calibrate_target_dims"))
         if len(Ys) < 3:
             warnings.warn(f"calibration needs >= 3 demos (leave-one-demo-out), got {len(Ys)}: inference "
                           "uses the EM's noise_var_ and Sigma_w_ (as calibrate=False)",
@@ -394,23 +414,31 @@ class ProMP:
         else:  # the grid is one-dimensional: each demo's mean rate stands for its phase
             a_cal = np.array([[1.0 / d] for d in self.durations_])
         a_floor = (1e-3 * float(np.mean(np.abs(a_cal)))) ** 2
-        kw = dict(alpha_floor=a_floor, a_min=1.0 / self.max_duration_, dims=dims, fractions=fractions)
+        kw = dict(alpha_floor=a_floor, a_min=1.0 / self.max_duration_, dims=dims, fractions=fractions,
+                  target_dims=target_dims, grid_rounds=rounds, search=search, max_folds=max_folds)
         rec = calib.calibrate(Ys, dt, self.basis_, LinearPhase(), mus, covs, self.cov_prior_target_, a_cal,
                               noise_fixed=self.noise_var, kappa_fixed=self.cov_prior, **kw)
         r = np.asarray(rec["noise_var"], dtype=float)
         mu_p = self.mu_w_
         if self.noise_var is None:  # 2. the weight distribution under the predictive noise
-            res = learn.em_single(stats, self.mu_w_, self.Sigma_w_, r, target_var=self.cov_prior_target_,
-                                  kappa=self.cov_prior_, noise_fixed=r, noise_floor=floor,
+            r_fit = r.copy()
+            never = list(rec.get("profiled_dims") or ())
+            r_fit[never] = self.noise_var_[never]
+            res = learn.em_single(stats, self.mu_w_, self.Sigma_w_, r_fit, target_var=self.cov_prior_target_,
+                                  kappa=self.cov_prior_, noise_fixed=r_fit, noise_floor=floor,
                                   max_iter=max_iter, tol=tol)
             mu_p = res.mu
-            mus, covs = calib.weight_moments(stats, res.mu, res.Sigma, r)
+            mus, covs = calib.weight_moments(stats, res.mu, res.Sigma, r_fit)
             rec["refit_iter"] = int(res.n_iter)
-            if self.cov_prior is None:  # 3. kappa again, on the refitted moments
+            if self.cov_prior is None or never:  # 3. kappa (and the never-observed noise) again
                 rec2 = calib.calibrate(Ys, dt, self.basis_, LinearPhase(), mus, covs, self.cov_prior_target_,
-                                       a_cal, noise_fixed=r, kappa_fixed=None, **kw)
+                                       a_cal, noise_fixed=r, kappa_fixed=self.cov_prior, profile_targets=True,
+                                       kappa_start=rec["prior_strength"] if search == "climb" else None, **kw)
+                r = np.asarray(rec2["noise_var"], dtype=float)
                 for k in ("prior_strength", "score", "log10_kappa", "edge"):
                     rec[k] = rec2[k] if k != "edge" else rec[k] + rec2[k]
+                if never:
+                    rec["log10_s_dof"] = rec2["log10_s_dof"]
                 rec["n_evals"] += rec2["n_evals"]
                 rec["seconds"] += rec2["seconds"]
         self.weight_scatter_ = calib.scatter(mus, covs)

@@ -13,6 +13,7 @@ from handover_sim.policy.tracking import Tracking
 __all__ = ["SCHEMA", "STRESS_CONDITIONS", "LoocvConfig", "sensor_noise", "fold_group"]
 
 SCHEMA = "handover_sim.loocv/1"
+OBSERVATION_MODELS = ("calibrated", "hand-set")
 STRESS_CONDITIONS = ("nominal", "noise_1cm", "occlusion_30pct", "duration_outside_30pct", "pause",
                      "speed_change")
 
@@ -46,9 +47,14 @@ class LoocvConfig:
     obs_noise_std : float
         Motion-capture noise of the wrist observation, m (the "noise_1cm" condition uses 0.01).
     model_wrist_noise : float
-        Wrist observation noise std the interaction ProMP assumes, m; the model uses
-        ``max(model_wrist_noise, sensor noise)``: the robot knows its sensor's noise, so under 1 cm
-        noise its model (and the evidence threshold calibrated with it) assumes 1 cm.
+        With ``observation_model="hand-set"``: the wrist observation noise std the interaction
+        ProMP assumes, m; the model uses ``max(model_wrist_noise, sensor noise)``: the robot knows
+        its sensor's noise, so under 1 cm noise its model (and the evidence threshold calibrated
+        with it) assumes 1 cm. Calibrated: the sensor noise is the floor of the calibrated value.
+    observation_model : str
+        "calibrated" (the interaction ProMP learns its noise and prior strength from the training
+        demos, ``fit_interaction_model`` defaults) or "hand-set" (wrist ``model_wrist_noise``,
+        joints 3 mrad, ``cov_prior`` 1e-3: the values chosen by hand before).
     phase_prior_scale : float
         Factor on the phase prior's std before sampling (see ``fit_interaction_model``).
     refine : int
@@ -81,6 +87,7 @@ class LoocvConfig:
     tracker_particles: int = Tracking.DEFAULT_N_PARTICLES
     obs_noise_std: float = 0.001
     model_wrist_noise: float = 0.003
+    observation_model: str = "calibrated"
     phase_prior_scale: float = 1.0
     refine: int = 4
     condition: str = "nominal"
@@ -95,6 +102,8 @@ class LoocvConfig:
             if m not in POLICY_NAMES:
                 raise UnknownNameError("policy", m, POLICY_NAMES)
         check_representation(self.representation)  # a wrong name fails here, not in a worker
+        if self.observation_model not in OBSERVATION_MODELS:
+            raise UnknownNameError("observation model", self.observation_model, OBSERVATION_MODELS)
         if self.n_folds is not None and (not isinstance(self.n_folds, int) or self.n_folds < 2):
             raise InvalidInputError(f"n_folds must be None (leave-one-out) or an int >= 2, got {self.n_folds!r}")
 

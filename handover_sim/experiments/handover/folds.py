@@ -197,7 +197,7 @@ def fold_setup(demos, fold: int, config: LoocvConfig, *, scene=None, kinematics=
             cup_offsets=np.array([d.cup_place - d.place for d in train]),
             n_basis=config.n_basis, method=config.method, max_iter=config.em_iters,
             observe_distance=config.observe_distance, rng=fold_seed(config.seed, g, STREAM_MODEL),
-            noise_std=(max(config.model_wrist_noise, sensor_noise(config)), 0.003),
+            **_observation_model(config),
             phase_prior_scale=config.phase_prior_scale, refine=config.refine,
             grasp_rotations=np.array([scene.site_pose_at(d.q[-1])[1] for d in train]),
             representation=config.representation, kinematics=kinematics,
@@ -207,6 +207,16 @@ def fold_setup(demos, fold: int, config: LoocvConfig, *, scene=None, kinematics=
             model_cache[key] = model
     motion, occlusion = test_motion(test, config.condition, np.array([d.duration for d in demos]), fold)
     return train, test, model, motion, occlusion
+
+
+def _observation_model(config: LoocvConfig) -> dict:
+    """The observation-model arguments of ``fit_interaction_model`` under ``config``."""
+    from handover_sim.policy.model import HAND_SET_COV_PRIOR, HAND_SET_NOISE_STD
+
+    if config.observation_model == "hand-set":
+        return {"noise_std": (max(config.model_wrist_noise, sensor_noise(config)), HAND_SET_NOISE_STD[1]),
+                "cov_prior": HAND_SET_COV_PRIOR}
+    return {"wrist_noise_floor": sensor_noise(config)}
 
 
 def fold_policy(name: str, model, motion, config: LoocvConfig, fold: int, *, joint_range=None,

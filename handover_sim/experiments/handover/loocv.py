@@ -127,12 +127,14 @@ def run_loocv_cli(*, out_dir="results/loocv", demos_path=None, seed=0, workers=N
                   folds=None, progress=True, phase_prior_scale: float = 1.0,
                   refine: int = 4, keep_artifacts: tuple[int, ...] = (), representation: str = "joint",
                   terminal_correction: bool = False, methods: tuple[str, ...] | None = None,
-                  conditions=None, n_demos: int | None = None, n_folds: int | None = None) -> dict[str, Any]:
+                  conditions=None, n_demos: int | None = None, n_folds: int | None = None,
+                  observation_model: str = "calibrated") -> dict[str, Any]:
     """``handover-sim loocv``: nominal LOOCV (and the stress conditions), tables printed and written.
 
     ``keep_artifacts``: folds of the nominal condition whose artifacts to keep (see :func:`run_loocv`).
     ``methods``: policy names (default the config's); ``conditions``: stress conditions to run
     (default all with ``stress``, else nominal only).
+    ``observation_model``: "calibrated" or "hand-set" (see :class:`LoocvConfig`).
     ``n_demos``: a demo set of that many from the same generator (``data/demos_n<K>_seed<S>.npz``,
     made or reused; default ``data/demos.npz`` of 22); sets above :data:`LOOCV_MAX_DEMOS` are
     evaluated by :data:`LARGE_SET_FOLDS`-fold cross-validation unless ``n_folds`` says otherwise.
@@ -161,7 +163,7 @@ def run_loocv_cli(*, out_dir="results/loocv", demos_path=None, seed=0, workers=N
     for cond in conditions:
         cfg = LoocvConfig(seed=seed, condition=cond, phase_prior_scale=phase_prior_scale, refine=refine,
                           representation=representation, terminal_correction=terminal_correction,
-                          n_folds=n_folds, **extra)
+                          n_folds=n_folds, observation_model=observation_model, **extra)
         t0 = time.perf_counter()
         res = run_loocv(demos_path, cfg, folds=folds, workers=workers, progress=progress,
                         keep_artifacts=keep_artifacts if cond == "nominal" else ())
