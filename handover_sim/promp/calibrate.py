@@ -91,7 +91,7 @@ N_GRID = 24  # phase grid points per held-out demo
 S_DECADES = np.arange(-7.0, 0.5, 1.0)  # log10 s, noise in units of v_d
 KAPPA_DECADES = np.arange(-6.0, 2.5, 1.0)  # log10 kappa, pseudo-demos
 GRID_SPAN = 3.0  # the phase grid covers mean +- GRID_SPAN std of the phase prior (and the demos)
-PROFILE_DECADES = np.arange(-8.0, 2.01, 0.25)  # log10 s of a never-observed target DoF
+PROFILE_DECADES = np.arange(-8.0, 4.01, 0.25)  # log10 s of a never-observed target DoF
 PRUNE = 1e-10  # posterior mass of the phase grid left out of the predictive moments
 
 
