@@ -22,6 +22,7 @@ from handover_sim.policy import (
     make_policy,
     window_length,
 )
+from handover_sim.policy.model import HAND_SET_COV_PRIOR, HAND_SET_NOISE_STD, observation_noise_var
 from handover_sim.sim.task import Observation
 from handover_sim.sim.human import HumanMotion
 
@@ -36,7 +37,47 @@ def model(demos):
     train = list(demos)[1:]
     return fit_interaction_model([d.trajectory() for d in train], demos.dt,
                                  cup_offsets=np.array([d.cup_place - d.place for d in train]),
-                                 noise_std=(0.003, 0.003), max_iter=3)
+                                 noise_std=HAND_SET_NOISE_STD, cov_prior=HAND_SET_COV_PRIOR, max_iter=3)
+
+
+@pytest.fixture(scope="module")
+def calibrated(demos):
+    """The default interaction model (noise and prior strength calibrated) on demos recorded with
+    1 mm of wrist noise, as the LOOCV records them, the sensor's 1 mm as the wrist noise floor."""
+    rng = np.random.default_rng(0)
+    train = list(demos)[1:]
+    xs = []
+    for d in train:
+        x = d.trajectory().copy()
+        x[:, :3] += 0.001 * rng.standard_normal((x.shape[0], 3))
+        xs.append(x)
+    return fit_interaction_model(xs, demos.dt, cup_offsets=np.array([d.cup_place - d.place for d in train]),
+                                 max_iter=3, wrist_noise_floor=0.001)
+
+
+def test_the_interaction_model_learns_its_observation_model(calibrated, model):
+    p = calibrated.promp
+    assert p.calibration_ is not None and p.noise_var is None and p.cov_prior is None
+    # calibrated on wrist prefixes, scored on the robot DoFs (whose noise is chosen per DoF)
+    assert p.calibration_["dims"] == [0, 1, 2] and p.calibration_["target_dims"] == list(range(3, 10))
+    assert p.calibration_["profiled_dims"] == list(range(3, 10))
+    assert np.all(p.predict_noise_var_[:3] >= 0.001 ** 2) and p.prior_strength_ is not None
+    # the hand-set option is the model before calibration: fixed values, no calibration
+    q = model.promp
+    assert q.calibration_ is None and q.prior_strength_ is None
+    np.testing.assert_array_equal(q.predict_noise_var_, observation_noise_var("joint", HAND_SET_NOISE_STD))
+    assert q.cov_prior == HAND_SET_COV_PRIOR
+
+
+def test_the_calibrated_model_declines_a_foreign_movement_and_takes_a_familiar_one(calibrated, demos):
+    d = demos[0]  # held out of the training set
+    foreign = HumanMotion(place=d.wrist[0] + [0.0, 1.4, 0.3], duration=3.0, start=d.wrist[0])
+    pol = make_policy("online-paper", calibrated, rng=0)
+    _drive(pol, foreign.wrist(np.arange(0, 3.0, d.dt)), d.q[0], d.dt)
+    assert pol.declined
+    pol = make_policy("online-paper", calibrated, rng=0)
+    _drive(pol, d.wrist + 0.001 * np.random.default_rng(1).standard_normal(d.wrist.shape), d.q[0], d.dt)
+    assert not pol.declined and pol.decision["log_evidence_per_coord"] > calibrated.evidence_threshold
 
 
 def _obs(k, dt, wrist, q):
