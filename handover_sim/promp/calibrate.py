@@ -36,15 +36,42 @@ spaced grid `phase_grid` (quadrature of eq. 19-20: the phase posterior and the e
 prediction, marginalised over the phase, exactly as `ProMP.predict` does). The chosen values maximise
 sum_{i,f} L_if, the log likelihood of held-out data: a proper scoring rule, so it rewards a
 predictive distribution that is both accurate and calibrated (neither too sharp nor too wide).
+Only the entries of the target DoFs (`target_dims`, default all) count: an application that
+observes some DoFs (`dims`, e.g. a person's wrist) to predict others (a robot's) scores the others.
+Grid points outside 1 - PRUNE of the phase posterior's mass are left out of the moments (eq.
+23-24), which changes them by less than PRUNE relative.
+
+Never-observed target DoFs
+--------------------------
+A target DoF outside `dims` never enters the phase posterior or the conditioning (eq. 12-22): its
+noise r_d only adds to its own predicted variance (eq. 26), and the score is a sum of separate
+terms in it. Given the observed DoFs' noise and kappa, each such r_d = 10^l v_d is therefore chosen
+on its own entries over `PROFILE_DECADES` (quarter decades); the search below runs over the
+observed DoFs' noise and kappa with these r_d chosen inside every evaluation. A choice at the
+grid's floor means the predicted band needs no noise at all (recorded as ``noise_at_floor``, no
+warning); at its top it warns. With few demos and many weights the conditional covariance of the
+never-observed DoFs given the observed ones is the part the demos determine least, which is what
+r_d makes up for.
+
+Sharp phase posteriors: grid refinement
+---------------------------------------
+With `grid_rounds` R > 0 (an application that refines its phase samples, ``predict(refine=R)``),
+a prefix whose posterior mass lies on fewer than 3 grid points is integrated again on `n_grid`
+points spanning those points plus one spacing either side, at most R times. Without it, a
+sharp posterior falls on the nearest grid point, off the true phase by up to half a spacing,
+and the score prefers a noise large enough to spread the posterior over the grid (for the
+handover: a wrist noise of 10 cm instead of a few mm), an artefact of the quadrature.
 The E-step moments used for the leave-one-out priors come from the EM on all demos; the held-out
 demo's own moments are removed, its influence on the other demos' posteriors is not (one EM, not K).
 
 Search (cheap: the phase grids and the sufficient statistics of every fold are computed once)
 -------------------------------------------------------------------------------------------
 1. coordinate sweeps over decades of s (shared by the DoFs, 1e-7..1) at kappa = 1 (the EM's), of
-   kappa (1e-4..1e2) at the best s, and of s again at the best kappa;
+   kappa (1e-6..1e2) at the best s, and of s again at the best kappa (``search="climb"``: from
+   the current value, decade steps in each direction while the score rises);
 2. half-decade refinement of s, then of kappa;
-3. per-DoF factors: coordinate ascent on log10 s_d in half-decade steps (two passes, |step| <= 2
+3. per-DoF factors: coordinate ascent on log10 s_d in half-decade steps (two passes, one with
+   ``search="climb"``, |step| <= 2
    decades from the shared value); a step is taken only if it raises the score by more than the
    standard error of its per-held-out-demo differences (the one-standard-error rule: D - 1 more
    free values must earn their place, else the shared factor stands).
@@ -56,7 +83,10 @@ With the EM's residual noise, Sigma_w carries the demos' detail outside the move
 shape. Once the noise r is chosen, `ProMP.fit` reruns the EM of eq. (7)-(10) with the noise fixed
 at r (warm start at the EM's result, each demo's statistics at its phase: linear-phase cost, also
 for MultiPhase models), so that this detail is counted as noise; then it chooses kappa again on the
-refitted moments (the kappa sweep and its refinement only, r fixed). Inference uses the refitted
+refitted moments (the kappa sweep and its refinement only, r fixed; with ``search="climb"`` from
+the first kappa; never-observed DoFs' noise chosen again). A never-observed target DoF keeps the
+EM's noise in the refit: its calibrated noise is its prediction's spread given the observed DoFs,
+not noise on its demonstrations. Inference uses the refitted
 mean `mu_w_predict_` and Sigma(kappa) of the refitted moments. A quantity the user
 fixed (`noise_var` or `cov_prior` given to `ProMP`) is not searched.
 Fewer than 3 demos: `TooFewDemosError` (leave-one-out needs >= 2 demos for each held-out prior);
