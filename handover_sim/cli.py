@@ -141,9 +141,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--n-demos", type=int, default=None,
                    help="a demo set of this many from the same generator (data/demos_n<K>_seed<S>.npz); "
                         "above 22 evaluated by 10-fold cross-validation")
-    s.add_argument("--observation-model", choices=["calibrated", "hand-set"], default="calibrated",
-                   help="the interaction ProMP's noise and prior strength: learned from the training demos "
-                        "(default) or the values set by hand before (3 mm / 3 mrad, cov_prior 1e-3)")
+    s.add_argument("--observation-model", choices=["hand-set", "calibrated"], default="hand-set",
+                   help="the interaction ProMP's noise and prior strength: the values set by hand (default: "
+                        "3 mm / 3 mrad, cov_prior 1e-3) or learned from the training demos")
     s.add_argument("--n-folds", type=int, default=None,
                    help="K-fold cross-validation with this many folds (default: leave-one-out up to 22 demos)")
     s.add_argument("--quiet", action="store_true")

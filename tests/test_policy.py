@@ -52,7 +52,7 @@ def calibrated(demos):
         x[:, :3] += 0.001 * rng.standard_normal((x.shape[0], 3))
         xs.append(x)
     return fit_interaction_model(xs, demos.dt, cup_offsets=np.array([d.cup_place - d.place for d in train]),
-                                 max_iter=3, wrist_noise_floor=0.001)
+                                 max_iter=3, noise_std=None, cov_prior=None, wrist_noise_floor=0.001)
 
 
 def test_the_interaction_model_learns_its_observation_model(calibrated, model):

@@ -22,12 +22,13 @@ Two representations of the robot (:data:`REPRESENTATIONS`):
     follows the predicted pose by differential IK (:mod:`handover_sim.policy.execution`).
 
 The observation model of inference (the noise the ProMP assumes per DoF and the strength of its
-Sigma_w prior) is learned from the training demos by the core's calibration
-(:mod:`handover_sim.promp.calibrate`), set up for how the policies use the model: held-out demos
-are observed on the wrist only (prefixes from the paper mode's decision point, ``observe_distance``
-of wrist motion, on: the continuous mode re-plans on every longer prefix) and the robot DoFs' rest
-is scored. ``fit_interaction_model(..., noise_std=HAND_SET_NOISE_STD, cov_prior=HAND_SET_COV_PRIOR)``
-restores the values set by hand before (:func:`observation_noise_var`).
+Sigma_w prior) is by default the one set by hand (:data:`HAND_SET_NOISE_STD`,
+:data:`HAND_SET_COV_PRIOR`, per DoF by :func:`observation_noise_var`).
+``fit_interaction_model(..., noise_std=None, cov_prior=None)`` learns it from the training demos
+by the core's calibration (:mod:`handover_sim.promp.calibrate`), set up for how the policies use
+the model: held-out demos are observed on the wrist only (prefixes from the paper mode's decision
+point, ``observe_distance`` of wrist motion, on: the continuous mode re-plans on every longer
+prefix) and the robot DoFs' rest is scored.
 """
 
 from __future__ import annotations
@@ -247,8 +248,8 @@ def fit_interaction_model(
     evidence_margin: float = 1.0,
     n_samples: int = 15,
     rng: int | np.random.Generator = 0,
-    cov_prior: float | None = None,
-    noise_std: tuple[float, float] | None = None,
+    cov_prior: float | None = HAND_SET_COV_PRIOR,
+    noise_std: tuple[float, float] | None = HAND_SET_NOISE_STD,
     wrist_noise_floor: float = 0.0,
     max_iter: int = 100,
     phase_prior_scale: float = 1.0,
@@ -285,18 +286,18 @@ def fit_interaction_model(
     rng : int or Generator
         Seed for the phase samples of the calibration.
     cov_prior : float or None
-        Strength (pseudo-demos) of the isotropic prior on Sigma_w (see :class:`ProMP`); None
-        (default): calibrated (``ProMP.prior_strength_``). :data:`HAND_SET_COV_PRIOR` is the value
-        set by hand before: with about 20 demos and 200 weights a strong isotropic prior lets the
-        observed wrist be explained by components uncorrelated with the robot, which blurs the
-        robot's prediction.
+        Strength (pseudo-demos) of the isotropic prior on Sigma_w (see :class:`ProMP`); None:
+        calibrated (``ProMP.prior_strength_``). The default :data:`HAND_SET_COV_PRIOR` was set by
+        hand: with about 20 demos and 200 weights a strong isotropic prior lets the observed wrist
+        be explained by components uncorrelated with the robot, which blurs the robot's
+        prediction.
     noise_std : (float, float) or None
         Fixed observation noise std of the wrist (m) and of the joints (rad), per DoF as
         :func:`observation_noise_var` says (the task representation's pose DoFs reuse them), used
-        by the EM and by inference; None (default): the EM learns its residual noise and the noise
-        of inference is calibrated (``ProMP.predict_noise_var_``). :data:`HAND_SET_NOISE_STD` is
-        the value set by hand before. Both ``noise_std`` and ``cov_prior`` given: no calibration
-        (the model as before it existed).
+        by the EM and by inference; None: the EM learns its residual noise and the noise of
+        inference is calibrated (``ProMP.predict_noise_var_``). The default
+        :data:`HAND_SET_NOISE_STD` was set by hand. Both ``noise_std`` and ``cov_prior`` given (the
+        default): no calibration.
     wrist_noise_floor : float
         Std (m) below which the calibrated wrist noise is not taken: the sensor's known noise
         (default 0). Not used when ``noise_std`` is given.
