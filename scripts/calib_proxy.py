@@ -101,14 +101,14 @@ def main(argv=None):
     print("seed | condition | median alpha error | RMSE unobserved half | +-2 sigma coverage")
     for seed in args.seeds:
         train, test = dataset(seed)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         m0 = ProMP(2, n_basis=20).fit(train, DT, calibrate=False)
-        t_fit = time.perf_counter() - t0
+        t_fit, c_fit = time.perf_counter() - t0, time.process_time() - c0
         with warnings.catch_warnings(record=True) as wl:
             warnings.simplefilter("always")
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             m = ProMP(2, n_basis=20).fit(train, DT)
-            t_cal = time.perf_counter() - t0
+            t_cal, c_cal = time.perf_counter() - t0, time.process_time() - c0
         c = m.calibration_
         conds = [
             ("defaults (calibrated)", m, {}),
@@ -125,7 +125,8 @@ def main(argv=None):
         print(f"{seed} | calibrated: noise_var {_fmt(m.predict_noise_var_)} "
               f"(EM residual {_fmt(m.noise_var_)}), kappa {m.prior_strength_:.3g}, "
               f"{c['n_evals']} evaluations; fit(calibrate=False) {t_fit:.2f} s, fit() {t_cal:.2f} s "
-              f"(ratio {t_cal / t_fit:.2f}); warnings: {[str(w.message)[:80] for w in wl]}")
+              f"(ratio {t_cal / t_fit:.2f}; CPU time {c_fit:.2f} s, {c_cal:.2f} s, ratio {c_cal / c_fit:.2f}); "
+              f"warnings: {[str(w.message)[:80] for w in wl]}")
 
 
 if __name__ == "__main__":
