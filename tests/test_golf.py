@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 
 from handover_sim.cli import main
-from handover_sim.errors import HandoverSimError, InvalidInputError, ShapeError
+from handover_sim.errors import HandoverSimError, InvalidInputError, ShapeError, UnknownNameError
 from handover_sim.experiments import golf as G
 from handover_sim.experiments.golf import study
+from handover_sim.promp import ProMP
 
 
 def _measured_times(d: G.PuttingSet, i: int) -> tuple[float, float]:
@@ -100,6 +101,11 @@ def test_observation_stops_before_x_reaches_its_minimum():
     lambda: G.GolfConfig(t_max_factor=0.5),
     lambda: G.GolfConfig(n_phase_params=1),
     lambda: G.GolfConfig(example_test=20),
+    lambda: G.GolfConfig(phase_basis="mean"),
+    lambda: G.GolfConfig(phase_width=0.0),
+    lambda: G.GolfConfig(phase_width=float("inf")),
+    lambda: G.GolfConfig(em_phase_proposal="constrain"),
+    lambda: G.GolfConfig(calibrate="yes"),
 ])
 def test_bad_configs_raise_named_errors(make):
     with pytest.raises(HandoverSimError):
@@ -122,7 +128,8 @@ def test_cli_quick_run_writes_valid_json_and_figure(tmp_path, monkeypatch):
     assert main(["golf", "--out", str(tmp_path), "--quick", "--quiet"]) == 0
     with open(tmp_path / "golf.json") as f:
         j = json.load(f)
-    assert j["schema"] == "handover_sim.golf/1" and j["quick"] is True
+    assert j["schema"] == "handover_sim.golf/2" and j["quick"] is True
+    assert j["runs"][0]["phase"]["kind"] == "multi" and j["config"]["phase_basis"] == "t_max"
     assert j["config"]["em_max_iter"] == 3 and j["config"]["data"]["n_train"] == 6
     assert j["paper_cm"]["two"]["mean"] == 18.93
     (run,) = j["runs"]
@@ -138,3 +145,36 @@ def test_same_seed_same_numbers():
     b = study.run_golf_seed(TINY, 0)
     assert np.array_equal(a["rms_cm"]["two"], b["rms_cm"]["two"])
     assert np.array_equal(a["rms_cm"]["one"], b["rms_cm"]["one"])
+
+
+def test_unknown_phase_basis_lists_the_valid_names():
+    with pytest.raises(UnknownNameError) as e:
+        G.GolfConfig(phase_basis="mean")
+    assert "durations" in str(e.value) and "t_max" in str(e.value)
+    with pytest.raises(TypeError):  # keyword-only
+        G.GolfConfig(G.PuttingConfig())
+
+
+def test_phase_basis_rules():
+    dur = np.array([1.3, 1.4, 1.6])
+    ph = study.multi_phase(G.GolfConfig(), dur)  # the core's default: centres at 0 and t_max
+    assert ph.t_max == pytest.approx(3.2) and ph.span is None and ph.width is None
+    # a basis as wide as t_max hardly changes over one stroke: phi_2 goes from 0.38 to 0.5 (t_max / 2)
+    assert 0.37 < ph.phi(0.0)[1] < ph.phi(dur.max())[1] == pytest.approx(0.5)
+    ph = study.multi_phase(G.GolfConfig(phase_basis="durations"), dur)
+    assert ph.t_max == pytest.approx(3.2) and ph.span == pytest.approx(dur.mean())
+    # half-maximum rule: each function holds 16/17 of the rate at its own centre, the two cross at
+    # half the mean stroke
+    assert ph.phi(0.0)[0] == pytest.approx(16 / 17) and ph.phi(dur.mean())[1] == pytest.approx(16 / 17)
+    assert ph.phi(dur.mean() / 2) == pytest.approx([0.5, 0.5])
+    ph = study.multi_phase(G.GolfConfig(phase_basis="durations", phase_width=1.0), dur)
+    assert ph.width == 1.0 and ph.span == pytest.approx(dur.mean())
+
+
+def test_alignment_measures_the_top_of_the_backswing():
+    d = G.make_putts(G.PuttingConfig(n_putters=2, strokes_per_putter=5, n_train=6), rng=0)
+    m = ProMP(3, n_basis=8).fit(d.train(), d.dt, max_iter=3, calibrate=False)
+    al = study.alignment(m, d)
+    tr = d.train_idx
+    z_top = d.top_row[tr] / (d.lengths[tr] - 1)  # z = t / T under one phase parameter
+    assert al["z_top_sd"] == pytest.approx(np.std(z_top), rel=1e-9) and "corr_alpha1_back_rate" not in al

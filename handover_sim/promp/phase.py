@@ -15,7 +15,10 @@ import numpy as np
 from handover_sim.errors import InvalidInputError, UnknownNameError
 from handover_sim.promp.basis import GaussianBasis
 
-__all__ = ["LinearPhase", "MultiPhase", "phase_from_dict"]
+__all__ = ["LinearPhase", "MultiPhase", "phase_from_dict", "FWHM_WIDTH"]
+
+# std of a Gaussian whose full width at half maximum is 1: 1 / (2 sqrt(2 ln 2))
+FWHM_WIDTH = 1.0 / (2.0 * np.sqrt(2.0 * np.log(2.0)))
 
 
 def _check_alphas(alphas, n_params: int) -> np.ndarray:
@@ -86,22 +89,61 @@ class MultiPhase:
     t_max : float
         Time limit (s) of every movement; longer observations are refused.
     width : float, optional
-        Std of the time basis in units of t_max (default: centre spacing 1 / (P - 1)).
+        Std of the time basis in units of ``span`` (default: centre spacing 1 / (P - 1)).
+    span : float, optional
+        Time (s) over which the P centres are spread evenly, c_p = p span / (P - 1), p = 0..P-1
+        (default: t_max). After ``span`` the last function dominates, so zdot tends to alpha_P.
+        A span and width set from the training movements' durations make the P functions
+        differ across one movement (see `MultiPhase.for_durations`).
     """
 
-    def __init__(self, n_params: int, t_max: float, *, width: float | None = None):
+    def __init__(self, n_params: int, t_max: float, *, width: float | None = None,
+                 span: float | None = None):
         if not isinstance(n_params, (int, np.integer)) or n_params < 2:
             raise InvalidInputError(f"MultiPhase needs n_params >= 2 (int), got {n_params!r}")
         if t_max is None or not np.isfinite(t_max) or t_max <= 0:
             raise InvalidInputError(f"t_max must be a finite float > 0 s, got {t_max!r}")
+        if span is not None and (isinstance(span, bool) or not np.isfinite(span) or span <= 0):
+            raise InvalidInputError(f"span must be None or a finite float > 0 s, got {span!r}")
         self.n_params = int(n_params)
         self.t_max = float(t_max)
-        self.width = width
-        self._basis = GaussianBasis(self.n_params, width=width)
+        self._basis = GaussianBasis(self.n_params, width=width)  # validates width
+        self.width = None if width is None else float(width)
+        self.span = None if span is None else float(span)
+
+    @classmethod
+    def for_durations(cls, n_params: int, durations, *, t_max: float | None = None,
+                      t_max_factor: float = 2.0, width: float | None = None) -> "MultiPhase":
+        """A MultiPhase whose time basis spans the typical movement of ``durations``.
+
+        The centres are spread evenly over [0, mean duration] (the first at the start, the last at
+        the end of the mean movement) and each Gaussian's full width at half maximum equals the
+        centre spacing (std = spacing / (2 sqrt(2 ln 2))), so neighbouring functions cross at half
+        height between their centres and each dominates its own part of the movement.
+
+        Parameters
+        ----------
+        n_params : int, number P of phase parameters (>= 2).
+        durations : (K,) array_like, durations (s) of the training movements, all > 0.
+        t_max : float, optional, time limit (s); default ``t_max_factor`` x the longest duration.
+        t_max_factor : float, >= 1, see ``t_max``.
+        width : float, optional, std of each Gaussian in units of the span (the mean duration);
+            default the half-maximum rule above, ``FWHM_WIDTH / (P - 1)``.
+        """
+        d = np.asarray(durations, dtype=float).ravel()
+        if d.size == 0 or not np.all(np.isfinite(d)) or np.any(d <= 0):
+            raise InvalidInputError(f"durations must be a non-empty array of finite values > 0 s, got {durations!r}")
+        if not np.isfinite(t_max_factor) or t_max_factor < 1:
+            raise InvalidInputError(f"t_max_factor must be a finite float >= 1, got {t_max_factor!r}")
+        if not isinstance(n_params, (int, np.integer)) or n_params < 2:
+            raise InvalidInputError(f"MultiPhase needs n_params >= 2 (int), got {n_params!r}")
+        width = FWHM_WIDTH / (int(n_params) - 1) if width is None else width
+        return cls(n_params, t_max_factor * float(d.max()) if t_max is None else t_max,
+                   width=width, span=float(d.mean()))
 
     def phi(self, t) -> np.ndarray:
         """Time basis phi(t), shape (..., P)."""
-        return self._basis(np.asarray(t, dtype=float) / self.t_max)
+        return self._basis(np.asarray(t, dtype=float) / (self.t_max if self.span is None else self.span))
 
     def alpha_from_demo(self, n_steps: int, dt: float) -> np.ndarray:
         """Constant rate 1 / T_i on every parameter (normalized basis: zdot = 1 / T_i)."""
@@ -137,10 +179,11 @@ class MultiPhase:
         return alphas
 
     def to_dict(self) -> dict:
-        return {"kind": "multi", "n_params": self.n_params, "t_max": self.t_max, "width": self.width}
+        return {"kind": "multi", "n_params": self.n_params, "t_max": self.t_max, "width": self.width,
+                "span": self.span}
 
     def __repr__(self) -> str:
-        return f"MultiPhase(n_params={self.n_params}, t_max={self.t_max})"
+        return f"MultiPhase(n_params={self.n_params}, t_max={self.t_max}, width={self.width}, span={self.span})"
 
 
 def phase_from_dict(d: dict):
@@ -149,5 +192,5 @@ def phase_from_dict(d: dict):
     if kind == "linear":
         return LinearPhase(t_max=d.get("t_max"))
     if kind == "multi":
-        return MultiPhase(int(d["n_params"]), float(d["t_max"]), width=d.get("width"))
+        return MultiPhase(int(d["n_params"]), float(d["t_max"]), width=d.get("width"), span=d.get("span"))
     raise UnknownNameError("phase kind", kind, ["linear", "multi"])

@@ -19,16 +19,19 @@ from typing import Any
 
 import numpy as np
 
-from handover_sim.errors import InvalidInputError
+from handover_sim.errors import InvalidInputError, UnknownNameError
 from handover_sim.experiments.golf.data import PuttingConfig, PuttingSet, make_putts, x_min_row
 from handover_sim.experiments.letters.common import jsonable, progress_bar, seeds, write_json
 from handover_sim.experiments.letters.evaluate import model_summary, prediction_band, rms_error
 from handover_sim.promp import MultiPhase, ProMP
 
 __all__ = ["GolfConfig", "observed_rows", "run_golf_seed", "run_golf", "quick_config", "format_golf",
-           "SCHEMA_VERSION", "PAPER_CM", "RMS_DEFINITION"]
+           "SCHEMA_VERSION", "PAPER_CM", "RMS_DEFINITION", "PHASE_BASES", "multi_phase", "alignment"]
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+
+PHASE_BASES = ("t_max", "durations")
+PHASE_PROPOSALS = ("constrained", "posterior", "prior")
 
 PAPER_CM = {"two": {"mean": 18.93, "std": 8.23}, "one": {"mean": 24.69, "std": 13.52}}
 
@@ -41,7 +44,7 @@ RMS_DEFINITION = (
     "population std.")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class GolfConfig:
     """The golf-putting experiment.
 
@@ -53,9 +56,22 @@ class GolfConfig:
     n_samples : phase samples alpha_j of the prediction (eq. 19; the paper: 50).
     n_phase_params : phase parameters of the multi-parameter model (eq. 11; the paper: 2).
     t_max_factor : the multi-parameter phase's time limit t_max, in units of the longest training
-        stroke. Its two Gaussians sit at 0 and t_max, so t_max sets where in the stroke the phase
-        velocity moves from the first parameter to the second.
+        stroke.
+    phase_basis : where the multi-parameter phase's time basis phi(t) (eq. 11) sits, one of
+        PHASE_BASES. "t_max": centres evenly over [0, t_max], std = centre spacing (the core's
+        default; with t_max = 2 x the longest stroke both functions change little over one
+        stroke). "durations": centres evenly over [0, mean training duration] and each
+        Gaussian's full width at half maximum equal to the spacing
+        (`MultiPhase.for_durations`), so the first function dominates the start of a stroke
+        and the last its end.
+    phase_width : std of the time basis in units of its span (t_max or the mean training
+        duration); None: the rule of ``phase_basis``.
     em_max_iter : EM iterations at most, both models.
+    em_phase_proposal : the core's ``phase_proposal`` of the two-parameter EM: "constrained" (the
+        core's default, the EM of this round) or "posterior" (the EM before it) or "prior" (the
+        paper's sampling).
+    calibrate : `ProMP.fit`'s ``calibrate`` for both models (True: the core's default, the
+        calibrated observation model of inference; False: the paper's inference).
     example_test : which test stroke (index into the test set) the Fig. 12 analog shows, first seed.
     """
 
@@ -65,10 +81,25 @@ class GolfConfig:
     n_samples: int = 50
     n_phase_params: int = 2
     t_max_factor: float = 2.0
+    phase_basis: str = "t_max"
+    phase_width: float | None = None
     em_max_iter: int = 100
+    em_phase_proposal: str = "constrained"
+    calibrate: bool = True
     example_test: int = 0
 
     def __post_init__(self) -> None:
+        if self.em_phase_proposal not in PHASE_PROPOSALS:
+            raise UnknownNameError("phase proposal", self.em_phase_proposal, PHASE_PROPOSALS)
+        if not isinstance(self.calibrate, bool):
+            raise InvalidInputError(f"calibrate must be True or False, got {self.calibrate!r}")
+        if self.phase_basis not in PHASE_BASES:
+            raise UnknownNameError("phase basis", self.phase_basis, PHASE_BASES)
+        if self.phase_width is not None and (isinstance(self.phase_width, bool) or not (
+                isinstance(self.phase_width, (int, float, np.floating)) and math.isfinite(self.phase_width)
+                and self.phase_width > 0)):
+            raise InvalidInputError(f"phase_width must be None or a finite number > 0 (units of the "
+                                    f"basis span), got {self.phase_width!r}")
         if len(self.seeds) == 0 or not all(isinstance(s, (int, np.integer)) and s >= 0 for s in self.seeds):
             raise InvalidInputError(f"seeds must be a non-empty tuple of ints >= 0, got {self.seeds!r}")
         if self.n_basis < 2 or self.n_samples < 1 or self.n_phase_params < 2:
@@ -113,6 +144,40 @@ def _coverage(mean: np.ndarray, var: np.ndarray, strokes: Sequence[np.ndarray], 
     return inside / total if total else float("nan")
 
 
+def multi_phase(cfg: GolfConfig, durations) -> MultiPhase:
+    """The two-parameter model's phase (eq. 11) for training strokes of ``durations`` (K,) s,
+    following ``cfg.phase_basis`` and ``cfg.phase_width``; t_max = ``cfg.t_max_factor`` x the longest."""
+    d = np.asarray(durations, dtype=float)
+    t_max = cfg.t_max_factor * float(d.max())
+    if cfg.phase_basis == "durations":
+        return MultiPhase.for_durations(cfg.n_phase_params, d, t_max=t_max, width=cfg.phase_width)
+    return MultiPhase(cfg.n_phase_params, t_max, width=cfg.phase_width)
+
+
+def alignment(model: ProMP, data: PuttingSet) -> dict[str, float]:
+    """How well a fitted model's per-stroke phases line the training strokes up.
+
+    Returns
+    -------
+    dict: ``z_top_sd`` and ``z_impact_sd``, the std over the training strokes of the phase z at the
+    top of the backswing and at impact under each stroke's fitted alpha (0 = every stroke's top at
+    the same phase); ``corr_alpha1_back_rate`` and ``corr_alpha2_down_rate`` (two parameters only),
+    the correlation of the fitted alpha_1 with 1 / backswing time and of alpha_2 with 1 / downswing
+    time over the training strokes.
+    """
+    tr = data.train_idx
+    z_top, z_imp = [], []
+    for a, i in zip(model.alphas_, tr):
+        z = model.phase_.z(a, int(data.lengths[i]), data.dt)[0]
+        z_top.append(z[data.top_row[i]])
+        z_imp.append(z[data.impact_row[i]])
+    out = {"z_top_sd": float(np.std(z_top)), "z_impact_sd": float(np.std(z_imp))}
+    if model.alphas_.shape[1] >= 2:
+        out["corr_alpha1_back_rate"] = float(np.corrcoef(model.alphas_[:, 0], 1.0 / data.back_time[tr])[0, 1])
+        out["corr_alpha2_down_rate"] = float(np.corrcoef(model.alphas_[:, 1], 1.0 / data.down_time[tr])[0, 1])
+    return out
+
+
 def run_golf_seed(cfg: GolfConfig, seed: int, *, progress: bool = False, keep_example: bool = False
                   ) -> dict[str, Any]:
     """One repetition: data, both fits and the predictions of every test stroke for ``seed``.
@@ -128,11 +193,13 @@ def run_golf_seed(cfg: GolfConfig, seed: int, *, progress: bool = False, keep_ex
     s_data, s_one, s_two, s_pred = seeds(int(seed), 4)
     data: PuttingSet = make_putts(cfg.data, rng=s_data)
     train = data.train()
-    longest = max(len(y) - 1 for y in train) * data.dt
-    t_max = cfg.t_max_factor * longest
-    one = ProMP(3, n_basis=cfg.n_basis).fit(train, data.dt, method="em", max_iter=cfg.em_max_iter, rng=s_one)
-    two = ProMP(3, n_basis=cfg.n_basis, phase=MultiPhase(cfg.n_phase_params, t_max)).fit(
-        train, data.dt, method="em", max_iter=cfg.em_max_iter, rng=s_two)
+    durations = np.array([(len(y) - 1) * data.dt for y in train])
+    phase = multi_phase(cfg, durations)
+    t_max = phase.t_max
+    one = ProMP(3, n_basis=cfg.n_basis).fit(train, data.dt, method="em", max_iter=cfg.em_max_iter, rng=s_one,
+                                            calibrate=cfg.calibrate)
+    two = ProMP(3, n_basis=cfg.n_basis, phase=phase, phase_proposal=cfg.em_phase_proposal).fit(
+        train, data.dt, method="em", max_iter=cfg.em_max_iter, rng=s_two, calibrate=cfg.calibrate)
     models = {"one": one, "two": two}
     test_obs, test_true = data.test(), [data.truth[i] for i in data.test_idx]
     n_test = len(test_obs)
@@ -158,7 +225,10 @@ def run_golf_seed(cfg: GolfConfig, seed: int, *, progress: bool = False, keep_ex
                     example[name] = (mean, var)
                 bar.update(1)
     res: dict[str, Any] = {
-        "seed": int(seed), "data": data.summary(), "t_max": t_max, "observed_rows": rows,
+        "seed": int(seed), "data": data.summary(), "t_max": t_max, "phase": phase.to_dict(),
+        "phi_over_mean_stroke": {"t_over_mean_duration": [0.0, 0.25, 0.5, 0.75, 1.0],
+                                 "phi": phase.phi(np.array([0.0, 0.25, 0.5, 0.75, 1.0]) * durations.mean())},
+        "alignment": {m: alignment(mod, data) for m, mod in models.items()}, "observed_rows": rows,
         "rms_cm": rms, "rms_whole_cm": rms_whole, "coverage_train_x": cov_train, "coverage_truth": cov_truth,
         "summary": {
             **{m: {"mean": float(np.mean(v)), "std": float(np.std(v))} for m, v in rms.items()},

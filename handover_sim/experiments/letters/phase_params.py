@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from handover_sim.errors import InvalidInputError
+from handover_sim.errors import InvalidInputError, UnknownNameError
 from handover_sim.experiments.letters.common import (
     RMS_DEFINITION, SCHEMA_VERSION, check_percents, jsonable, mean_std, n_rows, progress_bar, seeds,
     write_json)
@@ -34,6 +34,12 @@ class PhaseParamsConfig:
     t_max : time limit of the multi-parameter phase, s; None -> ``t_max_factor`` x the longest training
         movement (the same rule as LinearPhase's default limit, 2 x).
     t_max_factor : see ``t_max``.
+    phase_basis : where the multi-parameter phase's time basis phi(t) (eq. 11) sits: "t_max"
+        (centres evenly over [0, t_max], std = centre spacing: the core's default) or "durations"
+        (centres evenly over [0, mean training duration], full width at half maximum = spacing;
+        `MultiPhase.for_durations`).
+    phase_width : std of the time basis in units of its span; None: the rule of ``phase_basis``.
+    calibrate : `ProMP.fit`'s ``calibrate`` for both models (False: the paper's inference).
     observed_percent : observed part of every test trajectory (the paper's Fig. 11: 30 %).
     percents : further observed parts at which both models are evaluated (a curve; may be empty).
     em_max_iter : EM iterations at most, both models.
@@ -53,6 +59,9 @@ class PhaseParamsConfig:
     n_phase_params: int = 2
     t_max: float | None = None
     t_max_factor: float = 2.0
+    phase_basis: str = "t_max"
+    phase_width: float | None = None
+    calibrate: bool = True
     observed_percent: float = 30.0
     percents: tuple[float, ...] = (10, 20, 30, 40, 50, 60, 70, 80, 90)
     em_max_iter: int = 100
@@ -61,6 +70,10 @@ class PhaseParamsConfig:
     example_test: int = 0
 
     def __post_init__(self) -> None:
+        if self.phase_basis not in ("t_max", "durations"):
+            raise UnknownNameError("phase basis", self.phase_basis, ("t_max", "durations"))
+        if self.phase_width is not None and not (self.phase_width > 0 and math.isfinite(self.phase_width)):
+            raise InvalidInputError(f"phase_width must be None or a finite number > 0, got {self.phase_width}")
         if self.em_phase_samples < 1:
             raise InvalidInputError(f"em_phase_samples must be >= 1, got {self.em_phase_samples}")
         if self.em_alpha_init_spread is not None and not (
@@ -118,12 +131,17 @@ def run_phase_params(config: PhaseParamsConfig | None = None, out_dir: str | os.
     t_max = cfg.t_max if cfg.t_max is not None else cfg.t_max_factor * longest
     with progress_bar(2, "IV-C fitting one- and two-parameter models", progress) as bar:
         one = ProMP(2, n_basis=cfg.n_basis).fit(train, data.dt, method="em", max_iter=cfg.em_max_iter,
-                                                rng=s_one)
+                                                rng=s_one, calibrate=cfg.calibrate)
         bar.update(1)
         opts = {} if cfg.em_alpha_init_spread is None else {"alpha_init_spread": cfg.em_alpha_init_spread}
-        two = ProMP(2, n_basis=cfg.n_basis, phase=MultiPhase(cfg.n_phase_params, t_max),
+        if cfg.phase_basis == "durations":
+            phase = MultiPhase.for_durations(cfg.n_phase_params, [(len(y) - 1) * data.dt for y in train],
+                                             t_max=t_max, width=cfg.phase_width)
+        else:
+            phase = MultiPhase(cfg.n_phase_params, t_max, width=cfg.phase_width)
+        two = ProMP(2, n_basis=cfg.n_basis, phase=phase,
                     n_phase_samples=cfg.em_phase_samples, **opts).fit(
-            train, data.dt, method="em", max_iter=cfg.em_max_iter, rng=s_two)
+            train, data.dt, method="em", max_iter=cfg.em_max_iter, rng=s_two, calibrate=cfg.calibrate)
         bar.update(1)
     models = {"one": one, "two": two}
     percents = sorted(set(cfg.percents) | {cfg.observed_percent})
@@ -153,6 +171,7 @@ def run_phase_params(config: PhaseParamsConfig | None = None, out_dir: str | os.
         "seed": rng if isinstance(rng, (int, np.integer)) else None,
         "data": data.summary(),
         "t_max": t_max,
+        "phase": phase.to_dict(),
         "rms_definition": RMS_DEFINITION,
         "observed_percent": cfg.observed_percent,
         "rms_at_observed": at,
