@@ -72,3 +72,15 @@ def test_span_survives_dict_and_file_round_trips(tmp_path):
     obs = demos[0][:20]
     p, p2 = m.predict(obs, 0.02, n_samples=10, rng=1), m2.predict(obs, 0.02, n_samples=10, rng=1)
     assert np.allclose(p.mean, p2.mean, atol=1e-12)
+
+
+def test_letters_iv_c_config_validates_the_basis_options():
+    from handover_sim.errors import UnknownNameError
+    from handover_sim.experiments.letters import PhaseParamsConfig
+
+    assert PhaseParamsConfig(phase_basis="durations", phase_width=0.3).phase_basis == "durations"
+    with pytest.raises(UnknownNameError) as e:
+        PhaseParamsConfig(phase_basis="mean")
+    assert "durations" in str(e.value)
+    with pytest.raises(InvalidInputError):
+        PhaseParamsConfig(phase_width=-0.1)

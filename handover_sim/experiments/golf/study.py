@@ -222,7 +222,7 @@ def run_golf_seed(cfg: GolfConfig, seed: int, *, progress: bool = False, keep_ex
                 sd = np.sqrt(var[m:T])
                 cov_truth[name][j] = float(np.mean(np.abs(test_true[j][m:T] - mean[m:T]) <= 2.0 * sd))
                 if keep_example and j == cfg.example_test:
-                    example[name] = (mean, var)
+                    example[name] = (mean, var, mod.phase_.z(pr.alpha_mean, horizon, data.dt)[0])
                 bar.update(1)
     res: dict[str, Any] = {
         "seed": int(seed), "data": data.summary(), "t_max": t_max, "phase": phase.to_dict(),
@@ -240,37 +240,56 @@ def run_golf_seed(cfg: GolfConfig, seed: int, *, progress: bool = False, keep_ex
     }
     if keep_example:
         j = cfg.example_test
+        i = int(data.test_idx[j])
         res["example"] = {"pred": example, "truth": test_true[j], "observed": int(rows[j]), "train": train,
+                          "phi": phase.phi(np.arange(horizon) * data.dt), "phase": phase.to_dict(),
+                          "top_row": int(data.top_row[i]), "impact_row": int(data.impact_row[i]),
                           "dt": data.dt}
     return res
 
 
 def _plot_fig12(path: Path, ex: dict[str, Any]) -> Path:
-    """Fig. 12 analog: x, y, z over time, training strokes, ground truth, both predictions +- 2 sigma."""
+    """Fig. 12 analog: x, y, z over time, training strokes, ground truth, both predictions +- 2 sigma;
+    a fourth panel with the two-parameter model's time basis phi(t) and both models' posterior-mean
+    phase z(t) of the example."""
     from handover_sim.experiments import plots  # matplotlib only when a figure is made
 
     plt = plots.plt
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    fig, axes = plt.subplots(1, 4, figsize=(19, 4.2))
     dt, truth, m = ex["dt"], ex["truth"], ex["observed"]
     for y in ex["train"]:
         for d in range(3):
             axes[d].plot(np.arange(len(y)) * dt, 100 * y[:, d], color="0.8", lw=0.6)
     labels = {"two": ("two phase parameters", "red"), "one": ("one phase parameter", "green")}
     for name in ("two", "one"):
-        mean, var = ex["pred"][name]
+        mean, var, z = ex["pred"][name]
         t = np.arange(len(mean)) * dt
         label, col = labels[name]
         for d in range(3):
             sd = np.sqrt(np.maximum(var[:, d], 0.0))
             axes[d].fill_between(t, 100 * (mean[:, d] - 2 * sd), 100 * (mean[:, d] + 2 * sd), color=col, alpha=0.2)
             axes[d].plot(t, 100 * mean[:, d], color=col, lw=1.5, label=f"{label} (mean +- 2 sigma)")
+        axes[3].plot(t, z, color=col, lw=1.5, label=f"z(t), {label}")
     tt = np.arange(len(truth)) * dt
     for d, lab in enumerate(("x (cm, along the target line)", "y (cm, across)", "z (cm, up)")):
         axes[d].plot(tt, 100 * truth[:, d], "k--", lw=1, label="ground truth")
         axes[d].plot(tt[:m], 100 * truth[:m, d], "k", lw=3, label="observed")
         axes[d].axvline(tt[m - 1], color="k", lw=0.8)
         axes[d].set(xlabel="time (s)", ylabel=lab)
+    phi = ex["phi"]
+    tp = np.arange(len(phi)) * dt
+    for p in range(phi.shape[1]):
+        axes[3].plot(tp, phi[:, p], ls=":", lw=1.5, label=f"phi_{p + 1}(t) (two-parameter basis)")
+    for r, what in ((ex["top_row"], "top"), (ex["impact_row"], "impact")):
+        axes[3].axvline(r * dt, color="0.5", lw=0.8)
+        axes[3].text(r * dt, 1.02, what, fontsize=7, ha="center")
+    ph = ex["phase"]
+    span = ph["t_max"] if ph.get("span") is None else ph["span"]
+    axes[3].set(xlabel="time (s)", ylabel="phase z / basis value", ylim=(0, 1.08), xlim=(0, tp[-1]),
+                title=f"phase basis: centres over [0, {span:.2f}] s, std {ph['width'] or 1.0 / (ph['n_params'] - 1):.2f} x span")
+    axes[3].title.set_fontsize(8)
     axes[0].legend(fontsize=7)
+    axes[3].legend(fontsize=7, loc="lower right")
     fig.suptitle("Golf putting: prediction after observing the backswing until before x's minimum (Fig. 12)")
     return plots.save_figure(fig, path)
 
