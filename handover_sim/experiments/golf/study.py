@@ -26,7 +26,8 @@ from handover_sim.experiments.letters.evaluate import model_summary, prediction_
 from handover_sim.promp import MultiPhase, ProMP
 
 __all__ = ["GolfConfig", "observed_rows", "run_golf_seed", "run_golf", "quick_config", "format_golf",
-           "SCHEMA_VERSION", "PAPER_CM", "RMS_DEFINITION", "PHASE_BASES", "multi_phase", "alignment"]
+           "SCHEMA_VERSION", "PAPER_CM", "RMS_DEFINITION", "PHASE_BASES", "PHASE_PROPOSALS", "multi_phase",
+           "alignment"]
 
 SCHEMA_VERSION = 2
 
@@ -285,8 +286,9 @@ def _plot_fig12(path: Path, ex: dict[str, Any]) -> Path:
         axes[3].text(r * dt, 1.02, what, fontsize=7, ha="center")
     ph = ex["phase"]
     span = ph["t_max"] if ph.get("span") is None else ph["span"]
+    width = ph["width"] if ph["width"] is not None else 1.0 / (ph["n_params"] - 1)
     axes[3].set(xlabel="time (s)", ylabel="phase z / basis value", ylim=(0, 1.08), xlim=(0, tp[-1]),
-                title=f"phase basis: centres over [0, {span:.2f}] s, std {ph['width'] or 1.0 / (ph['n_params'] - 1):.2f} x span")
+                title=f"phase basis: centres over [0, {span:.2f}] s, std {width:.2f} x span")
     axes[3].title.set_fontsize(8)
     axes[0].legend(fontsize=7)
     axes[3].legend(fontsize=7, loc="lower right")

@@ -171,7 +171,6 @@ def run_phase_params(config: PhaseParamsConfig | None = None, out_dir: str | os.
         "seed": rng if isinstance(rng, (int, np.integer)) else None,
         "data": data.summary(),
         "t_max": t_max,
-        "phase": phase.to_dict(),
         "rms_definition": RMS_DEFINITION,
         "observed_percent": cfg.observed_percent,
         "rms_at_observed": at,
