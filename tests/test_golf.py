@@ -178,3 +178,16 @@ def test_alignment_measures_the_top_of_the_backswing():
     tr = d.train_idx
     z_top = d.top_row[tr] / (d.lengths[tr] - 1)  # z = t / T under one phase parameter
     assert al["z_top_sd"] == pytest.approx(np.std(z_top), rel=1e-9) and "corr_alpha1_back_rate" not in al
+
+
+def test_diagnose_separates_timing_from_shape():
+    from handover_sim.experiments.golf.diagnose import diagnose_seed
+
+    r = diagnose_seed(0)
+    # the true duration removes the timing error, so the one-parameter error must drop
+    assert r["one_rms_cm"]["true_duration"] < r["one_rms_cm"]["estimated_phase"]
+    # the affine rule is fitted by least squares on the training strokes; on the test strokes it may
+    # lose to the proportional one, but both are finite, positive times
+    assert all(0 < v < 1e3 for v in r["down_rms_ms"].values())
+    for basis in ("t_max", "durations"):
+        assert 0 <= r["z_top_sd"][basis]["em"] < 1 and r["z_top_sd"][basis]["em_iterations"] >= 1
