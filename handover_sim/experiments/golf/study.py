@@ -19,16 +19,20 @@ from typing import Any
 
 import numpy as np
 
-from handover_sim.errors import InvalidInputError
+from handover_sim.errors import InvalidInputError, UnknownNameError
 from handover_sim.experiments.golf.data import PuttingConfig, PuttingSet, make_putts, x_min_row
 from handover_sim.experiments.letters.common import jsonable, progress_bar, seeds, write_json
 from handover_sim.experiments.letters.evaluate import model_summary, prediction_band, rms_error
 from handover_sim.promp import MultiPhase, ProMP
 
 __all__ = ["GolfConfig", "observed_rows", "run_golf_seed", "run_golf", "quick_config", "format_golf",
-           "SCHEMA_VERSION", "PAPER_CM", "RMS_DEFINITION"]
+           "SCHEMA_VERSION", "PAPER_CM", "RMS_DEFINITION", "PHASE_BASES", "PHASE_PROPOSALS", "multi_phase",
+           "alignment"]
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+
+PHASE_BASES = ("t_max", "durations")
+PHASE_PROPOSALS = ("constrained", "posterior", "prior")
 
 PAPER_CM = {"two": {"mean": 18.93, "std": 8.23}, "one": {"mean": 24.69, "std": 13.52}}
 
@@ -41,7 +45,7 @@ RMS_DEFINITION = (
     "population std.")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class GolfConfig:
     """The golf-putting experiment.
 
@@ -53,9 +57,22 @@ class GolfConfig:
     n_samples : phase samples alpha_j of the prediction (eq. 19; the paper: 50).
     n_phase_params : phase parameters of the multi-parameter model (eq. 11; the paper: 2).
     t_max_factor : the multi-parameter phase's time limit t_max, in units of the longest training
-        stroke. Its two Gaussians sit at 0 and t_max, so t_max sets where in the stroke the phase
-        velocity moves from the first parameter to the second.
+        stroke.
+    phase_basis : where the multi-parameter phase's time basis phi(t) (eq. 11) sits, one of
+        PHASE_BASES. "t_max": centres evenly over [0, t_max], std = centre spacing (the core's
+        default; with t_max = 2 x the longest stroke both functions change little over one
+        stroke). "durations": centres evenly over [0, mean training duration] and each
+        Gaussian's full width at half maximum equal to the spacing
+        (`MultiPhase.for_durations`), so the first function dominates the start of a stroke
+        and the last its end.
+    phase_width : std of the time basis in units of its span (t_max or the mean training
+        duration); None: the rule of ``phase_basis``.
     em_max_iter : EM iterations at most, both models.
+    em_phase_proposal : the core's ``phase_proposal`` of the two-parameter EM: "constrained" (the
+        core's default, the EM of this round) or "posterior" (the EM before it) or "prior" (the
+        paper's sampling).
+    calibrate : `ProMP.fit`'s ``calibrate`` for both models (True: the core's default, the
+        calibrated observation model of inference; False: the paper's inference).
     example_test : which test stroke (index into the test set) the Fig. 12 analog shows, first seed.
     """
 
@@ -65,10 +82,25 @@ class GolfConfig:
     n_samples: int = 50
     n_phase_params: int = 2
     t_max_factor: float = 2.0
+    phase_basis: str = "t_max"
+    phase_width: float | None = None
     em_max_iter: int = 100
+    em_phase_proposal: str = "constrained"
+    calibrate: bool = True
     example_test: int = 0
 
     def __post_init__(self) -> None:
+        if self.em_phase_proposal not in PHASE_PROPOSALS:
+            raise UnknownNameError("phase proposal", self.em_phase_proposal, PHASE_PROPOSALS)
+        if not isinstance(self.calibrate, bool):
+            raise InvalidInputError(f"calibrate must be True or False, got {self.calibrate!r}")
+        if self.phase_basis not in PHASE_BASES:
+            raise UnknownNameError("phase basis", self.phase_basis, PHASE_BASES)
+        if self.phase_width is not None and (isinstance(self.phase_width, bool) or not (
+                isinstance(self.phase_width, (int, float, np.floating)) and math.isfinite(self.phase_width)
+                and self.phase_width > 0)):
+            raise InvalidInputError(f"phase_width must be None or a finite number > 0 (units of the "
+                                    f"basis span), got {self.phase_width!r}")
         if len(self.seeds) == 0 or not all(isinstance(s, (int, np.integer)) and s >= 0 for s in self.seeds):
             raise InvalidInputError(f"seeds must be a non-empty tuple of ints >= 0, got {self.seeds!r}")
         if self.n_basis < 2 or self.n_samples < 1 or self.n_phase_params < 2:
@@ -113,6 +145,40 @@ def _coverage(mean: np.ndarray, var: np.ndarray, strokes: Sequence[np.ndarray], 
     return inside / total if total else float("nan")
 
 
+def multi_phase(cfg: GolfConfig, durations) -> MultiPhase:
+    """The two-parameter model's phase (eq. 11) for training strokes of ``durations`` (K,) s,
+    following ``cfg.phase_basis`` and ``cfg.phase_width``; t_max = ``cfg.t_max_factor`` x the longest."""
+    d = np.asarray(durations, dtype=float)
+    t_max = cfg.t_max_factor * float(d.max())
+    if cfg.phase_basis == "durations":
+        return MultiPhase.for_durations(cfg.n_phase_params, d, t_max=t_max, width=cfg.phase_width)
+    return MultiPhase(cfg.n_phase_params, t_max, width=cfg.phase_width)
+
+
+def alignment(model: ProMP, data: PuttingSet) -> dict[str, float]:
+    """How well a fitted model's per-stroke phases line the training strokes up.
+
+    Returns
+    -------
+    dict: ``z_top_sd`` and ``z_impact_sd``, the std over the training strokes of the phase z at the
+    top of the backswing and at impact under each stroke's fitted alpha (0 = every stroke's top at
+    the same phase); ``corr_alpha1_back_rate`` and ``corr_alpha2_down_rate`` (two parameters only),
+    the correlation of the fitted alpha_1 with 1 / backswing time and of alpha_2 with 1 / downswing
+    time over the training strokes.
+    """
+    tr = data.train_idx
+    z_top, z_imp = [], []
+    for a, i in zip(model.alphas_, tr):
+        z = model.phase_.z(a, int(data.lengths[i]), data.dt)[0]
+        z_top.append(z[data.top_row[i]])
+        z_imp.append(z[data.impact_row[i]])
+    out = {"z_top_sd": float(np.std(z_top)), "z_impact_sd": float(np.std(z_imp))}
+    if model.alphas_.shape[1] >= 2:
+        out["corr_alpha1_back_rate"] = float(np.corrcoef(model.alphas_[:, 0], 1.0 / data.back_time[tr])[0, 1])
+        out["corr_alpha2_down_rate"] = float(np.corrcoef(model.alphas_[:, 1], 1.0 / data.down_time[tr])[0, 1])
+    return out
+
+
 def run_golf_seed(cfg: GolfConfig, seed: int, *, progress: bool = False, keep_example: bool = False
                   ) -> dict[str, Any]:
     """One repetition: data, both fits and the predictions of every test stroke for ``seed``.
@@ -128,11 +194,13 @@ def run_golf_seed(cfg: GolfConfig, seed: int, *, progress: bool = False, keep_ex
     s_data, s_one, s_two, s_pred = seeds(int(seed), 4)
     data: PuttingSet = make_putts(cfg.data, rng=s_data)
     train = data.train()
-    longest = max(len(y) - 1 for y in train) * data.dt
-    t_max = cfg.t_max_factor * longest
-    one = ProMP(3, n_basis=cfg.n_basis).fit(train, data.dt, method="em", max_iter=cfg.em_max_iter, rng=s_one)
-    two = ProMP(3, n_basis=cfg.n_basis, phase=MultiPhase(cfg.n_phase_params, t_max)).fit(
-        train, data.dt, method="em", max_iter=cfg.em_max_iter, rng=s_two)
+    durations = np.array([(len(y) - 1) * data.dt for y in train])
+    phase = multi_phase(cfg, durations)
+    t_max = phase.t_max
+    one = ProMP(3, n_basis=cfg.n_basis).fit(train, data.dt, method="em", max_iter=cfg.em_max_iter, rng=s_one,
+                                            calibrate=cfg.calibrate)
+    two = ProMP(3, n_basis=cfg.n_basis, phase=phase, phase_proposal=cfg.em_phase_proposal).fit(
+        train, data.dt, method="em", max_iter=cfg.em_max_iter, rng=s_two, calibrate=cfg.calibrate)
     models = {"one": one, "two": two}
     test_obs, test_true = data.test(), [data.truth[i] for i in data.test_idx]
     n_test = len(test_obs)
@@ -155,10 +223,13 @@ def run_golf_seed(cfg: GolfConfig, seed: int, *, progress: bool = False, keep_ex
                 sd = np.sqrt(var[m:T])
                 cov_truth[name][j] = float(np.mean(np.abs(test_true[j][m:T] - mean[m:T]) <= 2.0 * sd))
                 if keep_example and j == cfg.example_test:
-                    example[name] = (mean, var)
+                    example[name] = (mean, var, mod.phase_.z(pr.alpha_mean, horizon, data.dt)[0])
                 bar.update(1)
     res: dict[str, Any] = {
-        "seed": int(seed), "data": data.summary(), "t_max": t_max, "observed_rows": rows,
+        "seed": int(seed), "data": data.summary(), "t_max": t_max, "phase": phase.to_dict(),
+        "phi_over_mean_stroke": {"t_over_mean_duration": [0.0, 0.25, 0.5, 0.75, 1.0],
+                                 "phi": phase.phi(np.array([0.0, 0.25, 0.5, 0.75, 1.0]) * durations.mean())},
+        "alignment": {m: alignment(mod, data) for m, mod in models.items()}, "observed_rows": rows,
         "rms_cm": rms, "rms_whole_cm": rms_whole, "coverage_train_x": cov_train, "coverage_truth": cov_truth,
         "summary": {
             **{m: {"mean": float(np.mean(v)), "std": float(np.std(v))} for m, v in rms.items()},
@@ -170,37 +241,57 @@ def run_golf_seed(cfg: GolfConfig, seed: int, *, progress: bool = False, keep_ex
     }
     if keep_example:
         j = cfg.example_test
+        i = int(data.test_idx[j])
         res["example"] = {"pred": example, "truth": test_true[j], "observed": int(rows[j]), "train": train,
+                          "phi": phase.phi(np.arange(horizon) * data.dt), "phase": phase.to_dict(),
+                          "top_row": int(data.top_row[i]), "impact_row": int(data.impact_row[i]),
                           "dt": data.dt}
     return res
 
 
 def _plot_fig12(path: Path, ex: dict[str, Any]) -> Path:
-    """Fig. 12 analog: x, y, z over time, training strokes, ground truth, both predictions +- 2 sigma."""
+    """Fig. 12 analog: x, y, z over time, training strokes, ground truth, both predictions +- 2 sigma;
+    a fourth panel with the two-parameter model's time basis phi(t) and both models' posterior-mean
+    phase z(t) of the example."""
     from handover_sim.experiments import plots  # matplotlib only when a figure is made
 
     plt = plots.plt
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    fig, axes = plt.subplots(1, 4, figsize=(19, 4.2))
     dt, truth, m = ex["dt"], ex["truth"], ex["observed"]
     for y in ex["train"]:
         for d in range(3):
             axes[d].plot(np.arange(len(y)) * dt, 100 * y[:, d], color="0.8", lw=0.6)
     labels = {"two": ("two phase parameters", "red"), "one": ("one phase parameter", "green")}
     for name in ("two", "one"):
-        mean, var = ex["pred"][name]
+        mean, var, z = ex["pred"][name]
         t = np.arange(len(mean)) * dt
         label, col = labels[name]
         for d in range(3):
             sd = np.sqrt(np.maximum(var[:, d], 0.0))
             axes[d].fill_between(t, 100 * (mean[:, d] - 2 * sd), 100 * (mean[:, d] + 2 * sd), color=col, alpha=0.2)
             axes[d].plot(t, 100 * mean[:, d], color=col, lw=1.5, label=f"{label} (mean +- 2 sigma)")
+        axes[3].plot(t, z, color=col, lw=1.5, label=f"z(t), {label}")
     tt = np.arange(len(truth)) * dt
     for d, lab in enumerate(("x (cm, along the target line)", "y (cm, across)", "z (cm, up)")):
         axes[d].plot(tt, 100 * truth[:, d], "k--", lw=1, label="ground truth")
         axes[d].plot(tt[:m], 100 * truth[:m, d], "k", lw=3, label="observed")
         axes[d].axvline(tt[m - 1], color="k", lw=0.8)
         axes[d].set(xlabel="time (s)", ylabel=lab)
+    phi = ex["phi"]
+    tp = np.arange(len(phi)) * dt
+    for p in range(phi.shape[1]):
+        axes[3].plot(tp, phi[:, p], ls=":", lw=1.5, label=f"phi_{p + 1}(t) (two-parameter basis)")
+    for r, what in ((ex["top_row"], "top"), (ex["impact_row"], "impact")):
+        axes[3].axvline(r * dt, color="0.5", lw=0.8)
+        axes[3].text(r * dt, 1.02, what, fontsize=7, ha="center")
+    ph = ex["phase"]
+    span = ph["t_max"] if ph.get("span") is None else ph["span"]
+    width = ph["width"] if ph["width"] is not None else 1.0 / (ph["n_params"] - 1)
+    axes[3].set(xlabel="time (s)", ylabel="phase z / basis value", ylim=(0, 1.08), xlim=(0, tp[-1]),
+                title=f"phase basis: centres over [0, {span:.2f}] s, std {width:.2f} x span")
+    axes[3].title.set_fontsize(8)
     axes[0].legend(fontsize=7)
+    axes[3].legend(fontsize=7, loc="lower right")
     fig.suptitle("Golf putting: prediction after observing the backswing until before x's minimum (Fig. 12)")
     return plots.save_figure(fig, path)
 
