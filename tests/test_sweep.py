@@ -178,6 +178,19 @@ def test_a_folder_of_another_sweep_is_refused(tmp_path):
         run_sweep(cfg, tmp_path, progress=False)
 
 
+def test_a_demo_set_of_another_generator_version_is_refused(demo_file, tmp_path):
+    from handover_sim.demos import DemoSet
+
+    ds = DemoSet.load(demo_file)
+    old = DemoSet(list(ds), scene_version=ds.scene_version, rejected=ds.rejected, config=ds.config,
+                  generator_version=ds.provenance["generator_version"] - 1)
+    (tmp_path / "demos").mkdir()
+    old.save(tmp_path / "demos" / "seed_0.npz")
+    cfg = SweepConfig(seeds=(0,), methods=("fixed-phase",), folds=(0,), n_demos=N_DEMOS)
+    with pytest.raises(SweepConfigMismatchError, match="generator_version"):
+        run_sweep(cfg, tmp_path, progress=False)
+
+
 def test_wilson_interval_known_values():
     # 0/2: the upper limit is z^2 / (n + z^2)
     lo, hi = sweep_report.wilson_interval(0, 2)

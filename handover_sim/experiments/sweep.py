@@ -494,18 +494,25 @@ def _record(t: Task, r: dict, fingerprint: dict) -> dict:
 
 
 def _demo_file_ok(path: Path, n: int, seed: int) -> bool:
-    """A demo set already in the sweep folder is reused if it loads and was made with (n, seed)."""
+    """A demo set already in the sweep folder is reused if it loads and its provenance is this code's
+    for (n, seed): the same n, seed, generator version and scene version (as `ensure_demos`). A set
+    made otherwise means the folder's results came from other demonstrations: refused."""
     if not path.exists():
         return False
-    from handover_sim.demos import DemoSet
+    from handover_sim.demos import GENERATOR_VERSION, DemoSet
+    from handover_sim.sim import teacher
+    from handover_sim.sim.scene import HandoverScene
 
     try:
         ds = DemoSet.load(path)
     except HandoverSimError:
         return False
-    if ds.config.get("n") != n or ds.config.get("seed") != seed:
-        raise SweepConfigMismatchError(
-            f"{path} holds a demo set made with n={ds.config.get('n')}, seed={ds.config.get('seed')}; "
-            f"this sweep needs n={n}, seed={seed}; use another --out folder")
+    want = {"n": n, "seed": seed, "generator_version": GENERATOR_VERSION,
+            "scene_version": teacher.scene_version(HandoverScene())}
+    have = ds.provenance
+    diff = [f"{k} {have.get(k)!r} (this sweep needs {v!r})" for k, v in want.items() if have.get(k) != v]
+    if diff:
+        raise SweepConfigMismatchError(f"{path} holds a demo set made with " + ", ".join(diff)
+                                       + "; use another --out folder")
     return True
 
