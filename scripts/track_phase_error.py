@@ -17,6 +17,15 @@ import argparse
 import numpy as np
 
 
+def _value(current, text: str):
+    """``text`` as a value of the type of ``current`` (bool from 0/1/true/false)."""
+    if isinstance(current, bool):
+        if text.lower() not in ("0", "1", "true", "false"):
+            raise SystemExit(f"expected 0, 1, true or false, got {text!r}")
+        return text.lower() in ("1", "true")
+    return type(current)(text)
+
+
 def run(demos, fold: int, cfg, settings=None):
     """One closed-loop episode of the tracker; returns (result, track log (T, 5), true z (T,))."""
     from handover_sim.experiments.handover.config import sensor_noise
@@ -32,7 +41,7 @@ def run(demos, fold: int, cfg, settings=None):
     for key, value in (settings or {}).items():  # Tracking's settings, e.g. stop_rate=0.5
         if not hasattr(pol.phase, key):
             raise SystemExit(f"online-tracker has no setting {key!r}")
-        setattr(pol.phase, key, type(getattr(pol.phase, key))(value))
+        setattr(pol.phase, key, _value(getattr(pol.phase, key), value))
     j = cfg.methods.index("online-tracker")
     res = run_episode(scene, motion, pol, config=TaskConfig(obs_noise_std=sensor_noise(cfg), occlusion=occlusion),
                       rng=fold_seed(cfg.seed, fold, STREAM_EPISODE + j))

@@ -54,10 +54,17 @@ def test_the_tracker_policy_is_registered():
 
 @pytest.mark.parametrize("kwargs", [dict(n_particles=1), dict(n_particles=1.5), dict(process_noise=-0.1),
                                     dict(stop_rate=float("nan")), dict(resume_rate=-1.0),
-                                    dict(resample_below=1.5)])
+                                    dict(resample_below=1.5), dict(warp_until=1.2), dict(warp_window=0.0),
+                                    dict(max_warp=-1.0)])
 def test_bad_settings_are_named_errors_when_the_policy_is_made(kwargs):
     with pytest.raises(InvalidInputError):
         Tracking(**kwargs)
+
+
+def test_an_unknown_speed_warp_lists_the_valid_ones():
+    with pytest.raises(UnknownNameError, match="phase"):
+        Tracking(speed_warp="speed")
+    assert Tracking(speed_warp=True).speed_warp == "ratio" and Tracking().speed_warp == "off"
 
 
 def test_an_unknown_phase_source_lists_the_valid_ones():
@@ -203,3 +210,28 @@ def test_the_speed_warped_clock_follows_a_change_of_speed(model, demos, fold):
     assert err[True] < err[False], err
     if fold == 1:
         assert err[True] < 0.5 * err[False], err
+
+
+@pytest.mark.parametrize("fold", [1])  # slow then fast
+def test_the_phase_warped_clock_follows_a_change_of_speed(model, demos, fold):
+    # the "phase" warp (clock time = tracker phase / the clock's speed, the tracker started from
+    # the refined proposal) brings the clock's linear phase nearer the true one after a speed-up;
+    # after a slowdown (fold 0) it does not here: beyond warp_until the clock keeps its averaged
+    # rate, and on this small demo set that rate overshoots the slowdown
+    d = demos[fold]
+    durations = np.array([x.duration for x in demos])
+    motion, _ = test_motion(d, "speed_change", durations, fold)
+    t = motion.times(d.dt)
+    rows = observe(motion.wrist(t), 3, noise_std=0.001)
+    z_true = motion.phase(t)
+    err = {}
+    for warp in ("off", "phase"):
+        pol = make_policy("online-tracker", model, rng=0, terminal_correction=False)
+        pol.phase.speed_warp = warp
+        pol.phase.proposal_start = warp == "phase"
+        cmds = _drive(pol, rows, d.q[0], d.dt)
+        assert np.all(np.isfinite(cmds))
+        log = pol.phase.track_log
+        second = (z_true >= 0.6) & (z_true < 0.95)
+        err[warp] = float(np.sqrt(np.mean((log[second, 1] - z_true[second]) ** 2)))
+    assert err["phase"] < err["off"], err

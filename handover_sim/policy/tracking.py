@@ -54,10 +54,12 @@ from handover_sim.promp.infer import Prediction
 from handover_sim.policy.corrections import in_box
 from handover_sim.promp.track import PhaseTracker, TrackPrediction
 
-__all__ = ["Tracking", "PHASE_SOURCES"]
+__all__ = ["Tracking", "PHASE_SOURCES", "SPEED_WARPS"]
 
 #: where the plan's phase comes from (see :class:`Tracking`)
 PHASE_SOURCES = ("clock", "particles")
+#: how the movement clock runs while the person moves (see :class:`Tracking`, ``speed_warp``)
+SPEED_WARPS = ("off", "ratio", "phase")
 
 _NOTHING = PhaseUpdate()
 
@@ -116,13 +118,29 @@ class Tracking(_Estimator):
     phase_source : str
         ``"clock"`` or ``"particles"`` (:data:`PHASE_SOURCES`; see the module text).
         ``hold_until`` and ``resume_speed`` apply to ``"particles"`` only.
-    speed_warp : bool
+    speed_warp : bool or str
         ``"clock"``: let the clock run at the person's relative speed (see the module text). Off
         by default: the tracker's speed, started from the prior, catches up with a movement
         faster or slower than any learned one only slowly, and the clock it drives then distorts
         the movement the continuous mode sees.
+        ``"ratio"``: that speed ratio; ``"phase"``: the clock's position is the tracker's phase
+        over one constant speed (:meth:`_phase_rate`). A string of :data:`SPEED_WARPS`; True is ``"ratio"``, False
+        ``"off"``.
     max_warp : float
         Largest clock rate (clock steps per control step).
+    warp_until : float
+        ``"phase"``: from this tracker phase on, the clock keeps the rate it had, averaged over
+        the last ``warp_window`` s of the warp (the tracker's phase is weakly determined where
+        the wrist barely moves).
+    warp_window : float
+        ``"phase"``: time constant (s, > 0) of that exponential average.
+    warp_after_stop : bool
+        ``"phase"``: go on warping after the person has stopped (else the clock runs at 1).
+    proposal_start : bool
+        ``"clock"``: when the robot starts, start the tracker anew from the clock's refined
+        phase posterior (``ProMP.proposal_from``, p / q weights, the rows so far fed again), as
+        :meth:`_begin` does for ``"particles"``, so that its speed is that of a movement faster
+        or slower than any learned one from the start.
     """
 
     name = "online-tracker"
@@ -135,14 +153,21 @@ class Tracking(_Estimator):
                  hold_p_stopped: float = 0.5, hold_until: float = 0.9, resume_speed: float = 1.0,
                  path_every: int = 10, refine: int = 4, refine_floor: float = 0.3,
                  start_samples: int = Continuous.DEFAULT_N_SAMPLES, phase_source: str = "clock",
-                 speed_warp: bool = False, max_warp: float = 2.5):
+                 speed_warp: bool | str = False, max_warp: float = 2.5, warp_until: float = 0.7, warp_window: float = 0.6, warp_after_stop: bool = False,
+                 proposal_start: bool = False):
         super().__init__(observe_distance=observe_distance, n_samples=n_particles, refine=refine,
                          refine_floor=refine_floor)
         self.start_samples = _check_int("start_samples", start_samples, 1)
         if phase_source not in PHASE_SOURCES:
             raise UnknownNameError("phase source", phase_source, PHASE_SOURCES)
         self.phase_source = phase_source
-        self.speed_warp = bool(speed_warp)
+        self.speed_warp = speed_warp
+        self.proposal_start = bool(proposal_start)
+        self.warp_until = _check_unit("warp_until", warp_until)
+        self.warp_window = _check_rate("warp_window (s)", warp_window)
+        self.warp_after_stop = bool(warp_after_stop)
+        if self.warp_window == 0:
+            raise InvalidInputError(f"warp_window must be a finite time > 0 (s), got {warp_window!r}")
         self.max_warp = _check_rate("max_warp", max_warp)
         self.n_particles = _check_int("n_particles", n_particles, 2)
         # the tracker's motion model, checked here so that a bad value fails when the policy is made
@@ -159,6 +184,20 @@ class Tracking(_Estimator):
         if not math.isfinite(self.resume_speed) or self.resume_speed <= 0:
             raise InvalidInputError(f"resume_speed must be a finite factor > 0, got {resume_speed!r}")
 
+    @property
+    def speed_warp(self) -> str:
+        """How the clock runs while the person moves: one of :data:`SPEED_WARPS` (True is
+        ``"ratio"``, False ``"off"``)."""
+        return self._speed_warp
+
+    @speed_warp.setter
+    def speed_warp(self, value) -> None:
+        if isinstance(value, (bool, np.bool_)):
+            value = "ratio" if value else "off"
+        if value not in SPEED_WARPS:
+            raise UnknownNameError("speed warp", value, SPEED_WARPS)
+        self._speed_warp = value
+
     def reset(self, model: InteractionModel, *, dt: float, rng: np.random.Generator,
               wrist_path: bool = False) -> None:
         super().reset(model, dt=dt, rng=rng, wrist_path=wrist_path)
@@ -172,6 +211,8 @@ class Tracking(_Estimator):
         self._tau = -1.0  # clock position, in clock steps (the first row is clock step 0)
         self._y_prev = None  # the last row given to the clock
         self._zdot_base, self._zdot_sum, self._zdot_n = None, 0.0, 0
+        self._alpha_ref = None  # the clock's constant speed ("phase" warp), 1/s
+        self._rate_avg, self._warp_done = 1.0, False
         self.n_skipped_ = 0
         self.tracker_ = PhaseTracker(
             model.sampler, dims=WRIST_DIMS, n_particles=self.n_particles,
@@ -281,6 +322,12 @@ class Tracking(_Estimator):
                 upd = u
         self._tau = tau1
         self._y_prev = y_clock
+        if self.proposal_start and self._clock.planned_ and not self.planned_ and not self._clock.declined_:
+            # the robot starts: the tracker is started anew from the clock's refined phase
+            # posterior (as _begin does for "particles") and fed the rows so far again
+            self.tracker_.reset(self.rng_, proposal=self.model_.sampler.proposal_from(self._clock.online_))
+            for y_row in wrist.array():
+                st = self.tracker_.update(y_row, self.dt_)
         self._offset = int(obs.step) - (len(self._moved) - 1)
         z, sd = self._clock_phase()
         self.log_.append((float(obs.t), z, sd, st.p_stopped, float(self._clock.online_.phase_samples[:, 0]
@@ -298,7 +345,9 @@ class Tracking(_Estimator):
         its moving particles over their mean speed early in the reach (clock phase 0.1-0.3), so
         that the clock's linear phase sees a person who slows down or speeds up at the speed it
         saw first."""
-        if not self.speed_warp or not self._clock.planned_ or self.n_held_:
+        if self.speed_warp == "phase":
+            return self._phase_rate(st)
+        if self.speed_warp == "off" or not self._clock.planned_ or self.n_held_:
             # after a stop the clock runs at 1: the resumed particles carry the speed they had
             # before the stop, not the person's after it
             return 1.0
@@ -312,6 +361,28 @@ class Tracking(_Estimator):
                 self._zdot_base = self._zdot_sum / self._zdot_n
             return 1.0
         return float(np.clip(speed / max(self._zdot_base, 1e-9), 0.0, self.max_warp))
+
+    def _phase_rate(self, st) -> float:
+        """The "phase" warp: the clock's position is the tracker's phase over one constant speed,
+        tau = z_tracker / alpha_ref (alpha_ref: the clock's posterior mean phase speed when the
+        robot starts), so that the linear phase z = alpha tau (eq. 1) is fed a movement at one
+        speed whatever speeds the person changes between; the clock never runs backward and at
+        most ``max_warp`` clock steps per control step."""
+        if not self._clock.planned_ or (self.n_held_ and not self.warp_after_stop):
+            return 1.0
+        if st.outlier or st.z_mean >= self.warp_until or self._warp_done:
+            # late in the reach the wrist barely moves and the tracker's phase is weakly
+            # determined: the clock keeps the rate it had over the last part of the warp
+            self._warp_done = self._warp_done or st.z_mean >= self.warp_until
+            return self._rate_avg
+        if self._alpha_ref is None:
+            on = self._clock.online_
+            self._alpha_ref = max(float(on.weights @ on.phase_samples[:, 0]), 1e-6)
+        target = st.z_mean / (self._alpha_ref * self.dt_)
+        rate = float(np.clip(target - self._tau, 0.0, self.max_warp))
+        g = min(1.0, self.dt_ / self.warp_window)  # exponential average over warp_window s
+        self._rate_avg += g * (rate - self._rate_avg)
+        return rate
 
     def _clock_phase(self) -> tuple[float, float]:
         """Posterior mean and sd of the phase now on the movement clock (z_j = alpha_j tau, eq. 1,
