@@ -236,3 +236,9 @@ def test_the_phase_warped_clock_follows_a_change_of_speed(model, demos, fold):
         second = (z_true >= 0.6) & (z_true < 0.95)
         err[warp] = float(np.sqrt(np.mean((log[second, 1] - z_true[second]) ** 2)))
     assert err["phase"] < err["off"], err
+
+
+def test_make_policy_passes_refine_to_the_tracker(model):
+    # `--refine` reaches every online estimator, the tracker included (its start gate and proposal)
+    for r in (0, 2):
+        assert make_policy("online-tracker", model, rng=0, refine=r, terminal_correction=False).phase.refine == r

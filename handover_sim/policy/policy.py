@@ -359,7 +359,7 @@ def make_policy(name: str, model: InteractionModel, *, alpha_true: float | None 
     elif name == "fixed-phase":
         phase = FixedPhase(**kw)
     elif name == "online-tracker":
-        phase = Tracking(observe_distance=observe_distance,
+        phase = Tracking(observe_distance=observe_distance, refine=refine,
                          **({} if n_samples is None else {"n_particles": n_samples}))
     else:
         raise UnknownNameError("policy", name, POLICY_NAMES)
