@@ -52,7 +52,7 @@ from handover_sim.policy.phase import Continuous, PhaseUpdate, _check_int, _Esti
 from handover_sim.policy.wrist import MotionStart, WristHistory
 from handover_sim.promp.infer import Prediction
 from handover_sim.policy.corrections import in_box
-from handover_sim.promp.track import PhaseTracker, TrackPrediction
+from handover_sim.promp.track import PhaseTracker, TrackPrediction, check_rate
 
 __all__ = ["Tracking", "PHASE_SOURCES", "SPEED_WARPS"]
 
@@ -68,16 +68,6 @@ def _check_unit(name: str, value) -> float:
     v = float(value)
     if not math.isfinite(v) or not 0.0 <= v <= 1.0:
         raise InvalidInputError(f"{name} must lie in [0, 1], got {value!r}")
-    return v
-
-
-def _check_rate(name: str, value) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise InvalidInputError(f"{name} must be a finite float >= 0, got {value!r}") from None
-    if not math.isfinite(v) or v < 0:
-        raise InvalidInputError(f"{name} must be a finite float >= 0, got {value!r}")
     return v
 
 
@@ -164,16 +154,16 @@ class Tracking(_Estimator):
         self.speed_warp = speed_warp
         self.proposal_start = bool(proposal_start)
         self.warp_until = _check_unit("warp_until", warp_until)
-        self.warp_window = _check_rate("warp_window (s)", warp_window)
+        self.warp_window = check_rate("warp_window (s)", warp_window)
         self.warp_after_stop = bool(warp_after_stop)
         if self.warp_window == 0:
             raise InvalidInputError(f"warp_window must be a finite time > 0 (s), got {warp_window!r}")
-        self.max_warp = _check_rate("max_warp", max_warp)
+        self.max_warp = check_rate("max_warp", max_warp)
         self.n_particles = _check_int("n_particles", n_particles, 2)
         # the tracker's motion model, checked here so that a bad value fails when the policy is made
-        self.process_noise = _check_rate("process_noise (1/sqrt(s))", process_noise)
-        self.stop_rate = _check_rate("stop_rate (1/s)", stop_rate)
-        self.resume_rate = _check_rate("resume_rate (1/s)", resume_rate)
+        self.process_noise = check_rate("process_noise (1/sqrt(s))", process_noise)
+        self.stop_rate = check_rate("stop_rate (1/s)", stop_rate)
+        self.resume_rate = check_rate("resume_rate (1/s)", resume_rate)
         self.resample_below = _check_unit("resample_below", resample_below)
         self.start_distance = float(start_distance)
         self.start_window = _check_int("start_window (rows)", start_window, 1)

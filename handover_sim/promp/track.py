@@ -45,7 +45,7 @@ from handover_sim.promp.gaussian import (
     as_rng, chol, chol_batched, inv_from_chol, mvn_logpdf, sample_mvn, symmetrize)
 from handover_sim.promp.phase import LinearPhase, MultiPhase
 
-__all__ = ["PhaseTracker", "TrackState", "TrackPrediction"]
+__all__ = ["PhaseTracker", "TrackState", "TrackPrediction", "check_rate"]
 
 LOG2PI = float(np.log(2.0 * np.pi))
 
@@ -97,7 +97,8 @@ class TrackPrediction(NamedTuple):
     var: np.ndarray
 
 
-def _check_rate(name: str, v) -> float:
+def check_rate(name: str, v) -> float:
+    """``v`` as a float, which must be finite and >= 0 (a rate, a noise level, a probability floor)."""
     try:
         v = float(v)
     except (TypeError, ValueError):
@@ -139,13 +140,13 @@ class PhaseTracker:
             raise PhaseModelError(f"phase must be a LinearPhase or MultiPhase, got {type(phase).__name__}")
         if not isinstance(n_particles, (int, np.integer)) or isinstance(n_particles, bool) or n_particles < 2:
             raise InvalidInputError(f"n_particles must be an int >= 2, got {n_particles!r}")
-        self.process_noise = _check_rate("process_noise", process_noise)
-        self.stop_rate = _check_rate("stop_rate", stop_rate)
-        self.resume_rate = _check_rate("resume_rate", resume_rate)
-        rb = _check_rate("resample_below", resample_below)
+        self.process_noise = check_rate("process_noise", process_noise)
+        self.stop_rate = check_rate("stop_rate", stop_rate)
+        self.resume_rate = check_rate("resume_rate", resume_rate)
+        rb = check_rate("resample_below", resample_below)
         if rb > 1:
             raise InvalidInputError(f"resample_below must lie in [0, 1], got {resample_below!r}")
-        gp = _check_rate("gate_prob", gate_prob)
+        gp = check_rate("gate_prob", gate_prob)
         if gp >= 1:
             raise InvalidInputError(f"gate_prob must lie in [0, 1), got {gate_prob!r}")
         mu_a, S_a = np.asarray(model.mu_alpha_, float), np.asarray(model.Sigma_alpha_, float)
