@@ -187,23 +187,29 @@ def test_closed_loop_fold_under_a_pause_takes_the_cup_without_contact(demo_set12
     assert rec["outcome"] == "success", rec  # not "human_contact", "dropped" or a timeout
 
 
-@pytest.mark.parametrize("fold", [0, 1])  # fast then slow, slow then fast
-def test_the_speed_warped_clock_follows_a_change_of_speed(model, demos, fold):
+def _phase_error_after_change(model, demos, fold, **settings):
+    """RMS of the clock's phase against the true one after the speed change of fold ``fold``'s
+    speed_change motion (true phase 0.6-0.95), the tracker policy driven open loop with
+    ``settings`` set on its phase estimator."""
     d = demos[fold]
     durations = np.array([x.duration for x in demos])
     motion, _ = test_motion(d, "speed_change", durations, fold)
     t = motion.times(d.dt)
     rows = observe(motion.wrist(t), 3, noise_std=0.001)
     z_true = motion.phase(t)
-    err = {}
-    for warp in (False, True):
-        pol = make_policy("online-tracker", model, rng=0, terminal_correction=False)
-        pol.phase.speed_warp = warp
-        cmds = _drive(pol, rows, d.q[0], d.dt)
-        assert np.all(np.isfinite(cmds))
-        log = pol.phase.track_log
-        second = (z_true >= 0.6) & (z_true < 0.95)  # after the change, before the end of the reach
-        err[warp] = float(np.sqrt(np.mean((log[second, 1] - z_true[second]) ** 2)))
+    pol = make_policy("online-tracker", model, rng=0, terminal_correction=False)
+    for name, value in settings.items():
+        setattr(pol.phase, name, value)
+    cmds = _drive(pol, rows, d.q[0], d.dt)
+    assert np.all(np.isfinite(cmds))
+    log = pol.phase.track_log
+    second = (z_true >= 0.6) & (z_true < 0.95)  # after the change, before the end of the reach
+    return float(np.sqrt(np.mean((log[second, 1] - z_true[second]) ** 2)))
+
+
+@pytest.mark.parametrize("fold", [0, 1])  # fast then slow, slow then fast
+def test_the_speed_warped_clock_follows_a_change_of_speed(model, demos, fold):
+    err = {warp: _phase_error_after_change(model, demos, fold, speed_warp=warp) for warp in (False, True)}
     # the clock that runs at the person's speed relative to the first part of the reach brings the
     # linear phase nearer the true one after the change; by far when the person speeds up, less
     # when they slow down (the tracker's speed follows a slowdown late: its moving particles'
@@ -219,22 +225,8 @@ def test_the_phase_warped_clock_follows_a_change_of_speed(model, demos, fold):
     # the refined proposal) brings the clock's linear phase nearer the true one after a speed-up;
     # after a slowdown (fold 0) it does not here: beyond warp_until the clock keeps its averaged
     # rate, and on this small demo set that rate overshoots the slowdown
-    d = demos[fold]
-    durations = np.array([x.duration for x in demos])
-    motion, _ = test_motion(d, "speed_change", durations, fold)
-    t = motion.times(d.dt)
-    rows = observe(motion.wrist(t), 3, noise_std=0.001)
-    z_true = motion.phase(t)
-    err = {}
-    for warp in ("off", "phase"):
-        pol = make_policy("online-tracker", model, rng=0, terminal_correction=False)
-        pol.phase.speed_warp = warp
-        pol.phase.proposal_start = warp == "phase"
-        cmds = _drive(pol, rows, d.q[0], d.dt)
-        assert np.all(np.isfinite(cmds))
-        log = pol.phase.track_log
-        second = (z_true >= 0.6) & (z_true < 0.95)
-        err[warp] = float(np.sqrt(np.mean((log[second, 1] - z_true[second]) ** 2)))
+    err = {warp: _phase_error_after_change(model, demos, fold, speed_warp=warp, proposal_start=warp == "phase")
+           for warp in ("off", "phase")}
     assert err["phase"] < err["off"], err
 
 
