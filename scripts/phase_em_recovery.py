@@ -20,50 +20,15 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from handover_sim.promp import GaussianBasis, MultiPhase, ProMP  # noqa: E402
-
-DT = 0.02
-T_MAX = 2.2
-WIDTH = 0.3
-MU_A = np.array([0.7, 0.7])
-SD_A = np.array([0.10, 0.10])
-RHO_A = -0.5
-SIGMA_A = np.diag(SD_A) @ np.array([[1.0, RHO_A], [RHO_A, 1.0]]) @ np.diag(SD_A)
-
-
-def make_data(K: int, rng, *, n_basis: int = 10, noise_sd: float = 0.01):
-    """K demos (T_i, 2) with known phase parameters (K, 2)."""
-    g = np.random.default_rng(rng)
-    basis = GaussianBasis(n_basis)
-    ph = MultiPhase(2, T_MAX, width=WIDTH)
-    c = np.linspace(0, 1, n_basis)
-    mu_w = np.concatenate([np.sin(2 * np.pi * c), np.cos(3 * np.pi * c) * 0.8])
-    idx = np.arange(n_basis)
-    Kc = 0.05 ** 2 * np.exp(-0.5 * ((idx[:, None] - idx[None]) / 2.0) ** 2)
-    Sigma_w = np.kron(np.eye(2), Kc) + 1e-8 * np.eye(2 * n_basis)
-    La = np.linalg.cholesky(SIGMA_A)
-    Lw = np.linalg.cholesky(Sigma_w)
-    n_max = int(round(T_MAX / DT)) + 1
-    demos, alphas = [], []
-    while len(demos) < K:
-        a = MU_A + La @ g.standard_normal(2)
-        w = mu_w + Lw @ g.standard_normal(2 * n_basis)
-        z = ph.z(a, n_max, DT)[0]
-        hit = np.flatnonzero(z >= 1.0)
-        if a.min() <= 0 or not hit.size:
-            continue
-        z = z[:hit[0] + 1]
-        y = basis(z) @ w.reshape(2, n_basis).T + noise_sd * g.standard_normal((z.shape[0], 2))
-        demos.append(y)
-        alphas.append(a)
-    return demos, np.array(alphas)
+from handover_sim.experiments.phase_recovery import DT, MU_A, RHO_A, SD_A, make_data, phase_model  # noqa: E402
+from handover_sim.promp import ProMP  # noqa: E402
 
 
 def recovery(seed: int, *, K: int, samples: int, spread: float, proposal: str | None,
              max_iter: int = 100):
     demos, A = make_data(K, seed)
     kw = {} if proposal is None else {"phase_proposal": proposal}
-    m = ProMP(2, n_basis=10, phase=MultiPhase(2, T_MAX, width=WIDTH), n_phase_samples=samples,
+    m = ProMP(2, n_basis=10, phase=phase_model(), n_phase_samples=samples,
               alpha_init_spread=spread, **kw).fit(demos, DT, max_iter=max_iter, rng=seed)
     const = np.array([np.full(2, 1.0 / ((len(y) - 1) * DT)) for y in demos])
     err = np.sqrt(np.mean((m.alphas_ - A) ** 2))

@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from handover_sim.errors import InvalidInputError, ShapeError
-from handover_sim.experiments.letters.common import as_rng
+from handover_sim.experiments.letters.common import TrainTestSplit, as_rng
 
 __all__ = ["PuttingConfig", "PuttingSet", "make_putts", "min_jerk", "stroke", "x_min_row"]
 
@@ -139,7 +139,7 @@ class PuttingConfig:
 
 
 @dataclass(frozen=True)
-class PuttingSet:
+class PuttingSet(TrainTestSplit):
     """Generated strokes, split into train and test.
 
     Attributes
@@ -171,19 +171,6 @@ class PuttingSet:
     train_idx: np.ndarray
     test_idx: np.ndarray
     dt: float
-
-    @property
-    def lengths(self) -> np.ndarray:
-        """(K,) rows of every stroke."""
-        return np.array([len(y) for y in self.trajectories])
-
-    def train(self) -> list[np.ndarray]:
-        """Copies of the noisy training strokes, list of (T_i, 3)."""
-        return [self.trajectories[i].copy() for i in self.train_idx]
-
-    def test(self) -> list[np.ndarray]:
-        """Copies of the noisy test strokes, list of (T_i, 3)."""
-        return [self.trajectories[i].copy() for i in self.test_idx]
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready description of the set (durations, tempo ratios, amplitudes, split)."""

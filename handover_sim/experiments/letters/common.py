@@ -22,7 +22,7 @@ from handover_sim.errors import InvalidInputError
 
 __all__ = ["SCHEMA_VERSION", "RMS_DEFINITION", "ALL_PERCENTS", "as_rng", "seeds", "check_percents",
            "check_common", "check_subset", "jsonable", "write_json", "n_rows", "progress_bar", "mean_std",
-           "stats_at"]
+           "stats_at", "TrainTestSplit"]
 
 SCHEMA_VERSION = 1
 
@@ -34,6 +34,28 @@ def as_rng(rng: int | np.random.Generator | None) -> np.random.Generator:
     if rng is None or isinstance(rng, (int, np.integer)):
         return np.random.default_rng(rng)
     raise InvalidInputError(f"rng must be an int seed or a numpy.random.Generator, got {type(rng).__name__}")
+
+
+class TrainTestSplit:
+    """The train / test views of a generated set (letters, putts): a mixin for frozen dataclasses
+    with ``trajectories`` (list of K arrays (T_i, D)), ``train_idx`` and ``test_idx``."""
+
+    trajectories: list[np.ndarray]
+    train_idx: np.ndarray
+    test_idx: np.ndarray
+
+    @property
+    def lengths(self) -> np.ndarray:
+        """(K,) rows of every trajectory."""
+        return np.array([len(y) for y in self.trajectories])
+
+    def train(self) -> list[np.ndarray]:
+        """Copies of the noisy training trajectories, list of (T_i, D)."""
+        return [self.trajectories[i].copy() for i in self.train_idx]
+
+    def test(self) -> list[np.ndarray]:
+        """Copies of the noisy test trajectories, list of (T_i, D)."""
+        return [self.trajectories[i].copy() for i in self.test_idx]
 
 
 ALL_PERCENTS = tuple(range(1, 101))

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from handover_sim.errors import InvalidInputError, ShapeError
-from handover_sim.experiments.letters.common import as_rng
+from handover_sim.experiments.letters.common import TrainTestSplit, as_rng
 
 __all__ = ["LetterDataConfig", "TwoPhaseDataConfig", "LetterSet", "letter_template", "render_letter",
            "make_letters", "make_two_phase_letters", "two_phase_profile", "remove_random_run"]
@@ -191,7 +191,7 @@ class TwoPhaseDataConfig:
 
 
 @dataclass(frozen=True)
-class LetterSet:
+class LetterSet(TrainTestSplit):
     """A generated set of letters, split into train and test.
 
     Attributes
@@ -214,19 +214,6 @@ class LetterSet:
     train_idx: np.ndarray
     test_idx: np.ndarray
     dt: float
-
-    @property
-    def lengths(self) -> np.ndarray:
-        """(K,) number of rows of every trajectory."""
-        return np.array([len(y) for y in self.trajectories])
-
-    def train(self) -> list[np.ndarray]:
-        """Copies of the noisy training trajectories, list of (T_i, 2)."""
-        return [self.trajectories[i].copy() for i in self.train_idx]
-
-    def test(self) -> list[np.ndarray]:
-        """Copies of the noisy test trajectories, list of (T_i, 2)."""
-        return [self.trajectories[i].copy() for i in self.test_idx]
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready description: lengths of train and test trajectories and alpha ranges."""
