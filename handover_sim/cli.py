@@ -68,13 +68,20 @@ def _model_flags(s: argparse.ArgumentParser, *, default: str) -> None:
                    help="the corrections toward the observed cup (default off: the ProMP alone)")
 
 
+def _observation_model_flag(s: argparse.ArgumentParser) -> None:
+    s.add_argument("--observation-model", choices=["hand-set", "calibrated"], default="hand-set",
+                   help="the interaction ProMP's noise and prior strength: the values set by hand (default: "
+                        "3 mm / 3 mrad, cov_prior 1e-3) or learned from the training demos")
+
+
 def _cmd_sweep(a: argparse.Namespace) -> None:
     from handover_sim.experiments.sweep import SweepConfig, run_sweep
 
     cfg = SweepConfig(seeds=tuple(a.seeds), conditions=tuple(a.conditions), methods=tuple(a.methods),
                       folds=None if a.folds is None else tuple(a.folds), n_demos=a.n_demos,
                       refine=a.refine, phase_prior_scale=a.phase_prior_scale,
-                      representation=a.representation, terminal_correction=a.terminal_correction)
+                      representation=a.representation, terminal_correction=a.terminal_correction,
+                      observation_model=a.observation_model)
     summary = run_sweep(cfg, a.out, executor=a.executor, workers=a.workers, progress=not a.quiet)
     if summary["n_failed_tasks"]:
         print(f"handover-sim sweep: {summary['n_failed_tasks']} task(s) failed (see {a.out}/summary.json)",
@@ -141,9 +148,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--n-demos", type=int, default=None,
                    help="a demo set of this many from the same generator (data/demos_n<K>_seed<S>.npz); "
                         "above 22 evaluated by 10-fold cross-validation")
-    s.add_argument("--observation-model", choices=["hand-set", "calibrated"], default="hand-set",
-                   help="the interaction ProMP's noise and prior strength: the values set by hand (default: "
-                        "3 mm / 3 mrad, cov_prior 1e-3) or learned from the training demos")
+    _observation_model_flag(s)
     s.add_argument("--n-folds", type=int, default=None,
                    help="K-fold cross-validation with this many folds (default: leave-one-out up to 22 demos)")
     s.add_argument("--quiet", action="store_true")
@@ -163,6 +168,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--refine", type=int, default=4, help="rounds of importance resampling of the phase")
     s.add_argument("--phase-prior-scale", type=float, default=1.0)
     _model_flags(s, default="task")
+    _observation_model_flag(s)
     s.add_argument("--out", default="results/sweep")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=_cmd_sweep)

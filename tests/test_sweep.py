@@ -178,6 +178,30 @@ def test_a_folder_of_another_sweep_is_refused(tmp_path):
         run_sweep(cfg, tmp_path, progress=False)
 
 
+def test_task_files_from_before_the_observation_model_setting_count_as_hand_set(reference, tmp_path):
+    """A finished task file without the setting was made hand-set: a hand-set sweep reuses it (the
+    summary is unchanged, no task reruns), a calibrated sweep refuses the folder."""
+    d = tmp_path / "old"
+    shutil.copytree(reference[0], d)
+    for p in (d / "tasks").glob("seed*.json"):
+        rec = json.loads(p.read_text())
+        assert rec["settings"].pop("observation_model") == "hand-set"
+        p.write_text(json.dumps(rec))
+    for name in SUMMARY_FILES:
+        (d / name).unlink()
+    run_sweep(CFG, d, executor="process", workers=1, progress=False)
+    run = json.loads((d / "sweep_run.json").read_text())
+    assert (run["tasks_skipped"], run["tasks_run"]) == (2, 0)
+    for name in SUMMARY_FILES:
+        assert (d / name).read_bytes() == (reference[0] / name).read_bytes(), name
+    cal = SweepConfig(seeds=CFG.seeds, methods=CFG.methods, folds=CFG.folds, n_demos=N_DEMOS,
+                      observation_model="calibrated")
+    with pytest.raises(SweepConfigMismatchError, match="calibrated"):
+        run_sweep(cal, d, progress=False)
+    with pytest.raises(UnknownNameError, match="hand-set"):
+        SweepConfig(observation_model="learned")
+
+
 def test_a_demo_set_of_another_generator_version_is_refused(demo_file, tmp_path):
     from handover_sim.demos import DemoSet
 

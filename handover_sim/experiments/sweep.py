@@ -36,7 +36,7 @@ from typing import Any
 
 from handover_sim._io import atomic_path
 from handover_sim.errors import HandoverSimError, InvalidInputError, UnknownNameError
-from handover_sim.experiments.handover.config import STRESS_CONDITIONS
+from handover_sim.experiments.handover.config import OBSERVATION_MODELS, STRESS_CONDITIONS
 from handover_sim.policy import POLICY_NAMES
 
 __all__ = [
@@ -63,7 +63,8 @@ class SweepConfigMismatchError(HandoverSimError, ValueError):
 
 def fold_records(demos, fold: int, *, seed: int, condition: str, methods: tuple[str, ...],
                  refine: int, phase_prior_scale: float, representation: str = "task",
-                 terminal_correction: bool = False) -> tuple[list[dict], dict]:
+                 terminal_correction: bool = False, observation_model: str = "hand-set"
+                 ) -> tuple[list[dict], dict]:
     """The handover experiment's fold runner, as the sweep uses it (the one adapter to port).
 
     Returns
@@ -77,7 +78,7 @@ def fold_records(demos, fold: int, *, seed: int, condition: str, methods: tuple[
 
     cfg = LoocvConfig(methods=tuple(methods), seed=int(seed), condition=condition, refine=int(refine),
                       phase_prior_scale=float(phase_prior_scale), representation=representation,
-                      terminal_correction=bool(terminal_correction))
+                      terminal_correction=bool(terminal_correction), observation_model=observation_model)
     return run_fold(demos, int(fold), cfg).records, asdict(cfg)
 
 
@@ -106,6 +107,8 @@ class SweepConfig:
         The interaction model's representation (``LoocvConfig.representation``; "task" as the CLI).
     terminal_correction : bool
         The corrections toward the observed cup (``LoocvConfig.terminal_correction``; off as the CLI).
+    observation_model : str
+        "hand-set" or "calibrated" (``LoocvConfig.observation_model``; "hand-set" as the CLI).
     """
 
     seeds: tuple[int, ...] = (0,)
@@ -117,6 +120,7 @@ class SweepConfig:
     phase_prior_scale: float = 1.0
     representation: str = "task"
     terminal_correction: bool = False
+    observation_model: str = "hand-set"
 
     def __post_init__(self):
         def ints(name, vals):
@@ -140,6 +144,8 @@ class SweepConfig:
             raise InvalidInputError("conditions and methods must not be empty")
         object.__setattr__(self, "conditions", tuple(c for c in _CONDITIONS if c in self.conditions))
         object.__setattr__(self, "methods", tuple(m for m in _METHODS if m in self.methods))
+        if self.observation_model not in OBSERVATION_MODELS:
+            raise UnknownNameError("observation model", self.observation_model, OBSERVATION_MODELS)
         if isinstance(self.n_demos, bool) or int(self.n_demos) != self.n_demos or self.n_demos < 3:
             raise InvalidInputError(f"n_demos must be an integer >= 3, got {self.n_demos!r}")
         object.__setattr__(self, "n_demos", int(self.n_demos))
@@ -323,7 +329,8 @@ def _write_json(path: Path, obj: Any) -> None:
 
 def _settings(config: SweepConfig) -> dict[str, Any]:
     return {"methods": config.methods, "refine": config.refine, "phase_prior_scale": config.phase_prior_scale,
-            "representation": config.representation, "terminal_correction": config.terminal_correction}
+            "representation": config.representation, "terminal_correction": config.terminal_correction,
+            "observation_model": config.observation_model}
 
 
 def _task_fingerprint(config: SweepConfig) -> dict[str, Any]:
@@ -340,7 +347,9 @@ def _finished(path: Path, fingerprint: dict) -> dict | None:
         rec = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return None  # atomic writes leave no partial file; anything unreadable is redone
-    if rec.get("settings") != fingerprint:
+    made_with = dict(rec.get("settings") or {})
+    made_with.setdefault("observation_model", "hand-set")  # files from before the setting were hand-set
+    if made_with != fingerprint:
         raise SweepConfigMismatchError(
             f"{path} was made with {rec.get('settings')}, this sweep asks for {fingerprint}; "
             "use another --out folder")
