@@ -100,11 +100,12 @@ import time
 import warnings
 
 import numpy as np
+from scipy.linalg import lapack
 
 from handover_sim.errors import InvalidInputError, UnknownNameError
 from handover_sim.promp import learn
 from handover_sim.promp._threads import single_blas_thread
-from handover_sim.promp.gaussian import chol, inv_from_chol, logdet_from_chol, logsumexp, symmetrize
+from handover_sim.promp.gaussian import chol, inv_from_chol, logdet_from_chol, symmetrize
 
 __all__ = ["CalibrationWarning", "TooFewDemosError", "phase_grid", "weight_moments", "calibrate",
            "MAX_FOLDS", "N_GRID"]
@@ -118,6 +119,7 @@ KAPPA_DECADES = np.arange(-6.0, 2.5, 1.0)  # log10 kappa, pseudo-demos
 GRID_SPAN = 3.0  # the phase grid covers mean +- GRID_SPAN std of the phase prior (and the demos)
 PROFILE_DECADES = np.arange(-8.0, 4.01, 0.25)  # log10 s of a never-observed target DoF
 PRUNE = 1e-10  # posterior mass of the phase grid left out of the predictive moments
+REFINE_CACHE = 6  # refined phase grids (with their statistics) kept per held-out prefix
 
 
 class CalibrationWarning(RuntimeWarning):
@@ -199,13 +201,25 @@ def _stats_grid(Psi: np.ndarray, Y: np.ndarray):
     return A, b, np.sum(Y0 * Y0, axis=0), mask.sum(axis=0).astype(float)
 
 
+def _tri_inv(L: np.ndarray) -> np.ndarray:
+    """L^-1 of lower-triangular Cholesky factors L (g, n, n), by LAPACK's triangular inversion
+    (dtrtri, the first half of dpotri: the posterior covariance below is L^-T L^-1)."""
+    out = np.empty_like(L)
+    for k in range(L.shape[0]):
+        inv, info = lapack.dtrtri(L[k].T, lower=0)  # U = L^T (a Fortran-ordered view): U^-1 = L^-T
+        if info != 0:
+            raise np.linalg.LinAlgError(f"dtrtri failed (info {info}) on a posterior precision factor")
+        out[k] = inv.T
+    return out
+
+
 def _posterior(mu_o, Lam, logdet_S, st, noise):
     """log p(Y | alpha_g) (eq. 20-22) for every grid phase g, and the posterior of the weights
     (eq. 12-13) on demand, information form as `learn.e_step`.
 
     mu_o (oN,), Lam (oN, oN) prior precision, logdet_S its covariance's log-determinant,
     st = (A, b, c, n) of `_stats_grid`, noise (o,).
-    Returns ll (G,) and ``moments(sel)`` -> mean (g, oN), cov (g, oN, oN) of the grid points sel."""
+    Returns ll (G,) and ``moments(sel, Jt)``, see there."""
     A, b, c, n = st
     G, o, N = b.shape
     P = np.broadcast_to(Lam, (G, o * N, o * N)).copy()
@@ -215,22 +229,32 @@ def _posterior(mu_o, Lam, logdet_S, st, noise):
         L = np.linalg.cholesky(P)
     except np.linalg.LinAlgError:
         L = np.stack([chol(p, what="posterior precision in calibration") for p in P])
+    Li = _tri_inv(L)
     m = mu_o.reshape(o, N)
     Am = np.einsum("gknm,km->gkn", A, m)
     r = c[None] - 2.0 * np.einsum("kn,gkn->gk", m, b) + np.einsum("kn,gkn->gk", m, Am)
     cv = ((b - Am) / noise[None, :, None]).reshape(G, o * N)
-    y = np.linalg.solve(L, cv[..., None])[..., 0]
+    y = np.einsum("gij,gj->gi", Li, cv)  # L^-1 cv
     quad = np.sum(r / noise, axis=1) - np.sum(y * y, axis=1)
     logdet = float(np.sum(n * np.log(noise))) + logdet_S + logdet_from_chol(L)
     ll = -0.5 * (float(np.sum(n)) * LOG2PI + logdet + quad)  # eq. (21)-(22)
 
-    def moments(sel):
-        Linv = np.linalg.inv(L[sel])
-        C = np.matmul(np.swapaxes(Linv, 1, 2), Linv)
+    def moments(sel, Jt):
+        """J m (g, M) and Z = L^-1 Jt (g, oN, M) at the grid points sel, with Jt = J^T (oN, M), m
+        the posterior mean of the weights (eq. 13) and L the Cholesky factor of their posterior
+        precision P (eq. 12): J m = J P^-1 h = Z^T L^-1 h, and J C J^T = Z^T Z with C = P^-1."""
         h = Lam @ mu_o + (b[sel] / noise[None, :, None]).reshape(len(sel), o * N)  # eq. (13)
-        return np.einsum("gij,gj->gi", C, h), C
+        Ls = Li[sel]
+        Z = np.matmul(Ls, Jt)
+        return np.einsum("gkm,gk->gm", Z, np.einsum("gij,gj->gi", Ls, h)), Z
 
     return ll, moments
+
+
+def _lse(x: np.ndarray) -> float:
+    """log sum exp of a 1-D array (stable; numpy only, the hot loops call it thousands of times)."""
+    m = float(np.max(x))
+    return m + math.log(float(np.sum(np.exp(x - m)))) if np.isfinite(m) else m
 
 
 def _block_idx(dims, N):
@@ -241,7 +265,7 @@ def _block_idx(dims, N):
 def calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_floor, a_min,
               dims=None, target_dims=None, fractions=(0.3, 0.5, 0.7), noise_fixed=None, kappa_fixed=None,
               profile_targets: bool = False, n_grid: int = N_GRID, max_folds: int = MAX_FOLDS,
-              grid_rounds: int = 0, search: str = "sweep", kappa_start=None) -> dict:
+              grid_rounds: int = 0, search: str = "sweep", kappa_start=None, fold_moments=None) -> dict:
     """Choose the inference noise r (D,) and the prior strength kappa by leave-one-demo-out.
 
     Parameters
@@ -272,6 +296,9 @@ def calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_f
         fewer than 3 grid points, the phase is integrated again on ``n_grid`` points spanning
         those points plus one spacing on either side (the quadrature of an application that
         refines its phase samples, ``predict(refine=R)``)
+    fold_moments : callable or None, ``fold_moments(i, rest)`` -> (mean (D N,), S (D N, D N)): the
+        weight moments of the demos ``rest`` (all but the held-out demo i) behind its prior
+        N(mean, Sigma(kappa)) of K - 1 pseudo-demos; None: those of ``mus``, ``covs`` without demo i
 
     Returns
     -------
@@ -286,7 +313,7 @@ def calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_f
                       a_min=a_min, dims=dims, target_dims=target_dims, fractions=fractions,
                       noise_fixed=noise_fixed, kappa_fixed=kappa_fixed, profile_targets=profile_targets,
                       n_grid=n_grid, max_folds=max_folds, grid_rounds=int(grid_rounds), search=search,
-                      kappa_start=kappa_start)
+                      kappa_start=kappa_start, fold_moments=fold_moments)
 
 
 def _fractions_of(fractions, K):
@@ -304,7 +331,7 @@ def _fractions_of(fractions, K):
 
 def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_floor, a_min, dims,
                target_dims, fractions, noise_fixed, kappa_fixed, profile_targets, n_grid, max_folds,
-               grid_rounds, search, kappa_start) -> dict:
+               grid_rounds, search, kappa_start, fold_moments) -> dict:
     if search not in ("sweep", "climb"):
         raise UnknownNameError("calibration search", search, ("sweep", "climb"))
     t0 = time.perf_counter()
@@ -333,7 +360,7 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
         ar = a[rest]
         a_mean, a_var = float(ar.mean()), float(np.var(ar, ddof=1)) + alpha_floor
         g, lw = phase_grid(a_mean, a_var, n_grid, a_min=a_min, span=(float(ar.min()), float(ar.max())))
-        lw = lw - logsumexp(lw)  # normalised quadrature weights of p(alpha_j)
+        lw = lw - _lse(lw)  # normalised quadrature weights of p(alpha_j)
         Y = demos[i]
         T = Y.shape[0]
         Psi = basis(phase.z(g, T, dt))  # (G, T, N)
@@ -351,11 +378,15 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
             if rows.size == 0:
                 continue
             items.append((st, Psi[:, rows], np.where(tgt[rows], Y[rows][:, list(tdims)], 0.0), tgt[rows],
-                          m, rows))
+                          m, rows, {}))
             n_pred += int(tgt[rows].sum())
-        E = mus[rest] - mus[rest].mean(axis=0)
-        S_i = symmetrize((E.T @ E + sumC - covs[i]) / (K - 1))
-        data.append((mus[rest].mean(axis=0), S_i, lw, items, (a_mean, a_var, g[:, 0], Y)))
+        if fold_moments is None:
+            mu_i = mus[rest].mean(axis=0)
+            E = mus[rest] - mu_i
+            S_i = symmetrize((E.T @ E + sumC - covs[i]) / (K - 1))
+        else:
+            mu_i, S_i = fold_moments(int(i), rest)
+        data.append((mu_i, S_i, lw, items, (a_mean, a_var, g[:, 0], Y)))
     prior_cache: dict = {}
 
     def priors(kappa):
@@ -388,35 +419,41 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
         out = []
         for (mu_i, _, lw0, items, (a_mean, a_var, g0, Y)), (Lam_o, ld_o, J, Sc) in zip(data, priors(kappa)):
             res = []
-            Jb = J.reshape(nT, N, -1)
+            Jt = np.ascontiguousarray(J.T)
             T = Y.shape[0]
-            for st, Pr, Yr, tg, m, rows in items:
-                grid, lw = g0, lw0
+            for st, Pr, Yr, tg, m, rows, rcache in items:
+                grid, lw, path = g0, lw0, ()
                 for rnd in range(grid_rounds + 1):
                     ll, moments = _posterior(mu_i[oi], Lam_o, ld_o, st, no)
                     lwp = ll + lw
-                    w = np.exp(lwp - logsumexp(lwp))  # eq. (19)
+                    w = np.exp(lwp - _lse(lwp))  # eq. (19)
                     order = np.argsort(-w, kind="stable")
                     keep = order[:int(np.searchsorted(np.cumsum(w[order]), 1.0 - PRUNE)) + 1]
                     if rnd == grid_rounds or keep.size >= 3:
                         break
-                    h = grid[1] - grid[0]  # the posterior is not resolved: integrate again, finer
-                    lo = max(float(grid[keep].min() - h), a_min)
-                    hi = max(float(grid[keep].max() + h), lo * (1 + 1e-9))
-                    grid = np.linspace(lo, hi, n_grid)
-                    lw = -0.5 * (grid - a_mean) ** 2 / a_var
-                    lw = lw - logsumexp(lw)
-                    z = phase.z(grid[:, None], T, dt)
-                    st = _stats_grid(basis(z[:, :m]), Y[:m, list(dims)])
-                    Pr = basis(z[:, rows])
+                    # the posterior is not resolved: integrate again, finer. The new grid depends
+                    # only on the kept points' index range, so its statistics are cached by that path
+                    path = path + ((int(keep.min()), int(keep.max())),)
+                    if path not in rcache:
+                        h = grid[1] - grid[0]
+                        lo = max(float(grid[keep].min() - h), a_min)
+                        hi = max(float(grid[keep].max() + h), lo * (1 + 1e-9))
+                        gr = np.linspace(lo, hi, n_grid)
+                        lwr = -0.5 * (gr - a_mean) ** 2 / a_var
+                        z = phase.z(gr[:, None], T, dt)
+                        if len(rcache) >= REFINE_CACHE:
+                            rcache.pop(next(iter(rcache)))
+                        rcache[path] = (gr, lwr - _lse(lwr), _stats_grid(basis(z[:, :m]), Y[:m, list(dims)]),
+                                        basis(z[:, rows]))
+                    grid, lw, st, Pr = rcache[path]
                 wk = w[keep] / w[keep].sum()
                 P = Pr[keep]  # (g, R, N)
                 g = keep.size
-                m_o, C_o = moments(keep)
-                mw = (mu_i[ti] + (m_o - mu_i[oi]) @ J.T).reshape(g, nT, N)
+                Jm, Z = moments(keep, Jt)
+                mw = (mu_i[ti] - J @ mu_i[oi] + Jm).reshape(g, nT, N)  # conditional mean of the targets' weights
                 means = np.matmul(P, np.swapaxes(mw, 1, 2))  # (g, R, nT), eq. (25)
-                JC = np.matmul(J, C_o).reshape(g, nT, N, -1)
-                Cd = np.matmul(JC, np.swapaxes(Jb, 1, 2)) + Sc  # (g, nT, N, N)
+                Zd = np.transpose(Z.reshape(g, -1, nT, N), (0, 2, 3, 1))  # (g, nT, N, oN)
+                Cd = np.matmul(Zd, np.swapaxes(Zd, 2, 3)) + Sc  # J C J^T per target DoF (g, nT, N, N)
                 var0 = np.swapaxes(np.sum(np.matmul(P[:, None], Cd) * P[:, None], axis=-1), 1, 2)  # eq. (26)
                 mean = np.einsum("g,grd->rd", wk, means)  # eq. (23)
                 A = np.einsum("g,grd->rd", wk, np.maximum(var0, 0.0) + (means - mean) ** 2)  # eq. (24)
@@ -591,4 +628,5 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
             "log10_s": float(ls) if search_s else None,
             "log10_s_dof": [float(x) for x in ls_dof] if (search_s or prof) else None,
             "log10_kappa": float(lk) if kappa_fixed is None else None, "edge": edge,
-            "noise_at_floor": floor, "search": search}
+            "noise_at_floor": floor, "search": search,
+            "trace": [[k[0], k[1], list(k[2]), v] for k, v in results.items()]}

@@ -258,7 +258,7 @@ class ProMP:
             tol: float | None = 1e-7, rng=None, calibrate: bool = True, calibrate_dims=None,
             calibrate_fractions=(0.3, 0.5, 0.7), calibrate_target_dims=None,
             calibrate_refine: int = 0, calibrate_search: str = "sweep",
-            calibrate_max_folds: int = calib.MAX_FOLDS) -> "ProMP":
+            calibrate_max_folds: int = calib.MAX_FOLDS, calibrate_loo="shared") -> "ProMP":
         """Learn mu_w, Sigma_w, sigma_d^2 and the phase distribution from demos.
 
         Parameters
@@ -362,13 +362,51 @@ class ProMP:
         self.cov_prior_ = float(kappa_em)
         self._calibrate(Ys, dt, stats, bool(calibrate), calibrate_dims, calibrate_fractions,
                         calibrate_target_dims, int(calibrate_refine), calibrate_search, int(calibrate_max_folds),
-                        floor=floor,
+                        floor=floor, loo=calibrate_loo,
                         max_iter=int(max_iter), tol=tol)
         self._cond_cache = {}
         return self
 
+    def _fold_moments(self, stats, mu, Sigma, noise, noise_fixed, loo, floor, max_iter, tol, fold_fits=None):
+        """``fold_moments`` of `calibrate.calibrate`, the weight moments behind each held-out demo's
+        prior: None for ``loo="shared"`` (the moments of the EM on all demos, the held-out demo's
+        own removed); for ``"exact"`` the fit's procedure repeated on the K - 1 other demos (EM from
+        the least-squares start, `fit`'s ``max_iter`` and ``tol``; with ``fold_fits`` given, a dict
+        filled with each fold's result, the fixed-noise refit warm-started at that fold's result
+        instead); for an int n, n EM iterations on the K - 1 other demos warm-started at (mu,
+        Sigma, noise) (the noise as ``noise_fixed``)."""
+        if loo == "shared":
+            return None
+        D = self.n_dofs
+
+        def fm(i, rest):
+            st = [stats[j] for j in rest]
+            if loo != "exact":
+                res = learn.em_single(st, mu, Sigma, noise, target_var=self.cov_prior_target_,
+                                      kappa=self.cov_prior_, noise_fixed=noise_fixed, noise_floor=floor,
+                                      max_iter=int(loo), tol=None)
+            elif fold_fits is not None and i in fold_fits:  # the refit of stage 2, on this fold's fit
+                r0 = fold_fits[i]
+                res = learn.em_single(st, r0.mu, r0.Sigma, noise_fixed, target_var=self.cov_prior_target_,
+                                      kappa=self.cov_prior_, noise_fixed=noise_fixed, noise_floor=floor,
+                                      max_iter=max_iter, tol=tol)
+            else:
+                W = (learn.fit_lstsq if self.method_ == "lstsq" else learn.init_from_lstsq)(st, ridge=self.ridge)
+                mu0, S0, _ = learn.gaussian_from_weights(W, D, kappa=self.cov_prior_,
+                                                         target_var=self.cov_prior_target_)
+                n0 = noise_fixed.copy() if noise_fixed is not None else learn.residual_noise(st, W, floor)
+                res = learn.em_single(st, mu0, S0, n0, target_var=self.cov_prior_target_, kappa=self.cov_prior_,
+                                      noise_fixed=noise_fixed, noise_floor=floor,
+                                      max_iter=0 if self.method_ == "lstsq" else max_iter, tol=tol)
+                if fold_fits is not None:
+                    fold_fits[i] = res
+            m, c = calib.weight_moments(st, res.mu, res.Sigma, res.noise)
+            return m.mean(axis=0), calib.scatter(m, c)
+
+        return fm
+
     def _calibrate(self, Ys, dt, stats, on, dims, fractions, target_dims, rounds, search, max_folds, *, floor,
-                   max_iter,
+                   loo="shared", max_iter,
                    tol) -> None:
         """Set the observation model of inference (see `fit`'s ``calibrate``).
 
@@ -416,8 +454,11 @@ class ProMP:
         a_floor = (1e-3 * float(np.mean(np.abs(a_cal)))) ** 2
         kw = dict(alpha_floor=a_floor, a_min=1.0 / self.max_duration_, dims=dims, fractions=fractions,
                   target_dims=target_dims, grid_rounds=rounds, search=search, max_folds=max_folds)
+        fold_fits: dict = {}
+        fm = self._fold_moments(stats, self.mu_w_, self.Sigma_w_, self.noise_var_, self.noise_var, loo, floor,
+                                max_iter, tol, fold_fits)
         rec = calib.calibrate(Ys, dt, self.basis_, LinearPhase(), mus, covs, self.cov_prior_target_, a_cal,
-                              noise_fixed=self.noise_var, kappa_fixed=self.cov_prior, **kw)
+                              noise_fixed=self.noise_var, kappa_fixed=self.cov_prior, fold_moments=fm, **kw)
         r = np.asarray(rec["noise_var"], dtype=float)
         mu_p = self.mu_w_
         if self.noise_var is None:  # 2. the weight distribution under the predictive noise
@@ -431,10 +472,14 @@ class ProMP:
             mus, covs = calib.weight_moments(stats, res.mu, res.Sigma, r_fit)
             rec["refit_iter"] = int(res.n_iter)
             if self.cov_prior is None or never:  # 3. kappa (and the never-observed noise) again
+                fm = self._fold_moments(stats, res.mu, res.Sigma, r_fit, r_fit, loo, floor, max_iter, tol,
+                                        fold_fits)
                 rec2 = calib.calibrate(Ys, dt, self.basis_, LinearPhase(), mus, covs, self.cov_prior_target_,
                                        a_cal, noise_fixed=r, kappa_fixed=self.cov_prior, profile_targets=True,
+                                       fold_moments=fm,
                                        kappa_start=rec["prior_strength"] if search == "climb" else None, **kw)
                 r = np.asarray(rec2["noise_var"], dtype=float)
+                rec["trace_refit"] = rec2["trace"]
                 for k in ("prior_strength", "score", "log10_kappa", "edge"):
                     rec[k] = rec2[k] if k != "edge" else rec[k] + rec2[k]
                 if never:
