@@ -97,18 +97,22 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--quick", action="store_true", help="defaults and calibrate=False only")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="time each fit this many times (alternating) and report the least CPU time")
     args = ap.parse_args(argv)
     print("seed | condition | median alpha error | RMSE unobserved half | +-2 sigma coverage")
     for seed in args.seeds:
         train, test = dataset(seed)
-        t0, c0 = time.perf_counter(), time.process_time()
-        m0 = ProMP(2, n_basis=20).fit(train, DT, calibrate=False)
-        t_fit, c_fit = time.perf_counter() - t0, time.process_time() - c0
-        with warnings.catch_warnings(record=True) as wl:
-            warnings.simplefilter("always")
+        t_fit = c_fit = t_cal = c_cal = float("inf")
+        for _ in range(max(1, args.repeat)):  # the least of repeated timings: the machine is shared
             t0, c0 = time.perf_counter(), time.process_time()
-            m = ProMP(2, n_basis=20).fit(train, DT)
-            t_cal, c_cal = time.perf_counter() - t0, time.process_time() - c0
+            m0 = ProMP(2, n_basis=20).fit(train, DT, calibrate=False)
+            t_fit, c_fit = min(t_fit, time.perf_counter() - t0), min(c_fit, time.process_time() - c0)
+            with warnings.catch_warnings(record=True) as wl:
+                warnings.simplefilter("always")
+                t0, c0 = time.perf_counter(), time.process_time()
+                m = ProMP(2, n_basis=20).fit(train, DT)
+                t_cal, c_cal = min(t_cal, time.perf_counter() - t0), min(c_cal, time.process_time() - c0)
         c = m.calibration_
         conds = [
             ("defaults (calibrated)", m, {}),

@@ -265,7 +265,8 @@ def _block_idx(dims, N):
 def calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_floor, a_min,
               dims=None, target_dims=None, fractions=(0.3, 0.5, 0.7), noise_fixed=None, kappa_fixed=None,
               profile_targets: bool = False, n_grid: int = N_GRID, max_folds: int = MAX_FOLDS,
-              grid_rounds: int = 0, search: str = "sweep", kappa_start=None, fold_moments=None) -> dict:
+              grid_rounds: int = 0, search: str = "climb", kappa_start=None, fold_moments=None,
+              setup=None) -> dict:
     """Choose the inference noise r (D,) and the prior strength kappa by leave-one-demo-out.
 
     Parameters
@@ -299,6 +300,9 @@ def calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_f
     fold_moments : callable or None, ``fold_moments(i, rest)`` -> (mean (D N,), S (D N, D N)): the
         weight moments of the demos ``rest`` (all but the held-out demo i) behind its prior
         N(mean, Sigma(kappa)) of K - 1 pseudo-demos; None: those of ``mus``, ``covs`` without demo i
+    setup : dict or None, a cache of the held-out demos' phase grids and grid statistics, shared
+        by calls on the same demos, alphas, basis, ``dims`` and ``target_dims`` (`ProMP.fit`'s two
+        passes); they depend on none of the moments
 
     Returns
     -------
@@ -313,7 +317,7 @@ def calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_f
                       a_min=a_min, dims=dims, target_dims=target_dims, fractions=fractions,
                       noise_fixed=noise_fixed, kappa_fixed=kappa_fixed, profile_targets=profile_targets,
                       n_grid=n_grid, max_folds=max_folds, grid_rounds=int(grid_rounds), search=search,
-                      kappa_start=kappa_start, fold_moments=fold_moments)
+                      kappa_start=kappa_start, fold_moments=fold_moments, setup=setup)
 
 
 def _fractions_of(fractions, K):
@@ -331,7 +335,7 @@ def _fractions_of(fractions, K):
 
 def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_floor, a_min, dims,
                target_dims, fractions, noise_fixed, kappa_fixed, profile_targets, n_grid, max_folds,
-               grid_rounds, search, kappa_start, fold_moments) -> dict:
+               grid_rounds, search, kappa_start, fold_moments, setup) -> dict:
     if search not in ("sweep", "climb"):
         raise UnknownNameError("calibration search", search, ("sweep", "climb"))
     t0 = time.perf_counter()
@@ -357,36 +361,46 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
     n_pred = 0
     for i in folds:
         rest = np.delete(np.arange(K), i)
-        ar = a[rest]
-        a_mean, a_var = float(ar.mean()), float(np.var(ar, ddof=1)) + alpha_floor
-        g, lw = phase_grid(a_mean, a_var, n_grid, a_min=a_min, span=(float(ar.min()), float(ar.max())))
-        lw = lw - _lse(lw)  # normalised quadrature weights of p(alpha_j)
-        Y = demos[i]
-        T = Y.shape[0]
-        Psi = basis(phase.z(g, T, dt))  # (G, T, N)
-        items = []
-        for f in fr_of[i]:
-            m = max(1, int(round(f * T)))
-            st = _stats_grid(Psi[:, :m], Y[:m, list(dims)])
-            # targets: every observed entry of the target DoFs that is not evidence (rows >= m of
-            # the observed DoFs, all rows of the others), scored on at most MAX_ROWS evenly spaced rows
-            tgt = ~np.isnan(Y[:, list(tdims)])
-            tgt[:m, obs_cols] = False
-            rows = np.flatnonzero(tgt.any(axis=1))
-            if rows.size > MAX_ROWS:
-                rows = rows[np.unique(np.round(np.linspace(0, rows.size - 1, MAX_ROWS)).astype(int))]
-            if rows.size == 0:
-                continue
-            items.append((st, Psi[:, rows], np.where(tgt[rows], Y[rows][:, list(tdims)], 0.0), tgt[rows],
-                          m, rows, {}))
-            n_pred += int(tgt[rows].sum())
+        skey = (int(i), n_grid, tuple(fr_of[i]))
+        if setup is not None and skey in setup:  # the phase grids and statistics of an earlier call
+            lw, items, extra, n_i = setup[skey]
+        else:
+            ar = a[rest]
+            a_mean, a_var = float(ar.mean()), float(np.var(ar, ddof=1)) + alpha_floor
+            g, lw = phase_grid(a_mean, a_var, n_grid, a_min=a_min, span=(float(ar.min()), float(ar.max())))
+            lw = lw - _lse(lw)  # normalised quadrature weights of p(alpha_j)
+            Y = demos[i]
+            T = Y.shape[0]
+            Psi = basis(phase.z(g, T, dt))  # (G, T, N)
+            items = []
+            n_i = 0
+            for f in fr_of[i]:
+                m = max(1, int(round(f * T)))
+                st = _stats_grid(Psi[:, :m], Y[:m, list(dims)])
+                # targets: every observed entry of the target DoFs that is not evidence (rows >= m
+                # of the observed DoFs, all rows of the others), scored on at most MAX_ROWS evenly
+                # spaced rows
+                tgt = ~np.isnan(Y[:, list(tdims)])
+                tgt[:m, obs_cols] = False
+                rows = np.flatnonzero(tgt.any(axis=1))
+                if rows.size > MAX_ROWS:
+                    rows = rows[np.unique(np.round(np.linspace(0, rows.size - 1, MAX_ROWS)).astype(int))]
+                if rows.size == 0:
+                    continue
+                items.append((st, Psi[:, rows], np.where(tgt[rows], Y[rows][:, list(tdims)], 0.0), tgt[rows],
+                              m, rows, {}))
+                n_i += int(tgt[rows].sum())
+            extra = (a_mean, a_var, g[:, 0], Y)
+            if setup is not None:
+                setup[skey] = (lw, items, extra, n_i)
+        n_pred += n_i
         if fold_moments is None:
             mu_i = mus[rest].mean(axis=0)
             E = mus[rest] - mu_i
             S_i = symmetrize((E.T @ E + sumC - covs[i]) / (K - 1))
         else:
             mu_i, S_i = fold_moments(int(i), rest)
-        data.append((mu_i, S_i, lw, items, (a_mean, a_var, g[:, 0], Y)))
+        data.append((mu_i, S_i, lw, items, extra))
     prior_cache: dict = {}
 
     def priors(kappa):

@@ -257,7 +257,7 @@ class ProMP:
     def fit(self, demos, dt: float, *, method: str = "em", max_iter: int = 100,
             tol: float | None = 1e-7, rng=None, calibrate: bool = True, calibrate_dims=None,
             calibrate_fractions=(0.3, 0.5, 0.7), calibrate_target_dims=None,
-            calibrate_refine: int = 0, calibrate_search: str = "sweep",
+            calibrate_refine: int = 0, calibrate_search: str = "climb",
             calibrate_max_folds: int = calib.MAX_FOLDS, calibrate_loo="shared") -> "ProMP":
         """Learn mu_w, Sigma_w, sigma_d^2 and the phase distribution from demos.
 
@@ -285,7 +285,7 @@ class ProMP:
             observed: their noise only widens their predicted band and is chosen per DoF
         calibrate_refine : int, rounds of phase-grid refinement in the calibration (default 0, as
             ``predict(refine=0)``); an application that predicts with ``refine=R`` passes R
-        calibrate_search : "sweep" (default) or "climb" (fewer evaluations; see `calibrate.calibrate`)
+        calibrate_search : "climb" (default) or "sweep" (every decade; see `calibrate.calibrate`)
         calibrate_max_folds : int, held-out demos scored at most (evenly spaced over the demos)
 
         Returns
@@ -453,7 +453,8 @@ class ProMP:
             a_cal = np.array([[1.0 / d] for d in self.durations_])
         a_floor = (1e-3 * float(np.mean(np.abs(a_cal)))) ** 2
         kw = dict(alpha_floor=a_floor, a_min=1.0 / self.max_duration_, dims=dims, fractions=fractions,
-                  target_dims=target_dims, grid_rounds=rounds, search=search, max_folds=max_folds)
+                  target_dims=target_dims, grid_rounds=rounds, search=search, max_folds=max_folds,
+                  setup={})  # the held-out grids and their statistics, shared by the two passes
         fold_fits: dict = {}
         fm = self._fold_moments(stats, self.mu_w_, self.Sigma_w_, self.noise_var_, self.noise_var, loo, floor,
                                 max_iter, tol, fold_fits)
