@@ -297,9 +297,10 @@ def calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_f
         fewer than 3 grid points, the phase is integrated again on ``n_grid`` points spanning
         those points plus one spacing on either side (the quadrature of an application that
         refines its phase samples, ``predict(refine=R)``)
-    fold_moments : callable or None, ``fold_moments(i, rest)`` -> (mean (D N,), S (D N, D N)): the
-        weight moments of the demos ``rest`` (all but the held-out demo i) behind its prior
-        N(mean, Sigma(kappa)) of K - 1 pseudo-demos; None: those of ``mus``, ``covs`` without demo i
+    fold_moments : callable or None, ``fold_moments(i, rest)`` -> (mean (D N,), S (D N, D N)[, T
+        (D,)]): the weight moments of the demos ``rest`` (all but the held-out demo i) behind its
+        prior N(mean, Sigma(kappa)) of K - 1 pseudo-demos (with the prior's per-DoF scale T,
+        default ``target_var``); None: those of ``mus``, ``covs`` without demo i
     setup : dict or None, a cache of the held-out demos' phase grids and grid statistics, shared
         by calls on the same demos, alphas, basis, ``dims`` and ``target_dims`` (`ProMP.fit`'s two
         passes); they depend on none of the moments
@@ -398,16 +399,18 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
             mu_i = mus[rest].mean(axis=0)
             E = mus[rest] - mu_i
             S_i = symmetrize((E.T @ E + sumC - covs[i]) / (K - 1))
+            tv_i = target_var
         else:
-            mu_i, S_i = fold_moments(int(i), rest)
-        data.append((mu_i, S_i, lw, items, extra))
+            mu_i, S_i, *tv = fold_moments(int(i), rest)
+            tv_i = tv[0] if tv else target_var
+        data.append((mu_i, (S_i, tv_i), lw, items, extra))
     prior_cache: dict = {}
 
     def priors(kappa):
         if kappa not in prior_cache:
             out = []
-            for mu_i, S_i, *_ in data:
-                Sig = shrunk(S_i, target_var, K - 1, kappa)
+            for mu_i, (S_i, tv_i), *_ in data:
+                Sig = shrunk(S_i, tv_i, K - 1, kappa)
                 Lo = chol(Sig[np.ix_(oi, oi)], what="leave-one-out Sigma_w (observed block)")
                 Lam_o = inv_from_chol(Lo)
                 J = Sig[ti][:, oi] @ Lam_o  # w_t = mu_t + J (w_o - mu_o) + eps (Gaussian conditioning)
@@ -448,18 +451,21 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
                     # the posterior is not resolved: integrate again, finer. The new grid depends
                     # only on the kept points' index range, so its statistics are cached by that path
                     path = path + ((int(keep.min()), int(keep.max())),)
-                    if path not in rcache:
+                    entry = rcache.get(path)
+                    if entry is None:
                         h = grid[1] - grid[0]
                         lo = max(float(grid[keep].min() - h), a_min)
                         hi = max(float(grid[keep].max() + h), lo * (1 + 1e-9))
                         gr = np.linspace(lo, hi, n_grid)
                         lwr = -0.5 * (gr - a_mean) ** 2 / a_var
                         z = phase.z(gr[:, None], T, dt)
-                        if len(rcache) >= REFINE_CACHE:
-                            rcache.pop(next(iter(rcache)))
-                        rcache[path] = (gr, lwr - _lse(lwr), _stats_grid(basis(z[:, :m]), Y[:m, list(dims)]),
-                                        basis(z[:, rows]))
-                    grid, lw, st, Pr = rcache[path]
+                        entry = (gr, lwr - _lse(lwr), _stats_grid(basis(z[:, :m]), Y[:m, list(dims)]),
+                                 basis(z[:, rows]))
+                        if REFINE_CACHE > 0:
+                            while len(rcache) >= REFINE_CACHE:
+                                rcache.pop(next(iter(rcache)))
+                            rcache[path] = entry
+                    grid, lw, st, Pr = entry
                 wk = w[keep] / w[keep].sum()
                 P = Pr[keep]  # (g, R, N)
                 g = keep.size

@@ -367,41 +367,44 @@ class ProMP:
         self._cond_cache = {}
         return self
 
-    def _fold_moments(self, stats, mu, Sigma, noise, noise_fixed, loo, floor, max_iter, tol, fold_fits=None):
+    def _fold_moments(self, stats, mu, Sigma, noise, noise_fixed, loo, floor, max_iter, tol, *, record=None,
+                      warm=None):
         """``fold_moments`` of `calibrate.calibrate`, the weight moments behind each held-out demo's
         prior: None for ``loo="shared"`` (the moments of the EM on all demos, the held-out demo's
-        own removed); for ``"exact"`` the fit's procedure repeated on the K - 1 other demos (EM from
-        the least-squares start, `fit`'s ``max_iter`` and ``tol``; with ``fold_fits`` given, a dict
-        filled with each fold's result, the fixed-noise refit warm-started at that fold's result
-        instead); for an int n, n EM iterations on the K - 1 other demos warm-started at (mu,
-        Sigma, noise) (the noise as ``noise_fixed``)."""
+        own removed); for ``"exact"`` `fit`'s procedure repeated on the K - 1 other demos (the
+        least-squares start, its prior scale T, the EM with `fit`'s ``max_iter`` and ``tol``: the
+        moments of ``ProMP.fit(other demos, calibrate=False)``; each fold's fit goes to the dict
+        ``record``), or, with ``warm`` (such a dict), the fixed-noise refit warm-started at the
+        fold's own fit; for
+        an int n, n EM iterations on the K - 1 other demos warm-started at (mu, Sigma, noise)."""
         if loo == "shared":
             return None
         D = self.n_dofs
+        kappa = self.cov_prior_
 
         def fm(i, rest):
             st = [stats[j] for j in rest]
+            tv = self.cov_prior_target_
             if loo != "exact":
-                res = learn.em_single(st, mu, Sigma, noise, target_var=self.cov_prior_target_,
-                                      kappa=self.cov_prior_, noise_fixed=noise_fixed, noise_floor=floor,
-                                      max_iter=int(loo), tol=None)
-            elif fold_fits is not None and i in fold_fits:  # the refit of stage 2, on this fold's fit
-                r0 = fold_fits[i]
-                res = learn.em_single(st, r0.mu, r0.Sigma, noise_fixed, target_var=self.cov_prior_target_,
-                                      kappa=self.cov_prior_, noise_fixed=noise_fixed, noise_floor=floor,
-                                      max_iter=max_iter, tol=tol)
-            else:
+                res = learn.em_single(st, mu, Sigma, noise, target_var=tv, kappa=kappa, noise_fixed=noise_fixed,
+                                      noise_floor=floor, max_iter=int(loo), tol=None)
+            elif warm is not None:  # the refit of the second pass, on this fold's own fit
+                r0, tv = warm[i]
+                res = learn.em_single(st, r0.mu, r0.Sigma, noise_fixed, target_var=tv, kappa=kappa,
+                                      noise_fixed=noise_fixed, noise_floor=floor, max_iter=max_iter, tol=tol)
+            else:  # as fit: the least-squares start, the prior scale of these demos, the EM
                 W = (learn.fit_lstsq if self.method_ == "lstsq" else learn.init_from_lstsq)(st, ridge=self.ridge)
-                mu0, S0, _ = learn.gaussian_from_weights(W, D, kappa=self.cov_prior_,
-                                                         target_var=self.cov_prior_target_)
+                mu0, S0, tv = learn.gaussian_from_weights(W, D, kappa=kappa)
+                if kappa == 0:
+                    tv = np.maximum(np.diag(S0).reshape(D, -1).mean(axis=1), 1e-12)
                 n0 = noise_fixed.copy() if noise_fixed is not None else learn.residual_noise(st, W, floor)
-                res = learn.em_single(st, mu0, S0, n0, target_var=self.cov_prior_target_, kappa=self.cov_prior_,
-                                      noise_fixed=noise_fixed, noise_floor=floor,
-                                      max_iter=0 if self.method_ == "lstsq" else max_iter, tol=tol)
-                if fold_fits is not None:
-                    fold_fits[i] = res
+                res = learn.em_single(st, mu0, S0, n0, target_var=tv, kappa=kappa, noise_fixed=noise_fixed,
+                                      noise_floor=floor, max_iter=0 if self.method_ == "lstsq" else max_iter,
+                                      tol=tol)
+                if record is not None:
+                    record[i] = (res, tv)
             m, c = calib.weight_moments(st, res.mu, res.Sigma, res.noise)
-            return m.mean(axis=0), calib.scatter(m, c)
+            return m.mean(axis=0), calib.scatter(m, c), tv
 
         return fm
 
@@ -457,7 +460,7 @@ class ProMP:
                   setup={})  # the held-out grids and their statistics, shared by the two passes
         fold_fits: dict = {}
         fm = self._fold_moments(stats, self.mu_w_, self.Sigma_w_, self.noise_var_, self.noise_var, loo, floor,
-                                max_iter, tol, fold_fits)
+                                max_iter, tol, record=fold_fits)
         rec = calib.calibrate(Ys, dt, self.basis_, LinearPhase(), mus, covs, self.cov_prior_target_, a_cal,
                               noise_fixed=self.noise_var, kappa_fixed=self.cov_prior, fold_moments=fm, **kw)
         r = np.asarray(rec["noise_var"], dtype=float)
@@ -474,7 +477,7 @@ class ProMP:
             rec["refit_iter"] = int(res.n_iter)
             if self.cov_prior is None or never:  # 3. kappa (and the never-observed noise) again
                 fm = self._fold_moments(stats, res.mu, res.Sigma, r_fit, r_fit, loo, floor, max_iter, tol,
-                                        fold_fits)
+                                        warm=fold_fits)
                 rec2 = calib.calibrate(Ys, dt, self.basis_, LinearPhase(), mus, covs, self.cov_prior_target_,
                                        a_cal, noise_fixed=r, kappa_fixed=self.cov_prior, profile_targets=True,
                                        fold_moments=fm,

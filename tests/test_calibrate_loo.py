@@ -1,0 +1,156 @@
+"""Leave-one-out priors of the calibration (promp/calibrate.py, ``fit(calibrate_loo=...)``) and the
+numerics of its scoring."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+from handover_sim.promp import ProMP, learn
+from handover_sim.promp import calibrate as calib
+from handover_sim.promp.calibrate import CalibrationWarning
+from handover_sim.promp.phase import LinearPhase
+
+DT = 0.02
+
+
+def _demos(K, seed=0):
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(K):
+        T = int(rng.integers(50, 80))
+        t = np.linspace(0, 1, T)
+        a, b = 1 + 0.1 * rng.standard_normal(2)
+        Y = np.stack([a * np.sin(2 * np.pi * t), b * np.cos(np.pi * t)], 1)
+        Y += 0.02 * np.sin(2 * np.pi * 7 * t + rng.uniform(0, 6))[:, None]  # outside a 6-basis span
+        out.append(Y + 1e-3 * rng.standard_normal(Y.shape))
+    return out
+
+
+def _capture(monkeypatch):
+    """Record every call of calibrate.calibrate made by ProMP.fit (args, kwargs, result)."""
+    calls = []
+    real = calib.calibrate
+
+    def spy(*a, **kw):
+        out = real(*a, **kw)
+        calls.append((a, kw, out))
+        return out
+
+    monkeypatch.setattr(calib, "calibrate", spy)
+    return calls
+
+
+def _fit(demos, **kw):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CalibrationWarning)
+        return ProMP(2, n_basis=6).fit(demos, DT, **kw)
+
+
+def test_exact_fold_moments_are_those_of_a_fit_on_the_other_demos(monkeypatch):
+    demos = _demos(6)
+    calls = _capture(monkeypatch)
+    _fit(demos, calibrate_loo="exact")
+    fm = calls[0][1]["fold_moments"]  # the first pass: priors of the EM on the other demos
+    for i in (0, 3):
+        rest = [j for j in range(6) if j != i]
+        mean, S, tv = fm(i, np.array(rest))
+        m = ProMP(2, n_basis=6).fit([demos[j] for j in rest], DT, calibrate=False)
+        stats = [learn.demo_stats(m.basis_(LinearPhase().z(a, demos[j].shape[0], DT)[0]), demos[j])
+                 for a, j in zip(m.alphas_, rest)]
+        mus, covs = calib.weight_moments(stats, m.mu_w_, m.Sigma_w_, m.noise_var_)
+        # the same computation in another order (a separate model): equal to rounding
+        np.testing.assert_allclose(mean, mus.mean(axis=0), rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(S, calib.scatter(mus, covs), rtol=1e-8, atol=1e-14)
+        np.testing.assert_allclose(tv, m.cov_prior_target_, rtol=1e-12)
+
+
+def test_shared_moments_leak_the_held_out_demo_and_exact_removes_it(monkeypatch):
+    """The shared EM's moments saw the held-out demo, so its held-out score is optimistic: higher
+    than the exact leave-one-out score at the same (noise, kappa). Here (6 demos, 12 weights) by
+    about 0.013 nats per predicted value: the test asks for 1e-3, far above the score's rounding
+    (1e-10 relative, the equality tests of this file). One warm-started EM iteration per fold
+    (``calibrate_loo=1``) lies between the two: it removes part of the leakage."""
+    demos = _demos(6)
+    calls = _capture(monkeypatch)
+    m = _fit(demos)
+    a, kw, rec = calls[0]
+    chosen = dict(kw, noise_fixed=np.asarray(rec["noise_var"]), kappa_fixed=rec["prior_strength"])
+    chosen.pop("setup")
+    scores = {}
+    for loo in ("shared", "exact", 1):
+        fm = m._fold_moments(_stats(m, demos), m.mu_w_, m.Sigma_w_, m.noise_var_, None, loo,
+                             1e-8 * np.nanvar(np.concatenate(demos), axis=0), 100, 1e-7)
+        scores[loo] = calib.calibrate(*a, **dict(chosen, fold_moments=fm))["score"]
+    assert scores["shared"] - scores["exact"] > 1e-3
+    assert scores["exact"] < scores[1] < scores["shared"]
+
+
+def _stats(m, demos):
+    return [learn.demo_stats(m.basis_(LinearPhase().z(a, Y.shape[0], DT)[0]), Y) for a, Y in zip(m.alphas_, demos)]
+
+
+def test_shared_fold_moments_given_explicitly_change_nothing(monkeypatch):
+    demos = _demos(6)
+    calls = _capture(monkeypatch)
+    _fit(demos)
+    a, kw, rec = calls[0]
+    mus, covs = a[4], a[5]
+
+    def fm(i, rest):
+        E = mus[rest] - mus[rest].mean(axis=0)
+        return mus[rest].mean(axis=0), (E.T @ E + covs[rest].sum(axis=0)) / len(rest)
+
+    kw = dict(kw, setup=None)
+    ref = calib.calibrate(*a, **kw)
+    out = calib.calibrate(*a, **dict(kw, fold_moments=fm))
+    np.testing.assert_allclose(out["noise_var"], ref["noise_var"], rtol=0)
+    assert out["prior_strength"] == ref["prior_strength"]
+    assert out["score"] == pytest.approx(ref["score"], rel=1e-10)
+
+
+def test_shared_setup_and_refined_grid_cache_change_nothing(monkeypatch):
+    """The grids shared by fit's two passes and the refined grids cached per prefix give the
+    scores of a computation without them (to rounding)."""
+    demos = _demos(6)
+    calls = _capture(monkeypatch)
+    _fit(demos, calibrate_refine=3)
+    a, kw, rec = calls[0]
+    a2, kw2, rec2 = calls[1]
+    assert kw["setup"] is kw2["setup"] and kw["setup"]  # the second pass reused the first's grids
+    monkeypatch.setattr(calib, "REFINE_CACHE", 0)
+    fresh = calib.calibrate(*a2, **dict(kw2, setup=None))
+    assert fresh["prior_strength"] == rec2["prior_strength"]
+    np.testing.assert_allclose(fresh["noise_var"], rec2["noise_var"], rtol=0)
+    assert fresh["score"] == pytest.approx(rec2["score"], rel=1e-10)
+
+
+def test_posterior_moments_by_triangular_inverse_match_a_direct_solve():
+    rng = np.random.default_rng(3)
+    G, o, N = 5, 2, 4
+    Psi = rng.random((G, 30, N))
+    Y = rng.standard_normal((30, o))
+    st = calib._stats_grid(Psi, Y)
+    X = rng.standard_normal((o * N, o * N))
+    Sig = X @ X.T + np.eye(o * N)
+    Lam = np.linalg.solve(Sig, np.eye(o * N))
+    mu = rng.standard_normal(o * N)
+    noise = np.array([0.3, 0.1])
+    Jt = rng.standard_normal((o * N, 7))
+    ll, moments = calib._posterior(mu, Lam, float(np.linalg.slogdet(Sig)[1]), st, noise)
+    sel = np.array([0, 2, 4])
+    Jm, Z = moments(sel, Jt)
+    A, b, _, _ = st
+    for k, g in enumerate(sel):
+        P = Lam.copy()
+        for d in range(o):
+            P[d * N:(d + 1) * N, d * N:(d + 1) * N] += A[g, d] / noise[d]  # eq. (12)
+        h = Lam @ mu + (b[g] / noise[:, None]).ravel()  # eq. (13)
+        np.testing.assert_allclose(Jm[k], Jt.T @ np.linalg.solve(P, h), rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(Z[k].T @ Z[k], Jt.T @ np.linalg.solve(P, Jt), rtol=1e-10, atol=1e-12)
+        # eq. (20)-(22): log N(y; Psi mu, R + Psi Sigma Psi^T), Y's rows stacked per DoF
+        Phi = np.kron(np.eye(o), Psi[g])
+        C = Phi @ Sig @ Phi.T + np.kron(np.diag(noise), np.eye(30))
+        r = Y.T.ravel() - Phi @ mu
+        ref = -0.5 * (r @ np.linalg.solve(C, r) + np.linalg.slogdet(C)[1] + r.size * np.log(2 * np.pi))
+        assert ll[g] == pytest.approx(ref, rel=1e-10)
