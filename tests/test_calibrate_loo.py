@@ -6,6 +6,7 @@ import warnings
 import numpy as np
 import pytest
 
+from handover_sim.errors import InvalidInputError
 from handover_sim.promp import ProMP, learn
 from handover_sim.promp import calibrate as calib
 from handover_sim.promp.calibrate import CalibrationWarning
@@ -88,6 +89,12 @@ def test_shared_moments_leak_the_held_out_demo_and_exact_removes_it(monkeypatch)
 
 def _stats(m, demos):
     return [learn.demo_stats(m.basis_(LinearPhase().z(a, Y.shape[0], DT)[0]), Y) for a, Y in zip(m.alphas_, demos)]
+
+
+@pytest.mark.parametrize("bad", ["approx", -1, 1.5, True])
+def test_bad_calibrate_loo_is_a_named_error(bad):
+    with pytest.raises(InvalidInputError, match="calibrate_loo"):
+        ProMP(2, n_basis=6).fit(_demos(4), DT, calibrate_loo=bad)
 
 
 def test_shared_fold_moments_given_explicitly_change_nothing(monkeypatch):

@@ -61,17 +61,27 @@ points spanning those points plus one spacing either side, at most R times. With
 sharp posterior falls on the nearest grid point, off the true phase by up to half a spacing,
 and the score prefers a noise large enough to spread the posterior over the grid (for the
 handover: a wrist noise of 10 cm instead of a few mm), an artefact of the quadrature.
-The E-step moments used for the leave-one-out priors come from the EM on all demos; the held-out
-demo's own moments are removed, its influence on the other demos' posteriors is not (one EM, not K).
 
-Search (cheap: the phase grids and the sufficient statistics of every fold are computed once)
+Leave-one-out priors
+--------------------
+By default (``ProMP.fit(calibrate_loo="shared")``) the moments behind the held-out priors come
+from the EM on all demos, the held-out demo's own moments removed; its influence on the other
+demos' posteriors (through the shared mu_w, Sigma_w of that EM) is not, so the criterion is
+optimistic. ``calibrate_loo="exact"`` repeats the fit's EM on the K - 1 other demos for every
+held-out demo (`fold_moments`; K EMs, each with its own prior scale T), ``calibrate_loo=n`` runs n
+EM iterations on them warm-started at the shared EM.
+
+Search (cheap: the phase grids and the sufficient statistics of every fold are computed once, and
+shared by `ProMP.fit`'s two passes; the posterior covariances come from LAPACK's triangular
+inversion of the precisions' Cholesky factors)
 -------------------------------------------------------------------------------------------
-1. coordinate sweeps over decades of s (shared by the DoFs, 1e-7..1) at kappa = 1 (the EM's), of
-   kappa (1e-6..1e2) at the best s, and of s again at the best kappa (``search="climb"``: from
-   the current value, decade steps in each direction while the score rises);
+1. coordinate searches over decades of s (shared by the DoFs, 1e-7..1) at kappa = 1 (the EM's),
+   of kappa (1e-6..1e2) at the best s, and of s again at the best kappa; ``search="climb"`` (the
+   default): from the current value, decade steps in each direction while the score rises;
+   ``search="sweep"``: every decade;
 2. half-decade refinement of s, then of kappa;
-3. per-DoF factors: coordinate ascent on log10 s_d in half-decade steps (two passes, one with
-   ``search="climb"``, |step| <= 2
+3. per-DoF factors: coordinate ascent on log10 s_d in half-decade steps (one pass with
+   ``search="climb"``, two with ``"sweep"``, |step| <= 2
    decades from the shared value); a step is taken only if it raises the score by more than the
    standard error of its per-held-out-demo differences (the one-standard-error rule: D - 1 more
    free values must earn their place, else the shared factor stands).

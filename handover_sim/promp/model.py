@@ -287,6 +287,10 @@ class ProMP:
             ``predict(refine=0)``); an application that predicts with ``refine=R`` passes R
         calibrate_search : "climb" (default) or "sweep" (every decade; see `calibrate.calibrate`)
         calibrate_max_folds : int, held-out demos scored at most (evenly spaced over the demos)
+        calibrate_loo : "shared" (default), "exact" or int n, the moments behind the held-out demos'
+            priors: those of the EM on all demos (the held-out demo's own removed), of the fit
+            repeated on the other K - 1 demos (K more EMs), or of n EM iterations on them
+            warm-started at the EM on all demos (see `calibrate`)
 
         Returns
         -------
@@ -299,6 +303,11 @@ class ProMP:
             raise InvalidInputError(f"max_iter must be an int >= 0, got {max_iter!r}")
         if tol is not None and (not np.isfinite(tol) or tol < 0):
             raise InvalidInputError(f"tol must be None or a finite float >= 0, got {tol!r}")
+        if not (calibrate_loo in ("shared", "exact") or (isinstance(calibrate_loo, (int, np.integer))
+                                                          and not isinstance(calibrate_loo, bool)
+                                                          and calibrate_loo >= 0)):
+            raise InvalidInputError(f"calibrate_loo must be 'shared', 'exact' or an int >= 0 (EM iterations), "
+                                    f"got {calibrate_loo!r}")
         Ys = self._validate_demos(demos, dt)
         D, N = self.n_dofs, self.n_basis
         phase = self.phase_
