@@ -1,9 +1,14 @@
 """Leakage of the calibration's leave-one-out priors: the criterion under the shared E-step moments
-(one EM on all demos, the held-out demo's moments removed) against an EM per fold on the other K - 1
-demos (exact leave-one-out, warm-started at the full fit), and the values each chooses.
+(one EM on all demos, the held-out demo's moments removed; ``fit(calibrate_loo="shared")``, the
+default) against the fit repeated on the K - 1 other demos for every held-out demo (exact
+leave-one-out, ``"exact"``) or n warm-started EM iterations on them (``n``), and the values each
+chooses. Prints one JSON line per (seed or fold, mode): the chosen noise and kappa, the criterion
+(nats per predicted value), evaluations, CPU seconds of the fit; the proxy also the test figures
+(median alpha error, RMSE, coverage, as scripts/calib_proxy.py). ``--profile`` adds the criterion
+at kappa = 1e-6..1e2 (one per decade) in the second pass, the noise at its choice.
 
-    python scripts/calib_leakage.py proxy --seeds 0 [--modes shared exact 1]
-    python scripts/calib_leakage.py handover --demos DEMOS --folds 0 [--modes shared exact 1]
+    python scripts/calib_leakage.py proxy --seeds 0 3 5 6 7 8 9 --modes shared exact [--profile]
+    python scripts/calib_leakage.py handover --demos DEMOS --folds 0 11 --modes shared exact [--profile]
 """
 
 from __future__ import annotations
