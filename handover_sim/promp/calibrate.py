@@ -67,7 +67,7 @@ Leave-one-out priors
 By default (``ProMP.fit(calibrate_loo="shared")``) the moments behind the held-out priors come
 from the EM on all demos, the held-out demo's own moments removed; its influence on the other
 demos' posteriors (through the shared mu_w, Sigma_w of that EM) is not, so the criterion is
-optimistic. ``calibrate_loo="exact"`` repeats the fit's EM on the K - 1 other demos for every
+optimistic (the module's tests measure it). ``calibrate_loo="exact"`` repeats the fit's EM on the K - 1 other demos for every
 held-out demo (`fold_moments`; K EMs, each with its own prior scale T), ``calibrate_loo=n`` runs n
 EM iterations on them warm-started at the shared EM.
 
@@ -76,9 +76,10 @@ shared by `ProMP.fit`'s two passes; the posterior covariances come from LAPACK's
 inversion of the precisions' Cholesky factors)
 -------------------------------------------------------------------------------------------
 1. coordinate searches over decades of s (shared by the DoFs, 1e-7..1) at kappa = 1 (the EM's),
-   of kappa (1e-6..1e2) at the best s, and of s again at the best kappa; ``search="climb"`` (the
-   default): from the current value, decade steps in each direction while the score rises;
-   ``search="sweep"``: every decade;
+   of kappa (1e-6..1e2) at the best s, and of s again at the best kappa; ``search="sweep"`` (the
+   default): every decade; ``search="climb"``: from the current value, decade steps in each
+   direction while the score rises (fewer evaluations, but it stops at a local optimum of a
+   profile with two modes, which the noise profile can have);
 2. half-decade refinement of s, then of kappa;
 3. per-DoF factors: coordinate ascent on log10 s_d in half-decade steps (one pass with
    ``search="climb"``, two with ``"sweep"``, |step| <= 2
@@ -275,7 +276,7 @@ def _block_idx(dims, N):
 def calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_floor, a_min,
               dims=None, target_dims=None, fractions=(0.3, 0.5, 0.7), noise_fixed=None, kappa_fixed=None,
               profile_targets: bool = False, n_grid: int = N_GRID, max_folds: int = MAX_FOLDS,
-              grid_rounds: int = 0, search: str = "climb", kappa_start=None, fold_moments=None,
+              grid_rounds: int = 0, search: str = "sweep", kappa_start=None, fold_moments=None,
               setup=None) -> dict:
     """Choose the inference noise r (D,) and the prior strength kappa by leave-one-demo-out.
 

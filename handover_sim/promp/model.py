@@ -257,7 +257,7 @@ class ProMP:
     def fit(self, demos, dt: float, *, method: str = "em", max_iter: int = 100,
             tol: float | None = 1e-7, rng=None, calibrate: bool = True, calibrate_dims=None,
             calibrate_fractions=(0.3, 0.5, 0.7), calibrate_target_dims=None,
-            calibrate_refine: int = 0, calibrate_search: str = "climb",
+            calibrate_refine: int = 0, calibrate_search: str = "sweep",
             calibrate_max_folds: int = calib.MAX_FOLDS, calibrate_loo="shared") -> "ProMP":
         """Learn mu_w, Sigma_w, sigma_d^2 and the phase distribution from demos.
 
@@ -285,7 +285,8 @@ class ProMP:
             observed: their noise only widens their predicted band and is chosen per DoF
         calibrate_refine : int, rounds of phase-grid refinement in the calibration (default 0, as
             ``predict(refine=0)``); an application that predicts with ``refine=R`` passes R
-        calibrate_search : "climb" (default) or "sweep" (every decade; see `calibrate.calibrate`)
+        calibrate_search : "sweep" (default, every decade) or "climb" (fewer evaluations, may stop at a
+            local optimum; see `calibrate.calibrate`)
         calibrate_max_folds : int, held-out demos scored at most (evenly spaced over the demos)
         calibrate_loo : "shared" (default), "exact" or int n, the moments behind the held-out demos'
             priors: those of the EM on all demos (the held-out demo's own removed), of the fit
