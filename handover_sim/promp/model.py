@@ -258,7 +258,7 @@ class ProMP:
             tol: float | None = 1e-7, rng=None, calibrate: bool = True, calibrate_dims=None,
             calibrate_fractions=(0.3, 0.5, 0.7), calibrate_target_dims=None,
             calibrate_refine: int = 0, calibrate_search: str = "sweep",
-            calibrate_max_folds: int = calib.MAX_FOLDS) -> "ProMP":
+            calibrate_max_folds: int = calib.MAX_FOLDS, calibrate_loo="shared") -> "ProMP":
         """Learn mu_w, Sigma_w, sigma_d^2 and the phase distribution from demos.
 
         Parameters
@@ -285,8 +285,13 @@ class ProMP:
             observed: their noise only widens their predicted band and is chosen per DoF
         calibrate_refine : int, rounds of phase-grid refinement in the calibration (default 0, as
             ``predict(refine=0)``); an application that predicts with ``refine=R`` passes R
-        calibrate_search : "sweep" (default) or "climb" (fewer evaluations; see `calibrate.calibrate`)
+        calibrate_search : "sweep" (default, every decade) or "climb" (fewer evaluations, may stop at a
+            local optimum; see `calibrate.calibrate`)
         calibrate_max_folds : int, held-out demos scored at most (evenly spaced over the demos)
+        calibrate_loo : "shared" (default), "exact" or int n, the moments behind the held-out demos'
+            priors: those of the EM on all demos (the held-out demo's own removed), of the fit
+            repeated on the other K - 1 demos (K more EMs), or of n EM iterations on them
+            warm-started at the EM on all demos (see `calibrate`)
 
         Returns
         -------
@@ -299,6 +304,11 @@ class ProMP:
             raise InvalidInputError(f"max_iter must be an int >= 0, got {max_iter!r}")
         if tol is not None and (not np.isfinite(tol) or tol < 0):
             raise InvalidInputError(f"tol must be None or a finite float >= 0, got {tol!r}")
+        if not (calibrate_loo in ("shared", "exact") or (isinstance(calibrate_loo, (int, np.integer))
+                                                          and not isinstance(calibrate_loo, bool)
+                                                          and calibrate_loo >= 0)):
+            raise InvalidInputError(f"calibrate_loo must be 'shared', 'exact' or an int >= 0 (EM iterations), "
+                                    f"got {calibrate_loo!r}")
         Ys = self._validate_demos(demos, dt)
         D, N = self.n_dofs, self.n_basis
         phase = self.phase_
@@ -362,13 +372,54 @@ class ProMP:
         self.cov_prior_ = float(kappa_em)
         self._calibrate(Ys, dt, stats, bool(calibrate), calibrate_dims, calibrate_fractions,
                         calibrate_target_dims, int(calibrate_refine), calibrate_search, int(calibrate_max_folds),
-                        floor=floor,
+                        floor=floor, loo=calibrate_loo,
                         max_iter=int(max_iter), tol=tol)
         self._cond_cache = {}
         return self
 
+    def _fold_moments(self, stats, mu, Sigma, noise, noise_fixed, loo, floor, max_iter, tol, *, record=None,
+                      warm=None):
+        """``fold_moments`` of `calibrate.calibrate`, the weight moments behind each held-out demo's
+        prior: None for ``loo="shared"`` (the moments of the EM on all demos, the held-out demo's
+        own removed); for ``"exact"`` `fit`'s procedure repeated on the K - 1 other demos (the
+        least-squares start, its prior scale T, the EM with `fit`'s ``max_iter`` and ``tol``: the
+        moments of ``ProMP.fit(other demos, calibrate=False)``; each fold's fit goes to the dict
+        ``record``), or, with ``warm`` (such a dict), the fixed-noise refit warm-started at the
+        fold's own fit; for
+        an int n, n EM iterations on the K - 1 other demos warm-started at (mu, Sigma, noise)."""
+        if loo == "shared":
+            return None
+        D = self.n_dofs
+        kappa = self.cov_prior_
+
+        def fm(i, rest):
+            st = [stats[j] for j in rest]
+            tv = self.cov_prior_target_
+            if loo != "exact":
+                res = learn.em_single(st, mu, Sigma, noise, target_var=tv, kappa=kappa, noise_fixed=noise_fixed,
+                                      noise_floor=floor, max_iter=int(loo), tol=None)
+            elif warm is not None:  # the refit of the second pass, on this fold's own fit
+                r0, tv = warm[i]
+                res = learn.em_single(st, r0.mu, r0.Sigma, noise_fixed, target_var=tv, kappa=kappa,
+                                      noise_fixed=noise_fixed, noise_floor=floor, max_iter=max_iter, tol=tol)
+            else:  # as fit: the least-squares start, the prior scale of these demos, the EM
+                W = (learn.fit_lstsq if self.method_ == "lstsq" else learn.init_from_lstsq)(st, ridge=self.ridge)
+                mu0, S0, tv = learn.gaussian_from_weights(W, D, kappa=kappa)
+                if kappa == 0:
+                    tv = np.maximum(np.diag(S0).reshape(D, -1).mean(axis=1), 1e-12)
+                n0 = noise_fixed.copy() if noise_fixed is not None else learn.residual_noise(st, W, floor)
+                res = learn.em_single(st, mu0, S0, n0, target_var=tv, kappa=kappa, noise_fixed=noise_fixed,
+                                      noise_floor=floor, max_iter=0 if self.method_ == "lstsq" else max_iter,
+                                      tol=tol)
+                if record is not None:
+                    record[i] = (res, tv)
+            m, c = calib.weight_moments(st, res.mu, res.Sigma, res.noise)
+            return m.mean(axis=0), calib.scatter(m, c), tv
+
+        return fm
+
     def _calibrate(self, Ys, dt, stats, on, dims, fractions, target_dims, rounds, search, max_folds, *, floor,
-                   max_iter,
+                   loo="shared", max_iter,
                    tol) -> None:
         """Set the observation model of inference (see `fit`'s ``calibrate``).
 
@@ -415,9 +466,13 @@ class ProMP:
             a_cal = np.array([[1.0 / d] for d in self.durations_])
         a_floor = (1e-3 * float(np.mean(np.abs(a_cal)))) ** 2
         kw = dict(alpha_floor=a_floor, a_min=1.0 / self.max_duration_, dims=dims, fractions=fractions,
-                  target_dims=target_dims, grid_rounds=rounds, search=search, max_folds=max_folds)
+                  target_dims=target_dims, grid_rounds=rounds, search=search, max_folds=max_folds,
+                  setup={})  # the held-out grids and their statistics, shared by the two passes
+        fold_fits: dict = {}
+        fm = self._fold_moments(stats, self.mu_w_, self.Sigma_w_, self.noise_var_, self.noise_var, loo, floor,
+                                max_iter, tol, record=fold_fits)
         rec = calib.calibrate(Ys, dt, self.basis_, LinearPhase(), mus, covs, self.cov_prior_target_, a_cal,
-                              noise_fixed=self.noise_var, kappa_fixed=self.cov_prior, **kw)
+                              noise_fixed=self.noise_var, kappa_fixed=self.cov_prior, fold_moments=fm, **kw)
         r = np.asarray(rec["noise_var"], dtype=float)
         mu_p = self.mu_w_
         if self.noise_var is None:  # 2. the weight distribution under the predictive noise
@@ -431,10 +486,14 @@ class ProMP:
             mus, covs = calib.weight_moments(stats, res.mu, res.Sigma, r_fit)
             rec["refit_iter"] = int(res.n_iter)
             if self.cov_prior is None or never:  # 3. kappa (and the never-observed noise) again
+                fm = self._fold_moments(stats, res.mu, res.Sigma, r_fit, r_fit, loo, floor, max_iter, tol,
+                                        warm=fold_fits)
                 rec2 = calib.calibrate(Ys, dt, self.basis_, LinearPhase(), mus, covs, self.cov_prior_target_,
                                        a_cal, noise_fixed=r, kappa_fixed=self.cov_prior, profile_targets=True,
+                                       fold_moments=fm,
                                        kappa_start=rec["prior_strength"] if search == "climb" else None, **kw)
                 r = np.asarray(rec2["noise_var"], dtype=float)
+                rec["trace_refit"] = rec2["trace"]
                 for k in ("prior_strength", "score", "log10_kappa", "edge"):
                     rec[k] = rec2[k] if k != "edge" else rec[k] + rec2[k]
                 if never:
