@@ -10,17 +10,95 @@ calls per library. The results are those of a one-thread run.
 
 The BLAS thread count is a process-wide setting: while a decorated call runs, BLAS work of other
 Python threads runs on one thread too.
+
+`per_item` runs independent per-item work (the EM's per-demo posteriors) on a small pool of Python
+threads instead: LAPACK and BLAS release the GIL, so two one-thread factorisations run at once on
+two cores. Each item's arithmetic is the same code on the same inputs whichever thread runs it,
+and every item writes its own output slots, so the results are those of the plain loop bit for
+bit; only the wall time changes. `set_threads` chooses the pool's size (default: up to 2, the
+CPU count); 1 runs the plain loop (e.g. in worker processes that already share the cores).
 """
 
 from __future__ import annotations
 
 import functools
+import itertools
+import os
+import threading
 
 import scipy.linalg  # noqa: F401  (loads scipy's OpenBLAS, so that the controller below sees it)
 
-__all__ = ["single_blas_thread"]
+__all__ = ["single_blas_thread", "per_item", "set_threads", "get_threads"]
 
 _LIBS = None
+_N_THREADS = max(1, min(2, os.cpu_count() or 1))
+_POOL = None
+_POOL_SIZE = 0
+_POOL_LOCK = threading.Lock()
+_MIN_ITEMS = 4  # fewer items run in the calling thread (a hand-off costs ~50 us)
+
+
+def set_threads(n: int) -> int:
+    """Set the number of Python threads of `per_item` (>= 1; 1: the plain loop). Returns the old
+    value. A process-wide setting."""
+    from handover_sim.errors import InvalidInputError
+
+    global _N_THREADS
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise InvalidInputError(f"the number of threads must be an int >= 1, got {n!r}")
+    old, _N_THREADS = _N_THREADS, n
+    return old
+
+
+def get_threads() -> int:
+    """The number of Python threads `per_item` uses."""
+    return _N_THREADS
+
+
+def _pool(n: int):
+    global _POOL, _POOL_SIZE
+    with _POOL_LOCK:
+        if _POOL is None or _POOL_SIZE < n:
+            from concurrent.futures import ThreadPoolExecutor
+
+            if _POOL is not None:
+                _POOL.shutdown(wait=False)
+            _POOL = ThreadPoolExecutor(max_workers=n, thread_name_prefix="promp")
+            _POOL_SIZE = n
+        return _POOL
+
+
+def per_item(fn, n_items: int) -> None:
+    """Call ``fn(i)`` for i in 0..n_items-1, on up to `get_threads` threads (the caller's included).
+
+    ``fn`` must write only its own item's outputs; the order in which items run is not fixed. The
+    BLAS thread setting of the caller (see `single_blas_thread`) holds in every thread. An
+    exception in any item is raised here after all running items stopped.
+    """
+    n = min(_N_THREADS, n_items)
+    if n <= 1 or n_items < _MIN_ITEMS or threading.current_thread().name.startswith("promp"):
+        for i in range(n_items):
+            fn(i)
+        return
+    counter = itertools.count()  # next() on it is atomic under the GIL
+    failed = []
+
+    def run():
+        try:
+            while not failed:
+                i = next(counter)
+                if i >= n_items:
+                    return
+                fn(i)
+        except BaseException as e:  # noqa: BLE001 - re-raised in the caller
+            failed.append(e)
+
+    futs = [_pool(n - 1).submit(run) for _ in range(n - 1)]
+    run()
+    for f in futs:
+        f.result()
+    if failed:
+        raise failed[0]
 
 
 class _Lib:

@@ -26,6 +26,7 @@ import numpy as np
 import scipy.linalg.lapack as lapack
 
 from handover_sim.errors import NumericalError
+from handover_sim.promp._threads import per_item
 from handover_sim.promp.gaussian import (
     as_rng, chol, inv_from_chol, logdet_from_chol, logsumexp, symmetrize)
 
@@ -129,7 +130,10 @@ def e_step(stats: list[DemoStats], mu: np.ndarray, Sigma: np.ndarray, noise: np.
     covs = np.empty((len(stats), DN, DN)) if need_cov else None
     ll = np.empty(len(stats))
     m = mu.reshape(D, N)
-    for i, st in enumerate(stats):
+    log_noise = np.log(noise)
+
+    def one(i: int) -> None:
+        st = stats[i]
         P = Lam.copy()
         _blocks_add(P, st.A, inv_noise)  # eq. (7): Sigma_wi^{-1} = sigma^-2 Psi^T Psi + Sigma_w^-1
         h = h0 + (st.b * inv_noise[:, None]).ravel()  # eq. (8) right-hand side
@@ -149,8 +153,10 @@ def e_step(stats: list[DemoStats], mu: np.ndarray, Sigma: np.ndarray, noise: np.
             cv = (cv * inv_noise[:, None]).ravel()
             y = lapack.dtrtrs(Lp, cv, lower=1)[0]
             quad = float(np.sum(r * inv_noise)) - float(y @ y)
-        logdet = float(np.sum(st.n * np.log(noise))) + logdet_S + float(logdet_from_chol(Lp))
+        logdet = float(np.sum(st.n * log_noise)) + logdet_S + float(logdet_from_chol(Lp))
         ll[i] = -0.5 * (float(np.sum(st.n)) * LOG2PI + logdet + quad)  # eq. (2), one demo
+
+    per_item(one, len(stats))
     return mus, covs, ll
 
 

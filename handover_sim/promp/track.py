@@ -37,7 +37,6 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-import scipy.stats
 
 from handover_sim.errors import (
     InvalidInputError, NotFittedError, PhaseModelError, ShapeError)
@@ -278,7 +277,12 @@ class PhaseTracker:
 
     def _gate(self, n: int) -> float:
         if n not in self._gates:
-            self._gates[n] = math.inf if self.gate_prob == 0 else float(scipy.stats.chi2.isf(self.gate_prob, n))
+            if self.gate_prob == 0:
+                self._gates[n] = math.inf
+            else:
+                import scipy.stats  # imported on first use: it costs ~0.4 s per process
+
+                self._gates[n] = float(scipy.stats.chi2.isf(self.gate_prob, n))
         return self._gates[n]
 
     def update(self, y_row, dt: float | None = None) -> TrackState:

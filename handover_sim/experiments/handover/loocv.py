@@ -43,6 +43,67 @@ def _fold_job(args):
     return run_fold(demos, fold, config, keep_artifacts=keep, model_cache=cache if config.n_folds else None)
 
 
+def _worker_init() -> None:
+    """A LOOCV worker process: the ProMP core's per-demo thread pool off (the workers already
+    share the cores; the results are the same either way)."""
+    from handover_sim.promp._threads import set_threads
+
+    set_threads(1)
+
+
+def _executor(workers: int):
+    """A pool of ``workers`` spawned LOOCV worker processes."""
+    import multiprocessing as mp
+
+    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                               initializer=_worker_init)
+
+
+class _Pending:
+    """The fold jobs of one LOOCV, submitted to a pool (or run on :meth:`collect` without one)."""
+
+    def __init__(self, demos_path, config: LoocvConfig, folds, keep_artifacts, executor=None):
+        from handover_sim.demos import DemoSet
+
+        self.demos_path, self.config = demos_path, config
+        self.demos = demos = DemoSet.load(demos_path)
+        folds = list(range(len(demos))) if folds is None else sorted(set(int(f) for f in folds))
+        for f in folds:
+            if not 0 <= f < len(demos):
+                raise InvalidInputError(f"fold indices must be in [0, {len(demos)}), got {f}")
+        keep = {int(f) for f in keep_artifacts}
+        self.jobs = [(str(demos_path), f, config, f in keep) for f in folds]
+        self.futures = None if executor is None else [executor.submit(_fold_job, j) for j in self.jobs]
+
+    def collect(self, progress: bool) -> dict[str, Any]:
+        """Wait for (or run) the folds and summarize them (see :func:`run_loocv`)."""
+        config, demos = self.config, self.demos
+        results = []
+        bar = _progress(len(self.jobs), progress, f"LOOCV {config.condition}")
+        if self.futures is None:
+            for job in self.jobs:
+                results.append(_fold_job(job))
+                bar.update(1)
+        else:
+            for fut in self.futures:
+                results.append(fut.result())
+                bar.update(1)
+        bar.close()
+        results.sort(key=lambda r: r.fold)
+        records = [rec for r in results for rec in r.records]
+        timing = {m: [r.timing[m] for r in results if r.timing.get(m) is not None] for m in config.methods}
+        return {
+            "schema": SCHEMA,
+            "config": asdict(config),
+            "demos": {"path": str(self.demos_path), "n": len(demos), "scene_version": demos.scene_version},
+            "folds": records,
+            "summary": summarize(records, config.methods),
+            "timing": {m: {"policy_ms_median": float(np.median(v)) if v else None,
+                           "per_fold": v} for m, v in timing.items()},
+            "artifacts": {r.fold: r.artifacts for r in results if r.artifacts is not None},
+        }
+
+
 def run_loocv(demos_path: str | os.PathLike, config: LoocvConfig = LoocvConfig(), *,
               folds: list[int] | None = None, workers: int | None = None,
               progress: bool = True, keep_artifacts: tuple[int, ...] = ()) -> dict[str, Any]:
@@ -61,43 +122,13 @@ def run_loocv(demos_path: str | os.PathLike, config: LoocvConfig = LoocvConfig()
         "timing", "artifacts"}``. ``schema`` to ``summary`` are a deterministic function of the demo
         set and ``config``.
     """
-    from handover_sim.demos import DemoSet
-
-    demos = DemoSet.load(demos_path)
-    folds = list(range(len(demos))) if folds is None else sorted(set(int(f) for f in folds))
-    for f in folds:
-        if not 0 <= f < len(demos):
-            raise InvalidInputError(f"fold indices must be in [0, {len(demos)}), got {f}")
-    keep = {int(f) for f in keep_artifacts}
-    workers = max(1, min(workers or os.cpu_count() or 1, len(folds)))
-    jobs = [(str(demos_path), f, config, f in keep) for f in folds]
-    results = []
-    bar = _progress(len(jobs), progress, f"LOOCV {config.condition}")
+    pending = _Pending(demos_path, config, folds, keep_artifacts)
+    workers = max(1, min(workers or os.cpu_count() or 1, len(pending.jobs)))
     if workers == 1:
-        for job in jobs:
-            results.append(_fold_job(job))
-            bar.update(1)
-    else:
-        import multiprocessing as mp
-
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
-            for r in ex.map(_fold_job, jobs):
-                results.append(r)
-                bar.update(1)
-    bar.close()
-    results.sort(key=lambda r: r.fold)
-    records = [rec for r in results for rec in r.records]
-    timing = {m: [r.timing[m] for r in results if r.timing.get(m) is not None] for m in config.methods}
-    return {
-        "schema": SCHEMA,
-        "config": asdict(config),
-        "demos": {"path": str(demos_path), "n": len(demos), "scene_version": demos.scene_version},
-        "folds": records,
-        "summary": summarize(records, config.methods),
-        "timing": {m: {"policy_ms_median": float(np.median(v)) if v else None,
-                       "per_fold": v} for m, v in timing.items()},
-        "artifacts": {r.fold: r.artifacts for r in results if r.artifacts is not None},
-    }
+        return pending.collect(progress)
+    with _executor(workers) as ex:
+        pending.futures = [ex.submit(_fold_job, j) for j in pending.jobs]
+        return pending.collect(progress)
 
 
 def _progress(total: int, enabled: bool, desc: str):
@@ -167,11 +198,8 @@ def run_loocv_cli(*, out_dir="results/loocv", demos_path=None, seed=0, workers=N
         t0 = time.perf_counter()
         res = run_loocv(demos_path, cfg, folds=folds, workers=workers, progress=progress,
                         keep_artifacts=keep_artifacts if cond == "nominal" else ())
-        wall = time.perf_counter() - t0
-        write_results(res, out_dir, stem="loocv" if cond == "nominal" else f"stress_{cond}")
-        print(format_table(res))
-        print(f"wall time: {wall:.1f} s ({len(set(r['fold'] for r in res['folds']))} folds, "
-              f"{len(cfg.methods)} methods, workers={workers or os.cpu_count()})\n")
+        _report(res, out_dir, "loocv" if cond == "nominal" else f"stress_{cond}", time.perf_counter() - t0,
+                workers)
         results[cond] = res
     if stress or len(conditions) > 1:
         print(format_stress_summary(results))
@@ -187,6 +215,9 @@ def run_main(*, out_dir="results", seed=0, workers=None, progress=True, represen
     ``baseline`` representation (None: none) is evaluated the same way into
     ``out_dir/baseline_<name>/``, and ``comparison.txt`` puts their success counts side by side.
     The figures' folds keep their artifacts in the LOOCV, so the figures need not run them again.
+    Both LOOCVs' folds go to one pool of ``workers`` processes; the figures and the video are made
+    in this process as soon as the main LOOCV is complete, while the pool runs the baseline's
+    folds. The results are those of the two LOOCVs run one after the other.
     """
     check_representation(representation)
     if baseline is not None:
@@ -198,19 +229,41 @@ def run_main(*, out_dir="results", seed=0, workers=None, progress=True, represen
     out = Path(out_dir)
     demos_path = _ensure_demos(out / "demos.npz", seed=seed, progress=progress)
     shown = choose_folds(DemoSet.load(demos_path))
-    res = run_loocv_cli(out_dir=out, demos_path=demos_path, seed=seed, workers=workers, progress=progress,
-                        keep_artifacts=tuple(shown.values()), representation=representation,
-                        terminal_correction=terminal_correction)
-    nominal = res["nominal"]
+    n = len(DemoSet.load(demos_path))
+    cfg = LoocvConfig(seed=seed, condition="nominal", representation=representation,
+                      terminal_correction=terminal_correction)
+    base_cfg = None
     if baseline is not None and baseline != representation:
-        base = run_loocv_cli(out_dir=out / f"baseline_{baseline}", demos_path=demos_path, seed=seed,
-                             workers=workers, progress=progress, representation=baseline,
-                             terminal_correction=terminal_correction)["nominal"]
-        text = format_comparison({representation: nominal, f"{baseline} (baseline)": base})
-        write_text(out / "comparison.txt", text + "\n")
-        print(text)
-    paths = make_all(nominal, out, shown=shown)
+        base_cfg = LoocvConfig(seed=seed, condition="nominal", representation=baseline,
+                               terminal_correction=terminal_correction)
+    workers = max(1, min(workers or os.cpu_count() or 1, n))
+    ex = _executor(workers) if workers > 1 else None
+    try:
+        tm = time.perf_counter()
+        main = _Pending(demos_path, cfg, None, tuple(shown.values()), executor=ex)
+        base = None if base_cfg is None else _Pending(demos_path, base_cfg, None, (), executor=ex)
+        nominal = main.collect(progress)
+        _report(nominal, out, "loocv", time.perf_counter() - tm, workers)
+        paths = make_all(nominal, out, shown=shown)  # while the pool runs the baseline's folds
+        if base is not None:
+            base_res = base.collect(progress)
+            _report(base_res, out / f"baseline_{baseline}", "loocv", time.perf_counter() - tm, workers,
+                    what="since the start of both")
+            text = format_comparison({representation: nominal, f"{baseline} (baseline)": base_res})
+            write_text(out / "comparison.txt", text + "\n")
+            print(text)
+    finally:
+        if ex is not None:
+            ex.shutdown(cancel_futures=True)
     for p in paths:
         print(f"wrote {p}")
     print(f"handover-sim run: {time.perf_counter() - t0:.0f} s in all")
     return nominal
+
+
+def _report(res: dict, out_dir, stem: str, wall: float, workers, *, what: str = "") -> None:
+    """Write a LOOCV's results and print its table and wall time."""
+    write_results(res, out_dir, stem=stem)
+    print(format_table(res))
+    print(f"wall time: {wall:.1f} s{' ' + what if what else ''} ({len(set(r['fold'] for r in res['folds']))} "
+          f"folds, {len(res['config']['methods'])} methods, workers={workers or os.cpu_count()})\n")
