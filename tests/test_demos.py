@@ -142,6 +142,21 @@ def test_rejections_are_counted_with_reasons(scene):
     assert f"{len(ds.rejected)} x teach: unreachable" in ds.summary()
 
 
+def test_a_process_pool_makes_the_same_set(scene, tmp_path):
+    # the box of the test above rejects some candidates: the pool's first round stops at the first
+    # rejection and the rest is made one by one, as without a pool
+    from handover_sim.experiments.handover.loocv import _executor
+
+    box = ((0.40, 0.95), (-0.15, 0.15), (1.0, 1.2))
+    plain = make_demos(3, seed=0, progress=False, scene=scene, box=box)
+    with _executor(2) as ex:
+        pooled = make_demos(3, seed=0, progress=False, scene=scene, box=box, executor=ex)
+    assert plain.rejected and pooled.rejected == plain.rejected
+    plain.save(tmp_path / "a.npz")
+    pooled.save(tmp_path / "b.npz")
+    assert (tmp_path / "a.npz").read_bytes() == (tmp_path / "b.npz").read_bytes()
+
+
 def test_bad_arguments(scene, demos):
     with pytest.raises(InvalidInputError):
         make_demos(0, progress=False, scene=scene)

@@ -27,6 +27,36 @@ def _demo_seed(seed: int, i: int) -> int:
     return int(np.random.SeedSequence([seed, i]).generate_state(1)[0])
 
 
+_SCENE = None  # per worker process: the scene of _teach_and_play
+
+
+def _teach_and_play(motion, dt: float, seed: int, scene=None):
+    """Teach the robot ``motion`` and play the demonstration back in physics: the
+    :class:`Demonstration` (``seed``: the candidate's), or a dict ``{"stage", "reason"[, "detail"]}``
+    if it was rejected. ``scene``: the scene to use (it is reset); default one per process."""
+    from handover_sim.sim import teacher
+    from handover_sim.sim.scene import HandoverScene
+
+    global _SCENE
+    if scene is None:
+        if _SCENE is None:
+            _SCENE = HandoverScene()
+        scene = _SCENE
+    try:
+        taught = teacher.teach(motion, scene=scene, dt=dt)
+    except teacher.TeachingError as e:
+        return {"stage": "teach", "reason": e.reason, "detail": str(e)}
+    result = teacher.playback(taught, scene)
+    if not result.ok:
+        return {"stage": "playback", "reason": result.reason}
+    return Demonstration(
+        t=taught.t, wrist=taught.wrist, q=taught.q, gripper=taught.gripper,
+        hold_q=taught.hold_q, hold_gripper=taught.hold_gripper, hold_wrist=taught.hold_wrist,
+        place=motion.place, cup_place=taught.cup_place, duration=motion.duration,
+        profile=motion.profile, seed=seed, motion=motion.to_dict(),
+        info={**taught.info, **result.info})
+
+
 _PROFILE_CHOICES = ("minjerk", "slow-fast", "fast-slow", "mixed")
 
 
@@ -41,6 +71,7 @@ def make_demos(
     dt: float = 0.01,
     max_attempts: int | None = None,
     scene: Any = None,
+    executor: Any = None,
 ) -> DemoSet:
     """Generate ``n`` validated handover demonstrations.
 
@@ -74,6 +105,9 @@ def make_demos(
         Give up after this many candidates (default 3 n + 5) and raise.
     scene : HandoverScene, optional
         Scene to reuse (it is reset for every candidate); default a new one.
+    executor : concurrent.futures.Executor, optional
+        Process pool to teach and play back the first ``n`` candidates in parallel (each worker
+        process uses a scene of its own); the set is the same as without one, byte for byte.
 
     Returns
     -------
@@ -122,37 +156,57 @@ def make_demos(
     rejected: list[dict] = []
     i = 0
     tries_in_slot = 0
+
+    def candidate(i: int, j: int, replacement: bool):
+        """Candidate i's motion for slot j (a replacement: anywhere in the box) and its seed."""
+        prof = profile if profile != "mixed" else human.PROFILES[j % len(human.PROFILES)]
+        cell = b[:, :1] + (b[:, 1:] - b[:, :1]) * (perm_xyz[:, j:j + 1] + np.array([[0.0, 1.0]])) / n
+        if replacement:  # a replacement may come from anywhere in the box (the cell may be unreachable)
+            cell = b
+        s = _demo_seed(seed, i)
+        return s, human.sample_motion(s, duration_range=(durations[j], durations[j]),
+                                      box=cell, profile=prof, cup_offset=cup_offset)
+
     try:
+        if executor is not None and n > 1:
+            # every candidate i < n fills slot i unless an earlier one was rejected: run those at
+            # once, keep them up to the first rejection, and go on one by one from there (the
+            # results are those of the loop below: each candidate's teaching and playback depend
+            # on its motion alone)
+            seeds, futs = [], []
+            for k in range(min(n, max_attempts)):
+                s, motion = candidate(k, k, False)
+                seeds.append(s)
+                futs.append(executor.submit(_teach_and_play, motion, dt, s))
+            try:
+                for k, fut in enumerate(futs):
+                    item = fut.result()
+                    i = k + 1
+                    if isinstance(item, dict):
+                        rejected.append({"seed": seeds[k], **item})
+                        tries_in_slot = 1
+                        break
+                    kept.append(item)
+                    if bar is not None:
+                        bar.update(1)
+                        bar.set_postfix(rejected=len(rejected))
+            finally:
+                for fut in futs:
+                    fut.cancel()
         while len(kept) < n:
             if i >= max_attempts:
                 raise UnreachableError(
                     f"only {len(kept)} of {n} demonstrations passed after {i} candidates; "
                     f"rejections: {[r['reason'] for r in rejected]}")
             j = len(kept)  # the next slot to fill: a replacement redraws within the same slot
-            prof = profile if profile != "mixed" else human.PROFILES[j % len(human.PROFILES)]
-            cell = b[:, :1] + (b[:, 1:] - b[:, :1]) * (perm_xyz[:, j:j + 1] + np.array([[0.0, 1.0]])) / n
-            if tries_in_slot:  # a replacement may come from anywhere in the box (the cell may be unreachable)
-                cell = b
-            s = _demo_seed(seed, i)
+            s, motion = candidate(i, j, tries_in_slot > 0)
             i += 1
-            motion = human.sample_motion(s, duration_range=(durations[j], durations[j]),
-                                         box=cell, profile=prof, cup_offset=cup_offset)
             tries_in_slot += 1
-            try:
-                taught = teacher.teach(motion, scene=scene, dt=dt)
-            except teacher.TeachingError as e:
-                rejected.append({"seed": s, "stage": "teach", "reason": e.reason, "detail": str(e)})
+            item = _teach_and_play(motion, dt, s, scene)
+            if isinstance(item, dict):
+                rejected.append({"seed": s, **item})
                 continue
-            result = teacher.playback(taught, scene)
-            if not result.ok:
-                rejected.append({"seed": s, "stage": "playback", "reason": result.reason})
-                continue
-            kept.append(Demonstration(
-                t=taught.t, wrist=taught.wrist, q=taught.q, gripper=taught.gripper,
-                hold_q=taught.hold_q, hold_gripper=taught.hold_gripper, hold_wrist=taught.hold_wrist,
-                place=motion.place, cup_place=taught.cup_place, duration=motion.duration,
-                profile=motion.profile, seed=s, motion=motion.to_dict(),
-                info={**taught.info, **result.info}))
+            kept.append(item)
             tries_in_slot = 0
             if bar is not None:
                 bar.update(1)
@@ -180,7 +234,7 @@ class EnsuredDemos(NamedTuple):
 
 
 def ensure_demos(path: str | os.PathLike, *, n: int = 22, seed: int = 0, progress: bool = True,
-                 scene: Any = None) -> EnsuredDemos:
+                 scene: Any = None, executor: Any = None) -> EnsuredDemos:
     """Reuse the demo set at ``path`` only if it was made by this code with these settings; else make it.
 
     The file is reused when its :attr:`DemoSet.provenance` equals ``(n, seed, GENERATOR_VERSION,
@@ -198,6 +252,8 @@ def ensure_demos(path: str | os.PathLike, *, n: int = 22, seed: int = 0, progres
         Progress bar while making a set.
     scene : HandoverScene, optional
         Scene to use for the scene version and for making the set (default a new one).
+    executor : concurrent.futures.Executor, optional
+        Process pool for making the set (see :func:`make_demos`).
 
     Returns
     -------
@@ -222,5 +278,5 @@ def ensure_demos(path: str | os.PathLike, *, n: int = 22, seed: int = 0, progres
             if not diff:
                 return EnsuredDemos(path, False, "")
             reason = f"{path} was made with " + ", ".join(diff)
-    make_demos(n=n, seed=seed, progress=progress, scene=scene).save(path)
+    make_demos(n=n, seed=seed, progress=progress, scene=scene, executor=executor).save(path)
     return EnsuredDemos(path, True, reason)

@@ -137,11 +137,12 @@ def _progress(total: int, enabled: bool, desc: str):
     return tqdm(total=total, desc=desc, disable=not enabled, unit="fold")
 
 
-def _ensure_demos(path, *, seed: int, progress: bool, n: int = 22) -> Path:
-    """The demo set of ``n`` for ``seed`` at ``path``, made if the file is missing or was made otherwise."""
+def _ensure_demos(path, *, seed: int, progress: bool, n: int = 22, executor=None) -> Path:
+    """The demo set of ``n`` for ``seed`` at ``path``, made if the file is missing or was made otherwise
+    (on ``executor``'s processes if given)."""
     from handover_sim.demos import ensure_demos
 
-    got = ensure_demos(path, n=n, seed=seed, progress=progress)
+    got = ensure_demos(path, n=n, seed=seed, progress=progress, executor=executor)
     if got.made:
         print(f"made a new demo set ({n} demos, seed {seed}) at {got.path}: {got.reason}")
     else:
@@ -227,18 +228,17 @@ def run_main(*, out_dir="results", seed=0, workers=None, progress=True, represen
 
     t0 = time.perf_counter()
     out = Path(out_dir)
-    demos_path = _ensure_demos(out / "demos.npz", seed=seed, progress=progress)
-    shown = choose_folds(DemoSet.load(demos_path))
-    n = len(DemoSet.load(demos_path))
     cfg = LoocvConfig(seed=seed, condition="nominal", representation=representation,
                       terminal_correction=terminal_correction)
     base_cfg = None
     if baseline is not None and baseline != representation:
         base_cfg = LoocvConfig(seed=seed, condition="nominal", representation=baseline,
                                terminal_correction=terminal_correction)
-    workers = max(1, min(workers or os.cpu_count() or 1, n))
-    ex = _executor(workers) if workers > 1 else None
+    workers = max(1, workers or os.cpu_count() or 1)
+    ex = _executor(workers) if workers > 1 else None  # for the demos too, if they are made
     try:
+        demos_path = _ensure_demos(out / "demos.npz", seed=seed, progress=progress, executor=ex)
+        shown = choose_folds(DemoSet.load(demos_path))
         tm = time.perf_counter()
         main = _Pending(demos_path, cfg, None, tuple(shown.values()), executor=ex)
         base = None if base_cfg is None else _Pending(demos_path, base_cfg, None, (), executor=ex)
