@@ -15,6 +15,10 @@ user's OpenBLAS does; nothing is set before numpy loads), printed beside
   is not installed (said so);
 * the issue-16 target.
 
+The EM's per-demo posteriors run on `handover_sim.promp._threads.per_item`'s threads (default up to
+2; the results are bit-identical to one thread): the EM rows are timed with that default, and once
+with it off.
+
 The calls are the policy's (handover_sim/policy/phase.py, ``Continuous.update``):
 ``op.update(wrist)`` then ``op.predict(out_dims=robot, return_var=False, horizon=k + 2,
 steps=[k, k + 1])`` at every control step, and a library user's ``ProMP.predict(rows, dt,
@@ -37,6 +41,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 import oracle_promp as O  # noqa: E402
 
 from handover_sim.promp import MultiPhase, ProMP  # noqa: E402
+from handover_sim.promp._threads import get_threads, set_threads  # noqa: E402
 
 D, N, DT = 10, 20, 0.01
 WRIST, ROBOT = [0, 1, 2], list(range(3, 10))
@@ -201,7 +206,13 @@ def em_section(args, demos, reps, mpp):
     t100, _ = med(lambda: ProMP(D, n_basis=N).fit(demos, DT, max_iter=it, tol=None, calibrate=False), reps)
     with threadpool_limits(limits=1):
         t100_1, _ = med(lambda: ProMP(D, n_basis=N).fit(demos, DT, max_iter=it, tol=None, calibrate=False), reps)
-    t100, t100_1 = t100 * 100 / it, t100_1 * 100 / it
+    threads = get_threads()
+    set_threads(1)
+    try:
+        t100_p1, _ = med(lambda: ProMP(D, n_basis=N).fit(demos, DT, max_iter=it, tol=None, calibrate=False), reps)
+    finally:
+        set_threads(threads)
+    t100, t100_1, t100_p1 = t100 * 100 / it, t100_1 * 100 / it, t100_p1 * 100 / it
     # floor: the exact posterior's LAPACK core, 22 x (potrf + potri) on the 200 x 200 precisions
     import scipy.linalg.lapack as lapack
     Ps = [np.cov(np.random.default_rng(i).standard_normal((D * N, 3 * D * N))) for i in range(len(demos))]
@@ -223,6 +234,8 @@ def em_section(args, demos, reps, mpp):
         note=f"(m_p imitate on the demos resampled to a common grid, {MP_ITERS} iterations timed on one BLAS thread, x{100 // MP_ITERS})"
         if mp100 else "")
     row("EM, 100 iterations, one BLAS thread" + sc, t100_1, "s", t_core * 101, "")
+    row("EM, 100 iterations, per-demo threads off (set_threads(1))" + sc, t100_p1, "s", t_core * 101, "",
+        note=f"(default: {threads} per-demo threads; the floor is one thread's)")
     ph = MultiPhase(2, 4.0)
     t_multi, mm = med(lambda: ProMP(D, n_basis=N, phase=ph).fit(demos, DT, calibrate=False, rng=0), 1)
     row(f"MultiPhase(2) EM to convergence (S={mm.n_phase_samples}, {mm.n_iter_} iterations)", t_multi, "s",
