@@ -15,15 +15,14 @@ Python threads runs on one thread too.
 threads instead: LAPACK and BLAS release the GIL, so two one-thread factorisations run at once on
 two cores. Each item's arithmetic is the same code on the same inputs whichever thread runs it,
 and every item writes its own output slots, so the results are those of the plain loop bit for
-bit; only the wall time changes. `set_threads` chooses the pool's size (default: up to 2, the
-CPU count); 1 runs the plain loop (e.g. in worker processes that already share the cores).
+bit; only the wall time changes. `set_threads` chooses the pool's size (default 1: the plain
+loop; 2 lets the per-demo posteriors of an EM use two free cores).
 """
 
 from __future__ import annotations
 
 import functools
 import itertools
-import os
 import threading
 
 import scipy.linalg  # noqa: F401  (loads scipy's OpenBLAS, so that the controller below sees it)
@@ -31,7 +30,7 @@ import scipy.linalg  # noqa: F401  (loads scipy's OpenBLAS, so that the controll
 __all__ = ["single_blas_thread", "per_item", "set_threads", "get_threads"]
 
 _LIBS = None
-_N_THREADS = max(1, min(2, os.cpu_count() or 1))
+_N_THREADS = 1  # opt-in: on the shared 2-core machine two threads were not measurably faster
 _POOL = None
 _POOL_SIZE = 0
 _POOL_LOCK = threading.Lock()

@@ -1,0 +1,59 @@
+"""The per-demo thread pool of the EM: same results bit for bit, errors raised, bad settings refused."""
+
+import numpy as np
+import pytest
+
+import oracle_promp as O
+from handover_sim.errors import InvalidInputError
+from handover_sim.promp import ProMP
+from handover_sim.promp._threads import get_threads, per_item, set_threads
+
+
+@pytest.fixture
+def two_threads():
+    old = set_threads(2)
+    yield
+    set_threads(old)
+
+
+def _demos():
+    rng = np.random.default_rng(3)
+    mu, Sigma = O.smooth_prior(rng, 3, 8, n_factors=2)
+    demos, _ = O.sample_demos(rng, mu=mu, Sigma=Sigma, noise=np.full(3, 1e-4),
+                              durations=rng.uniform(1.0, 1.5, 9), dt=0.01, N=8)
+    return demos
+
+
+def test_em_with_two_threads_is_bit_identical():
+    demos = _demos()
+    old = set_threads(1)
+    try:
+        a = ProMP(3, n_basis=8).fit(demos, 0.01, max_iter=5, tol=None)
+        set_threads(2)
+        b = ProMP(3, n_basis=8).fit(demos, 0.01, max_iter=5, tol=None)
+    finally:
+        set_threads(old)
+    for name in ("mu_w_", "Sigma_w_", "noise_var_", "predict_noise_var_"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+
+
+def test_per_item_runs_every_item_once_and_raises(two_threads):
+    seen = np.zeros(50, int)
+
+    def f(i):
+        seen[i] += 1
+    per_item(f, 50)
+    assert np.all(seen == 1)
+
+    def bad(i):
+        if i == 7:
+            raise ValueError("item 7")
+    with pytest.raises(ValueError, match="item 7"):
+        per_item(bad, 20)
+
+
+def test_set_threads_refuses_bad_values():
+    for v in (0, -1, 1.5, True, "2"):
+        with pytest.raises(InvalidInputError):
+            set_threads(v)
+    assert get_threads() >= 1
