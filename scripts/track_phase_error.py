@@ -85,7 +85,9 @@ def main() -> None:
             print(f"{cond:>22s} fold {f:2d}: {res.outcome:<16s} err mean {err.mean():+.3f} RMS "
                   f"{np.sqrt(np.mean(err ** 2)):.3f} max {np.abs(err).max():.3f}  late mean "
                   f"{err[late].mean() if late.any() else np.nan:+.3f}  cover {cov.mean():.0%}  "
-                  f"held {pol.phase.n_held_}  ms {np.median(res.policy_ms):.2f}", flush=True)
+                  f"held {pol.phase.n_held_}  ms {np.median(res.policy_ms):.2f}"
+                  + (f"  change at {pol.phase.change_at_:.2f} s" if getattr(pol.phase, "change_at_", None) is not None
+                     else ""), flush=True)
         e, c = np.concatenate(all_err), np.concatenate(all_cov)
         print(f"{cond}: {n_ok}/{len(folds)} successes; phase error RMS {np.sqrt(np.mean(e ** 2)):.3f}, "
               f"max {np.abs(e).max():.3f}, coverage {c.mean():.0%}")

@@ -56,7 +56,9 @@ def test_the_tracker_policy_is_registered():
 @pytest.mark.parametrize("kwargs", [dict(n_particles=1), dict(n_particles=1.5), dict(process_noise=-0.1),
                                     dict(stop_rate=float("nan")), dict(resume_rate=-1.0),
                                     dict(resample_below=1.5), dict(warp_until=1.2), dict(warp_window=0.0),
-                                    dict(max_warp=-1.0)])
+                                    dict(max_warp=-1.0), dict(change_evidence=0.0), dict(change_evidence=-5.0),
+                                    dict(change_evidence=float("nan")), dict(change_evidence="10"),
+                                    dict(change_evidence=True)])
 def test_bad_settings_are_named_errors_when_the_policy_is_made(kwargs):
     with pytest.raises(InvalidInputError):
         Tracking(**kwargs)
@@ -234,3 +236,51 @@ def test_make_policy_passes_refine_to_the_tracker(model):
     # `--refine` reaches every online estimator, the tracker included (its start gate and proposal)
     for r in (0, 2):
         assert make_policy("online-tracker", model, rng=0, refine=r, terminal_correction=False).phase.refine == r
+
+
+def test_the_online_predictors_log_evidence_is_that_of_its_prediction(model, demos):
+    rows = demos[0].trajectory()[:60, :3]
+    on = model.sampler.online(dims=[0, 1, 2], n_samples=8, rng=0)
+    for r in rows:
+        on.update(r)
+    assert on.log_evidence == pytest.approx(on.predict(out_dims=[0]).log_evidence, rel=1e-12, abs=1e-9)
+
+
+def _drive_condition(model, demos, fold, condition, **settings):
+    d = demos[fold]
+    motion, _ = test_motion(d, condition, np.array([x.duration for x in demos]), fold)
+    t = motion.times(d.dt)
+    rows = observe(motion.wrist(t), 1, noise_std=0.001)
+    pol = make_policy("online-tracker", model, rng=0, terminal_correction=False)
+    for name, value in settings.items():
+        setattr(pol.phase, name, value)
+    return _drive(pol, rows, d.q[0], d.dt), pol, motion.phase(t)
+
+
+@pytest.mark.parametrize("fold", [2, 3])
+def test_detect_leaves_a_constant_speed_movement_on_the_clock_exactly(model, demos, fold):
+    # a movement at one speed is explained at least as well by the one linear phase: no change
+    # is seen, and the commands are those of the clock without the warp, bit for bit
+    off, _, _ = _drive_condition(model, demos, fold, "nominal", proposal_start=True)
+    on, pol, _ = _drive_condition(model, demos, fold, "nominal", proposal_start=True, speed_warp="detect")
+    assert pol.phase.change_at_ is None, pol.phase.log_bayes_
+    np.testing.assert_array_equal(on, off)
+
+
+@pytest.mark.parametrize("fold", [0, 1])  # fast then slow, slow then fast
+def test_detect_sees_a_change_of_speed_in_the_first_half(model, demos, fold):
+    cmds, pol, z_true = _drive_condition(model, demos, fold, "speed_change", proposal_start=True,
+                                         speed_warp="detect")
+    assert np.all(np.isfinite(cmds))
+    t_change = pol.phase.change_at_
+    assert t_change is not None and pol.phase.log_bayes_ >= pol.phase.change_evidence
+    assert z_true[int(round(t_change / demos.dt))] < 0.5, t_change
+
+
+@pytest.mark.parametrize("fold", [0, 1])  # fast then slow, slow then fast
+def test_the_accelerating_phase_follows_a_change_of_speed(model, demos, fold):
+    # after the detected change the plan's phase is the accelerating phase conditioned on every
+    # row: nearer the true phase after the change than the one linear phase of the whole history
+    err = {warp: _phase_error_after_change(model, demos, fold, speed_warp=warp, proposal_start=True)
+           for warp in ("off", "detect")}
+    assert err["detect"] < 0.5 * err["off"], err

@@ -20,7 +20,12 @@ the plan's phase comes from is ``phase_source``:
     phase was 0.1-0.3; the rows interpolated in time onto the clock's grid), so that the linear
     phase sees a person who slows down or speeds up at the speed it saw first; at the handover
     place and after a stop the clock runs at 1. With no stop and no change of speed seen, the policy is the
-    continuous mode.
+    continuous mode. ``speed_warp="detect"`` warps nothing until the rows show a change of speed
+    (a log Bayes factor of the tracker's motion model over the one linear phase of the whole
+    history, :meth:`Tracking._change_seen`); from then on the plan's phase is an accelerating
+    phase z = a t + b t^2 (the multi-parameter phase of eq. 11 with phi = (1, 2 t)) conditioned
+    on every row from the start (:meth:`Tracking._start_accel`). A movement at one speed keeps
+    the clock exactly.
 ``"particles"``
     The robot's rows k and k + 1 from the tracker's moment-matched mixture over its particles
     (eq. 23-26). While stopped (before phase ``hold_until``) the robot holds; stopped in the
@@ -46,11 +51,13 @@ import math
 
 import numpy as np
 
-from handover_sim.errors import InvalidInputError, UnknownNameError
+from handover_sim.errors import HandoverSimError, InvalidInputError, UnknownNameError
 from handover_sim.policy.model import WRIST_DIMS, InteractionModel
 from handover_sim.policy.phase import Continuous, PhaseUpdate, _check_int, _Estimator, evidence_per_coord
 from handover_sim.policy.wrist import MotionStart, WristHistory
+from handover_sim.promp.gaussian import mvn_logpdf, sample_mvn
 from handover_sim.promp.infer import Prediction
+from handover_sim.promp.phase import AcceleratingPhase
 from handover_sim.policy.corrections import in_box
 from handover_sim.promp.track import PhaseTracker, TrackPrediction, check_rate
 
@@ -59,7 +66,7 @@ __all__ = ["Tracking", "PHASE_SOURCES", "SPEED_WARPS"]
 #: where the plan's phase comes from (see :class:`Tracking`)
 PHASE_SOURCES = ("clock", "particles")
 #: how the movement clock runs while the person moves (see :class:`Tracking`, ``speed_warp``)
-SPEED_WARPS = ("off", "ratio", "phase")
+SPEED_WARPS = ("off", "ratio", "phase", "detect")
 
 _NOTHING = PhaseUpdate()
 
@@ -114,14 +121,16 @@ class Tracking(_Estimator):
         faster or slower than any learned one only slowly, and the clock it drives then distorts
         the movement the continuous mode sees.
         ``"ratio"``: that speed ratio; ``"phase"``: the clock's position is the tracker's phase
-        over one constant speed (:meth:`_phase_rate`). A string of :data:`SPEED_WARPS`; True is ``"ratio"``, False
-        ``"off"``.
+        over one constant speed (:meth:`_phase_rate`); ``"detect"``: the clock until a change of
+        speed is seen, then the accelerating phase (see the module text). A string of
+        :data:`SPEED_WARPS`; True is ``"ratio"``, False ``"off"``.
     max_warp : float
         Largest clock rate (clock steps per control step).
     warp_until : float
         ``"phase"``: from this tracker phase on, the clock keeps the rate it had, averaged over
         the last ``warp_window`` s of the warp (the tracker's phase is weakly determined where
-        the wrist barely moves).
+        the wrist barely moves). ``"detect"``: the test for a change of speed runs only before
+        this tracker phase.
     warp_window : float
         ``"phase"``: time constant (s, > 0) of that exponential average.
     warp_after_stop : bool
@@ -131,6 +140,10 @@ class Tracking(_Estimator):
         phase posterior (``ProMP.proposal_from``, p / q weights, the rows so far fed again), as
         :meth:`_begin` does for ``"particles"``, so that its speed is that of a movement faster
         or slower than any learned one from the start.
+    change_evidence : float
+        ``"detect"``: the log Bayes factor (nats, > 0) of the tracker's motion model over the
+        one linear phase, on the rows since the robot's start, from which a change of speed is
+        seen (:meth:`_change_seen`).
     """
 
     name = "online-tracker"
@@ -144,7 +157,7 @@ class Tracking(_Estimator):
                  path_every: int = 10, refine: int = 4, refine_floor: float = 0.3,
                  start_samples: int = Continuous.DEFAULT_N_SAMPLES, phase_source: str = "clock",
                  speed_warp: bool | str = False, max_warp: float = 2.5, warp_until: float = 0.7, warp_window: float = 0.6, warp_after_stop: bool = False,
-                 proposal_start: bool = False):
+                 proposal_start: bool = False, change_evidence: float = 10.0):
         super().__init__(observe_distance=observe_distance, n_samples=n_particles, refine=refine,
                          refine_floor=refine_floor)
         self.start_samples = _check_int("start_samples", start_samples, 1)
@@ -159,6 +172,11 @@ class Tracking(_Estimator):
         if self.warp_window == 0:
             raise InvalidInputError(f"warp_window must be a finite time > 0 (s), got {warp_window!r}")
         self.max_warp = check_rate("max_warp", max_warp)
+        self.change_evidence = float(change_evidence) if isinstance(change_evidence, (int, float, np.floating, np.integer)) \
+            and not isinstance(change_evidence, bool) else math.nan
+        if not math.isfinite(self.change_evidence) or self.change_evidence <= 0:
+            raise InvalidInputError(f"change_evidence must be a finite log Bayes factor > 0 (nats), got "
+                                    f"{change_evidence!r}")
         self.n_particles = _check_int("n_particles", n_particles, 2)
         # the tracker's motion model, checked here so that a bad value fails when the policy is made
         self.process_noise = check_rate("process_noise (1/sqrt(s))", process_noise)
@@ -201,8 +219,13 @@ class Tracking(_Estimator):
         self._tau = -1.0  # clock position, in clock steps (the first row is clock step 0)
         self._y_prev = None  # the last row given to the clock
         self._zdot_base, self._zdot_sum, self._zdot_n = None, 0.0, 0
-        self._alpha_ref = None  # the clock's constant speed ("phase" warp), 1/s
+        self._alpha_ref = None  # the clock's speed ("phase" warp; "detect": at the change), 1/s
         self._rate_avg, self._warp_done = 1.0, False
+        self.change_at_ = None  # time (s) at which "detect" saw a change of speed, or None
+        self.log_bayes_ = 0.0  # the last test's log Bayes factor (tracker over linear phase)
+        self._bayes0 = None
+        self._hist_z = []
+        self._accel, self._accel_frozen = None, False  # the accelerating phase's predictor ("detect")
         self.n_skipped_ = 0
         self.tracker_ = PhaseTracker(
             model.sampler, dims=WRIST_DIMS, n_particles=self.n_particles,
@@ -281,6 +304,10 @@ class Tracking(_Estimator):
         st = self.tracker_.update(y, self.dt_)
         if st.outlier:
             self.n_outliers_ += 1
+        if self._accel is not None:
+            if self._accel_frozen or not self._stands_still(st, wrist):
+                return self._update_accel(obs, wrist, st)
+            self._back_to_clock()  # a stop: the accelerating phase cannot stand still, the clock can
         upd = None
         offering = False
         if self._clock.planned_ and not st.outlier and st.p_stopped >= self.hold_p_stopped:
@@ -298,6 +325,12 @@ class Tracking(_Estimator):
             return upd
         # a row the tracker rejects (no particle can explain it) reaches the clock as occluded
         y_clock = np.full_like(y, np.nan) if st.outlier else y
+        if self.speed_warp == "detect" and self.change_at_ is None:
+            self._hist_z.append(st.z_mean)  # the tracker's phase at the row fed one for one
+            if self._change_seen(st):
+                self.change_at_ = float(obs.t)
+                self._start_accel(float(obs.t))
+                return self._update_accel(obs, wrist, st)
         rate = 1.0 if offering else self._clock_rate(st)
         tau0, tau1 = self._tau, self._tau + rate
         upd = _NOTHING
@@ -337,7 +370,7 @@ class Tracking(_Estimator):
         saw first."""
         if self.speed_warp == "phase":
             return self._phase_rate(st)
-        if self.speed_warp == "off" or not self._clock.planned_ or self.n_held_:
+        if self.speed_warp in ("off", "detect") or not self._clock.planned_ or self.n_held_:
             # after a stop the clock runs at 1: the resumed particles carry the speed they had
             # before the stop, not the person's after it
             return 1.0
@@ -373,6 +406,154 @@ class Tracking(_Estimator):
         g = min(1.0, self.dt_ / self.warp_window)  # exponential average over warp_window s
         self._rate_avg += g * (rate - self._rate_avg)
         return rate
+
+    def _change_seen(self, st) -> bool:
+        """The "detect" test of a change of speed, once per row until it is seen.
+
+        A model comparison on the same rows (eq. 20 for both models): the log evidence of the
+        rows so far under the tracker's motion model (a speed that drifts, stops) against the
+        continuous mode's, one linear phase z = alpha t for the whole history (eq. 1, 19-22),
+        counted from the robot's start (where the two estimates already differ by what their
+        samples cover). A movement at one speed is explained at least as well by the one speed,
+        the simpler model; a change of speed is not, and the log Bayes factor grows with every
+        row after it. Tested while the tracker's phase is determined (before ``warp_until``),
+        before any stop and before the clock's phase reaches 1, on rows fed to the clock one for
+        one; a change counts from a factor of ``change_evidence`` on.
+        """
+        if (self.speed_warp != "detect" or self.change_at_ is not None or not self._clock.planned_
+                or self.n_held_ or self._clock.frozen_ or st.outlier or st.z_mean >= self.warp_until):
+            return False
+        b = float(st.log_evidence - self._clock.online_.log_evidence)
+        if self._bayes0 is None:
+            self._bayes0 = b
+        self.log_bayes_ = b - self._bayes0
+        return self.log_bayes_ >= self.change_evidence
+
+    def _accel_samples(self, mean, cov, n: int, mean2=None):
+        """Samples (n, 2) of the accelerating phase from N(mean, cov) and their log importance
+        weights log p(b) - log q(a, b).
+
+        The prior: flat in the initial speed a (the tracker follows movements faster or slower
+        than the learned ones), and b ~ N(0, a_ref^2) in the acceleration, a_ref the clock's
+        speed at the change: at one sd the speed changes by 2 b / a_ref = 2 a_ref over the
+        movement's expected duration 1 / a_ref, the scale of the movement itself and no more
+        (the demonstrations are at one speed each and teach no acceleration). Without it a
+        change seen early, on a few tenths of a second of rows, leaves b unbounded.
+        """
+        if mean2 is None:
+            a = sample_mvn(mean, cov, n, self.rng_)
+        else:  # an equal mixture of N(mean, cov) and N(mean2, cov)
+            a = np.concatenate([sample_mvn(mean, cov, n - n // 2, self.rng_), sample_mvn(mean2, cov, n // 2, self.rng_)])
+        a = self._accel_phase.clip_samples(a, self.model_.promp.max_duration_)
+        s_b = self._alpha_ref ** 2
+        log_pb = -0.5 * (a[:, 1] / s_b) ** 2 - math.log(s_b * math.sqrt(2.0 * math.pi))
+        log_q = mvn_logpdf(a, mean, cov)
+        if mean2 is not None:
+            log_q = np.logaddexp(log_q, mvn_logpdf(a, mean2, cov)) - math.log(2.0)
+        return a, log_pb - log_q
+
+    def _accel_refit(self, rows: np.ndarray) -> None:
+        """New samples around the accelerating phase's weighted posterior (mean and covariance
+        plus a floor, spread by 2 as ``ProMP.proposal_from`` does), all rows taken in at once."""
+        on = self._accel
+        a, w = on.phase_samples, on.weights
+        m = w @ a
+        d = a - m
+        floor = (self._accel_floor * max(self.refine_floor / 2 ** self._accel_n, self._clock.min_resample_floor)) ** 2
+        cov = 4.0 * ((w[:, None] * d).T @ d + np.diag(floor))
+        alphas, log_iw = self._accel_samples(m, cov, self.start_samples)
+        self._accel = self.model_.sampler.online_phase(self._accel_phase, alphas, dims=list(WRIST_DIMS),
+                                                      dt=self.dt_, log_iw=log_iw, observed=rows)
+        self._accel_n += 1
+        self._accel_at = len(rows)
+
+    def _start_accel(self, t_now: float) -> None:
+        """At a detected change: the plan's phase becomes the accelerating phase z = a t + b t^2
+        (:class:`~handover_sim.promp.phase.AcceleratingPhase`, eq. 11 with phi = (1, 2 t)) on
+        all rows from the start, its samples first drawn around the least-squares fit of that
+        curve to the tracker's phase so far and refined by ``refine`` rounds of importance
+        resampling on the ProMP's likelihood of the rows (eq. 19-22)."""
+        rows = self._moved.array()
+        z = np.asarray(self._hist_z[: len(rows)], dtype=float)
+        t = np.arange(len(z)) * self.dt_
+        X = np.column_stack([t, t * t])
+        coef, *_ = np.linalg.lstsq(X, z, rcond=None)
+        a0 = max(float(coef[0]), 1.0 / self.model_.promp.max_duration_)
+        on = self._clock.online_
+        self._alpha_ref = max(float(on.weights @ on.phase_samples[:, 0]), 1.0 / self.model_.promp.max_duration_)
+        self._n_at_change = len(rows)
+        # the prior's scale of the speed and its change over the time so far: the floor of the
+        # proposal's spread (a fraction of it, as the continuous mode's refinement floors are)
+        self._accel_floor = np.array([a0, a0 / max(t_now, self.dt_)])
+        self._accel_phase = AcceleratingPhase(t_max=self.model_.promp.max_duration_)
+        self._accel_n = 0
+        cov = np.diag((self.refine_floor * self._accel_floor) ** 2)
+        # half the samples around the fit to the tracker's phase, half around the clock's one
+        # speed (no acceleration): the tracker's early phase can lag a movement faster than the
+        # learned ones, and its fit then shows an acceleration that is not there
+        alphas, log_iw = self._accel_samples(np.array([a0, float(coef[1])]), cov, self.start_samples,
+                                             mean2=np.array([self._alpha_ref, 0.0]))
+        self._accel = self.model_.sampler.online_phase(self._accel_phase, alphas, dims=list(WRIST_DIMS),
+                                                      dt=self.dt_, log_iw=log_iw, observed=rows)
+        for _ in range(self.refine):
+            self._accel_refit(rows)
+        self._accel_n = 0
+        self._accel_at = len(rows)
+
+    def _back_to_clock(self) -> None:
+        """At a stop after a detected change (a pause, which z = a t + b t^2 cannot follow): the
+        accelerating phase is dropped and the clock takes the rows since the change, one per
+        control step as before it, so that it holds through the stop and resumes as without a
+        change."""
+        for r in self._moved.array()[self._n_at_change:]:
+            try:
+                self._clock.online_.update(r)
+            except HandoverSimError:
+                self._clock.frozen_ = True
+                break
+        self._tau = float(len(self._moved) - 1)
+        self._y_prev = None
+        self._accel = None
+
+    def _stands_still(self, st, wrist: WristHistory) -> bool:
+        """The tracker sees the person stand still (p(stopped) >= ``hold_p_stopped``) outside the
+        demonstrations' handover region."""
+        if st.outlier or st.p_stopped < self.hold_p_stopped:
+            return False
+        cup = wrist.cup_estimate(self.model_.cup_offset, window=self.start_window)
+        return not (cup is not None and in_box(cup, self.model_.cup_box))
+
+    def _update_accel(self, obs, wrist: WristHistory, st) -> PhaseUpdate:
+        """After a detected change: the row to the accelerating-phase predictor, the plan's rows
+        k, k + 1 from it (control step k: its rows are the control steps' since the start), its
+        samples drawn anew every ``resample_every`` rows as the continuous mode's; no more plans
+        once its phase reaches 1. (A stop goes back to the clock first: :meth:`_back_to_clock`.)"""
+        if self._accel_frozen:
+            self.log_.append((float(obs.t), *self.log_[-1][1:3], st.p_stopped, self.log_[-1][4]))
+            return _NOTHING
+        y = np.asarray(obs.wrist, dtype=float)
+        self._moved.append(np.full_like(y, np.nan) if st.outlier else y)
+        try:
+            self._accel.update(self._moved.array()[-1])
+        except HandoverSimError:
+            self._accel_frozen = True  # the movement outlasts the model's longest duration
+            self.log_.append((float(obs.t), *self.log_[-1][1:3], st.p_stopped, self.log_[-1][4]))
+            return PhaseUpdate(final=True)
+        if self.refine and self._accel.n_observed - self._accel_at >= self._clock.resample_every:
+            self._accel_refit(self._moved.array())
+        k = self._accel.n_observed - 1
+        on = self._accel
+        zk = self._accel_phase.z(on.phase_samples, k + 1, self.dt_)[:, k]
+        w = on.weights
+        zm = float(w @ zk)
+        self.log_.append((float(obs.t), zm, math.sqrt(max(float(w @ (zk - zm) ** 2), 0.0)), st.p_stopped,
+                          float(w @ on.phase_samples[:, 0])))
+        if self.decision_ is None and wrist.displacement_reached(self.observe_distance) is not None:
+            self._record_decision(obs, on.predict(out_dims=None, return_var=True), wrist)
+        pred = on.predict(out_dims=list(self.model_.robot_dims), return_var=False, horizon=k + 2, steps=[k, k + 1])
+        final = bool(pred.z_mean[k] >= 1.0 - 1e-9)
+        self._accel_frozen = final
+        return PhaseUpdate(pred, final=final)
 
     def _clock_phase(self) -> tuple[float, float]:
         """Posterior mean and sd of the phase now on the movement clock (z_j = alpha_j tau, eq. 1,
@@ -507,5 +688,7 @@ class Tracking(_Estimator):
         steps); a "particles" plan holds the rows it is used for (the command of a step beyond
         them is its last row)."""
         if self.phase_source == "clock" and plan is not None and not np.all(np.isfinite(plan.mean[:, 3:10])):
+            if self._accel is not None:
+                return self._accel.predict(out_dims=list(self.model_.robot_dims), return_var=False)
             return self._shift(self._clock.complete(plan))
         return plan

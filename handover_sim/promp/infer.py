@@ -267,7 +267,7 @@ class OnlinePredictor:
 
     def __init__(self, model, dims: tuple, alphas: np.ndarray, dt: float, *, fixed: bool = False,
                  log_iw: np.ndarray | None = None, noise_var: np.ndarray | None = None,
-                 prior_key=None):
+                 prior_key=None, phase=None):
         self._model = model
         # the observation model of inference: per-DoF noise (D,) and the weight prior (the
         # calibrated ones of `ProMP.fit` unless the caller chose others, see `ProMP._inference`)
@@ -283,8 +283,10 @@ class OnlinePredictor:
         self._all_obs = np.arange(len(dims))
         self._R_all = np.diag(self._noise_o)
         self.n_max = model._max_steps(dt)
-        self._grid = _Grid(model.phase_, model.basis_, alphas, dt, self.n_max)
-        self.durations = model.phase_.durations(alphas, dt)
+        # the phase model of the samples: the model's own, or another one (ProMP.online_phase)
+        phase = model.phase_ if phase is None else phase
+        self._grid = _Grid(phase, model.basis_, alphas, dt, self.n_max)
+        self.durations = phase.durations(alphas, dt)
         with np.errstate(invalid="ignore"):
             self._dur_rows = np.ceil(self.durations / self.dt - 1e-9)  # rows covering each duration
         S = alphas.shape[0]
@@ -422,6 +424,12 @@ class OnlinePredictor:
     def weights(self) -> np.ndarray:
         """Posterior weights of the phase samples given the rows so far (eq. 19), shape (S,)."""
         return np.exp(self._posterior()[1]) * np.ones(self.alphas.shape[0])
+
+    @property
+    def log_evidence(self) -> float:
+        """Log evidence of the rows so far, log mean_j p(D | alpha_j) (eq. 20; with a proposal the
+        importance-weighted mean); 0 with no row."""
+        return float(self._posterior()[2])
 
     def _t_eff(self, act: np.ndarray, T: int) -> int:
         """Rows 0..T_eff-1 hold every change of z among samples `act` in rows 0..T-1; later rows

@@ -10,7 +10,7 @@ import numpy as np
 
 from handover_sim._io import atomic_path
 from handover_sim.errors import (
-    FileFormatError, InvalidInputError, NotFittedError, ShapeError, UnknownNameError)
+    FileFormatError, InvalidInputError, NotFittedError, PhaseModelError, ShapeError, UnknownNameError)
 from handover_sim.promp import calibrate as calib
 from handover_sim.promp import learn
 from handover_sim.promp._threads import single_blas_thread
@@ -569,6 +569,35 @@ class ProMP:
         nv, pk = self._inference(noise_var, prior_strength)
         alphas, fixed, log_iw = self._phase_samples(n_samples, rng, alpha, proposal, sampling)
         op = OnlinePredictor(self, dims, alphas, dt, fixed=fixed, log_iw=log_iw, noise_var=nv, prior_key=pk)
+        if observed is not None:
+            Y = np.array(observed, dtype=float)
+            if Y.ndim != 2 or Y.shape[1] != len(dims):
+                raise ShapeError(f"observed must have shape (m, {len(dims)}) for dims {list(dims)}, got {Y.shape}")
+            if Y.shape[0]:
+                op._set_batch(Y)
+        return op
+
+    def online_phase(self, phase, alphas, *, dims=None, dt: float | None = None, log_iw=None,
+                     observed=None) -> OnlinePredictor:
+        """An incremental predictor whose phase samples ``alphas`` (S, phase.n_params) follow
+        another phase model than the learned one (for example ``AcceleratingPhase``); weighted by
+        p(D | alpha_j) (eq. 19-22) times exp(``log_iw``) (S,), if given. ``observed`` as in
+        :meth:`online`. The calibrated observation model of inference."""
+        self._require_fitted()
+        dims = _check_dims(dims, self.n_dofs)
+        dt = self.dt_ if dt is None else _check_dt(dt)
+        n = getattr(phase, "n_params", None)
+        a = np.asarray(alphas, dtype=float)
+        if not isinstance(n, int) or a.ndim != 2 or a.shape[1] != n or not a.shape[0]:
+            raise ShapeError(f"alphas must have shape (S, {n}) for {phase!r}, got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise PhaseModelError("the phase model cannot be integrated: non-finite phase samples")
+        if log_iw is not None:
+            log_iw = np.asarray(log_iw, dtype=float)
+            if log_iw.shape != (a.shape[0],) or np.isnan(log_iw).any():
+                raise ShapeError(f"log_iw must have shape ({a.shape[0]},) without NaN, got {log_iw.shape}")
+        nv, pk = self._inference(None, None)
+        op = OnlinePredictor(self, dims, a, dt, log_iw=log_iw, noise_var=nv, prior_key=pk, phase=phase)
         if observed is not None:
             Y = np.array(observed, dtype=float)
             if Y.ndim != 2 or Y.shape[1] != len(dims):

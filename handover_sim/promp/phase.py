@@ -15,7 +15,7 @@ import numpy as np
 from handover_sim.errors import InvalidInputError, UnknownNameError
 from handover_sim.promp.basis import GaussianBasis
 
-__all__ = ["LinearPhase", "MultiPhase", "phase_from_dict", "FWHM_WIDTH"]
+__all__ = ["LinearPhase", "MultiPhase", "AcceleratingPhase", "phase_from_dict", "FWHM_WIDTH"]
 
 # std of a Gaussian whose full width at half maximum is 1: 1 / (2 sqrt(2 ln 2))
 FWHM_WIDTH = 1.0 / (2.0 * np.sqrt(2.0 * np.log(2.0)))
@@ -74,6 +74,62 @@ class LinearPhase:
 
     def __repr__(self) -> str:
         return f"LinearPhase(t_max={self.t_max})"
+
+
+class AcceleratingPhase:
+    """z(t) = a t + b t^2 while it rises, held at its largest value after, clipped to [0, 1]: a
+    phase whose speed zdot = a + 2 b t changes linearly in time (the multi-parameter phase of
+    eq. 11 with the polynomial features phi(t) = (1, 2 t), alpha = (a, b); b = 0 is eq. 1).
+
+    Not learned: the training demonstrations are at one speed each, so their b would all be 0.
+    The phase samples come from the caller (``ProMP.online_phase``), for example around a fit
+    to a tracked phase.
+
+    Parameters
+    ----------
+    t_max : float
+        Longest duration (s): a sample whose phase has not reached 1 by then is held there.
+    """
+
+    n_params = 2
+
+    def __init__(self, *, t_max: float):
+        if not np.isfinite(t_max) or t_max <= 0:
+            raise InvalidInputError(f"t_max must be a finite float > 0 s, got {t_max!r}")
+        self.t_max = float(t_max)
+
+    def _stop(self, a: np.ndarray) -> np.ndarray:
+        """Time (s) from which a sample's phase stands still: its vertex (b < 0) or t_max."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            top = np.where(a[:, 1] < 0, -a[:, 0] / (2.0 * np.minimum(a[:, 1], -1e-300)), np.inf)
+        return np.minimum(np.maximum(top, 0.0), self.t_max)
+
+    def z(self, alphas, n_steps: int, dt: float) -> np.ndarray:
+        """Phase on the grid k dt, k = 0..n_steps-1: shape (S, n_steps)."""
+        a = _check_alphas(alphas, 2)
+        t = np.minimum(np.arange(n_steps)[None, :] * dt, self._stop(a)[:, None])
+        return np.clip(a[:, :1] * t + a[:, 1:] * t * t, 0.0, 1.0)
+
+    def durations(self, alphas, dt: float) -> np.ndarray:
+        """Time (s) at which the phase reaches 1, or stands still below it, shape (S,)."""
+        a = _check_alphas(alphas, 2)
+        stop = self._stop(a)
+        A, B = a[:, 0], a[:, 1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            disc = A * A + 4.0 * B
+            root = np.where(np.abs(B) > 1e-12, (-A + np.sqrt(np.maximum(disc, 0.0))) / (2.0 * B),
+                            1.0 / np.maximum(A, 1e-300))
+        reach = (disc >= 0) & np.isfinite(root) & (root >= 0)
+        return np.where(reach, np.minimum(root, stop), stop)
+
+    def clip_samples(self, alphas: np.ndarray, t_max: float) -> np.ndarray:
+        """Initial speeds a below 1 / t_max are raised to 1 / t_max."""
+        a = np.array(alphas, dtype=float)
+        a[:, 0] = np.maximum(a[:, 0], 1.0 / t_max)
+        return a
+
+    def __repr__(self) -> str:
+        return f"AcceleratingPhase(t_max={self.t_max})"
 
 
 class MultiPhase:
