@@ -20,7 +20,7 @@ the plan's phase comes from is ``phase_source``:
     phase was 0.1-0.3; the rows interpolated in time onto the clock's grid), so that the linear
     phase sees a person who slows down or speeds up at the speed it saw first; at the handover
     place and after a stop the clock runs at 1. With no stop and no change of speed seen, the policy is the
-    continuous mode. ``speed_warp="detect"`` warps nothing until the rows show a change of speed
+    continuous mode. ``speed_warp="detect"`` (the default) warps nothing until the rows show a change of speed
     (a log Bayes factor of the tracker's motion model over the one linear phase of the whole
     history, :meth:`Tracking._change_seen`); from then on the plan's phase is an accelerating
     phase z = a t + b t^2 (the multi-parameter phase of eq. 11 with phi = (1, 2 t)) conditioned
@@ -116,13 +116,12 @@ class Tracking(_Estimator):
         ``"clock"`` or ``"particles"`` (:data:`PHASE_SOURCES`; see the module text).
         ``hold_until`` and ``resume_speed`` apply to ``"particles"`` only.
     speed_warp : bool or str
-        ``"clock"``: let the clock run at the person's relative speed (see the module text). Off
-        by default: the tracker's speed, started from the prior, catches up with a movement
-        faster or slower than any learned one only slowly, and the clock it drives then distorts
-        the movement the continuous mode sees.
-        ``"ratio"``: that speed ratio; ``"phase"``: the clock's position is the tracker's phase
-        over one constant speed (:meth:`_phase_rate`); ``"detect"``: the clock until a change of
-        speed is seen, then the accelerating phase (see the module text). A string of
+        ``"clock"``: how a change of the person's speed reaches the plan (see the module text).
+        ``"detect"`` (the default): the clock at 1 until a change of speed is seen, then the
+        accelerating phase. ``"off"``: the clock at 1 always. ``"ratio"``: the clock runs at
+        the tracker's speed ratio; ``"phase"``: the clock's position is the tracker's phase
+        over one constant speed (:meth:`_phase_rate`); both warp from the start and distort a
+        movement at one speed that the tracker follows late. A string of
         :data:`SPEED_WARPS`; True is ``"ratio"``, False ``"off"``.
     max_warp : float
         Largest clock rate (clock steps per control step).
@@ -139,7 +138,8 @@ class Tracking(_Estimator):
         ``"clock"``: when the robot starts, start the tracker anew from the clock's refined
         phase posterior (``ProMP.proposal_from``, p / q weights, the rows so far fed again), as
         :meth:`_begin` does for ``"particles"``, so that its speed is that of a movement faster
-        or slower than any learned one from the start.
+        or slower than any learned one from the start (the default; the change test of
+        ``"detect"`` compares the two evidences from then on).
     change_evidence : float
         ``"detect"``: the log Bayes factor (nats, > 0) of the tracker's motion model over the
         one linear phase, on the rows since the robot's start, from which a change of speed is
@@ -156,8 +156,8 @@ class Tracking(_Estimator):
                  hold_p_stopped: float = 0.5, hold_until: float = 0.9, resume_speed: float = 1.0,
                  path_every: int = 10, refine: int = 4, refine_floor: float = 0.3,
                  start_samples: int = Continuous.DEFAULT_N_SAMPLES, phase_source: str = "clock",
-                 speed_warp: bool | str = False, max_warp: float = 2.5, warp_until: float = 0.7, warp_window: float = 0.6, warp_after_stop: bool = False,
-                 proposal_start: bool = False, change_evidence: float = 10.0):
+                 speed_warp: bool | str = "detect", max_warp: float = 2.5, warp_until: float = 0.7, warp_window: float = 0.6, warp_after_stop: bool = False,
+                 proposal_start: bool = True, change_evidence: float = 10.0):
         super().__init__(observe_distance=observe_distance, n_samples=n_particles, refine=refine,
                          refine_floor=refine_floor)
         self.start_samples = _check_int("start_samples", start_samples, 1)
