@@ -42,6 +42,8 @@ __all__ = [
     "FixedPhase",
     "Continuous",
     "evidence_per_coord",
+    "GatedEstimator",
+    "check_int",
 ]
 
 
@@ -104,21 +106,23 @@ def evidence_per_coord(prediction, wrist: WristHistory) -> float:
     return float(prediction.log_evidence / max(1, n))
 
 
-def _check_int(name: str, value, low: int) -> int:
+def check_int(name: str, value, low: int) -> int:
+    """``value`` as an int if it is an integer >= ``low`` (bools refused), else InvalidInputError."""
     if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
         raise InvalidInputError(f"{name} must be an int >= {low}, got {value!r}")
     return int(value)
 
 
-class _Estimator:
-    """Evidence gating and the decision record, shared by the estimators below."""
+class GatedEstimator:
+    """Evidence gating and the decision record, shared by the estimators below and by
+    ``policy.tracking.Tracking``."""
 
     name = "phase"
 
     def __init__(self, *, observe_distance: float, n_samples: int, refine: int, refine_floor: float):
         self.observe_distance = float(observe_distance)
-        self.n_samples = _check_int("n_samples", n_samples, 1)
-        self.refine = _check_int("refine (rounds)", refine, 0)
+        self.n_samples = check_int("n_samples", n_samples, 1)
+        self.refine = check_int("refine (rounds)", refine, 0)
         self.refine_floor = float(refine_floor)
 
     def reset(self, model: InteractionModel, *, dt: float, rng: np.random.Generator,
@@ -158,7 +162,7 @@ class _Estimator:
         return not self.declined_
 
 
-class PlanOnce(_Estimator):
+class PlanOnce(GatedEstimator):
     """Observe ``observe_distance`` of wrist motion, then predict once (the paper's protocol).
 
     Parameters
@@ -231,7 +235,7 @@ class FixedPhase(PlanOnce):
         return self.model_.mean_alpha
 
 
-class Continuous(_Estimator):
+class Continuous(GatedEstimator):
     """Re-plan at every control step with the online predictor (an addition to the paper).
 
     Parameters
@@ -267,8 +271,8 @@ class Continuous(_Estimator):
         super().__init__(observe_distance=observe_distance, n_samples=n_samples, refine=refine,
                          refine_floor=refine_floor)
         self.start_distance = float(start_distance)
-        self.start_window = _check_int("start_window (rows)", start_window, 1)
-        self.resample_every = _check_int("resample_every (steps)", resample_every, 1)
+        self.start_window = check_int("start_window (rows)", start_window, 1)
+        self.resample_every = check_int("resample_every (steps)", resample_every, 1)
         self.min_resample_floor = float(min_resample_floor)
 
     def reset(self, model: InteractionModel, *, dt: float, rng: np.random.Generator,

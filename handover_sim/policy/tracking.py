@@ -53,7 +53,7 @@ import numpy as np
 
 from handover_sim.errors import HandoverSimError, InvalidInputError, UnknownNameError
 from handover_sim.policy.model import WRIST_DIMS, InteractionModel
-from handover_sim.policy.phase import Continuous, PhaseUpdate, _check_int, _Estimator, evidence_per_coord
+from handover_sim.policy.phase import Continuous, PhaseUpdate, check_int, GatedEstimator, evidence_per_coord
 from handover_sim.policy.wrist import MotionStart, WristHistory
 from handover_sim.promp.gaussian import mvn_logpdf, sample_mvn
 from handover_sim.promp.infer import Prediction
@@ -78,7 +78,7 @@ def _check_unit(name: str, value) -> float:
     return v
 
 
-class Tracking(_Estimator):
+class Tracking(GatedEstimator):
     """Re-plan at every control step, holding while a :class:`PhaseTracker` sees the person stopped
     (see the module text).
 
@@ -160,7 +160,7 @@ class Tracking(_Estimator):
                  proposal_start: bool = True, change_evidence: float = 10.0):
         super().__init__(observe_distance=observe_distance, n_samples=n_particles, refine=refine,
                          refine_floor=refine_floor)
-        self.start_samples = _check_int("start_samples", start_samples, 1)
+        self.start_samples = check_int("start_samples", start_samples, 1)
         if phase_source not in PHASE_SOURCES:
             raise UnknownNameError("phase source", phase_source, PHASE_SOURCES)
         self.phase_source = phase_source
@@ -177,17 +177,17 @@ class Tracking(_Estimator):
         if not math.isfinite(self.change_evidence) or self.change_evidence <= 0:
             raise InvalidInputError(f"change_evidence must be a finite log Bayes factor > 0 (nats), got "
                                     f"{change_evidence!r}")
-        self.n_particles = _check_int("n_particles", n_particles, 2)
+        self.n_particles = check_int("n_particles", n_particles, 2)
         # the tracker's motion model, checked here so that a bad value fails when the policy is made
         self.process_noise = check_rate("process_noise (1/sqrt(s))", process_noise)
         self.stop_rate = check_rate("stop_rate (1/s)", stop_rate)
         self.resume_rate = check_rate("resume_rate (1/s)", resume_rate)
         self.resample_below = _check_unit("resample_below", resample_below)
         self.start_distance = float(start_distance)
-        self.start_window = _check_int("start_window (rows)", start_window, 1)
+        self.start_window = check_int("start_window (rows)", start_window, 1)
         self.hold_p_stopped = _check_unit("hold_p_stopped", hold_p_stopped)
         self.hold_until = _check_unit("hold_until", hold_until)
-        self.path_every = _check_int("path_every (steps)", path_every, 1)
+        self.path_every = check_int("path_every (steps)", path_every, 1)
         self.resume_speed = float(resume_speed)
         if not math.isfinite(self.resume_speed) or self.resume_speed <= 0:
             raise InvalidInputError(f"resume_speed must be a finite factor > 0, got {resume_speed!r}")

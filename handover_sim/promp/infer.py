@@ -30,7 +30,7 @@ from handover_sim.promp._threads import single_blas_thread
 from handover_sim.promp.gaussian import (
     chol, chol_batched, inv_from_chol, logdet_from_chol, symmetrize)
 
-__all__ = ["Prediction", "OnlinePredictor", "WEIGHT_SKIP"]
+__all__ = ["Prediction", "OnlinePredictor", "WEIGHT_SKIP", "Conditioner", "check_dims"]
 
 WEIGHT_SKIP = 1e-12
 LOG2PI = float(np.log(2.0 * np.pi))
@@ -78,7 +78,7 @@ def _block_idx(dims, N: int) -> np.ndarray:
     return np.concatenate([d * N + np.arange(N) for d in dims]) if len(dims) else np.zeros(0, int)
 
 
-class _Conditioner:
+class Conditioner:
     """Prior N(mu_w, Sigma_w) restricted to the observed DoFs' block o, with the linear map J."""
 
     def __init__(self, mu: np.ndarray, Sigma: np.ndarray, N: int, dims: tuple):
@@ -171,7 +171,7 @@ class _Grid:
         return Z, np.concatenate([P, np.repeat(P[:, -1:], T - self.n_store, axis=1)], axis=1)
 
 
-def _phase_posterior(cond: _Conditioner, A, b, c, n, noise_o):
+def _phase_posterior(cond: Conditioner, A, b, c, n, noise_o):
     """Per-sample log p(D | alpha_j) (eq. 20-22) and posterior of w_o (eq. 12-13), information form.
 
     A (S, o, N, N), b (S, o, N), c (o,), n (o,), noise_o (o,).
@@ -203,7 +203,8 @@ def _logsumexp1(a: np.ndarray) -> float:
     return mx + math.log(float(np.exp(a - mx).sum()))
 
 
-def _check_dims(dims, D: int, what: str = "dims") -> tuple:
+def check_dims(dims, D: int, what: str = "dims") -> tuple:
+    """``dims`` as a tuple of distinct DoF indices in [0, D) (None: all D), else a named error."""
     if dims is None:
         return tuple(range(D))
     if type(dims) in (list, tuple) and dims and all(type(d) is int for d in dims):
@@ -232,7 +233,7 @@ def _parse_via_items(via, D: int) -> list:
         if len(item) != 4:
             raise InvalidInputError(f"each via entry must be (t_seconds, dims, values, var), got {item!r}")
         t, dv, vals, var = item
-        dv = _check_dims(dv, D, "via dims")
+        dv = check_dims(dv, D, "via dims")
         try:
             t = float(t)
             vals = np.array(vals, dtype=float)  # copies: the caller's arrays are never kept
@@ -489,7 +490,7 @@ class OnlinePredictor:
     def _predict(self, horizon, via, out_dims, return_cov, return_var, steps) -> Prediction:
         model = self._model
         D = model.n_dofs
-        out = _check_dims(out_dims, D, "out_dims")
+        out = check_dims(out_dims, D, "out_dims")
         vias = _parse_via_items(via, D)
         ll, logw, log_ev = self._posterior()
         w_all = np.exp(logw)

@@ -16,7 +16,7 @@ from handover_sim.promp import learn
 from handover_sim.promp._threads import single_blas_thread
 from handover_sim.promp.basis import GaussianBasis
 from handover_sim.promp.gaussian import as_rng, mvn_logpdf, sample_mvn, symmetrize
-from handover_sim.promp.infer import OnlinePredictor, Prediction, _Conditioner, _check_dims
+from handover_sim.promp.infer import OnlinePredictor, Prediction, Conditioner, check_dims
 from handover_sim.promp.phase import LinearPhase, MultiPhase, phase_from_dict
 
 __all__ = ["ProMP", "FILE_FORMAT", "FILE_VERSION"]
@@ -190,7 +190,7 @@ class ProMP:
     def _max_steps(self, dt: float) -> int:
         return int(np.floor(self.max_duration_ / dt + 1e-9)) + 1
 
-    def _conditioner(self, dims: tuple, prior_key=None) -> _Conditioner:
+    def _conditioner(self, dims: tuple, prior_key=None) -> Conditioner:
         """Prior of inference restricted to `dims`: Sigma_w_predict_ (prior_key None) or
         Sigma(kappa) of `calibrate.shrunk` for prior_key = kappa (cached per dims and key)."""
         key = (dims, prior_key)
@@ -200,7 +200,7 @@ class ProMP:
             else:
                 Sig = calib.shrunk(self.weight_scatter_, self.cov_prior_target_, len(self.durations_),
                                    prior_key)
-            self._cond_cache[key] = _Conditioner(self.mu_w_predict_, Sig, self.n_basis, dims)
+            self._cond_cache[key] = Conditioner(self.mu_w_predict_, Sig, self.n_basis, dims)
         return self._cond_cache[key]
 
     def _inference(self, noise_var, prior_strength):
@@ -447,9 +447,9 @@ class ProMP:
         todo = self.noise_var is None or self.cov_prior is None
         if not on or not todo:
             return
-        dims = None if dims is None else list(_check_dims(dims, self.n_dofs, "calibrate_dims"))
+        dims = None if dims is None else list(check_dims(dims, self.n_dofs, "calibrate_dims"))
         if target_dims is not None:
-            target_dims = list(_check_dims(target_dims, self.n_dofs, "calibrate_target_dims"))
+            target_dims = list(check_dims(target_dims, self.n_dofs, "calibrate_target_dims"))
         if len(Ys) < 3:
             warnings.warn(f"calibration needs >= 3 demos (leave-one-demo-out), got {len(Ys)}: inference "
                           "uses the EM's noise_var_ and Sigma_w_ (as calibrate=False)",
@@ -623,7 +623,7 @@ class ProMP:
         and ``prior_strength`` as in :meth:`predict`.
         """
         self._require_fitted()
-        dims = _check_dims(dims, self.n_dofs)
+        dims = check_dims(dims, self.n_dofs)
         dt = self.dt_ if dt is None else _check_dt(dt)
         nv, pk = self._inference(noise_var, prior_strength)
         alphas, fixed, log_iw = self._phase_samples(n_samples, rng, alpha, proposal, sampling)
@@ -643,7 +643,7 @@ class ProMP:
         p(D | alpha_j) (eq. 19-22) times exp(``log_iw``) (S,), if given. ``observed`` as in
         :meth:`online`. The calibrated observation model of inference."""
         self._require_fitted()
-        dims = _check_dims(dims, self.n_dofs)
+        dims = check_dims(dims, self.n_dofs)
         dt = self.dt_ if dt is None else _check_dt(dt)
         n = getattr(phase, "n_params", None)
         a = np.asarray(alphas, dtype=float)
@@ -704,7 +704,7 @@ class ProMP:
         """
         self._require_fitted()
         dt = _check_dt(dt)
-        dims = _check_dims(dims, self.n_dofs)
+        dims = check_dims(dims, self.n_dofs)
         Y = np.array(observed, dtype=float)
         if Y.ndim != 2 or Y.shape[1] != len(dims):
             raise ShapeError(f"observed must have shape (m, {len(dims)}) for dims {list(dims)}, got {Y.shape}")
