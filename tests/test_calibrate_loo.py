@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from handover_sim.errors import InvalidInputError
-from handover_sim.promp import ProMP, learn
+from handover_sim.promp import ProMP, learn, observation
 from handover_sim.promp import calibrate as calib
 from handover_sim.promp.calibrate import CalibrationWarning
 from handover_sim.promp.phase import LinearPhase
@@ -80,7 +80,7 @@ def test_shared_moments_leak_the_held_out_demo_and_exact_removes_it(monkeypatch)
     chosen.pop("setup")
     scores = {}
     for loo in ("shared", "exact", 1):
-        fm = m._fold_moments(_stats(m, demos), m.mu_w_, m.Sigma_w_, m.noise_var_, None, loo,
+        fm = observation.fold_moments(m, _stats(m, demos), m.mu_w_, m.Sigma_w_, m.noise_var_, None, loo,
                              1e-8 * np.nanvar(np.concatenate(demos), axis=0), 100, 1e-7)
         scores[loo] = calib.calibrate(*a, **dict(chosen, fold_moments=fm))["score"]
     assert scores["shared"] - scores["exact"] > 1e-3

@@ -714,7 +714,6 @@ class OnlinePredictor:
 
     def _moments_cov(self, vias, out, act, w, T_eff):
         """Mean, variance and per-row covariance across the output DoFs (rows 0..T_eff-1)."""
-        model = self._model
         N = self._N
         cond = self._cond
         _, Psi = self._grid.rows(act, T_eff)

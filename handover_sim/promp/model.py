@@ -12,11 +12,11 @@ from handover_sim._io import atomic_path
 from handover_sim.errors import (
     FileFormatError, InvalidInputError, NotFittedError, PhaseModelError, ShapeError, UnknownNameError)
 from handover_sim.promp import calibrate as calib
-from handover_sim.promp import learn
+from handover_sim.promp import learn, observation
 from handover_sim.promp._threads import single_blas_thread
 from handover_sim.promp.basis import GaussianBasis
 from handover_sim.promp.gaussian import as_rng, mvn_logpdf, sample_mvn, symmetrize
-from handover_sim.promp.infer import OnlinePredictor, Prediction, Conditioner, check_dims
+from handover_sim.promp.infer import Conditioner, OnlinePredictor, Prediction, check_dims
 from handover_sim.promp.phase import LinearPhase, MultiPhase, phase_from_dict
 
 __all__ = ["ProMP", "FILE_FORMAT", "FILE_VERSION"]
@@ -370,147 +370,12 @@ class ProMP:
         self.method_ = method
         self.cov_prior_target_ = np.asarray(target, dtype=float)
         self.cov_prior_ = float(kappa_em)
-        self._calibrate(Ys, dt, stats, bool(calibrate), calibrate_dims, calibrate_fractions,
-                        calibrate_target_dims, int(calibrate_refine), calibrate_search, int(calibrate_max_folds),
-                        floor=floor, loo=calibrate_loo,
-                        max_iter=int(max_iter), tol=tol)
+        observation.fit_observation_model(
+            self, Ys, dt, stats, bool(calibrate), calibrate_dims, calibrate_fractions, calibrate_target_dims,
+            int(calibrate_refine), calibrate_search, int(calibrate_max_folds), floor=floor, loo=calibrate_loo,
+            max_iter=int(max_iter), tol=tol)
         self._cond_cache = {}
         return self
-
-    def _fold_moments(self, stats, mu, Sigma, noise, noise_fixed, loo, floor, max_iter, tol, *, record=None,
-                      warm=None):
-        """``fold_moments`` of `calibrate.calibrate`, the weight moments behind each held-out demo's
-        prior: None for ``loo="shared"`` (the moments of the EM on all demos, the held-out demo's
-        own removed); for ``"exact"`` `fit`'s procedure repeated on the K - 1 other demos (the
-        least-squares start, its prior scale T, the EM with `fit`'s ``max_iter`` and ``tol``: the
-        moments of ``ProMP.fit(other demos, calibrate=False)``; each fold's fit goes to the dict
-        ``record``), or, with ``warm`` (such a dict), the fixed-noise refit warm-started at the
-        fold's own fit; for
-        an int n, n EM iterations on the K - 1 other demos warm-started at (mu, Sigma, noise)."""
-        if loo == "shared":
-            return None
-        D = self.n_dofs
-        kappa = self.cov_prior_
-
-        def fm(i, rest):
-            st = [stats[j] for j in rest]
-            tv = self.cov_prior_target_
-            if loo != "exact":
-                res = learn.em_single(st, mu, Sigma, noise, target_var=tv, kappa=kappa, noise_fixed=noise_fixed,
-                                      noise_floor=floor, max_iter=int(loo), tol=None)
-            elif warm is not None:  # the refit of the second pass, on this fold's own fit
-                r0, tv = warm[i]
-                res = learn.em_single(st, r0.mu, r0.Sigma, noise_fixed, target_var=tv, kappa=kappa,
-                                      noise_fixed=noise_fixed, noise_floor=floor, max_iter=max_iter, tol=tol)
-            else:  # as fit: the least-squares start, the prior scale of these demos, the EM
-                W = (learn.fit_lstsq if self.method_ == "lstsq" else learn.init_from_lstsq)(st, ridge=self.ridge)
-                mu0, S0, tv = learn.gaussian_from_weights(W, D, kappa=kappa)
-                if kappa == 0:
-                    tv = np.maximum(np.diag(S0).reshape(D, -1).mean(axis=1), 1e-12)
-                n0 = noise_fixed.copy() if noise_fixed is not None else learn.residual_noise(st, W, floor)
-                res = learn.em_single(st, mu0, S0, n0, target_var=tv, kappa=kappa, noise_fixed=noise_fixed,
-                                      noise_floor=floor, max_iter=0 if self.method_ == "lstsq" else max_iter,
-                                      tol=tol)
-                if record is not None:
-                    record[i] = (res, tv)
-            m, c = calib.weight_moments(st, res.mu, res.Sigma, res.noise)
-            return m.mean(axis=0), calib.scatter(m, c), tv
-
-        return fm
-
-    def _calibrate(self, Ys, dt, stats, on, dims, fractions, target_dims, rounds, search, max_folds, *, floor,
-                   loo="shared", max_iter,
-                   tol) -> None:
-        """Set the observation model of inference (see `fit`'s ``calibrate``).
-
-        1. `calibrate.calibrate` chooses the noise r and kappa on the EM's per-demo moments;
-        2. when r was chosen (not fixed by the user), the weight distribution is refitted with the
-           noise fixed at r: the EM of eq. (7)-(10) (`learn.em_single`, warm-started at the EM's
-           result, on each demo's statistics at its phase) then attributes what the predictive
-           noise covers (detail outside the basis' span, within-demo speed variation) to noise
-           rather than to Sigma_w, exactly as a model fitted with ``noise_var=r`` does. A target DoF
-           that is never observed (outside ``dims``) keeps the EM's noise in this refit: its
-           calibrated noise is the spread of its prediction given the observed DoFs, not noise on
-           its demonstrations;
-        3. kappa is chosen again, with r fixed (the never-observed DoFs' noise chosen again), on
-           the refitted moments.
-        `mu_w_predict_`, `Sigma_w_predict_` and `weight_scatter_` are those of step 2-3.
-        """
-        import warnings
-        self.predict_noise_var_ = self.noise_var_.copy()
-        self.mu_w_predict_ = self.mu_w_
-        self.Sigma_w_predict_ = self.Sigma_w_
-        self.prior_strength_ = None
-        self.weight_scatter_ = None
-        self.calibration_ = None
-        self.phase_sampling_ = "prior" if self.phase_sampling == "auto" else self.phase_sampling
-        todo = self.noise_var is None or self.cov_prior is None
-        if not on or not todo:
-            return
-        dims = None if dims is None else list(check_dims(dims, self.n_dofs, "calibrate_dims"))
-        if target_dims is not None:
-            target_dims = list(check_dims(target_dims, self.n_dofs, "calibrate_target_dims"))
-        if len(Ys) < 3:
-            warnings.warn(f"calibration needs >= 3 demos (leave-one-demo-out), got {len(Ys)}: inference "
-                          "uses the EM's noise_var_ and Sigma_w_ (as calibrate=False)",
-                          calib.CalibrationWarning, stacklevel=3)
-            return
-        if not isinstance(self.phase_, LinearPhase):
-            # moments at each demo's posterior-mean phase (the MultiPhase EM mixes over samples)
-            stats = [learn.demo_stats(self.basis_(self.phase_.z(a, Y.shape[0], dt)[0]), Y)
-                     for a, Y in zip(self.alphas_, Ys)]
-        mus, covs = calib.weight_moments(stats, self.mu_w_, self.Sigma_w_, self.noise_var_)
-        if isinstance(self.phase_, LinearPhase):
-            a_cal = self.alphas_
-        else:  # the grid is one-dimensional: each demo's mean rate stands for its phase
-            a_cal = np.array([[1.0 / d] for d in self.durations_])
-        a_floor = (1e-3 * float(np.mean(np.abs(a_cal)))) ** 2
-        kw = dict(alpha_floor=a_floor, a_min=1.0 / self.max_duration_, dims=dims, fractions=fractions,
-                  target_dims=target_dims, grid_rounds=rounds, search=search, max_folds=max_folds,
-                  setup={})  # the held-out grids and their statistics, shared by the two passes
-        fold_fits: dict = {}
-        fm = self._fold_moments(stats, self.mu_w_, self.Sigma_w_, self.noise_var_, self.noise_var, loo, floor,
-                                max_iter, tol, record=fold_fits)
-        rec = calib.calibrate(Ys, dt, self.basis_, LinearPhase(), mus, covs, self.cov_prior_target_, a_cal,
-                              noise_fixed=self.noise_var, kappa_fixed=self.cov_prior, fold_moments=fm, **kw)
-        r = np.asarray(rec["noise_var"], dtype=float)
-        mu_p = self.mu_w_
-        if self.noise_var is None:  # 2. the weight distribution under the predictive noise
-            r_fit = r.copy()
-            never = list(rec.get("profiled_dims") or ())
-            r_fit[never] = self.noise_var_[never]
-            res = learn.em_single(stats, self.mu_w_, self.Sigma_w_, r_fit, target_var=self.cov_prior_target_,
-                                  kappa=self.cov_prior_, noise_fixed=r_fit, noise_floor=floor,
-                                  max_iter=max_iter, tol=tol)
-            mu_p = res.mu
-            mus, covs = calib.weight_moments(stats, res.mu, res.Sigma, r_fit)
-            rec["refit_iter"] = int(res.n_iter)
-            if self.cov_prior is None or never:  # 3. kappa (and the never-observed noise) again
-                fm = self._fold_moments(stats, res.mu, res.Sigma, r_fit, r_fit, loo, floor, max_iter, tol,
-                                        warm=fold_fits)
-                rec2 = calib.calibrate(Ys, dt, self.basis_, LinearPhase(), mus, covs, self.cov_prior_target_,
-                                       a_cal, noise_fixed=r, kappa_fixed=self.cov_prior, profile_targets=True,
-                                       fold_moments=fm,
-                                       kappa_start=rec["prior_strength"] if search == "climb" else None, **kw)
-                r = np.asarray(rec2["noise_var"], dtype=float)
-                rec["trace_refit"] = rec2["trace"]
-                for k in ("prior_strength", "score", "log10_kappa", "edge"):
-                    rec[k] = rec2[k] if k != "edge" else rec[k] + rec2[k]
-                if never:
-                    rec["log10_s_dof"] = rec2["log10_s_dof"]
-                rec["n_evals"] += rec2["n_evals"]
-                rec["seconds"] += rec2["seconds"]
-        self.weight_scatter_ = calib.scatter(mus, covs)
-        self.mu_w_predict_ = np.asarray(mu_p, dtype=float)
-        self.predict_noise_var_ = r
-        if self.cov_prior is None:
-            self.prior_strength_ = float(rec["prior_strength"])
-            self.Sigma_w_predict_ = calib.shrunk(self.weight_scatter_, self.cov_prior_target_, len(Ys),
-                                                 self.prior_strength_)
-        rec["noise_var"] = [float(v) for v in r]
-        self.calibration_ = rec
-        if self.phase_sampling == "auto":
-            self.phase_sampling_ = "grid"
 
     # ------------------------------------------------------------------------------------------
     def _phase_samples(self, n_samples, rng, alpha, proposal=None, sampling=None):

@@ -1,0 +1,156 @@
+"""The second stage of `ProMP.fit`: the observation model of inference, learned from the training
+demos (the method is `handover_sim.promp.calibrate`'s; this module applies it to a fitted model).
+
+`fit_observation_model` sets the model's ``predict_noise_var_``, ``prior_strength_``,
+``mu_w_predict_``, ``Sigma_w_predict_``, ``weight_scatter_``, ``calibration_`` and
+``phase_sampling_``; `fold_moments` gives the weight moments behind each held-out demo's prior.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from handover_sim.promp import calibrate as calib
+from handover_sim.promp import learn
+from handover_sim.promp.infer import check_dims
+from handover_sim.promp.phase import LinearPhase
+
+__all__ = ["fold_moments", "fit_observation_model"]
+
+
+def fold_moments(model, stats, mu, Sigma, noise, noise_fixed, loo, floor, max_iter, tol, *, record=None,
+                  warm=None):
+    """``fold_moments`` of `calibrate.calibrate`, the weight moments behind each held-out demo's
+    prior: None for ``loo="shared"`` (the moments of the EM on all demos, the held-out demo's
+    own removed); for ``"exact"`` `fit`'s procedure repeated on the K - 1 other demos (the
+    least-squares start, its prior scale T, the EM with `fit`'s ``max_iter`` and ``tol``: the
+    moments of ``ProMP.fit(other demos, calibrate=False)``; each fold's fit goes to the dict
+    ``record``), or, with ``warm`` (such a dict), the fixed-noise refit warm-started at the
+    fold's own fit; for
+    an int n, n EM iterations on the K - 1 other demos warm-started at (mu, Sigma, noise)."""
+    if loo == "shared":
+        return None
+    D = model.n_dofs
+    kappa = model.cov_prior_
+
+    def fm(i, rest):
+        st = [stats[j] for j in rest]
+        tv = model.cov_prior_target_
+        if loo != "exact":
+            res = learn.em_single(st, mu, Sigma, noise, target_var=tv, kappa=kappa, noise_fixed=noise_fixed,
+                                  noise_floor=floor, max_iter=int(loo), tol=None)
+        elif warm is not None:  # the refit of the second pass, on this fold's own fit
+            r0, tv = warm[i]
+            res = learn.em_single(st, r0.mu, r0.Sigma, noise_fixed, target_var=tv, kappa=kappa,
+                                  noise_fixed=noise_fixed, noise_floor=floor, max_iter=max_iter, tol=tol)
+        else:  # as fit: the least-squares start, the prior scale of these demos, the EM
+            W = (learn.fit_lstsq if model.method_ == "lstsq" else learn.init_from_lstsq)(st, ridge=model.ridge)
+            mu0, S0, tv = learn.gaussian_from_weights(W, D, kappa=kappa)
+            if kappa == 0:
+                tv = np.maximum(np.diag(S0).reshape(D, -1).mean(axis=1), 1e-12)
+            n0 = noise_fixed.copy() if noise_fixed is not None else learn.residual_noise(st, W, floor)
+            res = learn.em_single(st, mu0, S0, n0, target_var=tv, kappa=kappa, noise_fixed=noise_fixed,
+                                  noise_floor=floor, max_iter=0 if model.method_ == "lstsq" else max_iter,
+                                  tol=tol)
+            if record is not None:
+                record[i] = (res, tv)
+        m, c = calib.weight_moments(st, res.mu, res.Sigma, res.noise)
+        return m.mean(axis=0), calib.scatter(m, c), tv
+
+    return fm
+
+
+def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims, rounds, search, max_folds, *, floor,
+               loo="shared", max_iter,
+               tol) -> None:
+    """Set the observation model of inference (see `fit`'s ``calibrate``).
+
+    1. `calibrate.calibrate` chooses the noise r and kappa on the EM's per-demo moments;
+    2. when r was chosen (not fixed by the user), the weight distribution is refitted with the
+       noise fixed at r: the EM of eq. (7)-(10) (`learn.em_single`, warm-started at the EM's
+       result, on each demo's statistics at its phase) then attributes what the predictive
+       noise covers (detail outside the basis' span, within-demo speed variation) to noise
+       rather than to Sigma_w, exactly as a model fitted with ``noise_var=r`` does. A target DoF
+       that is never observed (outside ``dims``) keeps the EM's noise in this refit: its
+       calibrated noise is the spread of its prediction given the observed DoFs, not noise on
+       its demonstrations;
+    3. kappa is chosen again, with r fixed (the never-observed DoFs' noise chosen again), on
+       the refitted moments.
+    `mu_w_predict_`, `Sigma_w_predict_` and `weight_scatter_` are those of step 2-3.
+    """
+    model.predict_noise_var_ = model.noise_var_.copy()
+    model.mu_w_predict_ = model.mu_w_
+    model.Sigma_w_predict_ = model.Sigma_w_
+    model.prior_strength_ = None
+    model.weight_scatter_ = None
+    model.calibration_ = None
+    model.phase_sampling_ = "prior" if model.phase_sampling == "auto" else model.phase_sampling
+    todo = model.noise_var is None or model.cov_prior is None
+    if not on or not todo:
+        return
+    dims = None if dims is None else list(check_dims(dims, model.n_dofs, "calibrate_dims"))
+    if target_dims is not None:
+        target_dims = list(check_dims(target_dims, model.n_dofs, "calibrate_target_dims"))
+    if len(Ys) < 3:
+        warnings.warn(f"calibration needs >= 3 demos (leave-one-demo-out), got {len(Ys)}: inference "
+                      "uses the EM's noise_var_ and Sigma_w_ (as calibrate=False)",
+                      calib.CalibrationWarning, stacklevel=3)
+        return
+    if not isinstance(model.phase_, LinearPhase):
+        # moments at each demo's posterior-mean phase (the MultiPhase EM mixes over samples)
+        stats = [learn.demo_stats(model.basis_(model.phase_.z(a, Y.shape[0], dt)[0]), Y)
+                 for a, Y in zip(model.alphas_, Ys)]
+    mus, covs = calib.weight_moments(stats, model.mu_w_, model.Sigma_w_, model.noise_var_)
+    if isinstance(model.phase_, LinearPhase):
+        a_cal = model.alphas_
+    else:  # the grid is one-dimensional: each demo's mean rate stands for its phase
+        a_cal = np.array([[1.0 / d] for d in model.durations_])
+    a_floor = (1e-3 * float(np.mean(np.abs(a_cal)))) ** 2
+    kw = dict(alpha_floor=a_floor, a_min=1.0 / model.max_duration_, dims=dims, fractions=fractions,
+              target_dims=target_dims, grid_rounds=rounds, search=search, max_folds=max_folds,
+              setup={})  # the held-out grids and their statistics, shared by the two passes
+    fold_fits: dict = {}
+    fm = fold_moments(model, stats, model.mu_w_, model.Sigma_w_, model.noise_var_, model.noise_var, loo, floor,
+                            max_iter, tol, record=fold_fits)
+    rec = calib.calibrate(Ys, dt, model.basis_, LinearPhase(), mus, covs, model.cov_prior_target_, a_cal,
+                          noise_fixed=model.noise_var, kappa_fixed=model.cov_prior, fold_moments=fm, **kw)
+    r = np.asarray(rec["noise_var"], dtype=float)
+    mu_p = model.mu_w_
+    if model.noise_var is None:  # 2. the weight distribution under the predictive noise
+        r_fit = r.copy()
+        never = list(rec.get("profiled_dims") or ())
+        r_fit[never] = model.noise_var_[never]
+        res = learn.em_single(stats, model.mu_w_, model.Sigma_w_, r_fit, target_var=model.cov_prior_target_,
+                              kappa=model.cov_prior_, noise_fixed=r_fit, noise_floor=floor,
+                              max_iter=max_iter, tol=tol)
+        mu_p = res.mu
+        mus, covs = calib.weight_moments(stats, res.mu, res.Sigma, r_fit)
+        rec["refit_iter"] = int(res.n_iter)
+        if model.cov_prior is None or never:  # 3. kappa (and the never-observed noise) again
+            fm = fold_moments(model, stats, res.mu, res.Sigma, r_fit, r_fit, loo, floor, max_iter, tol,
+                                    warm=fold_fits)
+            rec2 = calib.calibrate(Ys, dt, model.basis_, LinearPhase(), mus, covs, model.cov_prior_target_,
+                                   a_cal, noise_fixed=r, kappa_fixed=model.cov_prior, profile_targets=True,
+                                   fold_moments=fm,
+                                   kappa_start=rec["prior_strength"] if search == "climb" else None, **kw)
+            r = np.asarray(rec2["noise_var"], dtype=float)
+            rec["trace_refit"] = rec2["trace"]
+            for k in ("prior_strength", "score", "log10_kappa", "edge"):
+                rec[k] = rec2[k] if k != "edge" else rec[k] + rec2[k]
+            if never:
+                rec["log10_s_dof"] = rec2["log10_s_dof"]
+            rec["n_evals"] += rec2["n_evals"]
+            rec["seconds"] += rec2["seconds"]
+    model.weight_scatter_ = calib.scatter(mus, covs)
+    model.mu_w_predict_ = np.asarray(mu_p, dtype=float)
+    model.predict_noise_var_ = r
+    if model.cov_prior is None:
+        model.prior_strength_ = float(rec["prior_strength"])
+        model.Sigma_w_predict_ = calib.shrunk(model.weight_scatter_, model.cov_prior_target_, len(Ys),
+                                             model.prior_strength_)
+    rec["noise_var"] = [float(v) for v in r]
+    model.calibration_ = rec
+    if model.phase_sampling == "auto":
+        model.phase_sampling_ = "grid"
