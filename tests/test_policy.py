@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 
-from handover_sim.demos import make_demos
 from handover_sim.errors import InvalidInputError, UnknownNameError
 from handover_sim.geometry import so3_log
 from handover_sim.policy import (
@@ -28,16 +27,13 @@ from handover_sim.sim.human import HumanMotion
 
 
 @pytest.fixture(scope="module")
-def demos():
-    return make_demos(n=10, seed=2, progress=False)
+def demos(seed2_demos):
+    return seed2_demos
 
 
 @pytest.fixture(scope="module")
-def model(demos):
-    train = list(demos)[1:]
-    return fit_interaction_model([d.trajectory() for d in train], demos.dt,
-                                 cup_offsets=np.array([d.cup_place - d.place for d in train]),
-                                 noise_std=HAND_SET_NOISE_STD, cov_prior=HAND_SET_COV_PRIOR, max_iter=3)
+def model(seed2_model):
+    return seed2_model
 
 
 @pytest.fixture(scope="module")

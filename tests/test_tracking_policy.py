@@ -8,24 +8,20 @@ from handover_sim.demos import make_demos
 from handover_sim.errors import InvalidInputError, PhaseModelError, UnknownNameError
 from handover_sim.experiments.handover import LoocvConfig, run_fold
 from handover_sim.experiments.handover.folds import test_motion
-from handover_sim.policy import POLICY_NAMES, Tracking, fit_interaction_model, make_policy
-from handover_sim.policy.model import HAND_SET_COV_PRIOR, HAND_SET_NOISE_STD
+from handover_sim.policy import POLICY_NAMES, Tracking, make_policy
 from handover_sim.promp.track import PhaseTracker
 from handover_sim.sim.human import HumanMotion, observe
 from handover_sim.sim.task import Observation
 
 
 @pytest.fixture(scope="module")
-def demos():
-    return make_demos(n=10, seed=2, progress=False)
+def demos(seed2_demos):
+    return seed2_demos
 
 
 @pytest.fixture(scope="module")
-def model(demos):
-    train = list(demos)[1:]
-    return fit_interaction_model([d.trajectory() for d in train], demos.dt,
-                                 cup_offsets=np.array([d.cup_place - d.place for d in train]),
-                                 noise_std=HAND_SET_NOISE_STD, cov_prior=HAND_SET_COV_PRIOR, max_iter=3)
+def model(seed2_model):
+    return seed2_model
 
 
 def _obs(k, dt, wrist, q):
