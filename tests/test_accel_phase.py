@@ -6,23 +6,14 @@ import pytest
 from handover_sim.errors import InvalidInputError, PhaseModelError, ShapeError
 from handover_sim.promp import AcceleratingPhase, LinearPhase, ProMP
 
-DT = 0.02
+from synthetic_demos import DT, shape, three_dof_demos
+
 NOISE = 0.01
-
-
-def shape(z, amp):
-    return np.stack([amp[0] * np.sin(2 * np.pi * z), amp[1] * np.cos(np.pi * z), amp[2] * z ** 2], 1)
 
 
 @pytest.fixture(scope="module")
 def model():
-    g = np.random.default_rng(0)
-    demos = []
-    for _ in range(15):
-        n = int(round(g.uniform(1.6, 2.4) / DT)) + 1
-        z = np.linspace(0, 1, n)
-        demos.append(shape(z, 1 + 0.1 * g.standard_normal(3)) + NOISE * g.standard_normal((n, 3)))
-    return ProMP(3, n_basis=12).fit(demos, DT, max_iter=30)
+    return ProMP(3, n_basis=12).fit(three_dof_demos(NOISE), DT, max_iter=30)
 
 
 def test_without_acceleration_it_is_the_linear_phase():

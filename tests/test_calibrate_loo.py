@@ -12,20 +12,10 @@ from handover_sim.promp import calibrate as calib
 from handover_sim.promp.calibrate import CalibrationWarning
 from handover_sim.promp.phase import LinearPhase
 
-DT = 0.02
+from synthetic_demos import DT, off_span_demos
 
 
-def _demos(K, seed=0):
-    rng = np.random.default_rng(seed)
-    out = []
-    for _ in range(K):
-        T = int(rng.integers(50, 80))
-        t = np.linspace(0, 1, T)
-        a, b = 1 + 0.1 * rng.standard_normal(2)
-        Y = np.stack([a * np.sin(2 * np.pi * t), b * np.cos(np.pi * t)], 1)
-        Y += 0.02 * np.sin(2 * np.pi * 7 * t + rng.uniform(0, 6))[:, None]  # outside a 6-basis span
-        out.append(Y + 1e-3 * rng.standard_normal(Y.shape))
-    return out
+_demos = off_span_demos  # (K, seed) -> K demos
 
 
 def _capture(monkeypatch):

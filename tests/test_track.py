@@ -10,25 +10,15 @@ from handover_sim.errors import (
 from handover_sim.promp import MultiPhase, ProMP
 from handover_sim.promp.track import PhaseTracker
 
-DT = 0.02
+from synthetic_demos import DT, shape, three_dof_demos
+
 NOISE = 0.01
-
-
-def shape(z, amp):
-    """A 3-DoF movement as a function of the phase z (n,) -> (n, 3)."""
-    return np.stack([amp[0] * np.sin(2 * np.pi * z), amp[1] * np.cos(np.pi * z), amp[2] * z ** 2], 1)
 
 
 @pytest.fixture(scope="module")
 def data():
-    g = np.random.default_rng(0)
-    demos = []
-    for _ in range(15):
-        n = int(round(g.uniform(1.6, 2.4) / DT)) + 1
-        z = np.linspace(0, 1, n)
-        demos.append(shape(z, 1 + 0.1 * g.standard_normal(3)) + NOISE * g.standard_normal((n, 3)))
-    model = ProMP(3, n_basis=12).fit(demos, DT, max_iter=30)
-    return demos, model
+    demos = three_dof_demos(NOISE)
+    return demos, ProMP(3, n_basis=12).fit(demos, DT, max_iter=30)
 
 
 def movement(z_true, seed=1):

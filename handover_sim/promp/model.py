@@ -51,6 +51,17 @@ def _check_dt(dt) -> float:
     return dt
 
 
+def _take_observed(op: OnlinePredictor, observed, dims: tuple) -> OnlinePredictor:
+    """``op`` with the rows ``observed`` (m, len(dims)) taken in at once (None: none)."""
+    if observed is not None:
+        Y = np.array(observed, dtype=float)
+        if Y.ndim != 2 or Y.shape[1] != len(dims):
+            raise ShapeError(f"observed must have shape (m, {len(dims)}) for dims {list(dims)}, got {Y.shape}")
+        if Y.shape[0]:
+            op._set_batch(Y)
+    return op
+
+
 class ProMP:
     """Probabilistic movement primitive with a phase model, learned from partial demos (Sec. III).
 
@@ -493,13 +504,7 @@ class ProMP:
         nv, pk = self._inference(noise_var, prior_strength)
         alphas, fixed, log_iw = self._phase_samples(n_samples, rng, alpha, proposal, sampling)
         op = OnlinePredictor(self, dims, alphas, dt, fixed=fixed, log_iw=log_iw, noise_var=nv, prior_key=pk)
-        if observed is not None:
-            Y = np.array(observed, dtype=float)
-            if Y.ndim != 2 or Y.shape[1] != len(dims):
-                raise ShapeError(f"observed must have shape (m, {len(dims)}) for dims {list(dims)}, got {Y.shape}")
-            if Y.shape[0]:
-                op._set_batch(Y)
-        return op
+        return _take_observed(op, observed, dims)
 
     def online_phase(self, phase, alphas, *, dims=None, dt: float | None = None, log_iw=None,
                      observed=None) -> OnlinePredictor:
@@ -522,13 +527,7 @@ class ProMP:
                 raise ShapeError(f"log_iw must have shape ({a.shape[0]},) without NaN, got {log_iw.shape}")
         nv, pk = self._inference(None, None)
         op = OnlinePredictor(self, dims, a, dt, log_iw=log_iw, noise_var=nv, prior_key=pk, phase=phase)
-        if observed is not None:
-            Y = np.array(observed, dtype=float)
-            if Y.ndim != 2 or Y.shape[1] != len(dims):
-                raise ShapeError(f"observed must have shape (m, {len(dims)}) for dims {list(dims)}, got {Y.shape}")
-            if Y.shape[0]:
-                op._set_batch(Y)
-        return op
+        return _take_observed(op, observed, dims)
 
     @single_blas_thread
     def predict(self, observed, dt: float, *, dims=None, n_samples: int = 50, rng=None, alpha=None,
