@@ -172,8 +172,8 @@ class Tracking(GatedEstimator):
         if self.warp_window == 0:
             raise InvalidInputError(f"warp_window must be a finite time > 0 (s), got {warp_window!r}")
         self.max_warp = check_rate("max_warp", max_warp)
-        self.change_evidence = float(change_evidence) if isinstance(change_evidence, (int, float, np.floating, np.integer)) \
-            and not isinstance(change_evidence, bool) else math.nan
+        number = isinstance(change_evidence, (int, float, np.integer, np.floating)) and not isinstance(change_evidence, bool)
+        self.change_evidence = float(change_evidence) if number else math.nan
         if not math.isfinite(self.change_evidence) or self.change_evidence <= 0:
             raise InvalidInputError(f"change_evidence must be a finite log Bayes factor > 0 (nats), got "
                                     f"{change_evidence!r}")
@@ -434,9 +434,10 @@ class Tracking(GatedEstimator):
         weights log p(b) - log q(a, b).
 
         The prior: flat in the initial speed a (the tracker follows movements faster or slower
-        than the learned ones), and b ~ N(0, a_ref^2) in the acceleration, a_ref the clock's
-        speed at the change: at one sd the speed changes by 2 b / a_ref = 2 a_ref over the
-        movement's expected duration 1 / a_ref, the scale of the movement itself and no more
+        than the learned ones), and a normal b of mean 0 and standard deviation a_ref^2 (1/s^2) in
+        the acceleration, a_ref the clock's speed at the change: at one sd the speed changes by
+        2 b / a_ref = 2 a_ref over the movement's expected duration 1 / a_ref, the scale of the
+        movement itself and no more
         (the demonstrations are at one speed each and teach no acceleration). Without it a
         change seen early, on a few tenths of a second of rows, leaves b unbounded.
         """
