@@ -69,9 +69,9 @@ def _model_flags(s: argparse.ArgumentParser, *, default: str) -> None:
 
 
 def _observation_model_flag(s: argparse.ArgumentParser) -> None:
-    s.add_argument("--observation-model", choices=["hand-set", "calibrated"], default="hand-set",
-                   help="the interaction ProMP's noise and prior strength: the values set by hand (default: "
-                        "3 mm / 3 mrad, cov_prior 1e-3) or learned from the training demos")
+    s.add_argument("--observation-model", choices=["hand-set", "calibrated"], default="calibrated",
+                   help="the interaction ProMP's noise and prior strength: learned from the training demos "
+                        "(default) or the values set by hand before (3 mm / 3 mrad, cov_prior 1e-3)")
 
 
 def _cmd_sweep(a: argparse.Namespace) -> None:

@@ -1,12 +1,13 @@
 """Leave-one-out priors of the calibration (promp/calibrate.py, ``fit(calibrate_loo=...)``) and the
 numerics of its scoring."""
 
+import copy
 import warnings
 
 import numpy as np
 import pytest
 
-from handover_sim.errors import InvalidInputError
+from handover_sim.errors import InvalidInputError, UnknownNameError
 from handover_sim.promp import ProMP, learn, observation
 from handover_sim.promp import calibrate as calib
 from handover_sim.promp.calibrate import CalibrationWarning
@@ -25,7 +26,7 @@ def _capture(monkeypatch):
 
     def spy(*a, **kw):
         out = real(*a, **kw)
-        calls.append((a, kw, out))
+        calls.append((a, kw, copy.deepcopy(out)))  # as returned (fit adds the second pass's to it)
         return out
 
     monkeypatch.setattr(calib, "calibrate", spy)
@@ -151,3 +152,42 @@ def test_posterior_moments_by_triangular_inverse_match_a_direct_solve():
         r = Y.T.ravel() - Phi @ mu
         ref = -0.5 * (r @ np.linalg.solve(C, r) + np.linalg.slogdet(C)[1] + r.size * np.log(2 * np.pi))
         assert ll[g] == pytest.approx(ref, rel=1e-10)
+
+
+def _first_pass(monkeypatch, demos, criterion):
+    """The arguments and result of fit's first calibration pass, DoF 0 observed, DoF 1 a target
+    that is never observed (as a robot's joints predicted from a person's wrist)."""
+    calls = _capture(monkeypatch)
+    m = _fit(demos, calibrate_dims=[0], calibrate_target_dims=[1], calibrate_criterion=criterion)
+    monkeypatch.undo()
+    a, kw, rec = calls[0]
+    assert m.calibration_["criterion"] == criterion and kw["criterion"] == criterion
+    return a, dict(kw, setup=None), rec
+
+
+def test_each_criterion_chooses_what_scores_best_under_it(monkeypatch):
+    """criterion="mean" chooses the observed DoF's noise and kappa for the held-out squared error
+    of the never-observed DoF's predicted mean, "log" for its log score: each choice scores at
+    least as well as the other's under its own criterion (both evaluated on the same held-out
+    prefixes, the values fixed), and on this set the two choose differently."""
+    demos = _demos(12, 1)
+    a, kw, log = _first_pass(monkeypatch, demos, "log")
+    _, _, mean = _first_pass(monkeypatch, demos, "mean")
+    assert (mean["log10_s_dof"][0], mean["prior_strength"]) != (log["log10_s_dof"][0], log["prior_strength"])
+
+    def at(rec, criterion):
+        return calib.calibrate(*a, **dict(kw, noise_fixed=np.asarray(rec["noise_var"]),
+                                          kappa_fixed=rec["prior_strength"], criterion=criterion))["score"]
+
+    assert mean["score"] == pytest.approx(at(mean, "mean"), rel=1e-10)
+    assert log["score"] == pytest.approx(at(log, "log"), rel=1e-10)
+    assert mean["score"] > at(log, "mean")
+    assert log["score"] > at(mean, "log")
+    # the record keeps the log score of the values chosen for the mean (the band's calibration)
+    assert mean["log_score"] == pytest.approx(at(mean, "log"), rel=1e-10)
+    assert mean["score"] < 0 < mean["log_score"]
+
+
+def test_unknown_criterion_is_a_named_error():
+    with pytest.raises(UnknownNameError, match="unknown calibration criterion 'mse'; valid names: log, mean"):
+        ProMP(2, n_basis=6).fit(_demos(4), DT, calibrate_criterion="mse")

@@ -192,8 +192,8 @@ def test_cli_flags_reach_the_config():
     a = build_parser().parse_args(["run"])
     assert a.representation == "task" and a.baseline == "joint" and a.terminal_correction is False
     assert LoocvConfig().terminal_correction is False  # the primary results: the ProMP alone
-    assert build_parser().parse_args(["loocv"]).observation_model == "hand-set" == LoocvConfig().observation_model
-    a = build_parser().parse_args(["loocv", "--observation-model", "calibrated"])
-    assert a.observation_model == "calibrated"
+    assert build_parser().parse_args(["loocv"]).observation_model == "calibrated" == LoocvConfig().observation_model
+    a = build_parser().parse_args(["loocv", "--observation-model", "hand-set"])
+    assert a.observation_model == "hand-set"
     with pytest.raises(UnknownNameError, match="hand-set"):
         LoocvConfig(observation_model="learned")

@@ -22,7 +22,10 @@ from handover_sim.experiments.sweep import (SweepConfig, SweepConfigMismatchErro
                                             tasks_of)
 
 N_DEMOS = 8
-CFG = SweepConfig(seeds=(0,), methods=("online-continuous", "fixed-phase"), folds=(0, 1), n_demos=N_DEMOS)
+# the sweep's mechanics do not depend on the observation model: the hand-set one (no calibration
+# per fold) keeps these tests quick; tests/test_policy_task.py runs folds of the default
+HS = {"observation_model": "hand-set"}
+CFG = SweepConfig(seeds=(0,), methods=("online-continuous", "fixed-phase"), folds=(0, 1), n_demos=N_DEMOS, **HS)
 SUMMARY_FILES = ("summary.json", "summary.csv", "paired.csv", "summary.txt")
 
 
@@ -61,7 +64,7 @@ def test_sweep_task_equals_the_loocv_fold(reference, demo_file, tmp_path):
     assert summary["n_failed_tasks"] == 0 and summary["n_tasks"] == 2
     task = json.loads((d / "tasks" / "seed0_nominal_fold00.json").read_text())
     cfg = LoocvConfig(seed=0, methods=CFG.methods, representation=CFG.representation,
-                      terminal_correction=CFG.terminal_correction)
+                      terminal_correction=CFG.terminal_correction, observation_model=CFG.observation_model)
     loocv = run_loocv(demo_file, cfg, folds=[0], workers=1, progress=False)
     assert task["records"] == loocv["folds"]  # every float, bit for bit
     assert task["loocv_config"] == json.loads(json.dumps(loocv["config"]))
@@ -147,7 +150,7 @@ def test_ray_is_not_imported_by_the_core():
 
 def test_ray_executor_without_ray_is_a_named_error(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError
-    cfg = SweepConfig(seeds=(0,), methods=("fixed-phase",), folds=(0,), n_demos=N_DEMOS)
+    cfg = SweepConfig(seeds=(0,), methods=("fixed-phase",), folds=(0,), n_demos=N_DEMOS, **HS)
     with pytest.raises(InvalidInputError, match=r"handover_sim\[ray\]"):
         run_sweep(cfg, tmp_path, executor="ray", workers=1, progress=False)
 
@@ -168,7 +171,7 @@ def test_bad_grids_are_named_errors(tmp_path):
 
 
 def test_a_folder_of_another_sweep_is_refused(tmp_path):
-    cfg = SweepConfig(seeds=(0,), methods=("fixed-phase",), folds=(0,), n_demos=N_DEMOS)
+    cfg = SweepConfig(seeds=(0,), methods=("fixed-phase",), folds=(0,), n_demos=N_DEMOS, **HS)
     t = tasks_of(cfg)[0]
     (tmp_path / "tasks").mkdir()
     (tmp_path / "tasks" / f"{t.id}.json").write_text(json.dumps(
@@ -210,7 +213,7 @@ def test_a_demo_set_of_another_generator_version_is_refused(demo_file, tmp_path)
                   generator_version=ds.provenance["generator_version"] - 1)
     (tmp_path / "demos").mkdir()
     old.save(tmp_path / "demos" / "seed_0.npz")
-    cfg = SweepConfig(seeds=(0,), methods=("fixed-phase",), folds=(0,), n_demos=N_DEMOS)
+    cfg = SweepConfig(seeds=(0,), methods=("fixed-phase",), folds=(0,), n_demos=N_DEMOS, **HS)
     with pytest.raises(SweepConfigMismatchError, match="generator_version"):
         run_sweep(cfg, tmp_path, progress=False)
 
@@ -246,7 +249,7 @@ def _fake_task(seed, fold, succ):
 
 
 def test_summary_counts_and_paired_differences():
-    cfg = SweepConfig(seeds=(0, 1), methods=("online-paper", "fixed-phase"), folds=(0, 1, 2), n_demos=3)
+    cfg = SweepConfig(seeds=(0, 1), methods=("online-paper", "fixed-phase"), folds=(0, 1, 2), n_demos=3, **HS)
     a, b = "online-paper", "fixed-phase"
     tasks = [_fake_task(0, 0, {a: True, b: True}), _fake_task(0, 1, {a: True, b: False}),
              _fake_task(0, 2, {a: True, b: False}), _fake_task(1, 0, {a: False, b: True}),

@@ -63,7 +63,7 @@ class SweepConfigMismatchError(HandoverSimError, ValueError):
 
 def fold_records(demos, fold: int, *, seed: int, condition: str, methods: tuple[str, ...],
                  refine: int, phase_prior_scale: float, representation: str = "task",
-                 terminal_correction: bool = False, observation_model: str = "hand-set"
+                 terminal_correction: bool = False, observation_model: str = "calibrated"
                  ) -> tuple[list[dict], dict]:
     """The handover experiment's fold runner, as the sweep uses it (the one adapter to port).
 
@@ -108,7 +108,7 @@ class SweepConfig:
     terminal_correction : bool
         The corrections toward the observed cup (``LoocvConfig.terminal_correction``; off as the CLI).
     observation_model : str
-        "hand-set" or "calibrated" (``LoocvConfig.observation_model``; "hand-set" as the CLI).
+        "calibrated" or "hand-set" (``LoocvConfig.observation_model``; "calibrated" as the CLI).
     """
 
     seeds: tuple[int, ...] = (0,)
@@ -120,7 +120,7 @@ class SweepConfig:
     phase_prior_scale: float = 1.0
     representation: str = "task"
     terminal_correction: bool = False
-    observation_model: str = "hand-set"
+    observation_model: str = "calibrated"
 
     def __post_init__(self):
         def ints(name, vals):

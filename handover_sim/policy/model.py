@@ -22,13 +22,16 @@ Two representations of the robot (:data:`REPRESENTATIONS`):
     follows the predicted pose by differential IK (:mod:`handover_sim.policy.execution`).
 
 The observation model of inference (the noise the ProMP assumes per DoF and the strength of its
-Sigma_w prior) is by default the one set by hand (:data:`HAND_SET_NOISE_STD`,
-:data:`HAND_SET_COV_PRIOR`, per DoF by :func:`observation_noise_var`).
-``fit_interaction_model(..., noise_std=None, cov_prior=None)`` learns it from the training demos
-by the core's calibration (:mod:`handover_sim.promp.calibrate`), set up for how the policies use
-the model: held-out demos are observed on the wrist only (prefixes from the paper mode's decision
-point, ``observe_distance`` of wrist motion, on: the continuous mode re-plans on every longer
-prefix) and the robot DoFs' rest is scored.
+Sigma_w prior) is learned from the training demos by the core's calibration
+(:mod:`handover_sim.promp.calibrate`), set up for how the policies use the model: held-out demos
+are observed on the wrist only (prefixes from the paper mode's decision point, ``observe_distance``
+of wrist motion, on: the continuous mode re-plans on every longer prefix); the wrist noise and the
+prior strength are chosen for the held-out error of the robot DoFs' predicted mean (the robot
+executes the mean: ``criterion="mean"``), and each robot DoF's noise, which sets the width of its
+predicted band, for the log score of its own entries. The values set by hand before
+(:data:`HAND_SET_NOISE_STD`, :data:`HAND_SET_COV_PRIOR`, per DoF by :func:`observation_noise_var`)
+stay available for comparison: ``fit_interaction_model(..., noise_std=HAND_SET_NOISE_STD,
+cov_prior=HAND_SET_COV_PRIOR)``.
 """
 
 from __future__ import annotations
@@ -66,6 +69,7 @@ HAND_SET_COV_PRIOR = 1e-3
 #: held-out demos (evenly spaced) of the calibration: each scores 3 prefixes of 13 robot DoFs, and
 #: the fit is repeated for every cross-validation fold, so 10 rather than the core's 20
 CALIBRATION_FOLDS = 10
+CALIBRATION_CRITERION = "mean"
 
 
 def check_representation(name) -> str:
@@ -248,8 +252,8 @@ def fit_interaction_model(
     evidence_margin: float = 1.0,
     n_samples: int = 15,
     rng: int | np.random.Generator = 0,
-    cov_prior: float | None = HAND_SET_COV_PRIOR,
-    noise_std: tuple[float, float] | None = HAND_SET_NOISE_STD,
+    cov_prior: float | None = None,
+    noise_std: tuple[float, float] | None = None,
     wrist_noise_floor: float = 0.0,
     max_iter: int = 100,
     phase_prior_scale: float = 1.0,
@@ -286,18 +290,18 @@ def fit_interaction_model(
     rng : int or Generator
         Seed for the phase samples of the calibration.
     cov_prior : float or None
-        Strength (pseudo-demos) of the isotropic prior on Sigma_w (see :class:`ProMP`); None:
-        calibrated (``ProMP.prior_strength_``). The default :data:`HAND_SET_COV_PRIOR` was set by
-        hand: with about 20 demos and 200 weights a strong isotropic prior lets the observed wrist
-        be explained by components uncorrelated with the robot, which blurs the robot's
-        prediction.
+        Strength (pseudo-demos) of the isotropic prior on Sigma_w (see :class:`ProMP`); None (the
+        default): calibrated (``ProMP.prior_strength_``). :data:`HAND_SET_COV_PRIOR` is the value
+        set by hand before the calibration: with about 20 demos and 200 weights a strong isotropic
+        prior lets the observed wrist be explained by components uncorrelated with the robot,
+        which blurs the robot's prediction.
     noise_std : (float, float) or None
         Fixed observation noise std of the wrist (m) and of the joints (rad), per DoF as
         :func:`observation_noise_var` says (the task representation's pose DoFs reuse them), used
-        by the EM and by inference; None: the EM learns its residual noise and the noise of
-        inference is calibrated (``ProMP.predict_noise_var_``). The default
-        :data:`HAND_SET_NOISE_STD` was set by hand. Both ``noise_std`` and ``cov_prior`` given (the
-        default): no calibration.
+        by the EM and by inference; None (the default): the EM learns its residual noise and the
+        noise of inference is calibrated (``ProMP.predict_noise_var_``).
+        :data:`HAND_SET_NOISE_STD` is the value set by hand before the calibration. Both
+        ``noise_std`` and ``cov_prior`` given: no calibration.
     wrist_noise_floor : float
         Std (m) below which the calibrated wrist noise is not taken: the sensor's known noise
         (default 0). Not used when ``noise_std`` is given.
@@ -359,7 +363,8 @@ def fit_interaction_model(
     promp.fit(trajectories, dt, method=method, max_iter=max_iter, calibrate_dims=list(WRIST_DIMS),
               calibrate_target_dims=list(robot_dims(representation)),
               calibrate_fractions=calibration_fractions(trajectories, observe_distance),
-              calibrate_refine=refine, calibrate_search="climb", calibrate_max_folds=CALIBRATION_FOLDS)
+              calibrate_refine=refine, calibrate_search="climb", calibrate_max_folds=CALIBRATION_FOLDS,
+              calibrate_criterion=CALIBRATION_CRITERION)
     if noise_var is None and promp.calibration_ is not None:
         w = list(WRIST_DIMS)
         promp.predict_noise_var_[w] = np.maximum(promp.predict_noise_var_[w], float(wrist_noise_floor) ** 2)

@@ -53,6 +53,25 @@ warning); at its top it warns. With few demos and many weights the conditional c
 never-observed DoFs given the observed ones is the part the demos determine least, which is what
 r_d makes up for.
 
+The criterion for an application that uses the mean (``criterion="mean"``)
+-----------------------------------------------------------------------
+The log score rewards a predictive distribution for its mean and its spread together. When the
+application acts on the predicted mean of DoFs it never observes (a robot tracking the mean of its
+joints predicted from a person's wrist), the two can pull apart: a larger noise of the observed
+DoFs widens the phase posterior, so the moment-matched mixture (eq. 23-24) grows a spread over
+time that covers the mean's errors better, and the log score prefers it although the mean itself
+is worse. With ``criterion="mean"`` the searched values (the observed DoFs' noise and
+kappa) maximise instead
+
+    M = - sum_{i,f} sum_{k, d in targets} (y_ikd - E[y_ikd | Y_i^obs])^2 / v_d
+
+per predicted value, the held-out squared error of the predicted mean (eq. 23) in units of each
+target DoF's scale v_d: the scoring rule for which the mean is the best point forecast. The
+never-observed target DoFs' noise, which moves no mean, is still chosen by the log score on its
+own entries (given the mean so chosen, it makes the band as wide as the mean's held-out errors).
+Target DoFs that are also observed have no noise of their own to widen their band, so "log" (the
+default) is the criterion that keeps their band calibrated.
+
 Sharp phase posteriors: grid refinement
 ---------------------------------------
 With `grid_rounds` R > 0 (an application that refines its phase samples, ``predict(refine=R)``),
@@ -119,9 +138,10 @@ from handover_sim.promp._threads import single_blas_thread
 from handover_sim.promp.gaussian import chol, inv_from_chol, logdet_from_chol, symmetrize
 
 __all__ = ["CalibrationWarning", "TooFewDemosError", "phase_grid", "weight_moments", "calibrate",
-           "MAX_FOLDS", "N_GRID"]
+           "MAX_FOLDS", "N_GRID", "CRITERIA"]
 
 LOG2PI = float(np.log(2.0 * np.pi))
+CRITERIA = ("log", "mean")  # what the calibration maximises (see the module docstring)
 MAX_FOLDS = 20  # held-out demos evaluated (evenly spaced) when there are more demos
 MAX_ROWS = 100  # scored rows per held-out prefix (evenly spaced over the predicted rows)
 N_GRID = 24  # phase grid points per held-out demo
@@ -277,7 +297,7 @@ def calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_f
               dims=None, target_dims=None, fractions=(0.3, 0.5, 0.7), noise_fixed=None, kappa_fixed=None,
               profile_targets: bool = False, n_grid: int = N_GRID, max_folds: int = MAX_FOLDS,
               grid_rounds: int = 0, search: str = "sweep", kappa_start=None, fold_moments=None,
-              setup=None) -> dict:
+              setup=None, criterion: str = "log") -> dict:
     """Choose the inference noise r (D,) and the prior strength kappa by leave-one-demo-out.
 
     Parameters
@@ -315,12 +335,19 @@ def calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_f
     setup : dict or None, a cache of the held-out demos' phase grids and grid statistics, shared
         by calls on the same demos, alphas, basis, ``dims`` and ``target_dims`` (`ProMP.fit`'s two
         passes); they depend on none of the moments
+    criterion : "log" (default) or "mean": what the searched values (the observed DoFs' noise
+        and kappa) maximise: the Gaussian log score of the target entries, or minus their squared
+        error from the predicted mean in units of v_d (see "The criterion for an application
+        that uses the mean" in the module docstring); the never-observed target DoFs' noise is
+        chosen by the log score under either
 
     Returns
     -------
     dict with "noise_var" (D,), "prior_strength" (float), "score" (nats per predicted value),
     "n_evals" (predictions of all held-out prefixes), "seconds", "folds", "fractions", "dims",
-    "target_dims", "log10_s", "log10_s_dof", "log10_kappa", "edge".
+    "target_dims", "log10_s", "log10_s_dof", "log10_kappa", "edge", "criterion"; with
+    ``criterion="mean"`` "score" is minus the mean squared error per predicted value (units of
+    v_d) and "log_score" the log score of the chosen values.
     """
     K = len(demos)
     if K < 3:
@@ -329,7 +356,7 @@ def calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_f
                       a_min=a_min, dims=dims, target_dims=target_dims, fractions=fractions,
                       noise_fixed=noise_fixed, kappa_fixed=kappa_fixed, profile_targets=profile_targets,
                       n_grid=n_grid, max_folds=max_folds, grid_rounds=int(grid_rounds), search=search,
-                      kappa_start=kappa_start, fold_moments=fold_moments, setup=setup)
+                      kappa_start=kappa_start, fold_moments=fold_moments, setup=setup, criterion=criterion)
 
 
 def _fractions_of(fractions, K):
@@ -347,9 +374,11 @@ def _fractions_of(fractions, K):
 
 def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_floor, a_min, dims,
                target_dims, fractions, noise_fixed, kappa_fixed, profile_targets, n_grid, max_folds,
-               grid_rounds, search, kappa_start, fold_moments, setup) -> dict:
+               grid_rounds, search, kappa_start, fold_moments, setup, criterion) -> dict:
     if search not in ("sweep", "climb"):
         raise UnknownNameError("calibration search", search, ("sweep", "climb"))
+    if criterion not in CRITERIA:
+        raise UnknownNameError("calibration criterion", criterion, CRITERIA)
     t0 = time.perf_counter()
     K = len(demos)
     D = demos[0].shape[1]
@@ -504,6 +533,17 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
                 tot[f_i] += float(np.sum(np.where(tg, -0.5 * (LOG2PI + np.log(v) + e2 / v), 0.0)))
         return tot / max(n_pred, 1) * len(data)  # mean over folds = the score per predicted value
 
+    v_t = np.asarray(target_var, dtype=float)[list(tdims)]
+
+    def per_fold_mean(pred):
+        """Minus the squared error of the predicted mean per held-out demo, each target DoF's in
+        units of its v_d (normalised as ``per_fold``)."""
+        tot = np.zeros(len(data))
+        for f_i, res in enumerate(pred):
+            for e2, A, tg in res:
+                tot[f_i] -= float(np.sum(np.where(tg, e2 / v_t, 0.0)))
+        return tot / max(n_pred, 1) * len(data)
+
     v = np.asarray(target_var, dtype=float)
     prof_ls = {}
 
@@ -535,6 +575,8 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
             for d, l in pl.items():
                 noise[d] = v[d] * 10.0 ** l
             prof_ls[(float(kappa), no.tobytes())] = pl
+        if criterion == "mean":
+            return per_fold_mean(pred), noise
         return per_fold(pred, noise[list(tdims)]), noise
 
     best = None
@@ -652,7 +694,10 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
         warnings.warn("calibration chose a value at the edge of its search range: " + "; ".join(edge)
                       + f" (noise_var {np.array2string(noise, precision=3)}, kappa {kappa:.3g})",
                       CalibrationWarning, stacklevel=3)
-    return {"noise_var": noise, "prior_strength": kappa, "score": float(val), "n_evals": n_evals,
+    log_score = float(val) if criterion == "log" else float(np.mean(per_fold(
+        predictions(np.ascontiguousarray(noise[list(dims)]), kappa), noise[list(tdims)])))
+    return {"noise_var": noise, "prior_strength": kappa, "score": float(val), "log_score": log_score,
+            "criterion": criterion, "n_evals": n_evals,
             "seconds": time.perf_counter() - t0, "folds": [int(i) for i in folds],
             "fractions": [list(f) for f in fr_of] if len(set(fr_of)) > 1 else list(fr_of[0]),
             "dims": list(dims), "target_dims": list(tdims), "profiled_dims": list(prof),

@@ -269,7 +269,8 @@ class ProMP:
             tol: float | None = 1e-7, rng=None, calibrate: bool = True, calibrate_dims=None,
             calibrate_fractions=(0.3, 0.5, 0.7), calibrate_target_dims=None,
             calibrate_refine: int = 0, calibrate_search: str = "sweep",
-            calibrate_max_folds: int = calib.MAX_FOLDS, calibrate_loo="shared") -> "ProMP":
+            calibrate_max_folds: int = calib.MAX_FOLDS, calibrate_loo="shared",
+            calibrate_criterion: str = "log") -> "ProMP":
         """Learn mu_w, Sigma_w, sigma_d^2 and the phase distribution from demos.
 
         Parameters
@@ -303,6 +304,10 @@ class ProMP:
             priors: those of the EM on all demos (the held-out demo's own removed), of the fit
             repeated on the other K - 1 demos (K more EMs), or of n EM iterations on them
             warm-started at the EM on all demos (see `calibrate`)
+        calibrate_criterion : "log" (default) or "mean", what the noise of the observed DoFs and
+            kappa maximise: the held-out log score of the target entries, or minus their squared
+            error from the predicted mean (for an application that uses the mean of DoFs it never
+            observes, e.g. a robot's joints predicted from a person's wrist; see `calibrate`)
 
         Returns
         -------
@@ -315,6 +320,8 @@ class ProMP:
             raise InvalidInputError(f"max_iter must be an int >= 0, got {max_iter!r}")
         if tol is not None and (not np.isfinite(tol) or tol < 0):
             raise InvalidInputError(f"tol must be None or a finite float >= 0, got {tol!r}")
+        if calibrate_criterion not in calib.CRITERIA:
+            raise UnknownNameError("calibration criterion", calibrate_criterion, calib.CRITERIA)
         if not (calibrate_loo in ("shared", "exact") or (isinstance(calibrate_loo, (int, np.integer))
                                                           and not isinstance(calibrate_loo, bool)
                                                           and calibrate_loo >= 0)):
@@ -384,7 +391,7 @@ class ProMP:
         observation.fit_observation_model(
             self, Ys, dt, stats, bool(calibrate), calibrate_dims, calibrate_fractions, calibrate_target_dims,
             int(calibrate_refine), calibrate_search, int(calibrate_max_folds), floor=floor, loo=calibrate_loo,
-            max_iter=int(max_iter), tol=tol)
+            max_iter=int(max_iter), tol=tol, criterion=calibrate_criterion)
         self._cond_cache = {}
         return self
 

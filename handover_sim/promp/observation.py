@@ -64,7 +64,7 @@ def fold_moments(model, stats, mu, Sigma, noise, noise_fixed, loo, floor, max_it
 
 def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims, rounds, search, max_folds, *, floor,
                loo="shared", max_iter,
-               tol) -> None:
+               tol, criterion="log") -> None:
     """Set the observation model of inference (see `fit`'s ``calibrate``).
 
     1. `calibrate.calibrate` chooses the noise r and kappa on the EM's per-demo moments;
@@ -110,7 +110,7 @@ def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims
     a_floor = (1e-3 * float(np.mean(np.abs(a_cal)))) ** 2
     kw = dict(alpha_floor=a_floor, a_min=1.0 / model.max_duration_, dims=dims, fractions=fractions,
               target_dims=target_dims, grid_rounds=rounds, search=search, max_folds=max_folds,
-              setup={})  # the held-out grids and their statistics, shared by the two passes
+              setup={}, criterion=criterion)  # the held-out grids and their statistics, shared by the two passes
     fold_fits: dict = {}
     fm = fold_moments(model, stats, model.mu_w_, model.Sigma_w_, model.noise_var_, model.noise_var, loo, floor,
                             max_iter, tol, record=fold_fits)
@@ -137,7 +137,7 @@ def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims
                                    kappa_start=rec["prior_strength"] if search == "climb" else None, **kw)
             r = np.asarray(rec2["noise_var"], dtype=float)
             rec["trace_refit"] = rec2["trace"]
-            for k in ("prior_strength", "score", "log10_kappa", "edge"):
+            for k in ("prior_strength", "score", "log_score", "log10_kappa", "edge"):
                 rec[k] = rec2[k] if k != "edge" else rec[k] + rec2[k]
             if never:
                 rec["log10_s_dof"] = rec2["log10_s_dof"]

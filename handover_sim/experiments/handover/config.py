@@ -52,9 +52,10 @@ class LoocvConfig:
         its sensor's noise, so under 1 cm noise its model (and the evidence threshold calibrated
         with it) assumes 1 cm. Calibrated: the sensor noise is the floor of the calibrated value.
     observation_model : str
-        "hand-set" (default: wrist ``model_wrist_noise``, joints 3 mrad, ``cov_prior`` 1e-3, the
-        values chosen by hand) or "calibrated" (the interaction ProMP learns its noise and prior
-        strength from the training demos, the sensor noise as the wrist noise's floor).
+        "calibrated" (default: the interaction ProMP learns its noise and prior strength from the
+        training demos, the sensor noise as the wrist noise's floor) or "hand-set" (wrist
+        ``model_wrist_noise``, joints 3 mrad, ``cov_prior`` 1e-3, the values chosen by hand before
+        the calibration).
     phase_prior_scale : float
         Factor on the phase prior's std before sampling (see ``fit_interaction_model``).
     refine : int
@@ -87,7 +88,7 @@ class LoocvConfig:
     tracker_particles: int = Tracking.DEFAULT_N_PARTICLES
     obs_noise_std: float = 0.001
     model_wrist_noise: float = 0.003
-    observation_model: str = "hand-set"
+    observation_model: str = "calibrated"
     phase_prior_scale: float = 1.0
     refine: int = 4
     condition: str = "nominal"

@@ -160,7 +160,7 @@ def run_loocv_cli(*, out_dir="results/loocv", demos_path=None, seed=0, workers=N
                   refine: int = 4, keep_artifacts: tuple[int, ...] = (), representation: str = "joint",
                   terminal_correction: bool = False, methods: tuple[str, ...] | None = None,
                   conditions=None, n_demos: int | None = None, n_folds: int | None = None,
-                  observation_model: str = "hand-set") -> dict[str, Any]:
+                  observation_model: str = "calibrated") -> dict[str, Any]:
     """``handover-sim loocv``: nominal LOOCV (and the stress conditions), tables printed and written.
 
     ``keep_artifacts``: folds of the nominal condition whose artifacts to keep (see :func:`run_loocv`).
