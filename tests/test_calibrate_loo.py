@@ -122,7 +122,7 @@ def test_shared_setup_and_refined_grid_cache_change_nothing(monkeypatch):
     assert fresh["score"] == pytest.approx(rec2["score"], rel=1e-10)
 
 
-def test_posterior_moments_by_triangular_inverse_match_a_direct_solve():
+def test_posterior_moments_by_one_factorisation_match_a_direct_solve():
     rng = np.random.default_rng(3)
     G, o, N = 5, 2, 4
     Psi = rng.random((G, 30, N))
@@ -134,10 +134,12 @@ def test_posterior_moments_by_triangular_inverse_match_a_direct_solve():
     mu = rng.standard_normal(o * N)
     noise = np.array([0.3, 0.1])
     Jt = rng.standard_normal((o * N, 7))
-    ll, moments = calib._posterior(mu, Lam, float(np.linalg.slogdet(Sig)[1]), st, noise)
+    A, bm, r, n, b = calib._prior_terms(st, mu)
+    ll, Ls = calib._posteriors(Lam[None], np.array([np.linalg.slogdet(Sig)[1]]), A[None], bm[None], r[None],
+                               n[None], noise)
+    ll = ll[0]
     sel = np.array([0, 2, 4])
-    Jm, Z = moments(sel, Jt)
-    A, b, _, _ = st
+    Jm, Z = calib._kept_moments(Ls[0], sel, Lam @ mu, b, noise, Jt)
     for k, g in enumerate(sel):
         P = Lam.copy()
         for d in range(o):

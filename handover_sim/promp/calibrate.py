@@ -111,7 +111,7 @@ import time
 import warnings
 
 import numpy as np
-from scipy.linalg import lapack
+from scipy.linalg import solve_triangular
 
 from handover_sim.errors import InvalidInputError, UnknownNameError
 from handover_sim.promp import learn
@@ -131,6 +131,7 @@ GRID_SPAN = 3.0  # the phase grid covers mean +- GRID_SPAN std of the phase prio
 PROFILE_DECADES = np.arange(-8.0, 4.01, 0.25)  # log10 s of a never-observed target DoF
 PRUNE = 1e-10  # posterior mass of the phase grid left out of the predictive moments
 REFINE_CACHE = 6  # refined phase grids (with their statistics) kept per held-out prefix
+CHUNK = 96  # posterior precisions factorised per batch (a batch of small matrices that stays in cache)
 
 
 class CalibrationWarning(RuntimeWarning):
@@ -189,7 +190,9 @@ def shrunk(S: np.ndarray, target_var: np.ndarray, K: int, kappa: float) -> np.nd
     """Sigma(kappa) = (K S + kappa T) / (K + kappa), T = block-diag(v_d I_N) (MAP form of eq. 10)."""
     D = target_var.shape[0]
     N = S.shape[0] // D
-    return symmetrize((K * S + kappa * np.kron(np.diag(target_var), np.eye(N))) / (K + kappa))
+    X = K * S
+    X[np.diag_indices_from(X)] += kappa * np.repeat(np.asarray(target_var, dtype=float), N)  # + kappa T
+    return symmetrize(X / (K + kappa))
 
 
 def _stats_grid(Psi: np.ndarray, Y: np.ndarray):
@@ -212,54 +215,86 @@ def _stats_grid(Psi: np.ndarray, Y: np.ndarray):
     return A, b, np.sum(Y0 * Y0, axis=0), mask.sum(axis=0).astype(float)
 
 
-def _tri_inv(L: np.ndarray) -> np.ndarray:
-    """L^-1 of lower-triangular Cholesky factors L (g, n, n), by LAPACK's triangular inversion
-    (dtrtri, the first half of dpotri: the posterior covariance below is L^-T L^-1)."""
-    out = np.empty_like(L)
-    for k in range(L.shape[0]):
-        inv, info = lapack.dtrtri(L[k].T, lower=0)  # U = L^T (a Fortran-ordered view): U^-1 = L^-T
-        if info != 0:
-            raise np.linalg.LinAlgError(f"dtrtri failed (info {info}) on a posterior precision factor")
-        out[k] = inv.T
-    return out
-
-
-def _posterior(mu_o, Lam, logdet_S, st, noise):
-    """log p(Y | alpha_g) (eq. 20-22) for every grid phase g, and the posterior of the weights
-    (eq. 12-13) on demand, information form as `learn.e_step`.
-
-    mu_o (oN,), Lam (oN, oN) prior precision, logdet_S its covariance's log-determinant,
-    st = (A, b, c, n) of `_stats_grid`, noise (o,).
-    Returns ll (G,) and ``moments(sel, Jt)``, see there."""
+def _prior_terms(st, mu_o):
+    """The parts of a prefix's statistics that depend on its prior mean only (neither on the noise
+    nor on kappa), for eq. (21)-(22): (A, b - A m, r, n, b) with m = mu_o (o N,) per DoF and
+    r = c - 2 m.b + m.A m, the residual of Y about the prior mean's trajectory (G, o)."""
     A, b, c, n = st
-    G, o, N = b.shape
-    P = np.broadcast_to(Lam, (G, o * N, o * N)).copy()
-    for k in range(o):
-        P[:, k * N:(k + 1) * N, k * N:(k + 1) * N] += A[:, k] / noise[k]  # eq. (12)
-    try:
-        L = np.linalg.cholesky(P)
-    except np.linalg.LinAlgError:
-        L = np.stack([chol(p, what="posterior precision in calibration") for p in P])
-    Li = _tri_inv(L)
+    o, N = b.shape[1], b.shape[2]
     m = mu_o.reshape(o, N)
     Am = np.einsum("gknm,km->gkn", A, m)
     r = c[None] - 2.0 * np.einsum("kn,gkn->gk", m, b) + np.einsum("kn,gkn->gk", m, Am)
-    cv = ((b - Am) / noise[None, :, None]).reshape(G, o * N)
-    y = np.einsum("gij,gj->gi", Li, cv)  # L^-1 cv
-    quad = np.sum(r / noise, axis=1) - np.sum(y * y, axis=1)
-    logdet = float(np.sum(n * np.log(noise))) + logdet_S + logdet_from_chol(L)
-    ll = -0.5 * (float(np.sum(n)) * LOG2PI + logdet + quad)  # eq. (21)-(22)
+    return A, b - Am, r, n, b
 
-    def moments(sel, Jt):
-        """J m (g, M) and Z = L^-1 Jt (g, oN, M) at the grid points sel, with Jt = J^T (oN, M), m
-        the posterior mean of the weights (eq. 13) and L the Cholesky factor of their posterior
-        precision P (eq. 12): J m = J P^-1 h = Z^T L^-1 h, and J C J^T = Z^T Z with C = P^-1."""
-        h = Lam @ mu_o + (b[sel] / noise[None, :, None]).reshape(len(sel), o * N)  # eq. (13)
-        Ls = Li[sel]
-        Z = np.matmul(Ls, Jt)
-        return np.einsum("gkm,gk->gm", Z, np.einsum("gij,gj->gi", Ls, h)), Z
 
-    return ll, moments
+def _posteriors(Lam, logdet_S, A, bm, r, n, noise):
+    """log p(Y | alpha_g) (eq. 20-22) of a batch of prefixes at every grid phase g, and the
+    Cholesky factors of their weights' posterior precisions (eq. 12), information form as
+    `learn.e_step`.
+
+    Lam (B, oN, oN) prior precisions, logdet_S (B,) their covariances' log-determinants,
+    A (B, G, o, N, N), bm (B, G, o, N), r (B, G, o), n (B, o) of `_prior_terms`, noise (o,).
+
+    One factorisation gives both: the Cholesky factor of [[P, u], [u^T, g]] with P the posterior
+    precision, u = (b - A m) / noise and g > u^T P^-1 u is [[L, 0], [y^T, d]] with L L^T = P and
+    y = L^-1 u, so the quadratic form of eq. (22) is sum_k r_k / noise_k - y^T y. g = 2 sum_k
+    r_k / noise_k + 1 exceeds u^T P^-1 u (= sum_k r_k / noise_k minus that quadratic form, >= 0).
+    Returns ll (B, G) and the B factors L (G, oN, oN)."""
+    B, G, o, N = bm.shape
+    oN = o * N
+    ll = np.empty((B, G))
+    Ls = []
+    step = max(1, CHUNK // G)
+    for c0 in range(0, B, step):  # in chunks that stay in cache
+        c1 = min(B, c0 + step)
+        P = np.empty((c1 - c0, G, oN + 1, oN + 1))
+        P[:, :, :oN, :oN] = Lam[c0:c1, None]
+        for k in range(o):
+            P[:, :, k * N:(k + 1) * N, k * N:(k + 1) * N] += A[c0:c1, :, k] / noise[k]  # eq. (12)
+        u = (bm[c0:c1] / noise[None, None, :, None]).reshape(c1 - c0, G, oN)
+        rq = np.sum(r[c0:c1] / noise, axis=2)
+        P[:, :, oN, :oN] = u
+        P[:, :, :oN, oN] = u
+        P[:, :, oN, oN] = 2.0 * rq + 1.0
+        try:
+            La = np.linalg.cholesky(P)
+            L, y = La[:, :, :oN, :oN], La[:, :, oN, :oN]
+        except np.linalg.LinAlgError:
+            L = np.empty((c1 - c0, G, oN, oN))
+            y = np.empty((c1 - c0, G, oN))
+            for i in range(c1 - c0):
+                for g in range(G):
+                    try:
+                        la = np.linalg.cholesky(P[i, g])
+                        L[i, g], y[i, g] = la[:oN, :oN], la[oN, :oN]
+                    except np.linalg.LinAlgError:
+                        L[i, g] = chol(P[i, g, :oN, :oN], what="posterior precision in calibration")
+                        y[i, g] = solve_triangular(L[i, g], u[i, g], lower=True, check_finite=False)
+        quad = rq - np.sum(y * y, axis=2)
+        logdet = np.sum(n[c0:c1] * np.log(noise), axis=1)[:, None] + logdet_S[c0:c1, None] + logdet_from_chol(L)
+        ll[c0:c1] = -0.5 * (np.sum(n[c0:c1], axis=1)[:, None] * LOG2PI + logdet + quad)  # eq. (21)-(22)
+        Ls.extend(L)
+    return ll, Ls
+
+
+def _kept_moments(L, keep, h0, b, noise, Jt):
+    """J m (g, M) and Z = L^-1 J^T (g, oN, M) at the grid points ``keep`` (g,), with m the posterior
+    mean of the weights (eq. 13) and L (G, oN, oN) the Cholesky factors of their posterior
+    precisions P (eq. 12): J m = J P^-1 h = Z^T L^-1 h and J C J^T = Z^T Z with C = P^-1.
+
+    h0 = Lam mu_o (oN,), b (G, o, N) of `_stats_grid`, noise (o,), Jt = J^T (oN, M)."""
+    g = keep.size
+    h = h0 + (b[keep] / noise[None, :, None]).reshape(g, -1)  # eq. (13)
+    M = Jt.shape[1]
+    rhs = np.empty((Jt.shape[0], M + 1))
+    rhs[:, :M] = Jt
+    Z = np.empty((g,) + Jt.shape)
+    Lh = np.empty(h.shape)
+    for x, k in enumerate(keep):  # [Z, L^-1 h] = L^-1 [J^T, h] by forward substitution
+        rhs[:, M] = h[x]
+        sol = solve_triangular(L[k], rhs, lower=True, check_finite=False)
+        Z[x], Lh[x] = sol[:, :M], sol[:, M]
+    return np.einsum("gkm,gk->gm", Z, Lh), Z
 
 
 def _lse(x: np.ndarray) -> float:
@@ -418,6 +453,9 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
     prior_cache: dict = {}
 
     def priors(kappa):
+        """Per held-out demo under Sigma(kappa): the observed block's precision Lam_o and its
+        covariance's log-determinant, the regression J of the targets' weights on the observed ones,
+        the targets' conditional covariance blocks Sc (nT, N, N), Lam_o mu_o and mu_t - J mu_o."""
         if kappa not in prior_cache:
             out = []
             for mu_i, (S_i, tv_i), *_ in data:
@@ -427,10 +465,20 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
                 J = Sig[ti][:, oi] @ Lam_o  # w_t = mu_t + J (w_o - mu_o) + eps (Gaussian conditioning)
                 Sc = Sig[np.ix_(ti, ti)] - J @ Sig[oi][:, ti]
                 blocks = np.stack([Sc[j * N:(j + 1) * N, j * N:(j + 1) * N] for j in range(nT)])
-                out.append((Lam_o, float(logdet_from_chol(Lo)), J, symmetrize(blocks)))
+                out.append((Lam_o, float(logdet_from_chol(Lo)), J, symmetrize(blocks), np.ascontiguousarray(J.T),
+                            Lam_o @ mu_i[oi], mu_i[ti] - J @ mu_i[oi]))
+            Lams = np.stack([x[0] for x in out])
+            lds = np.array([x[1] for x in out])
             prior_cache.clear()  # one kappa at a time in the loops below: keep memory flat
-            prior_cache[kappa] = out
+            prior_cache[kappa] = (out, Lams, lds)
         return prior_cache[kappa]
+
+    # every held-out prefix (fold, item) in one flat list: their posteriors are factorised in batches
+    flat = [(f_i, j) for f_i, d in enumerate(data) for j in range(len(d[3]))]
+    flat_fold = np.array([f_i for f_i, _ in flat], dtype=int)
+    base = [_prior_terms(data[f_i][3][j][0], data[f_i][0][oi]) for f_i, j in flat]
+    base_stack = tuple(np.stack([b[k] for b in base]) for k in range(4)) if base else None  # A, b - A m, r, n
+    refined: list = [{} for _ in flat]  # per prefix: path -> _prior_terms of that refined grid
 
     n_evals = 0
     pred_cache: dict = {}
@@ -444,52 +492,82 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
         if key in pred_cache:
             return pred_cache[key]
         n_evals += 1
-        out = []
-        for (mu_i, _, lw0, items, (a_mean, a_var, g0, Y)), (Lam_o, ld_o, J, Sc) in zip(data, priors(kappa)):
-            res = []
-            Jt = np.ascontiguousarray(J.T)
-            T = Y.shape[0]
-            for st, Pr, Yr, tg, m, rows, rcache in items:
-                grid, lw, path = g0, lw0, ()
-                for rnd in range(grid_rounds + 1):
-                    ll, moments = _posterior(mu_i[oi], Lam_o, ld_o, st, no)
-                    lwp = ll + lw
-                    w = np.exp(lwp - _lse(lwp))  # eq. (19)
-                    order = np.argsort(-w, kind="stable")
-                    keep = order[:int(np.searchsorted(np.cumsum(w[order]), 1.0 - PRUNE)) + 1]
-                    if rnd == grid_rounds or keep.size >= 3:
-                        break
-                    # the posterior is not resolved: integrate again, finer. The new grid depends
-                    # only on the kept points' index range, so its statistics are cached by that path
-                    path = path + ((int(keep.min()), int(keep.max())),)
-                    entry = rcache.get(path)
-                    if entry is None:
-                        h = grid[1] - grid[0]
-                        lo = max(float(grid[keep].min() - h), a_min)
-                        hi = max(float(grid[keep].max() + h), lo * (1 + 1e-9))
-                        gr = np.linspace(lo, hi, n_grid)
-                        lwr = -0.5 * (gr - a_mean) ** 2 / a_var
-                        z = phase.z(gr[:, None], T, dt)
-                        entry = (gr, lwr - _lse(lwr), _stats_grid(basis(z[:, :m]), Y[:m, list(dims)]),
-                                 basis(z[:, rows]))
-                        if REFINE_CACHE > 0:
-                            while len(rcache) >= REFINE_CACHE:
-                                rcache.pop(next(iter(rcache)))
-                            rcache[path] = entry
-                    grid, lw, st, Pr = entry
-                wk = w[keep] / w[keep].sum()
-                P = Pr[keep]  # (g, R, N)
-                g = keep.size
-                Jm, Z = moments(keep, Jt)
-                mw = (mu_i[ti] - J @ mu_i[oi] + Jm).reshape(g, nT, N)  # conditional mean of the targets' weights
-                means = np.matmul(P, np.swapaxes(mw, 1, 2))  # (g, R, nT), eq. (25)
-                Zd = np.transpose(Z.reshape(g, -1, nT, N), (0, 2, 3, 1))  # (g, nT, N, oN)
-                Cd = np.matmul(Zd, np.swapaxes(Zd, 2, 3)) + Sc  # J C J^T per target DoF (g, nT, N, N)
-                var0 = np.swapaxes(np.sum(np.matmul(P[:, None], Cd) * P[:, None], axis=-1), 1, 2)  # eq. (26)
-                mean = np.einsum("g,grd->rd", wk, means)  # eq. (23)
-                A = np.einsum("g,grd->rd", wk, np.maximum(var0, 0.0) + (means - mean) ** 2)  # eq. (24)
-                res.append(((Yr - mean) ** 2, A, tg))
-            out.append(res)
+        pri, Lams, lds = priors(kappa)
+        # round 0 of every prefix on its base grid in one batch, then the prefixes whose posterior
+        # is not resolved again on a finer grid, in one batch per round
+        state = [None] * len(flat)  # (keep, w, L, terms, Pr) of the final round
+        active = list(range(len(flat)))
+        grids = [(data[f_i][4][2], data[f_i][2], (), data[f_i][3][j][0], data[f_i][3][j][1], base[q])
+                 for q, (f_i, j) in enumerate(flat)]
+        for rnd in range(grid_rounds + 1):
+            if not active:
+                break
+            if rnd == 0:
+                A_, bm_, r_, n_ = base_stack
+            else:
+                A_, bm_, r_, n_ = (np.stack([grids[q][5][k] for q in active]) for k in range(4))
+            fa = flat_fold[active]
+            ll, L = _posteriors(Lams[fa], lds[fa], A_, bm_, r_, n_, no)
+            nxt = []
+            for row, q in enumerate(active):
+                f_i, j = flat[q]
+                grid, lw, path, st, Pr, terms = grids[q]
+                lwp = ll[row] + lw
+                w = np.exp(lwp - _lse(lwp))  # eq. (19)
+                order = np.argsort(-w, kind="stable")
+                keep = order[:int(np.searchsorted(np.cumsum(w[order]), 1.0 - PRUNE)) + 1]
+                if rnd == grid_rounds or keep.size >= 3:
+                    state[q] = (keep, w, L[row], terms, Pr)
+                    continue
+                # the posterior is not resolved: integrate again, finer. The new grid depends
+                # only on the kept points' index range, so its statistics are cached by that path
+                a_mean, a_var, _, Y = data[f_i][4]
+                m, rows, rcache = data[f_i][3][j][4], data[f_i][3][j][5], data[f_i][3][j][6]
+                path = path + ((int(keep.min()), int(keep.max())),)
+                entry = rcache.get(path)
+                if entry is None:
+                    h = grid[1] - grid[0]
+                    lo = max(float(grid[keep].min() - h), a_min)
+                    hi = max(float(grid[keep].max() + h), lo * (1 + 1e-9))
+                    gr = np.linspace(lo, hi, n_grid)
+                    lwr = -0.5 * (gr - a_mean) ** 2 / a_var
+                    z = phase.z(gr[:, None], Y.shape[0], dt)
+                    entry = (gr, lwr - _lse(lwr), _stats_grid(basis(z[:, :m]), Y[:m, list(dims)]),
+                             basis(z[:, rows]))
+                    if REFINE_CACHE > 0:
+                        while len(rcache) >= REFINE_CACHE:
+                            rcache.pop(next(iter(rcache)))
+                        rcache[path] = entry
+                rc = refined[q]
+                terms = rc.get(path)
+                if terms is None:
+                    terms = _prior_terms(entry[2], data[f_i][0][oi])
+                    while REFINE_CACHE > 0 and len(rc) >= REFINE_CACHE:
+                        rc.pop(next(iter(rc)))
+                    rc[path] = terms
+                grids[q] = (entry[0], entry[1], path, entry[2], entry[3], terms)
+                nxt.append(q)
+            active = nxt
+        out = [[] for _ in data]
+        for q, (f_i, j) in enumerate(flat):
+            keep, w, L, terms, P = state[q]
+            _, J, Sc, Jt, h0, mt = pri[f_i][1:]
+            Yr, tg = data[f_i][3][j][2], data[f_i][3][j][3]
+            wk = w[keep] / w[keep].sum()
+            P = P[keep]  # (g, R, N)
+            g = keep.size
+            # J m and J C J^T at the kept grid points, with m the posterior mean of the weights (eq.
+            # 13) and C = P^-1 their posterior covariance (eq. 12), P = L L^T: with Z = L^-1 J^T,
+            # J m = J P^-1 h = Z^T L^-1 h and J C J^T = Z^T Z
+            Jm, Z = _kept_moments(L, keep, h0, terms[4], no, Jt)
+            mw = (mt + Jm).reshape(g, nT, N)  # conditional mean of the targets' weights
+            means = np.matmul(P, np.swapaxes(mw, 1, 2))  # (g, R, nT), eq. (25)
+            Zd = np.transpose(Z.reshape(g, -1, nT, N), (0, 2, 3, 1))  # (g, nT, N, oN)
+            Cd = np.matmul(Zd, np.swapaxes(Zd, 2, 3)) + Sc  # J C J^T per target DoF (g, nT, N, N)
+            var0 = np.swapaxes(np.sum(np.matmul(P[:, None], Cd) * P[:, None], axis=-1), 1, 2)  # eq. (26)
+            mean = np.einsum("g,grd->rd", wk, means)  # eq. (23)
+            A = np.einsum("g,grd->rd", wk, np.maximum(var0, 0.0) + (means - mean) ** 2)  # eq. (24)
+            out[f_i].append(((Yr - mean) ** 2, A, tg))
         if len(pred_cache) >= 8:
             pred_cache.pop(next(iter(pred_cache)))
         pred_cache[key] = out
