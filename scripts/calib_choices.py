@@ -125,7 +125,7 @@ CHOICE_KEYS = ("noise_var", "prior_strength", "log10_s", "log10_s_dof", "log10_k
 def compare(a_path, b_path):
     A, B = (json.loads(Path(p).read_text()) for p in (a_path, b_path))
     ok = True
-    print("| set | choices | trace candidates | max |criterion change| | calibration s before / after |")
+    print("| set | choices | trace candidates | max abs / relative criterion change | calibration s before / after |")
     print("|---|---|---|---|---|")
     for k in A:
         if k not in B:
@@ -137,6 +137,7 @@ def compare(a_path, b_path):
         diffs = [c for c in CHOICE_KEYS if a[c] != b[c]]
         cand = "same"
         dmax = abs(a["score"] - b["score"])
+        rmax = dmax / max(abs(a["score"]), 1e-300)
         for t in ("trace", "trace_refit"):
             ta = {json.dumps(x[:3]): x[3] for x in (a[t] or [])}
             tb = {json.dumps(x[:3]): x[3] for x in (b[t] or [])}
@@ -146,8 +147,9 @@ def compare(a_path, b_path):
                 x, y = ta[key], tb[key]
                 if np.isfinite(x) or np.isfinite(y):
                     dmax = max(dmax, abs(x - y))
+                    rmax = max(rmax, abs(x - y) / max(abs(x), 1e-300))
         ok &= same
-        print(f"| {k} | {'identical' if same else 'DIFFER: ' + ', '.join(diffs)} | {cand} | {dmax:.2e} | "
+        print(f"| {k} | {'identical' if same else 'DIFFER: ' + ', '.join(diffs)} | {cand} | {dmax:.1e} / {rmax:.1e} | "
               f"{a['calibration_s']:.2f} / {b['calibration_s']:.2f} |")
     print("all choices identical" if ok else "SOME CHOICES DIFFER")
     return 0 if ok else 1

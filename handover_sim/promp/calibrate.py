@@ -111,7 +111,7 @@ import time
 import warnings
 
 import numpy as np
-from scipy.linalg import solve_triangular
+from scipy.linalg import lapack, solve_triangular
 
 from handover_sim.errors import InvalidInputError, UnknownNameError
 from handover_sim.promp import learn
@@ -278,23 +278,25 @@ def _posteriors(Lam, logdet_S, A, bm, r, n, noise):
 
 
 def _kept_moments(L, keep, h0, b, noise, Jt):
-    """J m (g, M) and Z = L^-1 J^T (g, oN, M) at the grid points ``keep`` (g,), with m the posterior
+    """J m (g, M) and Z^T (g, M, oN), Z = L^-1 J^T, at the grid points ``keep`` (g,), with m the posterior
     mean of the weights (eq. 13) and L (G, oN, oN) the Cholesky factors of their posterior
     precisions P (eq. 12): J m = J P^-1 h = Z^T L^-1 h and J C J^T = Z^T Z with C = P^-1.
 
     h0 = Lam mu_o (oN,), b (G, o, N) of `_stats_grid`, noise (o,), Jt = J^T (oN, M)."""
     g = keep.size
     h = h0 + (b[keep] / noise[None, :, None]).reshape(g, -1)  # eq. (13)
-    M = Jt.shape[1]
-    rhs = np.empty((Jt.shape[0], M + 1))
+    oN, M = Jt.shape
+    rhs = np.empty((oN, M + 1), order="F")
     rhs[:, :M] = Jt
-    Z = np.empty((g,) + Jt.shape)
+    Zt = np.empty((g, M, oN))
     Lh = np.empty(h.shape)
-    for x, k in enumerate(keep):  # [Z, L^-1 h] = L^-1 [J^T, h] by forward substitution
+    for x, k in enumerate(keep):  # [Z, L^-1 h] = L^-1 [J^T, h] by forward substitution (LAPACK dtrtrs)
         rhs[:, M] = h[x]
-        sol = solve_triangular(L[k], rhs, lower=True, check_finite=False)
-        Z[x], Lh[x] = sol[:, :M], sol[:, M]
-    return np.einsum("gkm,gk->gm", Z, Lh), Z
+        sol, info = lapack.dtrtrs(L[k], rhs, lower=1)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"dtrtrs failed (info {info}) on a posterior precision factor")
+        Zt[x], Lh[x] = sol[:, :M].T, sol[:, M]
+    return np.einsum("gmk,gk->gm", Zt, Lh), Zt
 
 
 def _lse(x: np.ndarray) -> float:
@@ -462,9 +464,10 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
                 Sig = shrunk(S_i, tv_i, K - 1, kappa)
                 Lo = chol(Sig[np.ix_(oi, oi)], what="leave-one-out Sigma_w (observed block)")
                 Lam_o = inv_from_chol(Lo)
-                J = Sig[ti][:, oi] @ Lam_o  # w_t = mu_t + J (w_o - mu_o) + eps (Gaussian conditioning)
-                Sc = Sig[np.ix_(ti, ti)] - J @ Sig[oi][:, ti]
-                blocks = np.stack([Sc[j * N:(j + 1) * N, j * N:(j + 1) * N] for j in range(nT)])
+                J = Sig[np.ix_(ti, oi)] @ Lam_o  # w_t = mu_t + J (w_o - mu_o) + eps (Gaussian conditioning)
+                # the diagonal blocks of the targets' conditional covariance Sig_tt - J Sig_ot
+                blocks = np.stack([Sig[np.ix_(ti[j * N:(j + 1) * N], ti[j * N:(j + 1) * N])]
+                                   - J[j * N:(j + 1) * N] @ Sig[np.ix_(oi, ti[j * N:(j + 1) * N])] for j in range(nT)])
                 out.append((Lam_o, float(logdet_from_chol(Lo)), J, symmetrize(blocks), np.ascontiguousarray(J.T),
                             Lam_o @ mu_i[oi], mu_i[ti] - J @ mu_i[oi]))
             Lams = np.stack([x[0] for x in out])
@@ -562,9 +565,9 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
             Jm, Z = _kept_moments(L, keep, h0, terms[4], no, Jt)
             mw = (mt + Jm).reshape(g, nT, N)  # conditional mean of the targets' weights
             means = np.matmul(P, np.swapaxes(mw, 1, 2))  # (g, R, nT), eq. (25)
-            Zd = np.transpose(Z.reshape(g, -1, nT, N), (0, 2, 3, 1))  # (g, nT, N, oN)
+            Zd = Z.reshape(g, nT, N, -1)  # (g, nT, N, oN): the rows of Z^T per target DoF
             Cd = np.matmul(Zd, np.swapaxes(Zd, 2, 3)) + Sc  # J C J^T per target DoF (g, nT, N, N)
-            var0 = np.swapaxes(np.sum(np.matmul(P[:, None], Cd) * P[:, None], axis=-1), 1, 2)  # eq. (26)
+            var0 = np.einsum("grn,gdrn->grd", P, np.matmul(P[:, None], Cd))  # eq. (26)
             mean = np.einsum("g,grd->rd", wk, means)  # eq. (23)
             A = np.einsum("g,grd->rd", wk, np.maximum(var0, 0.0) + (means - mean) ** 2)  # eq. (24)
             out[f_i].append(((Yr - mean) ** 2, A, tg))
