@@ -154,3 +154,40 @@ def test_posterior_moments_by_one_factorisation_match_a_direct_solve():
         r = Y.T.ravel() - Phi @ mu
         ref = -0.5 * (r @ np.linalg.solve(C, r) + np.linalg.slogdet(C)[1] + r.size * np.log(2 * np.pi))
         assert ll[g] == pytest.approx(ref, rel=1e-10)
+
+
+def test_batched_posteriors_match_one_prefix_at_a_time_and_the_fallback(monkeypatch):
+    """`_posteriors` factorises many prefixes in chunks; each prefix's evidence and factors must not
+    depend on the batch it is in, nor on the per-matrix fallback taken when a batch fails."""
+    rng = np.random.default_rng(5)
+    G, o, N, B = 4, 2, 3, 5
+    terms, Lams, lds = [], [], []
+    for _ in range(B):
+        Psi = rng.random((G, 20, N))
+        st = calib._stats_grid(Psi, rng.standard_normal((20, o)))
+        X = rng.standard_normal((o * N, o * N))
+        Sig = X @ X.T + np.eye(o * N)
+        Lams.append(np.linalg.solve(Sig, np.eye(o * N)))
+        lds.append(np.linalg.slogdet(Sig)[1])
+        terms.append(calib._prior_terms(st, rng.standard_normal(o * N)))
+    stack = [np.stack([t[k] for t in terms]) for k in range(4)]
+    noise = np.array([0.2, 0.05])
+    monkeypatch.setattr(calib, "CHUNK", 2 * G)  # chunks of 2 prefixes: 3 chunks for 5
+    ll, Ls = calib._posteriors(np.stack(Lams), np.array(lds), *stack, noise)
+    assert ll.shape == (B, G) and len(Ls) == B
+    for i in range(B):
+        ll1, L1 = calib._posteriors(Lams[i][None], np.array([lds[i]]), *[x[i:i + 1] for x in stack], noise)
+        np.testing.assert_allclose(ll[i], ll1[0], rtol=1e-12)
+        np.testing.assert_allclose(Ls[i], L1[0], rtol=1e-12, atol=1e-14)
+    batched = np.linalg.cholesky
+
+    def no_batch(a):  # a failing batch: the per-matrix path takes over
+        if np.ndim(a) > 2:
+            raise np.linalg.LinAlgError("batch")
+        return batched(a)
+
+    monkeypatch.setattr(np.linalg, "cholesky", no_batch)
+    ll2, Ls2 = calib._posteriors(np.stack(Lams), np.array(lds), *stack, noise)
+    np.testing.assert_allclose(ll2, ll, rtol=1e-12)
+    for a, b in zip(Ls2, Ls):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14)

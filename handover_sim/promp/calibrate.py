@@ -71,10 +71,21 @@ optimistic (the module's tests measure it). ``calibrate_loo="exact"`` repeats th
 held-out demo (`fold_moments`; K EMs, each with its own prior scale T), ``calibrate_loo=n`` runs n
 EM iterations on them warm-started at the shared EM.
 
-Search (cheap: the phase grids and the sufficient statistics of every fold are computed once, and
-shared by `ProMP.fit`'s two passes; the posterior covariances come from LAPACK's triangular
-inversion of the precisions' Cholesky factors)
--------------------------------------------------------------------------------------------
+Cost
+----
+The phase grids and the sufficient statistics of every held-out prefix are computed once and
+shared by `ProMP.fit`'s two passes; the parts of eq. (21)-(22) that depend on the held-out prior's
+mean only once per pass. An evaluation factorises the weights' posterior precision of every
+prefix at every grid point (eq. 12), in batches: the Cholesky factor of the precision bordered by
+the data vector gives the log-determinant and the quadratic form of eq. (22) at once
+(`_posteriors`); the target moments (eq. 23-26) need forward substitutions at the kept grid points
+only. What remains is that factorisation (prefixes x grid points small Cholesky factorisations
+per evaluation) and, when many DoFs are predicted, the target moments at the kept points; an
+eigendecomposition per kappa that would serve every noise factor of a sweep costs more than
+the factorisations it saves at these sizes (LAPACK's dsyevd is some 15-25x dpotrf on 40-60 rows).
+
+Search
+------
 1. coordinate searches over decades of s (shared by the DoFs, 1e-7..1) at kappa = 1 (the EM's),
    of kappa (1e-6..1e2) at the best s, and of s again at the best kappa; ``search="sweep"`` (the
    default): every decade; ``search="climb"``: from the current value, decade steps in each
@@ -131,7 +142,7 @@ GRID_SPAN = 3.0  # the phase grid covers mean +- GRID_SPAN std of the phase prio
 PROFILE_DECADES = np.arange(-8.0, 4.01, 0.25)  # log10 s of a never-observed target DoF
 PRUNE = 1e-10  # posterior mass of the phase grid left out of the predictive moments
 REFINE_CACHE = 6  # refined phase grids (with their statistics) kept per held-out prefix
-CHUNK = 96  # posterior precisions factorised per batch (a batch of small matrices that stays in cache)
+CHUNK = 48  # posterior precisions factorised per batch (small enough to stay in cache)
 
 
 class CalibrationWarning(RuntimeWarning):
@@ -253,13 +264,13 @@ def _posteriors(Lam, logdet_S, A, bm, r, n, noise):
             P[:, :, k * N:(k + 1) * N, k * N:(k + 1) * N] += A[c0:c1, :, k] / noise[k]  # eq. (12)
         u = (bm[c0:c1] / noise[None, None, :, None]).reshape(c1 - c0, G, oN)
         rq = np.sum(r[c0:c1] / noise, axis=2)
-        P[:, :, oN, :oN] = u
-        P[:, :, :oN, oN] = u
+        P[:, :, oN, :oN] = u  # the lower triangle only: Cholesky (LAPACK dpotrf, "L") reads no other
         P[:, :, oN, oN] = 2.0 * rq + 1.0
         try:
             La = np.linalg.cholesky(P)
             L, y = La[:, :, :oN, :oN], La[:, :, oN, :oN]
         except np.linalg.LinAlgError:
+            P[:, :, :oN, oN] = u
             L = np.empty((c1 - c0, G, oN, oN))
             y = np.empty((c1 - c0, G, oN))
             for i in range(c1 - c0):
