@@ -602,13 +602,14 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
     def profile(pred):
         """log10 s_d of each never-observed target DoF: the best of PROFILE_DECADES on its own entries."""
         out = {}
+        flat_pred = [x for res in pred for x in res]
         for d, j in zip(prof, prof_col):
             nc = v[d] * 10.0 ** PROFILE_DECADES
-            tot = np.zeros(PROFILE_DECADES.size)
-            for res in pred:
-                for e2, A, tg in res:
-                    vv = A[:, j][None, :] + nc[:, None]
-                    tot += np.sum(np.where(tg[:, j][None], -0.5 * (np.log(vv) + e2[:, j][None] / vv), 0.0), axis=1)
+            # the DoF's scored entries of every held-out prefix, in one array
+            a = np.concatenate([A[:, j][tg[:, j]] for _, A, tg in flat_pred])
+            e = np.concatenate([e2[:, j][tg[:, j]] for e2, _, tg in flat_pred])
+            vv = a[None, :] + nc[:, None]
+            tot = -0.5 * np.sum(np.log(vv) + e[None, :] / vv, axis=1)
             out[d] = float(PROFILE_DECADES[int(np.argmax(tot))])
         return out
 
