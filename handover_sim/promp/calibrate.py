@@ -238,7 +238,7 @@ def _prior_terms(st, mu_o):
     return A, b - Am, r, n, b
 
 
-def _posteriors(Lam, logdet_S, A, bm, r, n, noise):
+def _posteriors(Lam, logdet_S, A, bm, r, n, noise, work=None):
     """log p(Y | alpha_g) (eq. 20-22) of a batch of prefixes at every grid phase g, and the
     Cholesky factors of their weights' posterior precisions (eq. 12), information form as
     `learn.e_step`.
@@ -250,18 +250,27 @@ def _posteriors(Lam, logdet_S, A, bm, r, n, noise):
     precision, u = (b - A m) / noise and g > u^T P^-1 u is [[L, 0], [y^T, d]] with L L^T = P and
     y = L^-1 u, so the quadratic form of eq. (22) is sum_k r_k / noise_k - y^T y. g = 2 sum_k
     r_k / noise_k + 1 exceeds u^T P^-1 u (= sum_k r_k / noise_k minus that quadratic form, >= 0).
+    ``work``: a dict the caller keeps across calls, for the scratch arrays (fresh ones of this size
+    cost page faults on every call).
     Returns ll (B, G) and the B factors L (G, oN, oN)."""
     B, G, o, N = bm.shape
     oN = o * N
     ll = np.empty((B, G))
     Ls = []
     step = max(1, CHUNK // G)
+    work = {} if work is None else work
+    shape = (min(step, B), G, oN + 1, oN + 1)
+    if work.get("P") is None or work["P"].shape[1:] != shape[1:] or work["P"].shape[0] < shape[0]:
+        work["P"] = np.empty(shape)
+        work["tmp"] = np.empty(shape[:2] + (N, N))
     for c0 in range(0, B, step):  # in chunks that stay in cache
         c1 = min(B, c0 + step)
-        P = np.empty((c1 - c0, G, oN + 1, oN + 1))
+        P = work["P"][:c1 - c0]
+        tmp = work["tmp"][:c1 - c0]
         P[:, :, :oN, :oN] = Lam[c0:c1, None]
         for k in range(o):
-            P[:, :, k * N:(k + 1) * N, k * N:(k + 1) * N] += A[c0:c1, :, k] / noise[k]  # eq. (12)
+            np.divide(A[c0:c1, :, k], noise[k], out=tmp)
+            P[:, :, k * N:(k + 1) * N, k * N:(k + 1) * N] += tmp  # eq. (12)
         u = (bm[c0:c1] / noise[None, None, :, None]).reshape(c1 - c0, G, oN)
         rq = np.sum(r[c0:c1] / noise, axis=2)
         P[:, :, oN, :oN] = u  # the lower triangle only: Cholesky (LAPACK dpotrf, "L") reads no other
@@ -496,6 +505,7 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
 
     n_evals = 0
     pred_cache: dict = {}
+    work: dict = {}  # scratch arrays of the batched factorisations, kept across evaluations
 
     def predictions(no, kappa):
         """Per held-out demo and prefix: squared errors e2 and predicted variances A without the
@@ -521,7 +531,7 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
             else:
                 A_, bm_, r_, n_ = (np.stack([grids[q][5][k] for q in active]) for k in range(4))
             fa = flat_fold[active]
-            ll, L = _posteriors(Lams[fa], lds[fa], A_, bm_, r_, n_, no)
+            ll, L = _posteriors(Lams[fa], lds[fa], A_, bm_, r_, n_, no, work)
             nxt = []
             for row, q in enumerate(active):
                 f_i, j = flat[q]
