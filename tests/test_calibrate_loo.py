@@ -139,7 +139,7 @@ def test_posterior_moments_by_one_factorisation_match_a_direct_solve():
                                n[None], noise)
     ll = ll[0]
     sel = np.array([0, 2, 4])
-    Jm, Zt = calib._kept_moments(Ls[0], sel, Lam @ mu, b, noise, Jt)
+    Jm, Zt = calib._kept_moments(Ls[0], sel, Lam @ mu, b, noise, Jt.T)
     Z = np.swapaxes(Zt, 1, 2)
     for k, g in enumerate(sel):
         P = Lam.copy()

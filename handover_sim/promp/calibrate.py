@@ -297,25 +297,23 @@ def _posteriors(Lam, logdet_S, A, bm, r, n, noise, work=None):
     return ll, Ls
 
 
-def _kept_moments(L, keep, h0, b, noise, Jt):
-    """J m (g, M) and Z^T (g, M, oN), Z = L^-1 J^T, at the grid points ``keep`` (g,), with m the posterior
-    mean of the weights (eq. 13) and L (G, oN, oN) the Cholesky factors of their posterior
-    precisions P (eq. 12): J m = J P^-1 h = Z^T L^-1 h and J C J^T = Z^T Z with C = P^-1.
+def _kept_moments(L, keep, h0, b, noise, J):
+    """J m (g, M) and Z^T (g, M, oN), Z = L^-1 J^T, at the grid points ``keep`` (g,), with m the
+    posterior mean of the weights (eq. 13) and L (G, oN, oN) the Cholesky factors of their
+    posterior precisions P (eq. 12): J m = J P^-1 h = Z^T L^-1 h and J C J^T = Z^T Z with C = P^-1.
+    L^-1 by LAPACK's triangular inversion (dtrtri), then Z^T = J L^-T in one batched product.
 
-    h0 = Lam mu_o (oN,), b (G, o, N) of `_stats_grid`, noise (o,), Jt = J^T (oN, M)."""
+    h0 = Lam mu_o (oN,), b (G, o, N) of `_stats_grid`, noise (o,), J (M, oN)."""
     g = keep.size
     h = h0 + (b[keep] / noise[None, :, None]).reshape(g, -1)  # eq. (13)
-    oN, M = Jt.shape
-    rhs = np.empty((oN, M + 1), order="F")
-    rhs[:, :M] = Jt
-    Zt = np.empty((g, M, oN))
-    Lh = np.empty(h.shape)
-    for x, k in enumerate(keep):  # [Z, L^-1 h] = L^-1 [J^T, h] by forward substitution (LAPACK dtrtrs)
-        rhs[:, M] = h[x]
-        sol, info = lapack.dtrtrs(L[k], rhs, lower=1)
+    LiT = np.empty((g,) + L[0].shape)
+    for x, k in enumerate(keep):
+        inv, info = lapack.dtrtri(L[k].T, lower=0)  # (L^T)^-1 = L^-T
         if info != 0:
-            raise np.linalg.LinAlgError(f"dtrtrs failed (info {info}) on a posterior precision factor")
-        Zt[x], Lh[x] = sol[:, :M].T, sol[:, M]
+            raise np.linalg.LinAlgError(f"dtrtri failed (info {info}) on a posterior precision factor")
+        LiT[x] = inv
+    Zt = np.matmul(J, LiT)  # (L^-1 J^T)^T
+    Lh = np.einsum("gji,gj->gi", LiT, h)  # L^-1 h
     return np.einsum("gmk,gk->gm", Zt, Lh), Zt
 
 
@@ -488,8 +486,8 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
                 # the diagonal blocks of the targets' conditional covariance Sig_tt - J Sig_ot
                 blocks = np.stack([Sig[np.ix_(ti[j * N:(j + 1) * N], ti[j * N:(j + 1) * N])]
                                    - J[j * N:(j + 1) * N] @ Sig[np.ix_(oi, ti[j * N:(j + 1) * N])] for j in range(nT)])
-                out.append((Lam_o, float(logdet_from_chol(Lo)), J, symmetrize(blocks), np.ascontiguousarray(J.T),
-                            Lam_o @ mu_i[oi], mu_i[ti] - J @ mu_i[oi]))
+                out.append((Lam_o, float(logdet_from_chol(Lo)), J, symmetrize(blocks), Lam_o @ mu_i[oi],
+                            mu_i[ti] - J @ mu_i[oi]))
             Lams = np.stack([x[0] for x in out])
             lds = np.array([x[1] for x in out])
             prior_cache.clear()  # one kappa at a time in the loops below: keep memory flat
@@ -575,7 +573,7 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
         out = [[] for _ in data]
         for q, (f_i, j) in enumerate(flat):
             keep, w, L, terms, P = state[q]
-            _, J, Sc, Jt, h0, mt = pri[f_i][1:]
+            _, J, Sc, h0, mt = pri[f_i][1:]
             Yr, tg = data[f_i][3][j][2], data[f_i][3][j][3]
             wk = w[keep] / w[keep].sum()
             P = P[keep]  # (g, R, N)
@@ -583,7 +581,7 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
             # J m and J C J^T at the kept grid points, with m the posterior mean of the weights (eq.
             # 13) and C = P^-1 their posterior covariance (eq. 12), P = L L^T: with Z = L^-1 J^T,
             # J m = J P^-1 h = Z^T L^-1 h and J C J^T = Z^T Z
-            Jm, Z = _kept_moments(L, keep, h0, terms[4], no, Jt)
+            Jm, Z = _kept_moments(L, keep, h0, terms[4], no, J)
             mw = (mt + Jm).reshape(g, nT, N)  # conditional mean of the targets' weights
             means = np.matmul(P, np.swapaxes(mw, 1, 2))  # (g, R, nT), eq. (25)
             Zd = Z.reshape(g, nT, N, -1)  # (g, nT, N, oN): the rows of Z^T per target DoF
