@@ -16,7 +16,7 @@ decision (50 cm of wrist motion), mean +-2 sigma coverage, per method::
 time of each, the calibration's share, its evaluations and the values it chose (wrist noise, kappa,
 the never-observed DoFs whose noise needed nothing, the choices at a search range's edge)::
 
-    python scripts/measure_handover_calib.py cost --demos runs/d0.npz --folds 0 11 [--representation task]
+    python scripts/measure_handover_calib.py cost --demos runs/d0.npz --folds 0 11 [--representation task] [--repeat 3]
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ def compare(dirs):
             print(f"| seed {ca['seed']} {ca['representation']} ({len(folds)} folds) | {m} | {cells[0]} | {cells[1]} |")
 
 
-def cost(demos_path, folds, representation):
+def cost(demos_path, folds, representation, repeat=1):
     from threadpoolctl import threadpool_limits
 
     from handover_sim.demos import DemoSet
@@ -82,14 +82,20 @@ def cost(demos_path, folds, representation):
     with threadpool_limits(limits=1):
         for fold in folds:
             out = {"fold": fold}
+            cpu, models = {}, {}
+            for _ in range(max(1, repeat)):  # the least of repeated timings (alternating): the machine is shared
+                for om in ("hand-set", "calibrated"):
+                    cfg = LoocvConfig(seed=0, representation=representation, observation_model=om)
+                    t0 = time.process_time()
+                    with warnings.catch_warnings(record=True):
+                        warnings.simplefilter("always")
+                        _, _, model, _, _ = fold_setup(ds, fold, cfg, scene=scene, kinematics=kin)
+                    cpu[om] = min(cpu.get(om, float("inf")), time.process_time() - t0)
+                    models[om] = model
             for om in ("hand-set", "calibrated"):
-                cfg = LoocvConfig(seed=0, representation=representation, observation_model=om)
-                t0 = time.process_time()
-                with warnings.catch_warnings(record=True):
-                    warnings.simplefilter("always")
-                    _, _, model, _, _ = fold_setup(ds, fold, cfg, scene=scene, kinematics=kin)
+                model = models[om]
                 p = model.promp
-                rec = {"cpu_s": round(time.process_time() - t0, 2), "threshold": round(model.evidence_threshold, 2)}
+                rec = {"cpu_s": round(cpu[om], 2), "threshold": round(model.evidence_threshold, 2)}
                 if p.calibration_:
                     c = p.calibration_
                     rec.update(calibration_s=round(c["seconds"], 2), evaluations=c["n_evals"],
@@ -112,11 +118,12 @@ def main(argv=None) -> int:
     k.add_argument("--demos", required=True)
     k.add_argument("--folds", type=int, nargs="+", default=[0])
     k.add_argument("--representation", default="task")
+    k.add_argument("--repeat", type=int, default=1, help="fit each model this many times and report the least CPU time")
     a = ap.parse_args(argv)
     if a.cmd == "compare":
         compare(a.dirs)
     else:
-        cost(a.demos, a.folds, a.representation)
+        cost(a.demos, a.folds, a.representation, a.repeat)
     return 0
 
 

@@ -78,11 +78,13 @@ shared by `ProMP.fit`'s two passes; the parts of eq. (21)-(22) that depend on th
 mean only once per pass. An evaluation factorises the weights' posterior precision of every
 prefix at every grid point (eq. 12), in batches: the Cholesky factor of the precision bordered by
 the data vector gives the log-determinant and the quadratic form of eq. (22) at once
-(`_posteriors`); the target moments (eq. 23-26) need forward substitutions at the kept grid points
-only. What remains is that factorisation (prefixes x grid points small Cholesky factorisations
-per evaluation) and, when many DoFs are predicted, the target moments at the kept points; an
-eigendecomposition per kappa that would serve every noise factor of a sweep costs more than
-the factorisations it saves at these sizes (LAPACK's dsyevd is some 15-25x dpotrf on 40-60 rows).
+(`_posteriors`); the target moments (eq. 23-26) need the factors' triangular inverses at the kept
+grid points only (`_kept_moments`). What remains is that factorisation (prefixes x grid points
+small Cholesky factorisations per evaluation) and, when many DoFs are predicted, the target
+moments at the kept points. An eigendecomposition per kappa, which would give the evidence for
+every noise factor of a sweep at that kappa, costs more than the factorisations it saves at these
+sizes (numpy's eigh is some 15-25x its Cholesky on 40-60 rows), and most evaluations are at a new
+kappa or a new per-DoF noise.
 
 Search
 ------
