@@ -158,7 +158,8 @@ def test_posterior_moments_by_one_factorisation_match_a_direct_solve():
 
 def test_batched_posteriors_match_one_prefix_at_a_time_and_the_fallback(monkeypatch):
     """`_posteriors` factorises many prefixes in chunks; each prefix's evidence and factors must not
-    depend on the batch it is in, nor on the per-matrix fallback taken when a batch fails."""
+    depend on the chunk it is in, nor on the fallback (`gaussian.chol` and a triangular solve)
+    taken when a bordered factorisation fails."""
     rng = np.random.default_rng(5)
     G, o, N, B = 4, 2, 3, 5
     terms, Lams, lds = [], [], []
@@ -178,16 +179,11 @@ def test_batched_posteriors_match_one_prefix_at_a_time_and_the_fallback(monkeypa
     for i in range(B):
         ll1, L1 = calib._posteriors(Lams[i][None], np.array([lds[i]]), *[x[i:i + 1] for x in stack], noise)
         np.testing.assert_allclose(ll[i], ll1[0], rtol=1e-12)
-        np.testing.assert_allclose(Ls[i], L1[0], rtol=1e-12, atol=1e-14)
-    batched = np.linalg.cholesky
-
-    def no_batch(a):  # a failing batch: the per-matrix path takes over
-        if np.ndim(a) > 2:
-            raise np.linalg.LinAlgError("batch")
-        return batched(a)
-
-    monkeypatch.setattr(np.linalg, "cholesky", no_batch)
+        np.testing.assert_allclose(np.tril(Ls[i]), np.tril(L1[0]), rtol=1e-12, atol=1e-14)
+    real = calib._potrf
+    monkeypatch.setattr(calib, "_potrf", lambda a, **kw: (a, 1))  # every factorisation fails: the fallback
     ll2, Ls2 = calib._posteriors(np.stack(Lams), np.array(lds), *stack, noise)
     np.testing.assert_allclose(ll2, ll, rtol=1e-12)
     for a, b in zip(Ls2, Ls):
-        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(np.tril(a), np.tril(b), rtol=1e-12, atol=1e-14)
+    assert real is not calib._potrf

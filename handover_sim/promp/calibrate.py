@@ -126,6 +126,8 @@ import warnings
 import numpy as np
 from scipy.linalg import lapack, solve_triangular
 
+_potrf = lapack.dpotrf  # looked up once: the hot loop calls it per matrix
+
 from handover_sim.errors import InvalidInputError, UnknownNameError
 from handover_sim.promp import learn
 from handover_sim.promp._threads import single_blas_thread
@@ -240,7 +242,7 @@ def _prior_terms(st, mu_o):
     return A, b - Am, r, n, b
 
 
-def _posteriors(Lam, logdet_S, A, bm, r, n, noise, work=None):
+def _posteriors(Lam, logdet_S, A, bm, r, n, noise, work=None, slot=0):
     """log p(Y | alpha_g) (eq. 20-22) of a batch of prefixes at every grid phase g, and the
     Cholesky factors of their weights' posterior precisions (eq. 12), information form as
     `learn.e_step`.
@@ -253,7 +255,8 @@ def _posteriors(Lam, logdet_S, A, bm, r, n, noise, work=None):
     y = L^-1 u, so the quadratic form of eq. (22) is sum_k r_k / noise_k - y^T y. g = 2 sum_k
     r_k / noise_k + 1 exceeds u^T P^-1 u (= sum_k r_k / noise_k minus that quadratic form, >= 0).
     ``work``: a dict the caller keeps across calls, for the scratch arrays (fresh ones of this size
-    cost page faults on every call).
+    cost page faults on every call); the factors are written to its array ``("L", slot)``, so that
+    they stay valid until the next call with the same ``slot``.
     Returns ll (B, G) and the B factors L (G, oN, oN)."""
     B, G, o, N = bm.shape
     oN = o * N
@@ -265,6 +268,9 @@ def _posteriors(Lam, logdet_S, A, bm, r, n, noise, work=None):
     if work.get("P") is None or work["P"].shape[1:] != shape[1:] or work["P"].shape[0] < shape[0]:
         work["P"] = np.empty(shape)
         work["tmp"] = np.empty(shape[:2] + (N, N))
+    Lbuf = work.get(("L", slot))
+    if Lbuf is None or Lbuf.shape[1:] != shape[1:] or Lbuf.shape[0] < B:
+        work[("L", slot)] = np.empty((B,) + shape[1:])
     for c0 in range(0, B, step):  # in chunks that stay in cache
         c1 = min(B, c0 + step)
         P = work["P"][:c1 - c0]
@@ -277,21 +283,19 @@ def _posteriors(Lam, logdet_S, A, bm, r, n, noise, work=None):
         rq = np.sum(r[c0:c1] / noise, axis=2)
         P[:, :, oN, :oN] = u  # the lower triangle only: Cholesky (LAPACK dpotrf, "L") reads no other
         P[:, :, oN, oN] = 2.0 * rq + 1.0
-        try:
-            La = np.linalg.cholesky(P)
-            L, y = La[:, :, :oN, :oN], La[:, :, oN, :oN]
-        except np.linalg.LinAlgError:
-            P[:, :, :oN, oN] = u
-            L = np.empty((c1 - c0, G, oN, oN))
-            y = np.empty((c1 - c0, G, oN))
-            for i in range(c1 - c0):
-                for g in range(G):
-                    try:
-                        la = np.linalg.cholesky(P[i, g])
-                        L[i, g], y[i, g] = la[:oN, :oN], la[oN, :oN]
-                    except np.linalg.LinAlgError:
-                        L[i, g] = chol(P[i, g, :oN, :oN], what="posterior precision in calibration")
-                        y[i, g] = solve_triangular(L[i, g], u[i, g], lower=True, check_finite=False)
+        La = work[("L", slot)][c0:c1]
+        for i in range(c1 - c0):
+            for g in range(G):
+                # LAPACK dpotrf per matrix (a C-ordered matrix's lower triangle), faster than
+                # numpy's batched Cholesky on matrices of this size
+                f, info = _potrf(P[i, g], lower=1, clean=1)
+                if info == 0:
+                    La[i, g] = f
+                    continue
+                L1 = chol(P[i, g, :oN, :oN], what="posterior precision in calibration")  # jitter, warned
+                La[i, g, :oN, :oN] = L1
+                La[i, g, oN, :oN] = solve_triangular(L1, u[i, g], lower=True, check_finite=False)
+        L, y = La[:, :, :oN, :oN], La[:, :, oN, :oN]
         quad = rq - np.sum(y * y, axis=2)
         logdet = np.sum(n[c0:c1] * np.log(noise), axis=1)[:, None] + logdet_S[c0:c1, None] + logdet_from_chol(L)
         ll[c0:c1] = -0.5 * (np.sum(n[c0:c1], axis=1)[:, None] * LOG2PI + logdet + quad)  # eq. (21)-(22)
@@ -531,7 +535,7 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
             else:
                 A_, bm_, r_, n_ = (np.stack([grids[q][5][k] for q in active]) for k in range(4))
             fa = flat_fold[active]
-            ll, L = _posteriors(Lams[fa], lds[fa], A_, bm_, r_, n_, no, work)
+            ll, L = _posteriors(Lams[fa], lds[fa], A_, bm_, r_, n_, no, work, slot=rnd)
             nxt = []
             for row, q in enumerate(active):
                 f_i, j = flat[q]
