@@ -486,12 +486,13 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
             out = []
             for mu_i, (S_i, tv_i), *_ in data:
                 Sig = shrunk(S_i, tv_i, K - 1, kappa)
-                Lo = chol(Sig[np.ix_(oi, oi)], what="leave-one-out Sigma_w (observed block)")
+                Sig_o = Sig[oi]  # the observed rows (oN, D N)
+                Lo = chol(Sig_o[:, oi], what="leave-one-out Sigma_w (observed block)")
                 Lam_o = inv_from_chol(Lo)
-                J = Sig[np.ix_(ti, oi)] @ Lam_o  # w_t = mu_t + J (w_o - mu_o) + eps (Gaussian conditioning)
+                J = Sig_o[:, ti].T @ Lam_o  # w_t = mu_t + J (w_o - mu_o) + eps (Gaussian conditioning)
                 # the diagonal blocks of the targets' conditional covariance Sig_tt - J Sig_ot
-                blocks = np.stack([Sig[np.ix_(ti[j * N:(j + 1) * N], ti[j * N:(j + 1) * N])]
-                                   - J[j * N:(j + 1) * N] @ Sig[np.ix_(oi, ti[j * N:(j + 1) * N])] for j in range(nT)])
+                blocks = np.stack([Sig[d * N:(d + 1) * N, d * N:(d + 1) * N]
+                                   - J[j * N:(j + 1) * N] @ Sig_o[:, d * N:(d + 1) * N] for j, d in enumerate(tdims)])
                 out.append((Lam_o, float(logdet_from_chol(Lo)), J, symmetrize(blocks), Lam_o @ mu_i[oi],
                             mu_i[ti] - J @ mu_i[oi]))
             Lams = np.stack([x[0] for x in out])
