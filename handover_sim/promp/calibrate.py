@@ -76,7 +76,7 @@ Cost
 The phase grids and the sufficient statistics of every held-out prefix are computed once and
 shared by `ProMP.fit`'s two passes; the parts of eq. (21)-(22) that depend on the held-out prior's
 mean only once per pass. An evaluation factorises the weights' posterior precision of every
-prefix at every grid point (eq. 12), in batches: the Cholesky factor of the precision bordered by
+prefix at every grid point (eq. 12), built in chunks: the Cholesky factor of the precision bordered by
 the data vector gives the log-determinant and the quadratic form of eq. (22) at once
 (`_posteriors`); the target moments (eq. 23-26) need the factors' triangular inverses at the kept
 grid points only (`_kept_moments`). What remains is that factorisation (prefixes x grid points
@@ -126,8 +126,6 @@ import warnings
 import numpy as np
 from scipy.linalg import lapack, solve_triangular
 
-_potrf = lapack.dpotrf  # looked up once: the hot loop calls it per matrix
-
 from handover_sim.errors import InvalidInputError, UnknownNameError
 from handover_sim.promp import learn
 from handover_sim.promp._threads import single_blas_thread
@@ -146,7 +144,8 @@ GRID_SPAN = 3.0  # the phase grid covers mean +- GRID_SPAN std of the phase prio
 PROFILE_DECADES = np.arange(-8.0, 4.01, 0.25)  # log10 s of a never-observed target DoF
 PRUNE = 1e-10  # posterior mass of the phase grid left out of the predictive moments
 REFINE_CACHE = 6  # refined phase grids (with their statistics) kept per held-out prefix
-CHUNK = 48  # posterior precisions factorised per batch (small enough to stay in cache)
+CHUNK = 48  # posterior precisions built per chunk (small enough to stay in cache)
+_potrf = lapack.dpotrf  # looked up once: the hot loop calls it per matrix
 
 
 class CalibrationWarning(RuntimeWarning):
