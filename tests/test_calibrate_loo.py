@@ -123,7 +123,7 @@ def test_shared_setup_and_refined_grid_cache_change_nothing(monkeypatch):
     assert fresh["score"] == pytest.approx(rec2["score"], rel=1e-10)
 
 
-def test_posterior_moments_by_triangular_inverse_match_a_direct_solve():
+def test_posterior_moments_by_one_factorisation_match_a_direct_solve():
     rng = np.random.default_rng(3)
     G, o, N = 5, 2, 4
     Psi = rng.random((G, 30, N))
@@ -135,10 +135,13 @@ def test_posterior_moments_by_triangular_inverse_match_a_direct_solve():
     mu = rng.standard_normal(o * N)
     noise = np.array([0.3, 0.1])
     Jt = rng.standard_normal((o * N, 7))
-    ll, moments = calib._posterior(mu, Lam, float(np.linalg.slogdet(Sig)[1]), st, noise)
+    A, bm, r, n, b = calib._prior_terms(st, mu)
+    ll, Ls = calib._posteriors(Lam[None], np.array([np.linalg.slogdet(Sig)[1]]), A[None], bm[None], r[None],
+                               n[None], noise)
+    ll = ll[0]
     sel = np.array([0, 2, 4])
-    Jm, Z = moments(sel, Jt)
-    A, b, _, _ = st
+    Jm, Zt = calib._kept_moments(Ls[0], sel, Lam @ mu, b, noise, Jt.T)
+    Z = np.swapaxes(Zt, 1, 2)
     for k, g in enumerate(sel):
         P = Lam.copy()
         for d in range(o):
@@ -152,6 +155,39 @@ def test_posterior_moments_by_triangular_inverse_match_a_direct_solve():
         r = Y.T.ravel() - Phi @ mu
         ref = -0.5 * (r @ np.linalg.solve(C, r) + np.linalg.slogdet(C)[1] + r.size * np.log(2 * np.pi))
         assert ll[g] == pytest.approx(ref, rel=1e-10)
+
+
+def test_batched_posteriors_match_one_prefix_at_a_time_and_the_fallback(monkeypatch):
+    """`_posteriors` factorises many prefixes in chunks; each prefix's evidence and factors must not
+    depend on the chunk it is in, nor on the fallback (`gaussian.chol` and a triangular solve)
+    taken when a bordered factorisation fails."""
+    rng = np.random.default_rng(5)
+    G, o, N, B = 4, 2, 3, 5
+    terms, Lams, lds = [], [], []
+    for _ in range(B):
+        Psi = rng.random((G, 20, N))
+        st = calib._stats_grid(Psi, rng.standard_normal((20, o)))
+        X = rng.standard_normal((o * N, o * N))
+        Sig = X @ X.T + np.eye(o * N)
+        Lams.append(np.linalg.solve(Sig, np.eye(o * N)))
+        lds.append(np.linalg.slogdet(Sig)[1])
+        terms.append(calib._prior_terms(st, rng.standard_normal(o * N)))
+    stack = [np.stack([t[k] for t in terms]) for k in range(4)]
+    noise = np.array([0.2, 0.05])
+    monkeypatch.setattr(calib, "CHUNK", 2 * G)  # chunks of 2 prefixes: 3 chunks for 5
+    ll, Ls = calib._posteriors(np.stack(Lams), np.array(lds), *stack, noise)
+    assert ll.shape == (B, G) and len(Ls) == B
+    for i in range(B):
+        ll1, L1 = calib._posteriors(Lams[i][None], np.array([lds[i]]), *[x[i:i + 1] for x in stack], noise)
+        np.testing.assert_allclose(ll[i], ll1[0], rtol=1e-12)
+        np.testing.assert_allclose(np.tril(Ls[i]), np.tril(L1[0]), rtol=1e-12, atol=1e-14)
+    real = calib._potrf
+    monkeypatch.setattr(calib, "_potrf", lambda a, **kw: (a, 1))  # every factorisation fails: the fallback
+    ll2, Ls2 = calib._posteriors(np.stack(Lams), np.array(lds), *stack, noise)
+    np.testing.assert_allclose(ll2, ll, rtol=1e-12)
+    for a, b in zip(Ls2, Ls):
+        np.testing.assert_allclose(np.tril(a), np.tril(b), rtol=1e-12, atol=1e-14)
+    assert real is not calib._potrf
 
 
 def _first_pass(monkeypatch, demos, criterion):

@@ -90,10 +90,23 @@ optimistic (the module's tests measure it). ``calibrate_loo="exact"`` repeats th
 held-out demo (`fold_moments`; K EMs, each with its own prior scale T), ``calibrate_loo=n`` runs n
 EM iterations on them warm-started at the shared EM.
 
-Search (cheap: the phase grids and the sufficient statistics of every fold are computed once, and
-shared by `ProMP.fit`'s two passes; the posterior covariances come from LAPACK's triangular
-inversion of the precisions' Cholesky factors)
--------------------------------------------------------------------------------------------
+Cost
+----
+The phase grids and the sufficient statistics of every held-out prefix are computed once and
+shared by `ProMP.fit`'s two passes; the parts of eq. (21)-(22) that depend on the held-out prior's
+mean only once per pass. An evaluation factorises the weights' posterior precision of every
+prefix at every grid point (eq. 12), built in chunks: the Cholesky factor of the precision bordered by
+the data vector gives the log-determinant and the quadratic form of eq. (22) at once
+(`_posteriors`); the target moments (eq. 23-26) need the factors' triangular inverses at the kept
+grid points only (`_kept_moments`). What remains is that factorisation (prefixes x grid points
+small Cholesky factorisations per evaluation) and, when many DoFs are predicted, the target
+moments at the kept points. An eigendecomposition per kappa, which would give the evidence for
+every noise factor of a sweep at that kappa, costs more than the factorisations it saves at these
+sizes (numpy's eigh is some 15-25x its Cholesky on 40-60 rows), and most evaluations are at a new
+kappa or a new per-DoF noise.
+
+Search
+------
 1. coordinate searches over decades of s (shared by the DoFs, 1e-7..1) at kappa = 1 (the EM's),
    of kappa (1e-6..1e2) at the best s, and of s again at the best kappa; ``search="sweep"`` (the
    default): every decade; ``search="climb"``: from the current value, decade steps in each
@@ -130,7 +143,7 @@ import time
 import warnings
 
 import numpy as np
-from scipy.linalg import lapack
+from scipy.linalg import lapack, solve_triangular
 
 from handover_sim.errors import InvalidInputError, UnknownNameError
 from handover_sim.promp import learn
@@ -151,6 +164,8 @@ GRID_SPAN = 3.0  # the phase grid covers mean +- GRID_SPAN std of the phase prio
 PROFILE_DECADES = np.arange(-8.0, 4.01, 0.25)  # log10 s of a never-observed target DoF
 PRUNE = 1e-10  # posterior mass of the phase grid left out of the predictive moments
 REFINE_CACHE = 6  # refined phase grids (with their statistics) kept per held-out prefix
+CHUNK = 48  # posterior precisions built per chunk (small enough to stay in cache)
+_potrf = lapack.dpotrf  # looked up once: the hot loop calls it per matrix
 
 
 class CalibrationWarning(RuntimeWarning):
@@ -209,7 +224,9 @@ def shrunk(S: np.ndarray, target_var: np.ndarray, K: int, kappa: float) -> np.nd
     """Sigma(kappa) = (K S + kappa T) / (K + kappa), T = block-diag(v_d I_N) (MAP form of eq. 10)."""
     D = target_var.shape[0]
     N = S.shape[0] // D
-    return symmetrize((K * S + kappa * np.kron(np.diag(target_var), np.eye(N))) / (K + kappa))
+    X = K * S
+    X[np.diag_indices_from(X)] += kappa * np.repeat(np.asarray(target_var, dtype=float), N)  # + kappa T
+    return symmetrize(X / (K + kappa))
 
 
 def _stats_grid(Psi: np.ndarray, Y: np.ndarray):
@@ -232,54 +249,97 @@ def _stats_grid(Psi: np.ndarray, Y: np.ndarray):
     return A, b, np.sum(Y0 * Y0, axis=0), mask.sum(axis=0).astype(float)
 
 
-def _tri_inv(L: np.ndarray) -> np.ndarray:
-    """L^-1 of lower-triangular Cholesky factors L (g, n, n), by LAPACK's triangular inversion
-    (dtrtri, the first half of dpotri: the posterior covariance below is L^-T L^-1)."""
-    out = np.empty_like(L)
-    for k in range(L.shape[0]):
-        inv, info = lapack.dtrtri(L[k].T, lower=0)  # U = L^T (a Fortran-ordered view): U^-1 = L^-T
-        if info != 0:
-            raise np.linalg.LinAlgError(f"dtrtri failed (info {info}) on a posterior precision factor")
-        out[k] = inv.T
-    return out
-
-
-def _posterior(mu_o, Lam, logdet_S, st, noise):
-    """log p(Y | alpha_g) (eq. 20-22) for every grid phase g, and the posterior of the weights
-    (eq. 12-13) on demand, information form as `learn.e_step`.
-
-    mu_o (oN,), Lam (oN, oN) prior precision, logdet_S its covariance's log-determinant,
-    st = (A, b, c, n) of `_stats_grid`, noise (o,).
-    Returns ll (G,) and ``moments(sel, Jt)``, see there."""
+def _prior_terms(st, mu_o):
+    """The parts of a prefix's statistics that depend on its prior mean only (neither on the noise
+    nor on kappa), for eq. (21)-(22): (A, b - A m, r, n, b) with m = mu_o (o N,) per DoF and
+    r = c - 2 m.b + m.A m, the residual of Y about the prior mean's trajectory (G, o)."""
     A, b, c, n = st
-    G, o, N = b.shape
-    P = np.broadcast_to(Lam, (G, o * N, o * N)).copy()
-    for k in range(o):
-        P[:, k * N:(k + 1) * N, k * N:(k + 1) * N] += A[:, k] / noise[k]  # eq. (12)
-    try:
-        L = np.linalg.cholesky(P)
-    except np.linalg.LinAlgError:
-        L = np.stack([chol(p, what="posterior precision in calibration") for p in P])
-    Li = _tri_inv(L)
+    o, N = b.shape[1], b.shape[2]
     m = mu_o.reshape(o, N)
     Am = np.einsum("gknm,km->gkn", A, m)
     r = c[None] - 2.0 * np.einsum("kn,gkn->gk", m, b) + np.einsum("kn,gkn->gk", m, Am)
-    cv = ((b - Am) / noise[None, :, None]).reshape(G, o * N)
-    y = np.einsum("gij,gj->gi", Li, cv)  # L^-1 cv
-    quad = np.sum(r / noise, axis=1) - np.sum(y * y, axis=1)
-    logdet = float(np.sum(n * np.log(noise))) + logdet_S + logdet_from_chol(L)
-    ll = -0.5 * (float(np.sum(n)) * LOG2PI + logdet + quad)  # eq. (21)-(22)
+    return A, b - Am, r, n, b
 
-    def moments(sel, Jt):
-        """J m (g, M) and Z = L^-1 Jt (g, oN, M) at the grid points sel, with Jt = J^T (oN, M), m
-        the posterior mean of the weights (eq. 13) and L the Cholesky factor of their posterior
-        precision P (eq. 12): J m = J P^-1 h = Z^T L^-1 h, and J C J^T = Z^T Z with C = P^-1."""
-        h = Lam @ mu_o + (b[sel] / noise[None, :, None]).reshape(len(sel), o * N)  # eq. (13)
-        Ls = Li[sel]
-        Z = np.matmul(Ls, Jt)
-        return np.einsum("gkm,gk->gm", Z, np.einsum("gij,gj->gi", Ls, h)), Z
 
-    return ll, moments
+def _posteriors(Lam, logdet_S, A, bm, r, n, noise, work=None, slot=0):
+    """log p(Y | alpha_g) (eq. 20-22) of a batch of prefixes at every grid phase g, and the
+    Cholesky factors of their weights' posterior precisions (eq. 12), information form as
+    `learn.e_step`.
+
+    Lam (B, oN, oN) prior precisions, logdet_S (B,) their covariances' log-determinants,
+    A (B, G, o, N, N), bm (B, G, o, N), r (B, G, o), n (B, o) of `_prior_terms`, noise (o,).
+
+    One factorisation gives both: the Cholesky factor of [[P, u], [u^T, g]] with P the posterior
+    precision, u = (b - A m) / noise and g > u^T P^-1 u is [[L, 0], [y^T, d]] with L L^T = P and
+    y = L^-1 u, so the quadratic form of eq. (22) is sum_k r_k / noise_k - y^T y. g = 2 sum_k
+    r_k / noise_k + 1 exceeds u^T P^-1 u (= sum_k r_k / noise_k minus that quadratic form, >= 0).
+    ``work``: a dict the caller keeps across calls, for the scratch arrays (fresh ones of this size
+    cost page faults on every call); the factors are written to its array ``("L", slot)``, so that
+    they stay valid until the next call with the same ``slot``.
+    Returns ll (B, G) and the B factors L (G, oN, oN)."""
+    B, G, o, N = bm.shape
+    oN = o * N
+    ll = np.empty((B, G))
+    Ls = []
+    step = max(1, CHUNK // G)
+    work = {} if work is None else work
+    shape = (min(step, B), G, oN + 1, oN + 1)
+    if work.get("P") is None or work["P"].shape[1:] != shape[1:] or work["P"].shape[0] < shape[0]:
+        work["P"] = np.empty(shape)
+        work["tmp"] = np.empty(shape[:2] + (N, N))
+    Lbuf = work.get(("L", slot))
+    if Lbuf is None or Lbuf.shape[1:] != shape[1:] or Lbuf.shape[0] < B:
+        work[("L", slot)] = np.empty((B,) + shape[1:])
+    for c0 in range(0, B, step):  # in chunks that stay in cache
+        c1 = min(B, c0 + step)
+        P = work["P"][:c1 - c0]
+        tmp = work["tmp"][:c1 - c0]
+        P[:, :, :oN, :oN] = Lam[c0:c1, None]
+        for k in range(o):
+            np.divide(A[c0:c1, :, k], noise[k], out=tmp)
+            P[:, :, k * N:(k + 1) * N, k * N:(k + 1) * N] += tmp  # eq. (12)
+        u = (bm[c0:c1] / noise[None, None, :, None]).reshape(c1 - c0, G, oN)
+        rq = np.sum(r[c0:c1] / noise, axis=2)
+        P[:, :, oN, :oN] = u  # the lower triangle only: Cholesky (LAPACK dpotrf, "L") reads no other
+        P[:, :, oN, oN] = 2.0 * rq + 1.0
+        La = work[("L", slot)][c0:c1]
+        for i in range(c1 - c0):
+            for g in range(G):
+                # LAPACK dpotrf per matrix (a C-ordered matrix's lower triangle), faster than
+                # numpy's batched Cholesky on matrices of this size
+                f, info = _potrf(P[i, g], lower=1, clean=1)
+                if info == 0:
+                    La[i, g] = f
+                    continue
+                L1 = chol(P[i, g, :oN, :oN], what="posterior precision in calibration")  # jitter, warned
+                La[i, g, :oN, :oN] = L1
+                La[i, g, oN, :oN] = solve_triangular(L1, u[i, g], lower=True, check_finite=False)
+        L, y = La[:, :, :oN, :oN], La[:, :, oN, :oN]
+        quad = rq - np.sum(y * y, axis=2)
+        logdet = np.sum(n[c0:c1] * np.log(noise), axis=1)[:, None] + logdet_S[c0:c1, None] + logdet_from_chol(L)
+        ll[c0:c1] = -0.5 * (np.sum(n[c0:c1], axis=1)[:, None] * LOG2PI + logdet + quad)  # eq. (21)-(22)
+        Ls.extend(L)
+    return ll, Ls
+
+
+def _kept_moments(L, keep, h0, b, noise, J):
+    """J m (g, M) and Z^T (g, M, oN), Z = L^-1 J^T, at the grid points ``keep`` (g,), with m the
+    posterior mean of the weights (eq. 13) and L (G, oN, oN) the Cholesky factors of their
+    posterior precisions P (eq. 12): J m = J P^-1 h = Z^T L^-1 h and J C J^T = Z^T Z with C = P^-1.
+    L^-1 by LAPACK's triangular inversion (dtrtri), then Z^T = J L^-T in one batched product.
+
+    h0 = Lam mu_o (oN,), b (G, o, N) of `_stats_grid`, noise (o,), J (M, oN)."""
+    g = keep.size
+    h = h0 + (b[keep] / noise[None, :, None]).reshape(g, -1)  # eq. (13)
+    LiT = np.empty((g,) + L[0].shape)
+    for x, k in enumerate(keep):
+        inv, info = lapack.dtrtri(L[k].T, lower=0)  # (L^T)^-1 = L^-T
+        if info != 0:
+            raise np.linalg.LinAlgError(f"dtrtri failed (info {info}) on a posterior precision factor")
+        LiT[x] = inv
+    Zt = np.matmul(J, LiT)  # (L^-1 J^T)^T
+    Lh = np.einsum("gji,gj->gi", LiT, h)  # L^-1 h
+    return np.einsum("gmk,gk->gm", Zt, Lh), Zt
 
 
 def _lse(x: np.ndarray) -> float:
@@ -447,22 +507,38 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
     prior_cache: dict = {}
 
     def priors(kappa):
+        """Per held-out demo under Sigma(kappa): the observed block's precision Lam_o and its
+        covariance's log-determinant, the regression J of the targets' weights on the observed ones,
+        the targets' conditional covariance blocks Sc (nT, N, N), Lam_o mu_o and mu_t - J mu_o."""
         if kappa not in prior_cache:
             out = []
             for mu_i, (S_i, tv_i), *_ in data:
                 Sig = shrunk(S_i, tv_i, K - 1, kappa)
-                Lo = chol(Sig[np.ix_(oi, oi)], what="leave-one-out Sigma_w (observed block)")
+                Sig_o = Sig[oi]  # the observed rows (oN, D N)
+                Lo = chol(Sig_o[:, oi], what="leave-one-out Sigma_w (observed block)")
                 Lam_o = inv_from_chol(Lo)
-                J = Sig[ti][:, oi] @ Lam_o  # w_t = mu_t + J (w_o - mu_o) + eps (Gaussian conditioning)
-                Sc = Sig[np.ix_(ti, ti)] - J @ Sig[oi][:, ti]
-                blocks = np.stack([Sc[j * N:(j + 1) * N, j * N:(j + 1) * N] for j in range(nT)])
-                out.append((Lam_o, float(logdet_from_chol(Lo)), J, symmetrize(blocks)))
+                J = Sig_o[:, ti].T @ Lam_o  # w_t = mu_t + J (w_o - mu_o) + eps (Gaussian conditioning)
+                # the diagonal blocks of the targets' conditional covariance Sig_tt - J Sig_ot
+                blocks = np.stack([Sig[d * N:(d + 1) * N, d * N:(d + 1) * N]
+                                   - J[j * N:(j + 1) * N] @ Sig_o[:, d * N:(d + 1) * N] for j, d in enumerate(tdims)])
+                out.append((Lam_o, float(logdet_from_chol(Lo)), J, symmetrize(blocks), Lam_o @ mu_i[oi],
+                            mu_i[ti] - J @ mu_i[oi]))
+            Lams = np.stack([x[0] for x in out])
+            lds = np.array([x[1] for x in out])
             prior_cache.clear()  # one kappa at a time in the loops below: keep memory flat
-            prior_cache[kappa] = out
+            prior_cache[kappa] = (out, Lams, lds)
         return prior_cache[kappa]
+
+    # every held-out prefix (fold, item) in one flat list: their posteriors are factorised in batches
+    flat = [(f_i, j) for f_i, d in enumerate(data) for j in range(len(d[3]))]
+    flat_fold = np.array([f_i for f_i, _ in flat], dtype=int)
+    base = [_prior_terms(data[f_i][3][j][0], data[f_i][0][oi]) for f_i, j in flat]
+    base_stack = tuple(np.stack([b[k] for b in base]) for k in range(4)) if base else None  # A, b - A m, r, n
+    refined: list = [{} for _ in flat]  # per prefix: path -> _prior_terms of that refined grid
 
     n_evals = 0
     pred_cache: dict = {}
+    work: dict = {}  # scratch arrays of the batched factorisations, kept across evaluations
 
     def predictions(no, kappa):
         """Per held-out demo and prefix: squared errors e2 and predicted variances A without the
@@ -473,52 +549,82 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
         if key in pred_cache:
             return pred_cache[key]
         n_evals += 1
-        out = []
-        for (mu_i, _, lw0, items, (a_mean, a_var, g0, Y)), (Lam_o, ld_o, J, Sc) in zip(data, priors(kappa)):
-            res = []
-            Jt = np.ascontiguousarray(J.T)
-            T = Y.shape[0]
-            for st, Pr, Yr, tg, m, rows, rcache in items:
-                grid, lw, path = g0, lw0, ()
-                for rnd in range(grid_rounds + 1):
-                    ll, moments = _posterior(mu_i[oi], Lam_o, ld_o, st, no)
-                    lwp = ll + lw
-                    w = np.exp(lwp - _lse(lwp))  # eq. (19)
-                    order = np.argsort(-w, kind="stable")
-                    keep = order[:int(np.searchsorted(np.cumsum(w[order]), 1.0 - PRUNE)) + 1]
-                    if rnd == grid_rounds or keep.size >= 3:
-                        break
-                    # the posterior is not resolved: integrate again, finer. The new grid depends
-                    # only on the kept points' index range, so its statistics are cached by that path
-                    path = path + ((int(keep.min()), int(keep.max())),)
-                    entry = rcache.get(path)
-                    if entry is None:
-                        h = grid[1] - grid[0]
-                        lo = max(float(grid[keep].min() - h), a_min)
-                        hi = max(float(grid[keep].max() + h), lo * (1 + 1e-9))
-                        gr = np.linspace(lo, hi, n_grid)
-                        lwr = -0.5 * (gr - a_mean) ** 2 / a_var
-                        z = phase.z(gr[:, None], T, dt)
-                        entry = (gr, lwr - _lse(lwr), _stats_grid(basis(z[:, :m]), Y[:m, list(dims)]),
-                                 basis(z[:, rows]))
-                        if REFINE_CACHE > 0:
-                            while len(rcache) >= REFINE_CACHE:
-                                rcache.pop(next(iter(rcache)))
-                            rcache[path] = entry
-                    grid, lw, st, Pr = entry
-                wk = w[keep] / w[keep].sum()
-                P = Pr[keep]  # (g, R, N)
-                g = keep.size
-                Jm, Z = moments(keep, Jt)
-                mw = (mu_i[ti] - J @ mu_i[oi] + Jm).reshape(g, nT, N)  # conditional mean of the targets' weights
-                means = np.matmul(P, np.swapaxes(mw, 1, 2))  # (g, R, nT), eq. (25)
-                Zd = np.transpose(Z.reshape(g, -1, nT, N), (0, 2, 3, 1))  # (g, nT, N, oN)
-                Cd = np.matmul(Zd, np.swapaxes(Zd, 2, 3)) + Sc  # J C J^T per target DoF (g, nT, N, N)
-                var0 = np.swapaxes(np.sum(np.matmul(P[:, None], Cd) * P[:, None], axis=-1), 1, 2)  # eq. (26)
-                mean = np.einsum("g,grd->rd", wk, means)  # eq. (23)
-                A = np.einsum("g,grd->rd", wk, np.maximum(var0, 0.0) + (means - mean) ** 2)  # eq. (24)
-                res.append(((Yr - mean) ** 2, A, tg))
-            out.append(res)
+        pri, Lams, lds = priors(kappa)
+        # round 0 of every prefix on its base grid in one batch, then the prefixes whose posterior
+        # is not resolved again on a finer grid, in one batch per round
+        state = [None] * len(flat)  # (keep, w, L, terms, Pr) of the final round
+        active = list(range(len(flat)))
+        grids = [(data[f_i][4][2], data[f_i][2], (), data[f_i][3][j][0], data[f_i][3][j][1], base[q])
+                 for q, (f_i, j) in enumerate(flat)]
+        for rnd in range(grid_rounds + 1):
+            if not active:
+                break
+            if rnd == 0:
+                A_, bm_, r_, n_ = base_stack
+            else:
+                A_, bm_, r_, n_ = (np.stack([grids[q][5][k] for q in active]) for k in range(4))
+            fa = flat_fold[active]
+            ll, L = _posteriors(Lams[fa], lds[fa], A_, bm_, r_, n_, no, work, slot=rnd)
+            nxt = []
+            for row, q in enumerate(active):
+                f_i, j = flat[q]
+                grid, lw, path, st, Pr, terms = grids[q]
+                lwp = ll[row] + lw
+                w = np.exp(lwp - _lse(lwp))  # eq. (19)
+                order = np.argsort(-w, kind="stable")
+                keep = order[:int(np.searchsorted(np.cumsum(w[order]), 1.0 - PRUNE)) + 1]
+                if rnd == grid_rounds or keep.size >= 3:
+                    state[q] = (keep, w, L[row], terms, Pr)
+                    continue
+                # the posterior is not resolved: integrate again, finer. The new grid depends
+                # only on the kept points' index range, so its statistics are cached by that path
+                a_mean, a_var, _, Y = data[f_i][4]
+                m, rows, rcache = data[f_i][3][j][4], data[f_i][3][j][5], data[f_i][3][j][6]
+                path = path + ((int(keep.min()), int(keep.max())),)
+                entry = rcache.get(path)
+                if entry is None:
+                    h = grid[1] - grid[0]
+                    lo = max(float(grid[keep].min() - h), a_min)
+                    hi = max(float(grid[keep].max() + h), lo * (1 + 1e-9))
+                    gr = np.linspace(lo, hi, n_grid)
+                    lwr = -0.5 * (gr - a_mean) ** 2 / a_var
+                    z = phase.z(gr[:, None], Y.shape[0], dt)
+                    entry = (gr, lwr - _lse(lwr), _stats_grid(basis(z[:, :m]), Y[:m, list(dims)]),
+                             basis(z[:, rows]))
+                    if REFINE_CACHE > 0:
+                        while len(rcache) >= REFINE_CACHE:
+                            rcache.pop(next(iter(rcache)))
+                        rcache[path] = entry
+                rc = refined[q]
+                terms = rc.get(path)
+                if terms is None:
+                    terms = _prior_terms(entry[2], data[f_i][0][oi])
+                    while REFINE_CACHE > 0 and len(rc) >= REFINE_CACHE:
+                        rc.pop(next(iter(rc)))
+                    rc[path] = terms
+                grids[q] = (entry[0], entry[1], path, entry[2], entry[3], terms)
+                nxt.append(q)
+            active = nxt
+        out = [[] for _ in data]
+        for q, (f_i, j) in enumerate(flat):
+            keep, w, L, terms, P = state[q]
+            _, J, Sc, h0, mt = pri[f_i][1:]
+            Yr, tg = data[f_i][3][j][2], data[f_i][3][j][3]
+            wk = w[keep] / w[keep].sum()
+            P = P[keep]  # (g, R, N)
+            g = keep.size
+            # J m and J C J^T at the kept grid points, with m the posterior mean of the weights (eq.
+            # 13) and C = P^-1 their posterior covariance (eq. 12), P = L L^T: with Z = L^-1 J^T,
+            # J m = J P^-1 h = Z^T L^-1 h and J C J^T = Z^T Z
+            Jm, Z = _kept_moments(L, keep, h0, terms[4], no, J)
+            mw = (mt + Jm).reshape(g, nT, N)  # conditional mean of the targets' weights
+            means = np.matmul(P, np.swapaxes(mw, 1, 2))  # (g, R, nT), eq. (25)
+            Zd = Z.reshape(g, nT, N, -1)  # (g, nT, N, oN): the rows of Z^T per target DoF
+            Cd = np.matmul(Zd, np.swapaxes(Zd, 2, 3)) + Sc  # J C J^T per target DoF (g, nT, N, N)
+            var0 = np.einsum("grn,gdrn->grd", P, np.matmul(P[:, None], Cd))  # eq. (26)
+            mean = np.einsum("g,grd->rd", wk, means)  # eq. (23)
+            A = np.einsum("g,grd->rd", wk, np.maximum(var0, 0.0) + (means - mean) ** 2)  # eq. (24)
+            out[f_i].append(((Yr - mean) ** 2, A, tg))
         if len(pred_cache) >= 8:
             pred_cache.pop(next(iter(pred_cache)))
         pred_cache[key] = out
@@ -550,13 +656,14 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
     def profile(pred):
         """log10 s_d of each never-observed target DoF: the best of PROFILE_DECADES on its own entries."""
         out = {}
+        flat_pred = [x for res in pred for x in res]
         for d, j in zip(prof, prof_col):
             nc = v[d] * 10.0 ** PROFILE_DECADES
-            tot = np.zeros(PROFILE_DECADES.size)
-            for res in pred:
-                for e2, A, tg in res:
-                    vv = A[:, j][None, :] + nc[:, None]
-                    tot += np.sum(np.where(tg[:, j][None], -0.5 * (np.log(vv) + e2[:, j][None] / vv), 0.0), axis=1)
+            # the DoF's scored entries of every held-out prefix, in one array
+            a = np.concatenate([A[:, j][tg[:, j]] for _, A, tg in flat_pred])
+            e = np.concatenate([e2[:, j][tg[:, j]] for e2, _, tg in flat_pred])
+            vv = a[None, :] + nc[:, None]
+            tot = -0.5 * np.sum(np.log(vv) + e[None, :] / vv, axis=1)
             out[d] = float(PROFILE_DECADES[int(np.argmax(tot))])
         return out
 
