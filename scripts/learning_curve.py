@@ -31,6 +31,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--terminal-correction", action=argparse.BooleanOptionalAction, default=False)
+    ap.add_argument("--observation-model", choices=["calibrated", "hand-set"], default="calibrated")
     a = ap.parse_args(argv)
 
     out = Path(a.out)
@@ -43,11 +44,13 @@ def main(argv=None) -> int:
             cfg = doc["config"] if doc else None
             same = (cfg is not None and cfg["representation"] == rep and cfg["seed"] == a.seed
                     and cfg["terminal_correction"] == a.terminal_correction
+                    and cfg.get("observation_model", "hand-set") == a.observation_model
                     and set(a.methods) <= set(cfg["methods"]) and doc["demos"]["n"] == k)
             if not same:
                 print(f"--- {rep}, K = {k}")
                 run_loocv_cli(out_dir=d, seed=a.seed, workers=a.workers, progress=False, representation=rep,
-                              terminal_correction=a.terminal_correction, methods=tuple(a.methods), n_demos=k)
+                              terminal_correction=a.terminal_correction, methods=tuple(a.methods), n_demos=k,
+                              observation_model=a.observation_model)
                 doc = json.loads(f.read_text())
             for m in a.methods:
                 st = doc["summary"][m]
@@ -59,7 +62,8 @@ def main(argv=None) -> int:
                       + ("-" if med is None else f"{100 * med:.2f} cm"))
     out.mkdir(parents=True, exist_ok=True)
     with atomic_path(out / "learning_curve.json") as tmp:
-        tmp.write_text(json.dumps({"seed": a.seed, "terminal_correction": a.terminal_correction, "rows": rows}, indent=1))
+        tmp.write_text(json.dumps({"seed": a.seed, "terminal_correction": a.terminal_correction,
+                                   "observation_model": a.observation_model, "rows": rows}, indent=1))
 
     import matplotlib
     import matplotlib.ticker
