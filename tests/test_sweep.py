@@ -89,7 +89,8 @@ def test_a_killed_sweep_resumes_to_the_same_result(reference, demo_file, tmp_pat
     ref_dir, _ = reference
     d = _new_sweep_dir(tmp_path, "killed", demo_file)
     cmd = [sys.executable, "-m", "handover_sim.cli", "sweep", "--seeds", "0", "--n-demos", str(N_DEMOS),
-           "--folds", "0", "1", "--methods", *CFG.methods, "--workers", "1", "--out", str(d), "--quiet"]
+           "--folds", "0", "1", "--methods", *CFG.methods, "--observation-model", CFG.observation_model,
+           "--workers", "1", "--out", str(d), "--quiet"]
     proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")})
     deadline = time.monotonic() + 600
