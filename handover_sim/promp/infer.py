@@ -35,6 +35,18 @@ __all__ = ["Prediction", "OnlinePredictor", "WEIGHT_SKIP", "Conditioner", "check
 WEIGHT_SKIP = 1e-12
 LOG2PI = float(np.log(2.0 * np.pi))
 
+# the gufuncs behind np.linalg.cholesky / inv and np.einsum (optimize=False): called directly on the
+# hot path of OnlinePredictor.update, they run the same code on the same arrays without the
+# wrappers' per-call checks; other numpy versions fall back to the public functions
+try:
+    from numpy._core.multiarray import c_einsum as _einsum
+    from numpy.linalg import _umath_linalg
+
+    _CHOL_LO, _INV = _umath_linalg.cholesky_lo, _umath_linalg.inv
+except (ImportError, AttributeError):  # pragma: no cover - another numpy layout
+    _einsum = np.einsum
+    _CHOL_LO = _INV = None
+
 
 @dataclass(frozen=True)
 class Prediction:
@@ -195,6 +207,42 @@ def _phase_posterior(cond: Conditioner, A, b, c, n, noise_o):
     ll = -0.5 * (float(np.sum(n)) * LOG2PI + logdet + quad)  # log N(D; mu_D, Sigma_D), eq. (21)-(22)
     return ll, m_post, Linv
 
+class _UpdateWork:
+    """The work arrays of `OnlinePredictor.update` for S samples, oN observed weights in o blocks."""
+
+    def __init__(self, S: int, oN: int, o: int):
+        self.Cu = np.empty((S, oN * o, 1))
+        self.BE = np.empty((S, o, oN + 1))
+        self.VtT = np.empty((S, oN, o))
+        self.CC = np.empty((S, oN, oN))
+
+
+def _cholesky(a: np.ndarray) -> np.ndarray:
+    """``np.linalg.cholesky`` of a float64 stack (..., n, n) without its argument checks: the same
+    LAPACK call (potrf) on the same input, LinAlgError if a matrix is not positive definite."""
+    with np.errstate(call=_raise_not_pd, invalid="call", over="ignore", divide="ignore", under="ignore"):
+        return _CHOL_LO(a, signature="d->d")
+
+
+def _inv(a: np.ndarray) -> np.ndarray:
+    """``np.linalg.inv`` of a float64 stack (..., n, n) without its argument checks: the same
+    LAPACK call (gesv on the identity), LinAlgError if a matrix is singular."""
+    with np.errstate(call=_raise_singular, invalid="call", over="ignore", divide="ignore", under="ignore"):
+        return _INV(a, signature="d->d")
+
+
+def _raise_not_pd(err, flag):
+    raise np.linalg.LinAlgError("Matrix is not positive definite")
+
+
+def _raise_singular(err, flag):
+    raise np.linalg.LinAlgError("Singular matrix")
+
+
+if _CHOL_LO is None:  # pragma: no cover - another numpy layout
+    _cholesky, _inv = np.linalg.cholesky, np.linalg.inv
+
+
 def _logsumexp1(a: np.ndarray) -> float:
     """log(sum(exp(a))) of a 1-D array (max-shifted; -inf if every entry is -inf)."""
     mx = float(a.max())
@@ -300,7 +348,7 @@ class OnlinePredictor:
         self._log_iw = None if log_iw is None else np.asarray(log_iw, dtype=float).copy()
         self.n_observed = 0
         self._post = None
-        self._tmp = None
+        self._work = None  # _UpdateWork of update(), made at its first call
         self._last_change = None
         self._cache: dict = {}
 
@@ -330,46 +378,56 @@ class OnlinePredictor:
                 f"({self._model.max_duration_:.3f} s = {self.n_max} rows at dt {self.dt})")
         obs = self._all_obs if full else np.flatnonzero(~np.isnan(y))
         if obs.shape[0]:
-            # all observed scalars of this row at once: y_obs = H w_o + eps, H = rows psi^T on the
-            # observed DoFs' blocks; exact Gaussian update of every sample's posterior (eq. 12-13,
-            # covariance form) and of log p(D | alpha_j) (eq. 20-22) by the chain rule
-            # p(D) = prod_k p(y_k | y_<k): a rank-|obs| update, one batched product per step
-            g = self._grid
-            kk = min(k, g.n_store - 1)
-            psi = (g._Psi if kk < g._done else g.psi(kk + 1))[:, kk]  # (S, N)
-            N = self._N
-            C, m = self._C, self._m
-            S, oN = m.shape
-            o = oN // N
-            no = obs.shape[0]
-            # Cu[s, a, i] = (C_s h_i)_a with h_i = psi_s on block i
-            Cu = np.matmul(C.reshape(S, oN * o, N), psi[:, :, None]).reshape(S, oN, o)
-            # BE[s, j] = [C_s h_j, e_sj] for the observed j: gains and innovations, whitened together
-            BE = np.empty((S, no, oN + 1))
-            BE[:, :, :oN] = np.swapaxes(Cu if no == o else Cu[:, :, obs], 1, 2)
-            Hm = np.einsum("sin,sn->si", m.reshape(S, o, N), psi)
-            BE[:, :, oN] = y - Hm if no == o else y[obs] - Hm[:, obs]
-            # innovation covariance H C H^T + R (S, no, no)
-            Sv = np.matmul(BE[:, :, :oN].reshape(S, no * o, N), psi[:, :, None]).reshape(S, no, o)
-            if no < o:
-                Sv = Sv[:, :, obs]
-            Sv += self._R_all if no == o else np.diag(self._noise_o[obs])
-            try:
-                L = np.linalg.cholesky(Sv)
-            except np.linalg.LinAlgError:
-                L = chol_batched(symmetrize(Sv), what="innovation covariance of an observation")
-            X = np.matmul(np.linalg.inv(L), BE)  # L^-1 [C H^T, e]^T... rows: whitened gains, innovations
-            Vt, z = X[:, :, :oN], X[:, :, oN]
-            # log N(e; 0, L L^T) = -(n/2) log 2 pi - sum log diag L - |L^-1 e|^2 / 2
-            self._ll -= np.log(L.reshape(S, no * no)[:, ::no + 1]).sum(axis=1) + 0.5 * (z * z).sum(axis=1) \
-                + 0.5 * no * LOG2PI
-            m += np.einsum("si,sia->sa", z, Vt)
-            if self._tmp is None:
-                self._tmp = np.empty_like(C)
-            np.matmul(np.ascontiguousarray(np.swapaxes(Vt, 1, 2)), Vt, out=self._tmp)
-            C -= self._tmp
+            self._update_row(k, y, obs, full)
         self.n_observed = k + 1
         self._post = None
+
+    @single_blas_thread
+    def _update_row(self, k: int, y: np.ndarray, obs: np.ndarray, full: bool) -> None:
+        # all observed scalars of this row at once: y_obs = H w_o + eps, H = rows psi^T on the
+        # observed DoFs' blocks; exact Gaussian update of every sample's posterior (eq. 12-13,
+        # covariance form) and of log p(D | alpha_j) (eq. 20-22) by the chain rule
+        # p(D) = prod_k p(y_k | y_<k): a rank-|obs| update, one batched product per step. One BLAS
+        # thread: on these small products threads only add their start-up (the values are those
+        # of any thread count). The work arrays are allocated once per predictor.
+        g = self._grid
+        kk = min(k, g.n_store - 1)
+        psi = (g._Psi if kk < g._done else g.psi(kk + 1))[:, kk]  # (S, N)
+        N = self._N
+        C, m = self._C, self._m
+        S, oN = m.shape
+        o = oN // N
+        no = obs.shape[0]
+        wk = self._work
+        if wk is None:
+            wk = self._work = _UpdateWork(S, oN, o)
+        psi_c = psi[:, :, None]
+        # Cu[s, a, i] = (C_s h_i)_a with h_i = psi_s on block i
+        Cu = np.matmul(C.reshape(S, oN * o, N), psi_c, out=wk.Cu).reshape(S, oN, o)
+        # BE[s, j] = [C_s h_j, e_sj] for the observed j: gains and innovations, whitened together
+        BE = wk.BE if no == o else np.empty((S, no, oN + 1))
+        BE[:, :, :oN] = np.swapaxes(Cu if no == o else Cu[:, :, obs], 1, 2)
+        Hm = _einsum("sin,sn->si", m.reshape(S, o, N), psi)
+        BE[:, :, oN] = y - Hm if no == o else y[obs] - Hm[:, obs]
+        # innovation covariance H C H^T + R (S, no, no)
+        Sv = np.matmul(BE[:, :, :oN].reshape(S, no * o, N), psi_c).reshape(S, no, o)
+        if no < o:
+            Sv = Sv[:, :, obs]
+        Sv += self._R_all if no == o else np.diag(self._noise_o[obs])
+        try:
+            L = _cholesky(Sv)
+        except np.linalg.LinAlgError:
+            L = chol_batched(symmetrize(Sv), what="innovation covariance of an observation")
+        X = np.matmul(_inv(L), BE)  # L^-1 [C H^T, e]^T... rows: whitened gains, innovations
+        Vt, z = X[:, :, :oN], X[:, :, oN]
+        # log N(e; 0, L L^T) = -(n/2) log 2 pi - sum log diag L - |L^-1 e|^2 / 2
+        self._ll -= np.log(L.reshape(S, no * no)[:, ::no + 1]).sum(axis=1) + 0.5 * (z * z).sum(axis=1) \
+            + 0.5 * no * LOG2PI
+        m += _einsum("si,sia->sa", z, Vt)
+        VtT = wk.VtT if no == o else np.empty((S, oN, no))
+        np.copyto(VtT, np.swapaxes(Vt, 1, 2))
+        np.matmul(VtT, Vt, out=wk.CC)
+        C -= wk.CC
 
     def _set_batch(self, Y: np.ndarray) -> None:
         """All rows at once (used by ProMP.predict): the same statistics in one pass."""
@@ -521,7 +579,8 @@ class OnlinePredictor:
         # rows after every active sample's phase stopped changing (held at 1) are all equal to the
         # last changing row: compute T_eff rows and repeat the last one (exact, saves the tail)
         T_eff = self._t_eff(act, T)
-        rep = np.minimum(np.arange(T), T_eff - 1) if rows is not None or return_cov else None
+        rep = np.minimum(np.arange(T), T_eff - 1) if return_cov else None
+        src_rows = None if rows is None else np.minimum(rows, T_eff - 1)  # = rep[rows]
         nz = min(T, self.n_max)
         z_mean = w @ self._grid.Z[act, :nz]
         if T > nz:
@@ -529,14 +588,15 @@ class OnlinePredictor:
         if return_cov:
             mean, var, C = self._moments_cov(_flat_via(vias), out, act, w, T_eff)
         else:
-            mean, var = self._moments(vias, out, act, w, T_eff, None if rows is None else rep[rows],
-                                      return_var)
+            mean, var = self._moments(vias, out, act, w, T_eff, src_rows, return_var)
             C = None
         # computed rows -> output rows (rows past T_eff repeat row T_eff - 1)
         oi = list(out)
         cols = slice(oi[0], oi[-1] + 1) if oi == list(range(oi[0], oi[-1] + 1)) else oi
-        mean_full = np.full((T, D), np.nan)
-        var_full = np.full((T, D), np.nan)
+        mean_full = np.empty((T, D))
+        mean_full.fill(np.nan)
+        var_full = np.empty((T, D))
+        var_full.fill(np.nan)
         cov_full = None
         if rows is None:
             mean_full[:T_eff, cols] = mean
@@ -693,14 +753,14 @@ class OnlinePredictor:
             Psi = self._grid.psi(T_eff)
         Y = np.ascontiguousarray((w[:, None, None] * mu_out).transpose(0, 2, 1))  # (Sa, N, no)
         if rows is not None:
-            mean = np.einsum("srn,snd->rd", P, Y)  # eq. (23) with (25)
+            mean = _einsum("srn,snd->rd", P, Y)  # eq. (23) with (25)
         else:  # one product per active sample (as fast as one gathered product here)
             mean = Psi[act[0], :T_eff] @ Y[0]
             for i in range(1, Sa):
                 mean += Psi[act[i], :T_eff] @ Y[i]
-        noise_out = self._noise[list(out)]
         if not return_var:
-            return mean, np.full_like(mean, np.nan)
+            return mean, None  # (the caller reads no variance)
+        noise_out = self._noise[list(out)]
         if rows is None:
             P = Psi[act, :T_eff]  # (Sa, T_eff, N)
         means = np.matmul(P, np.swapaxes(mu_out, 1, 2))  # eq. (25), (Sa, R, no)
