@@ -24,6 +24,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from handover_sim._fast import clip, solve1
 from handover_sim.errors import InvalidInputError
 from handover_sim.geometry import so3_exp, so3_log
 from handover_sim.policy.model import InteractionModel, check_representation
@@ -169,25 +170,28 @@ class TaskExecution:
         p_t, R_t = self.target(row, weight)
         kin, w, lam = self.kinematics, self.orientation_weight, self.posture_weight
         lo, hi = self.lo_, self.hi_
+        diag = self.damping + lam
         q = np.asarray(q_from, dtype=float).copy()
         limited = False
         for _ in range(self.iterations):
             p, R, J = kin.pose_jacobian(q)
             e = np.concatenate((p_t - p, w * so3_log(R_t @ R.T)))
             J[3:] *= w
-            free = np.ones(7, dtype=bool)
-            for _ in range(2):  # a second solve with the joints at their range held
+            # the first solve has every joint free (the products with the all-true mask are the
+            # identity and are left out); a second one holds the joints at their range
+            A = J.T @ J
+            A.flat[::8] += diag  # positive definite: a plain solve is safe
+            dq = solve1(A, J.T @ e + lam * (q_post - q))
+            q_new = q + dq
+            stuck = ((q_new < lo) & (dq < 0)) | ((q_new > hi) & (dq > 0))
+            if stuck.any():
+                limited = True
+                free = ~stuck
                 Jf = J * free
                 A = Jf.T @ Jf
-                A.flat[::8] += self.damping + lam  # positive definite: a plain solve is safe
-                dq = np.linalg.solve(A, Jf.T @ e + lam * (q_post - q) * free) * free
-                q_new = q + dq
-                stuck = ((q_new < lo) & (dq < 0)) | ((q_new > hi) & (dq > 0))
-                if not stuck.any():
-                    break
-                limited = True
-                free &= ~stuck
-            q = np.clip(q + dq, np.minimum(lo, q), np.maximum(hi, q))
+                A.flat[::8] += diag
+                dq = solve1(A, Jf.T @ e + lam * (q_post - q) * free) * free
+            q = clip(q + dq, np.minimum(lo, q), np.maximum(hi, q))
         res = float(np.linalg.norm(p_t - kin.pose(q)[0]))
         self.ik_max_residual = max(self.ik_max_residual, res)
         self.ik_lag_steps += int(res > self.tolerance)

@@ -25,6 +25,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from handover_sim._fast import cholesky as _cholesky
+from handover_sim._fast import einsum as _einsum
+from handover_sim._fast import inv as _inv
 from handover_sim.errors import InvalidInputError, ShapeError
 from handover_sim.promp._threads import single_blas_thread
 from handover_sim.promp.gaussian import (
@@ -34,18 +37,6 @@ __all__ = ["Prediction", "OnlinePredictor", "WEIGHT_SKIP", "Conditioner", "check
 
 WEIGHT_SKIP = 1e-12
 LOG2PI = float(np.log(2.0 * np.pi))
-
-# the gufuncs behind np.linalg.cholesky / inv and np.einsum (optimize=False): called directly on the
-# hot path of OnlinePredictor.update, they run the same code on the same arrays without the
-# wrappers' per-call checks; other numpy versions fall back to the public functions
-try:
-    from numpy._core.multiarray import c_einsum as _einsum
-    from numpy.linalg import _umath_linalg
-
-    _CHOL_LO, _INV = _umath_linalg.cholesky_lo, _umath_linalg.inv
-except (ImportError, AttributeError):  # pragma: no cover - another numpy layout
-    _einsum = np.einsum
-    _CHOL_LO = _INV = None
 
 
 @dataclass(frozen=True)
@@ -215,32 +206,6 @@ class _UpdateWork:
         self.BE = np.empty((S, o, oN + 1))
         self.VtT = np.empty((S, oN, o))
         self.CC = np.empty((S, oN, oN))
-
-
-def _cholesky(a: np.ndarray) -> np.ndarray:
-    """``np.linalg.cholesky`` of a float64 stack (..., n, n) without its argument checks: the same
-    LAPACK call (potrf) on the same input, LinAlgError if a matrix is not positive definite."""
-    with np.errstate(call=_raise_not_pd, invalid="call", over="ignore", divide="ignore", under="ignore"):
-        return _CHOL_LO(a, signature="d->d")
-
-
-def _inv(a: np.ndarray) -> np.ndarray:
-    """``np.linalg.inv`` of a float64 stack (..., n, n) without its argument checks: the same
-    LAPACK call (gesv on the identity), LinAlgError if a matrix is singular."""
-    with np.errstate(call=_raise_singular, invalid="call", over="ignore", divide="ignore", under="ignore"):
-        return _INV(a, signature="d->d")
-
-
-def _raise_not_pd(err, flag):
-    raise np.linalg.LinAlgError("Matrix is not positive definite")
-
-
-def _raise_singular(err, flag):
-    raise np.linalg.LinAlgError("Singular matrix")
-
-
-if _CHOL_LO is None:  # pragma: no cover - another numpy layout
-    _cholesky, _inv = np.linalg.cholesky, np.linalg.inv
 
 
 def _logsumexp1(a: np.ndarray) -> float:

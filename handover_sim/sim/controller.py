@@ -14,10 +14,12 @@ Knows nothing of ProMPs or of the scene object: it takes the scene's limits as a
 
 from __future__ import annotations
 
+import math
 from typing import Any, NamedTuple
 
 import numpy as np
 
+from handover_sim._fast import clip
 from handover_sim.errors import InvalidInputError, ShapeError
 
 __all__ = ["JointTrajectoryController", "Command"]
@@ -92,6 +94,7 @@ class JointTrajectoryController:
         self._lo = jr[:, 0] + range_margin
         self._hi = jr[:, 1] - range_margin
         self._step = vl * velocity_scale * dt
+        self._neg_step = -self._step
         self.q_cmd_: np.ndarray | None = None
         self.gripper_cmd_ = 0.0
         self.n_clipped_ = 0
@@ -110,6 +113,8 @@ class JointTrajectoryController:
 
     def _q(self, name: str, q: Any) -> np.ndarray:
         a = np.asarray(q, dtype=float)
+        if a.shape == self._step.shape and math.isfinite(float(a.sum())):  # the common case, one test
+            return a
         if a.shape != (self.n_joints,):
             raise ShapeError(f"{name} must have shape ({self.n_joints},), got {a.shape}")
         if not np.all(np.isfinite(a)):
@@ -127,9 +132,9 @@ class JointTrajectoryController:
         (None keeps the last one). Returns the :class:`Command` to send to the servos."""
         if self.q_cmd_ is None:
             raise InvalidInputError("call reset(q0) before step()")
-        q_des = np.clip(self._q("q_desired", q_desired), self._lo, self._hi)
+        q_des = clip(self._q("q_desired", q_desired), self._lo, self._hi)
         dq = q_des - self.q_cmd_
-        dq_lim = np.clip(dq, -self._step, self._step)
+        dq_lim = clip(dq, self._neg_step, self._step)
         clipped = bool(np.any(np.abs(dq - dq_lim) > 1e-12))
         self.n_clipped_ += clipped
         self.q_cmd_ = self.q_cmd_ + dq_lim

@@ -49,13 +49,18 @@ class ArmKinematics:
         self.site = scene.site_id(site)
         self._jp = np.zeros((3, self.model.nv))
         self._jr = np.zeros((3, self.model.nv))
+        # consecutive addresses (the arm's joints come first in the model) index by a slice
+        self._qpos_idx = _as_slice(self.qpos_adr)
+        self._dof_idx = _as_slice(self.dof_adr)
+        self._xpos = self.data.site_xpos[self.site]  # views of the site's pose in the private data
+        self._xmat = self.data.site_xmat[self.site]
 
     def pose(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(position (3,) m, orientation (3, 3), world) of the site at arm joints ``q`` (7,) rad."""
         d = self.data
-        d.qpos[self.qpos_adr] = q
+        d.qpos[self._qpos_idx] = q
         mujoco.mj_kinematics(self.model, d)
-        return d.site_xpos[self.site].copy(), d.site_xmat[self.site].reshape(3, 3).copy()
+        return self._xpos.copy(), self._xmat.reshape(3, 3).copy()
 
     def pose_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(position (3,), orientation (3, 3), Jacobian (6, 7)) at joints ``q`` (7,): the Jacobian's
@@ -64,7 +69,20 @@ class ArmKinematics:
         p, R = self.pose(q)
         mujoco.mj_comPos(self.model, self.data)
         mujoco.mj_jacSite(self.model, self.data, self._jp, self._jr, self.site)
-        return p, R, np.vstack([self._jp[:, self.dof_adr], self._jr[:, self.dof_adr]])
+        # column-major, as the stack of the two fancy-indexed blocks it replaces (the products
+        # of the callers see the same layout and round the same)
+        J = np.empty((6, self.dof_adr.shape[0]), order="F")
+        J[:3] = self._jp[:, self._dof_idx]
+        J[3:] = self._jr[:, self._dof_idx]
+        return p, R, J
+
+
+def _as_slice(idx: np.ndarray):
+    """``slice(a, a + n)`` if the int indices ``idx`` (n,) are a, a + 1, ..., else ``idx``."""
+    idx = np.asarray(idx)
+    if idx.ndim == 1 and idx.size and np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
+        return slice(int(idx[0]), int(idx[0]) + int(idx.size))
+    return idx
 
 
 def rotation_log(R: np.ndarray) -> np.ndarray:

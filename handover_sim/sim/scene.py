@@ -17,6 +17,7 @@ Physics: ``timestep`` 0.002 s, ``implicitfast`` integrator, elliptic friction co
 
 from __future__ import annotations
 
+import math
 import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import NamedTuple
@@ -25,6 +26,7 @@ import mujoco
 import numpy as np
 from dm_control import mjcf
 
+from handover_sim._fast import clip
 from handover_sim.errors import HandoverSimError, InvalidInputError, PhysicsError, UnknownNameError
 from handover_sim.geometry import check_vector
 from handover_sim.sim.human import HANDOVER_BOX
@@ -85,6 +87,23 @@ class ModelElementError(HandoverSimError, KeyError):
 
     def __str__(self) -> str:  # KeyError would quote the message
         return f"MJCF {self.kind} {self.name!r} {self.problem}"
+
+
+def _as_slice(idx: np.ndarray):
+    """``slice(a, a + n)`` if the int indices ``idx`` (n,) are a, a + 1, ..., else ``idx``."""
+    idx = np.asarray(idx)
+    if idx.ndim == 1 and idx.size and np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
+        return slice(int(idx[0]), int(idx[0]) + int(idx.size))
+    return idx
+
+
+def _finite_vector(x, n: int, name: str) -> np.ndarray:
+    """:func:`check_vector` (a float copy of shape (n,), finite), with one finiteness test for
+    the common finite input."""
+    if type(x) is np.ndarray and x.shape == (n,) and x.dtype == np.float64 \
+            and math.isfinite(float(x.sum())):
+        return x.copy()
+    return check_vector(x, n, name)
 
 
 def _human_body(name: str) -> ET.Element:
@@ -419,6 +438,7 @@ class HandoverScene:
         self.torque_limits = m.actuator_forcerange[self.arm_actuator_ids, 1].copy()
         self.velocity_limits = np.array(m.numeric("iiwa14/velocity_limits").data, dtype=float)
         self._ctrl_range = m.actuator_ctrlrange[self.arm_actuator_ids].copy()
+        self._ctrl_lo, self._ctrl_hi = self._ctrl_range[:, 0].copy(), self._ctrl_range[:, 1].copy()
         self.cup_offset_in_wrist = CUP_OFFSET_IN_WRIST
         self._site_ids: dict = {}
         self._pose_cache: dict = {}  # wrist position bytes -> HumanPose (a pure function of it)
@@ -429,6 +449,13 @@ class HandoverScene:
                                      self._robot_geoms, self._human_geoms, self._table_geoms)):
             lab[np.asarray(geoms, dtype=int)] |= 1 << bit
         self._geom_label = lab
+        # the queries of every control step: consecutive addresses index by a slice (the same
+        # entries), and the Jacobian buffers are reused (mj_jacSite clears them before writing)
+        self._arm_q = _as_slice(self.arm_qpos_adr)
+        self._arm_v = _as_slice(self.arm_dof_adr)
+        self._arm_act = _as_slice(self.arm_actuator_ids)
+        self._jacp = np.zeros((3, m.nv))
+        self._jacr = np.zeros((3, m.nv))
         self.reset()
 
     def _descends(self, b: int, root: int) -> bool:
@@ -446,8 +473,8 @@ class HandoverScene:
 
     def set_arm_target(self, q: np.ndarray) -> None:
         """Set the 7 position-servo targets (rad), clipped to the joint range."""
-        q = check_vector(q, 7, "q")
-        self.data.ctrl[self.arm_actuator_ids] = np.clip(q, self._ctrl_range[:, 0], self._ctrl_range[:, 1])
+        q = _finite_vector(q, 7, "q")
+        self.data.ctrl[self._arm_act] = clip(q, self._ctrl_lo, self._ctrl_hi)
 
     def set_gripper(self, cmd: float) -> None:
         """Gripper command: 0 = open (12.2 cm between the pads), 1 = closed; clipped to [0, 1]."""
@@ -521,11 +548,11 @@ class HandoverScene:
 
     def arm_qpos(self) -> np.ndarray:
         """(7,) arm joint angles (rad), a copy."""
-        return self.data.qpos[self.arm_qpos_adr].copy()
+        return self.data.qpos[self._arm_q].copy()
 
     def arm_qvel(self) -> np.ndarray:
         """(7,) arm joint velocities (rad/s), a copy."""
-        return self.data.qvel[self.arm_dof_adr].copy()
+        return self.data.qvel[self._arm_v].copy()
 
     def arm_torque(self) -> np.ndarray:
         """(7,) arm actuator forces (N m) of the last step."""
@@ -563,12 +590,16 @@ class HandoverScene:
         at the current state (the robot's own kinematics, as a real controller would know them);
         with ``rotation=True`` (6, 7): translational rows, then the rotational ones (world
         angular velocity per joint velocity, 1/1)."""
-        jacp = np.zeros((3, self.model.nv))
-        jacr = np.zeros((3, self.model.nv)) if rotation else None
+        jacp = self._jacp
+        jacr = self._jacr if rotation else None
         mujoco.mj_jacSite(self.model, self.data, jacp, jacr, self.site_id(name))
+        v = self._arm_v
         if rotation:
-            return np.vstack([jacp[:, self.arm_dof_adr], jacr[:, self.arm_dof_adr]])
-        return jacp[:, self.arm_dof_adr].copy()
+            J = np.empty((6, self.arm_dof_adr.shape[0]), order="F")  # the layout it always had
+            J[:3] = jacp[:, v]
+            J[3:] = jacr[:, v]
+            return J
+        return jacp[:, v].copy()
 
     def site_pose_at(self, q: np.ndarray, name: str = "grasp") -> tuple[np.ndarray, np.ndarray]:
         """Forward kinematics: (position (3,), orientation (3, 3)) of a site with the arm at joint
@@ -649,6 +680,8 @@ class HandoverScene:
 
     def warnings(self) -> dict[str, int]:
         """Nonzero MuJoCo warning counters by name (``mjtWarning``), e.g. ``{"mjWARN_BADQACC": 1}``."""
+        if not self.data.warning.number.any():
+            return {}
         out = {}
         for i in range(len(self.data.warning)):
             k = int(self.data.warning[i].number)

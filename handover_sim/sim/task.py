@@ -34,6 +34,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from handover_sim._fast import clip
 from handover_sim._rng import check_random_state
 from handover_sim.errors import InvalidInputError
 
@@ -304,7 +305,7 @@ class HandoverTask:
     def step(self, obs: Observation, action: Action, *, policy_ms: float = 0.0) -> None:
         """Command the robot and advance the physics by one control period."""
         scene = self.scene
-        cmd = self.controller.step(action.q_target, float(np.clip(action.gripper, 0.0, 1.0)))
+        cmd = self.controller.step(action.q_target, float(clip(action.gripper, 0.0, 1.0)))
         q_cmd, g = cmd.q, cmd.gripper
         self._g = g
         xpos = scene.data.site_xpos
