@@ -53,7 +53,8 @@ def so3_exp(w: np.ndarray) -> np.ndarray:
     inverse of :func:`so3_log` for angles below a half turn."""
     w = np.asarray(w, dtype=float)
     th = math.sqrt(float(w @ w))
-    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    a, b, c = w.tolist()  # Python floats: the same values, a cheaper matrix build
+    K = np.array([[0.0, -c, b], [c, 0.0, -a], [-b, a, 0.0]])
     if th < 1e-9:
         return np.eye(3) + K
     return np.eye(3) + (math.sin(th) / th) * K + ((1.0 - math.cos(th)) / th**2) * (K @ K)

@@ -25,6 +25,7 @@ from typing import Sequence
 
 import numpy as np
 
+from handover_sim._fast import clip
 from handover_sim._rng import check_random_state
 from handover_sim.errors import InvalidInputError, UnknownNameError
 from handover_sim.geometry import minimum_jerk_scalar
@@ -190,6 +191,8 @@ class HandoverPolicy:
         self.dt_ = float(dt)
         self.q_last_ = self.q0_.copy()
         self.q_corr_ = np.zeros_like(self.q0_)
+        self._q_lo = self.joint_range[:, 0] + 0.01  # the command's bounds
+        self._q_hi = self.joint_range[:, 1] - 0.01
         self.wrist_ = WristHistory()
         self.plan_ = None
         self.wrist_path_ = None  # (T, 3) predicted wrist path (m), from the last plan that has it
@@ -272,8 +275,7 @@ class HandoverPolicy:
                 q = self.q_last_  # hold where the gripper closed
         # a plan may leave the joint range (the controller would clip it); keep the command, and
         # so the corrections' reference, feasible
-        self.q_last_ = np.clip(np.asarray(q, dtype=float), self.joint_range[:, 0] + 0.01,
-                               self.joint_range[:, 1] - 0.01)
+        self.q_last_ = clip(np.asarray(q, dtype=float), self._q_lo, self._q_hi)
         return Action(q_target=self.q_last_.copy(), gripper=1.0 if self.closed_ else 0.0)
 
     # --- pieces ---------------------------------------------------------------------------

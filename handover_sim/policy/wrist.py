@@ -57,6 +57,12 @@ class WristHistory:
     def append(self, y: np.ndarray) -> None:
         """Add one observed row (3,), m (NaN where occluded)."""
         self.rows.append(y)
+        if math.isfinite(float(y.sum())):  # the common row: every coordinate finite, one test
+            self.n_finite += y.size
+            if self._p0 is None:
+                self._p0 = y
+            self._max_disp = max(self._max_disp, float(np.linalg.norm(y - self._p0)))
+            return
         finite = np.isfinite(y)
         self.n_finite += int(finite.sum())
         if finite.all():

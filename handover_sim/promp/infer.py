@@ -316,6 +316,7 @@ class OnlinePredictor:
         self._work = None  # _UpdateWork of update(), made at its first call
         self._last_change = None
         self._cache: dict = {}
+        self._out_cache: dict = {}
 
     # -- observations -----------------------------------------------------------------------
     def _check_rows(self, Y: np.ndarray, what: str) -> None:
@@ -513,7 +514,7 @@ class OnlinePredictor:
     def _predict(self, horizon, via, out_dims, return_cov, return_var, steps) -> Prediction:
         model = self._model
         D = model.n_dofs
-        out = check_dims(out_dims, D, "out_dims")
+        out, cols = self._out_dims(out_dims, D)
         vias = _parse_via_items(via, D)
         ll, logw, log_ev = self._posterior()
         w_all = np.exp(logw)
@@ -557,7 +558,6 @@ class OnlinePredictor:
             C = None
         # computed rows -> output rows (rows past T_eff repeat row T_eff - 1)
         oi = list(out)
-        cols = slice(oi[0], oi[-1] + 1) if oi == list(range(oi[0], oi[-1] + 1)) else oi
         mean_full = np.empty((T, D))
         mean_full.fill(np.nan)
         var_full = np.empty((T, D))
@@ -588,6 +588,22 @@ class OnlinePredictor:
             phase_samples=self.alphas.copy(), weights=w_all, log_weights=logw.copy(),
             log_evidence=log_ev, alpha_mean=w @ self.alphas[act], z_mean=z_mean,
             n_observed=int(self.n_observed))
+
+    def _out_dims(self, out_dims, D: int):
+        """(``check_dims(out_dims)``, the output columns: a slice if they are consecutive, else the
+        list), remembered per list of DoFs (the policy asks for the same ones at every step)."""
+        key = tuple(out_dims) if type(out_dims) in (list, tuple) else None
+        try:
+            v = self._out_cache.get(key) if key is not None else None
+        except TypeError:  # unhashable entries: check_dims says what is wrong
+            key = v = None
+        if v is None:
+            out = check_dims(out_dims, D, "out_dims")
+            oi = list(out)
+            v = (out, slice(oi[0], oi[-1] + 1) if oi == list(range(oi[0], oi[-1] + 1)) else oi)
+            if key is not None:
+                self._out_cache[key] = v
+        return v
 
     # -- per-sample weight posteriors over the output (and via) DoFs --------------------------
     def _cond_U(self, U: tuple):
