@@ -8,7 +8,8 @@ episode loop's real-time factor (simulated seconds per wall second, one core: on
 the LOOCV runs) of whole closed-loop episodes of the nominal LOOCV folds given, policy included,
 for the continuous and the paper-mode policy and for a policy that only holds the home posture
 (the runner and physics alone), beside bare ``mj_step`` on the same scene over the same simulated
-time; and the policy's share of the wall time.
+time; and the policy's share of the wall time. Each real-time factor is printed also per CPU second
+of the process (``time.process_time``), which a shared machine's load disturbs much less.
 
 With ``--physics`` it also prints the physics figures of issue 3: flange drift at home over 5 s,
 0.2 rad joint-step tracking errors after 1 s, grasp slip at three handover places, and the
@@ -155,29 +156,34 @@ def episode_figures(demos_path: str, folds: list[int], repeats: int, representat
                     pol = _Hold() if name == "hold" else fold_policy(name, model, motion, cfg, fold,
                                                                        joint_range=scene.joint_range,
                                                                        kinematics=kin)
-                    t0 = time.perf_counter()
+                    t0, c0 = time.perf_counter(), time.process_time()
                     res = run_episode(scene, motion, pol, config=ep_cfg,
                                       rng=fold_seed(cfg.seed, fold, STREAM_EPISODE + j))
-                    wall = time.perf_counter() - t0
+                    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
                     sim = res.t.shape[0] * res.dt
                     rows.setdefault(name, []).append((sim / wall, float(res.policy_ms.sum()) / 1e3 / wall,
-                                                      res.outcome))
+                                                      res.outcome, sim / max(cpu, 1e-9)))
             # bare mj_step over the same simulated time (cup in hand, arm at rest)
             n = int(round(res.t.shape[0] * res.dt / scene.model.opt.timestep))
             for _ in range(repeats):
                 scene.reset()
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 mujoco.mj_step(scene.model, scene.data, nstep=n)
+                wall, cpu = time.perf_counter() - t0, time.process_time() - c0
                 rows.setdefault("bare mj_step", []).append(
-                    (n * scene.model.opt.timestep / (time.perf_counter() - t0), 0.0, ""))
+                    (n * scene.model.opt.timestep / wall, 0.0, "", n * scene.model.opt.timestep / max(cpu, 1e-9)))
     print(f"episode loop, {representation} representation, nominal LOOCV folds {folds} of {demos_path} "
           f"({repeats} repeat(s) each), one "
-          f"BLAS thread; real-time factor = simulated s / wall s  (issue target >= 50x, continuous)")
+          f"BLAS thread; real-time factor = simulated s / wall s  (issue target >= 50x, continuous); "
+          f"beside it simulated s / CPU s of this process (the same figure on an idle core; on a "
+          f"loaded machine the wall figure also counts the time other jobs held the core)")
     for name, v in rows.items():
         rtf = np.array([r[0] for r in v])
         share = np.array([r[1] for r in v])
+        cpu = np.array([r[3] for r in v])
         outs = sorted({r[2] for r in v if r[2]})
-        print(f"  {name:<18s} median {np.median(rtf):6.1f}x (min {rtf.min():.1f}, max {rtf.max():.1f})"
+        print(f"  {name:<18s} median {np.median(rtf):6.1f}x (min {rtf.min():.1f}, max {rtf.max():.1f}), "
+              f"CPU {np.median(cpu):6.1f}x"
               + (f"   policy {np.median(share) * 100:4.1f}% of the wall time, outcomes {outs}"
                  if name not in ("bare mj_step", "hold") else ""))
 
