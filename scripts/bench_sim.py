@@ -128,6 +128,53 @@ class _Hold:
         return Action(q_target=self.q0.copy(), gripper=0.0)
 
 
+def _timed(cls, name, acc, key):
+    """Wrap method ``name`` of ``cls`` so that its CPU time adds to ``acc[key]``; returns an undo."""
+    f = getattr(cls, name)
+
+    def wrapper(*a, **k):
+        t0 = time.process_time()
+        try:
+            return f(*a, **k)
+        finally:
+            acc[key] = acc.get(key, 0.0) + time.process_time() - t0
+            acc[key + " calls"] = acc.get(key + " calls", 0) + 1
+
+    setattr(cls, name, wrapper)
+    return lambda: setattr(cls, name, f)
+
+
+def continuous_breakdown(scene, motion, policy, ep_cfg, rng) -> dict:
+    """CPU time (s) of one episode of the continuous policy by part: the phase resampling rounds,
+    the online update and the re-plan prediction, the execution (start + command), the rest of
+    the policy, and the runner with the physics."""
+    from handover_sim.policy.phase import Continuous
+    from handover_sim.promp.infer import OnlinePredictor
+    from handover_sim.sim.episode import run_episode
+
+    acc: dict = {"policy": 0.0}
+    ex = type(policy.execution)
+    undo = [_timed(Continuous, "_resample", acc, "resampling"),
+            _timed(OnlinePredictor, "update", acc, "update"),
+            _timed(OnlinePredictor, "predict", acc, "predict"),
+            _timed(Continuous, "update", acc, "phase"),
+            _timed(ex, "start", acc, "execution"), _timed(ex, "command", acc, "execution"),
+            _timed(type(policy), "act", acc, "policy")]
+    try:
+        t0 = time.process_time()
+        res = run_episode(scene, motion, policy, config=ep_cfg, rng=rng)
+        cpu = time.process_time() - t0
+    finally:
+        for u in undo:
+            u()
+    pol = acc["policy"]
+    acc["rest of the policy"] = pol - acc["phase"] - acc["execution"]
+    acc["rest of the phase estimator"] = acc["phase"] - acc["resampling"] - acc["update"] - acc["predict"]
+    acc["runner and physics"] = cpu - pol
+    acc["steps"] = res.t.shape[0]
+    return acc
+
+
 def episode_figures(demos_path: str, folds: list[int], repeats: int, representation: str = "joint") -> None:
     """Real-time factor of whole episodes (policy included) beside bare mj_step, per fold."""
     import mujoco
@@ -146,6 +193,7 @@ def episode_figures(demos_path: str, folds: list[int], repeats: int, representat
     scene = HandoverScene()
     kin = ArmKinematics(scene)
     rows = {}
+    parts: list[dict] = []
     with threadpool_limits(limits=1):
         for fold in folds:
             _, _, model, motion, occl = fold_setup(demos, fold, cfg, scene=scene, kinematics=kin)
@@ -163,6 +211,12 @@ def episode_figures(demos_path: str, folds: list[int], repeats: int, representat
                     sim = res.t.shape[0] * res.dt
                     rows.setdefault(name, []).append((sim / wall, float(res.policy_ms.sum()) / 1e3 / wall,
                                                       res.outcome, sim / max(cpu, 1e-9)))
+            # one more continuous episode, timed by part (not counted above)
+            j = cfg.methods.index("online-continuous")
+            pol = fold_policy("online-continuous", model, motion, cfg, fold, joint_range=scene.joint_range,
+                              kinematics=kin)
+            parts.append(continuous_breakdown(scene, motion, pol, ep_cfg,
+                                              fold_seed(cfg.seed, fold, STREAM_EPISODE + j)))
             # bare mj_step over the same simulated time (cup in hand, arm at rest)
             n = int(round(res.t.shape[0] * res.dt / scene.model.opt.timestep))
             for _ in range(repeats):
@@ -186,6 +240,15 @@ def episode_figures(demos_path: str, folds: list[int], repeats: int, representat
               f"CPU {np.median(cpu):6.1f}x"
               + (f"   policy {np.median(share) * 100:4.1f}% of the wall time, outcomes {outs}"
                  if name not in ("bare mj_step", "hold") else ""))
+    keys = ("resampling", "update", "predict", "rest of the phase estimator", "execution", "rest of the policy",
+            "runner and physics")
+    per_step = {k: float(np.median([p[k] / p["steps"] for p in parts])) * 1e3 for k in keys}
+    calls = float(np.median([p["resampling calls"] for p in parts]))
+    per_call = float(np.median([p["resampling"] / max(p["resampling calls"], 1) for p in parts])) * 1e3
+    print(f"  online-continuous, CPU ms per control step by part (median over the folds): "
+          + ", ".join(f"{k} {v:.3f}" for k, v in per_step.items())
+          + f"; total {sum(per_step.values()):.3f} ms (resampling: {calls:.0f} rounds of {per_call:.2f} ms "
+          f"per episode)")
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -112,7 +112,7 @@ class _Grid:
     rows seen so far and the next few, seldom the whole grid.
     """
 
-    _CHUNK = 64  # rows evaluated at least per extension
+    _CHUNK = 16  # rows evaluated at least per extension (a resampled predictor lives ~10 rows)
 
     def __init__(self, phase, basis, alphas: np.ndarray, dt: float, n_max: int):
         self.n_max = n_max
