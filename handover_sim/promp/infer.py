@@ -134,9 +134,12 @@ class _Grid:
         if self._psi_last is None:
             self._psi_last = self._basis(self._last)[:, None, :]
         P = self._Psi[:, a:b]
-        P[:] = self._psi_last
         mv = self._moving[:, a:b]
-        P[mv] = self._basis(self.Z[:, a:b][mv])
+        if mv.all():  # every sample still moving in these rows (the common chunk): no gather
+            P[:] = self._basis(self.Z[:, a:b])
+        else:
+            P[:] = self._psi_last
+            P[mv] = self._basis(self.Z[:, a:b][mv])
         self._done = b
 
     @property
@@ -412,7 +415,7 @@ class OnlinePredictor:
         for i in range(o):
             key = mask[:, i].tobytes()
             if key not in cache:
-                Pm = Psi[:, mask[:, i]]
+                Pm = Psi if mask[:, i].all() else Psi[:, mask[:, i]]  # all rows observed: no copy
                 cache[key] = np.matmul(np.swapaxes(Pm, 1, 2), Pm)
             A[:, i] = cache[key]
         b = np.einsum("smn,mi->sin", Psi, Y0)
