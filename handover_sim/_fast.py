@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["clip", "einsum", "cholesky", "inv", "solve1"]
+__all__ = ["clip", "einsum", "cholesky", "inv", "solve1", "as_slice"]
 
 try:
     from numpy._core.multiarray import c_einsum as _c_einsum
@@ -61,3 +61,12 @@ if _CHOL_LO is None:  # pragma: no cover - another numpy layout
 einsum = _c_einsum if _c_einsum is not None else np.einsum
 #: ``np.clip(a, lo, hi)`` with both bounds given: the ufunc it calls
 clip = _um_clip if _um_clip is not None else np.clip
+
+
+def as_slice(idx) -> slice | np.ndarray:
+    """``slice(a, a + n)`` if the int indices ``idx`` (n,) are a, a + 1, ..., else ``idx`` as an
+    array: indexing by either reads the same entries (a slice without the gather)."""
+    idx = np.asarray(idx)
+    if idx.ndim == 1 and idx.size and np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
+        return slice(int(idx[0]), int(idx[0]) + int(idx.size))
+    return idx

@@ -12,6 +12,7 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
+from handover_sim._fast import as_slice as _as_slice
 from handover_sim.errors import ShapeError
 from handover_sim.geometry import check_vector
 
@@ -75,14 +76,6 @@ class ArmKinematics:
         J[:3] = self._jp[:, self._dof_idx]
         J[3:] = self._jr[:, self._dof_idx]
         return p, R, J
-
-
-def _as_slice(idx: np.ndarray):
-    """``slice(a, a + n)`` if the int indices ``idx`` (n,) are a, a + 1, ..., else ``idx``."""
-    idx = np.asarray(idx)
-    if idx.ndim == 1 and idx.size and np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
-        return slice(int(idx[0]), int(idx[0]) + int(idx.size))
-    return idx
 
 
 def rotation_log(R: np.ndarray) -> np.ndarray:

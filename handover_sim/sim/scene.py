@@ -26,6 +26,7 @@ import mujoco
 import numpy as np
 from dm_control import mjcf
 
+from handover_sim._fast import as_slice as _as_slice
 from handover_sim._fast import clip
 from handover_sim.errors import HandoverSimError, InvalidInputError, PhysicsError, UnknownNameError
 from handover_sim.geometry import check_vector
@@ -87,14 +88,6 @@ class ModelElementError(HandoverSimError, KeyError):
 
     def __str__(self) -> str:  # KeyError would quote the message
         return f"MJCF {self.kind} {self.name!r} {self.problem}"
-
-
-def _as_slice(idx: np.ndarray):
-    """``slice(a, a + n)`` if the int indices ``idx`` (n,) are a, a + 1, ..., else ``idx``."""
-    idx = np.asarray(idx)
-    if idx.ndim == 1 and idx.size and np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
-        return slice(int(idx[0]), int(idx[0]) + int(idx.size))
-    return idx
 
 
 def _finite_vector(x, n: int, name: str) -> np.ndarray:
