@@ -25,6 +25,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from handover_sim._fast import cholesky as _cholesky
+from handover_sim._fast import einsum as _einsum
+from handover_sim._fast import inv as _inv
 from handover_sim.errors import InvalidInputError, ShapeError
 from handover_sim.promp._threads import single_blas_thread
 from handover_sim.promp.gaussian import (
@@ -109,7 +112,7 @@ class _Grid:
     rows seen so far and the next few, seldom the whole grid.
     """
 
-    _CHUNK = 64  # rows evaluated at least per extension
+    _CHUNK = 16  # rows evaluated at least per extension (a resampled predictor lives ~10 rows)
 
     def __init__(self, phase, basis, alphas: np.ndarray, dt: float, n_max: int):
         self.n_max = n_max
@@ -131,9 +134,12 @@ class _Grid:
         if self._psi_last is None:
             self._psi_last = self._basis(self._last)[:, None, :]
         P = self._Psi[:, a:b]
-        P[:] = self._psi_last
         mv = self._moving[:, a:b]
-        P[mv] = self._basis(self.Z[:, a:b][mv])
+        if mv.all():  # every sample still moving in these rows (the common chunk): no gather
+            P[:] = self._basis(self.Z[:, a:b])
+        else:
+            P[:] = self._psi_last
+            P[mv] = self._basis(self.Z[:, a:b][mv])
         self._done = b
 
     @property
@@ -194,6 +200,16 @@ def _phase_posterior(cond: Conditioner, A, b, c, n, noise_o):
     logdet = float(np.sum(n * np.log(noise_o))) + cond.logdet_oo + logdet_from_chol(L)
     ll = -0.5 * (float(np.sum(n)) * LOG2PI + logdet + quad)  # log N(D; mu_D, Sigma_D), eq. (21)-(22)
     return ll, m_post, Linv
+
+class _UpdateWork:
+    """The work arrays of `OnlinePredictor.update` for S samples, oN observed weights in o blocks."""
+
+    def __init__(self, S: int, oN: int, o: int):
+        self.Cu = np.empty((S, oN * o, 1))
+        self.BE = np.empty((S, o, oN + 1))
+        self.VtT = np.empty((S, oN, o))
+        self.CC = np.empty((S, oN, oN))
+
 
 def _logsumexp1(a: np.ndarray) -> float:
     """log(sum(exp(a))) of a 1-D array (max-shifted; -inf if every entry is -inf)."""
@@ -300,9 +316,10 @@ class OnlinePredictor:
         self._log_iw = None if log_iw is None else np.asarray(log_iw, dtype=float).copy()
         self.n_observed = 0
         self._post = None
-        self._tmp = None
+        self._work = None  # _UpdateWork of update(), made at its first call
         self._last_change = None
         self._cache: dict = {}
+        self._out_cache: dict = {}
 
     # -- observations -----------------------------------------------------------------------
     def _check_rows(self, Y: np.ndarray, what: str) -> None:
@@ -330,46 +347,56 @@ class OnlinePredictor:
                 f"({self._model.max_duration_:.3f} s = {self.n_max} rows at dt {self.dt})")
         obs = self._all_obs if full else np.flatnonzero(~np.isnan(y))
         if obs.shape[0]:
-            # all observed scalars of this row at once: y_obs = H w_o + eps, H = rows psi^T on the
-            # observed DoFs' blocks; exact Gaussian update of every sample's posterior (eq. 12-13,
-            # covariance form) and of log p(D | alpha_j) (eq. 20-22) by the chain rule
-            # p(D) = prod_k p(y_k | y_<k): a rank-|obs| update, one batched product per step
-            g = self._grid
-            kk = min(k, g.n_store - 1)
-            psi = (g._Psi if kk < g._done else g.psi(kk + 1))[:, kk]  # (S, N)
-            N = self._N
-            C, m = self._C, self._m
-            S, oN = m.shape
-            o = oN // N
-            no = obs.shape[0]
-            # Cu[s, a, i] = (C_s h_i)_a with h_i = psi_s on block i
-            Cu = np.matmul(C.reshape(S, oN * o, N), psi[:, :, None]).reshape(S, oN, o)
-            # BE[s, j] = [C_s h_j, e_sj] for the observed j: gains and innovations, whitened together
-            BE = np.empty((S, no, oN + 1))
-            BE[:, :, :oN] = np.swapaxes(Cu if no == o else Cu[:, :, obs], 1, 2)
-            Hm = np.einsum("sin,sn->si", m.reshape(S, o, N), psi)
-            BE[:, :, oN] = y - Hm if no == o else y[obs] - Hm[:, obs]
-            # innovation covariance H C H^T + R (S, no, no)
-            Sv = np.matmul(BE[:, :, :oN].reshape(S, no * o, N), psi[:, :, None]).reshape(S, no, o)
-            if no < o:
-                Sv = Sv[:, :, obs]
-            Sv += self._R_all if no == o else np.diag(self._noise_o[obs])
-            try:
-                L = np.linalg.cholesky(Sv)
-            except np.linalg.LinAlgError:
-                L = chol_batched(symmetrize(Sv), what="innovation covariance of an observation")
-            X = np.matmul(np.linalg.inv(L), BE)  # L^-1 [C H^T, e]^T... rows: whitened gains, innovations
-            Vt, z = X[:, :, :oN], X[:, :, oN]
-            # log N(e; 0, L L^T) = -(n/2) log 2 pi - sum log diag L - |L^-1 e|^2 / 2
-            self._ll -= np.log(L.reshape(S, no * no)[:, ::no + 1]).sum(axis=1) + 0.5 * (z * z).sum(axis=1) \
-                + 0.5 * no * LOG2PI
-            m += np.einsum("si,sia->sa", z, Vt)
-            if self._tmp is None:
-                self._tmp = np.empty_like(C)
-            np.matmul(np.ascontiguousarray(np.swapaxes(Vt, 1, 2)), Vt, out=self._tmp)
-            C -= self._tmp
+            self._update_row(k, y, obs, full)
         self.n_observed = k + 1
         self._post = None
+
+    @single_blas_thread
+    def _update_row(self, k: int, y: np.ndarray, obs: np.ndarray, full: bool) -> None:
+        # all observed scalars of this row at once: y_obs = H w_o + eps, H = rows psi^T on the
+        # observed DoFs' blocks; exact Gaussian update of every sample's posterior (eq. 12-13,
+        # covariance form) and of log p(D | alpha_j) (eq. 20-22) by the chain rule
+        # p(D) = prod_k p(y_k | y_<k): a rank-|obs| update, one batched product per step. One BLAS
+        # thread: on these small products threads only add their start-up (the values are those
+        # of any thread count). The work arrays are allocated once per predictor.
+        g = self._grid
+        kk = min(k, g.n_store - 1)
+        psi = (g._Psi if kk < g._done else g.psi(kk + 1))[:, kk]  # (S, N)
+        N = self._N
+        C, m = self._C, self._m
+        S, oN = m.shape
+        o = oN // N
+        no = obs.shape[0]
+        wk = self._work
+        if wk is None:
+            wk = self._work = _UpdateWork(S, oN, o)
+        psi_c = psi[:, :, None]
+        # Cu[s, a, i] = (C_s h_i)_a with h_i = psi_s on block i
+        Cu = np.matmul(C.reshape(S, oN * o, N), psi_c, out=wk.Cu).reshape(S, oN, o)
+        # BE[s, j] = [C_s h_j, e_sj] for the observed j: gains and innovations, whitened together
+        BE = wk.BE if no == o else np.empty((S, no, oN + 1))
+        BE[:, :, :oN] = np.swapaxes(Cu if no == o else Cu[:, :, obs], 1, 2)
+        Hm = _einsum("sin,sn->si", m.reshape(S, o, N), psi)
+        BE[:, :, oN] = y - Hm if no == o else y[obs] - Hm[:, obs]
+        # innovation covariance H C H^T + R (S, no, no)
+        Sv = np.matmul(BE[:, :, :oN].reshape(S, no * o, N), psi_c).reshape(S, no, o)
+        if no < o:
+            Sv = Sv[:, :, obs]
+        Sv += self._R_all if no == o else np.diag(self._noise_o[obs])
+        try:
+            L = _cholesky(Sv)
+        except np.linalg.LinAlgError:
+            L = chol_batched(symmetrize(Sv), what="innovation covariance of an observation")
+        X = np.matmul(_inv(L), BE)  # L^-1 [C H^T, e]^T... rows: whitened gains, innovations
+        Vt, z = X[:, :, :oN], X[:, :, oN]
+        # log N(e; 0, L L^T) = -(n/2) log 2 pi - sum log diag L - |L^-1 e|^2 / 2
+        self._ll -= np.log(L.reshape(S, no * no)[:, ::no + 1]).sum(axis=1) + 0.5 * (z * z).sum(axis=1) \
+            + 0.5 * no * LOG2PI
+        m += _einsum("si,sia->sa", z, Vt)
+        VtT = wk.VtT if no == o else np.empty((S, oN, no))
+        np.copyto(VtT, np.swapaxes(Vt, 1, 2))
+        np.matmul(VtT, Vt, out=wk.CC)
+        C -= wk.CC
 
     def _set_batch(self, Y: np.ndarray) -> None:
         """All rows at once (used by ProMP.predict): the same statistics in one pass."""
@@ -388,7 +415,7 @@ class OnlinePredictor:
         for i in range(o):
             key = mask[:, i].tobytes()
             if key not in cache:
-                Pm = Psi[:, mask[:, i]]
+                Pm = Psi if mask[:, i].all() else Psi[:, mask[:, i]]  # all rows observed: no copy
                 cache[key] = np.matmul(np.swapaxes(Pm, 1, 2), Pm)
             A[:, i] = cache[key]
         b = np.einsum("smn,mi->sin", Psi, Y0)
@@ -490,7 +517,7 @@ class OnlinePredictor:
     def _predict(self, horizon, via, out_dims, return_cov, return_var, steps) -> Prediction:
         model = self._model
         D = model.n_dofs
-        out = check_dims(out_dims, D, "out_dims")
+        out, cols = self._out_dims(out_dims, D)
         vias = _parse_via_items(via, D)
         ll, logw, log_ev = self._posterior()
         w_all = np.exp(logw)
@@ -521,7 +548,8 @@ class OnlinePredictor:
         # rows after every active sample's phase stopped changing (held at 1) are all equal to the
         # last changing row: compute T_eff rows and repeat the last one (exact, saves the tail)
         T_eff = self._t_eff(act, T)
-        rep = np.minimum(np.arange(T), T_eff - 1) if rows is not None or return_cov else None
+        rep = np.minimum(np.arange(T), T_eff - 1) if return_cov else None
+        src_rows = None if rows is None else np.minimum(rows, T_eff - 1)  # = rep[rows]
         nz = min(T, self.n_max)
         z_mean = w @ self._grid.Z[act, :nz]
         if T > nz:
@@ -529,14 +557,14 @@ class OnlinePredictor:
         if return_cov:
             mean, var, C = self._moments_cov(_flat_via(vias), out, act, w, T_eff)
         else:
-            mean, var = self._moments(vias, out, act, w, T_eff, None if rows is None else rep[rows],
-                                      return_var)
+            mean, var = self._moments(vias, out, act, w, T_eff, src_rows, return_var)
             C = None
         # computed rows -> output rows (rows past T_eff repeat row T_eff - 1)
         oi = list(out)
-        cols = slice(oi[0], oi[-1] + 1) if oi == list(range(oi[0], oi[-1] + 1)) else oi
-        mean_full = np.full((T, D), np.nan)
-        var_full = np.full((T, D), np.nan)
+        mean_full = np.empty((T, D))
+        mean_full.fill(np.nan)
+        var_full = np.empty((T, D))
+        var_full.fill(np.nan)
         cov_full = None
         if rows is None:
             mean_full[:T_eff, cols] = mean
@@ -563,6 +591,22 @@ class OnlinePredictor:
             phase_samples=self.alphas.copy(), weights=w_all, log_weights=logw.copy(),
             log_evidence=log_ev, alpha_mean=w @ self.alphas[act], z_mean=z_mean,
             n_observed=int(self.n_observed))
+
+    def _out_dims(self, out_dims, D: int):
+        """(``check_dims(out_dims)``, the output columns: a slice if they are consecutive, else the
+        list), remembered per list of DoFs (the policy asks for the same ones at every step)."""
+        key = tuple(out_dims) if type(out_dims) in (list, tuple) else None
+        try:
+            v = self._out_cache.get(key) if key is not None else None
+        except TypeError:  # unhashable entries: check_dims says what is wrong
+            key = v = None
+        if v is None:
+            out = check_dims(out_dims, D, "out_dims")
+            oi = list(out)
+            v = (out, slice(oi[0], oi[-1] + 1) if oi == list(range(oi[0], oi[-1] + 1)) else oi)
+            if key is not None:
+                self._out_cache[key] = v
+        return v
 
     # -- per-sample weight posteriors over the output (and via) DoFs --------------------------
     def _cond_U(self, U: tuple):
@@ -693,14 +737,14 @@ class OnlinePredictor:
             Psi = self._grid.psi(T_eff)
         Y = np.ascontiguousarray((w[:, None, None] * mu_out).transpose(0, 2, 1))  # (Sa, N, no)
         if rows is not None:
-            mean = np.einsum("srn,snd->rd", P, Y)  # eq. (23) with (25)
+            mean = _einsum("srn,snd->rd", P, Y)  # eq. (23) with (25)
         else:  # one product per active sample (as fast as one gathered product here)
             mean = Psi[act[0], :T_eff] @ Y[0]
             for i in range(1, Sa):
                 mean += Psi[act[i], :T_eff] @ Y[i]
-        noise_out = self._noise[list(out)]
         if not return_var:
-            return mean, np.full_like(mean, np.nan)
+            return mean, None  # (the caller reads no variance)
+        noise_out = self._noise[list(out)]
         if rows is None:
             P = Psi[act, :T_eff]  # (Sa, T_eff, N)
         means = np.matmul(P, np.swapaxes(mu_out, 1, 2))  # eq. (25), (Sa, R, no)
