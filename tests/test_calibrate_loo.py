@@ -227,3 +227,21 @@ def test_each_criterion_chooses_what_scores_best_under_it(monkeypatch):
 def test_unknown_criterion_is_a_named_error():
     with pytest.raises(UnknownNameError, match="unknown calibration criterion 'mse'; valid names: log, mean"):
         ProMP(2, n_basis=6).fit(_demos(4), DT, calibrate_criterion="mse")
+
+
+def test_the_mean_criterion_calibrates_the_band_of_never_observed_dofs_to_its_coverage(monkeypatch):
+    """Under criterion="mean" each never-observed DoF's noise is the smallest of the grid whose
+    +-2 sd band holds the nominal 95.45 % of its held-out entries: the recorded held-out coverage
+    reaches it, and one quarter-decade less noise falls below it. (With one never-observed
+    target DoF the record's coverage is that DoF's.)"""
+    demos = _demos(12, 1)
+    a, kw, mean = _first_pass(monkeypatch, demos, "mean")
+    assert mean["coverage"] >= calib.BAND_COVERAGE
+    less = np.asarray(mean["noise_var"], dtype=float).copy()
+    less[1] *= 10.0 ** -0.25
+    under = calib.calibrate(*a, **dict(kw, noise_fixed=less, kappa_fixed=mean["prior_strength"],
+                                       criterion="mean"))
+    assert under["coverage"] < calib.BAND_COVERAGE
+    # the log criterion's band is the log score's choice, not bound to the nominal coverage
+    _, _, log = _first_pass(monkeypatch, demos, "log")
+    assert 0.0 < log["coverage"] <= 1.0

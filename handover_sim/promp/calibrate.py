@@ -46,7 +46,8 @@ Never-observed target DoFs
 A target DoF outside `dims` never enters the phase posterior or the conditioning (eq. 12-22): its
 noise r_d only adds to its own predicted variance (eq. 26), and the score is a sum of separate
 terms in it. Given the observed DoFs' noise and kappa, each such r_d = 10^l v_d is therefore chosen
-on its own entries over `PROFILE_DECADES` (quarter decades); the search below runs over the
+on its own entries over `PROFILE_DECADES` (quarter decades; by the log score, or under
+``criterion="mean"`` for the band's coverage, below); the search below runs over the
 observed DoFs' noise and kappa with these r_d chosen inside every evaluation. A choice at the
 grid's floor means the predicted band needs no noise at all (recorded as ``noise_at_floor``, no
 warning); at its top it warns. With few demos and many weights the conditional covariance of the
@@ -67,10 +68,12 @@ kappa) maximise instead
 
 per predicted value, the held-out squared error of the predicted mean (eq. 23) in units of each
 target DoF's scale v_d: the scoring rule for which the mean is the best point forecast. The
-never-observed target DoFs' noise, which moves no mean, is still chosen by the log score on its
-own entries (given the mean so chosen, it makes the band as wide as the mean's held-out errors).
-Target DoFs that are also observed have no noise of their own to widen their band, so "log" (the
-default) is the criterion that keeps their band calibrated.
+never-observed target DoFs' noise moves no mean and sets only their band: each is the smallest of
+`PROFILE_DECADES` whose +-2 sd band (eq. 24 plus r_d) holds `BAND_COVERAGE` (the Gaussian's
+95.45 %) of its held-out entries, a band calibrated to its nominal coverage. Target DoFs that are
+also observed have no noise of their own to widen their band, so "log" (the default) is the
+criterion that keeps their band calibrated. Either way the record carries the held-out coverage
+of the chosen values ("coverage").
 
 Sharp phase posteriors: grid refinement
 ---------------------------------------
@@ -154,7 +157,8 @@ __all__ = ["CalibrationWarning", "TooFewDemosError", "phase_grid", "weight_momen
            "MAX_FOLDS", "N_GRID", "CRITERIA"]
 
 LOG2PI = float(np.log(2.0 * np.pi))
-CRITERIA = ("log", "mean")  # what the calibration maximises (see the module docstring)
+CRITERIA = ("log", "mean")
+BAND_COVERAGE = 0.9545  # P(|x| <= 2 sd) of a Gaussian: the +-2 sd band's nominal coverage  # what the calibration maximises (see the module docstring)
 MAX_FOLDS = 20  # held-out demos evaluated (evenly spaced) when there are more demos
 MAX_ROWS = 100  # scored rows per held-out prefix (evenly spaced over the predicted rows)
 N_GRID = 24  # phase grid points per held-out demo
@@ -399,13 +403,14 @@ def calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_f
         and kappa) maximise: the Gaussian log score of the target entries, or minus their squared
         error from the predicted mean in units of v_d (see "The criterion for an application
         that uses the mean" in the module docstring); the never-observed target DoFs' noise is
-        chosen by the log score under either
+        chosen by the log score, or with "mean" for the band's nominal held-out coverage
 
     Returns
     -------
     dict with "noise_var" (D,), "prior_strength" (float), "score" (nats per predicted value),
     "n_evals" (predictions of all held-out prefixes), "seconds", "folds", "fractions", "dims",
-    "target_dims", "log10_s", "log10_s_dof", "log10_kappa", "edge", "criterion"; with
+    "target_dims", "log10_s", "log10_s_dof", "log10_kappa", "edge", "criterion", "coverage" (the
+    share of held-out target entries inside the chosen values' +-2 sd band); with
     ``criterion="mean"`` "score" is minus the mean squared error per predicted value (units of
     v_d) and "log_score" the log score of the chosen values.
     """
@@ -654,7 +659,9 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
     prof_ls = {}
 
     def profile(pred):
-        """log10 s_d of each never-observed target DoF: the best of PROFILE_DECADES on its own entries."""
+        """log10 s_d of each never-observed target DoF, on its own entries: the best of
+        PROFILE_DECADES by the log score; under ``criterion="mean"`` the smallest whose +-2 sd band
+        holds at least BAND_COVERAGE of them."""
         out = {}
         flat_pred = [x for res in pred for x in res]
         for d, j in zip(prof, prof_col):
@@ -663,9 +670,19 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
             a = np.concatenate([A[:, j][tg[:, j]] for _, A, tg in flat_pred])
             e = np.concatenate([e2[:, j][tg[:, j]] for e2, _, tg in flat_pred])
             vv = a[None, :] + nc[:, None]
+            if criterion == "mean":
+                held = np.mean(e[None, :] <= 4.0 * vv, axis=1)  # rises with the noise
+                ok = np.flatnonzero(held >= BAND_COVERAGE)
+                out[d] = float(PROFILE_DECADES[int(ok[0]) if ok.size else -1])
+                continue
             tot = -0.5 * np.sum(np.log(vv) + e[None, :] / vv, axis=1)
             out[d] = float(PROFILE_DECADES[int(np.argmax(tot))])
         return out
+
+    def coverage(pred, nt):
+        """Share of the held-out target entries inside the predicted +-2 sd band, target noise nt."""
+        inside = sum(float(np.sum((e2 <= 4.0 * (A + nt)) & tg)) for res in pred for e2, A, tg in res)
+        return inside / max(n_pred, 1)
 
     def noise_of(ls, fac):
         noise = noise_fixed.copy() if noise_fixed is not None else v * 10.0 ** (ls + fac)
@@ -801,9 +818,11 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
         warnings.warn("calibration chose a value at the edge of its search range: " + "; ".join(edge)
                       + f" (noise_var {np.array2string(noise, precision=3)}, kappa {kappa:.3g})",
                       CalibrationWarning, stacklevel=3)
-    log_score = float(val) if criterion == "log" else float(np.mean(per_fold(
-        predictions(np.ascontiguousarray(noise[list(dims)]), kappa), noise[list(tdims)])))
+    pred = predictions(np.ascontiguousarray(noise[list(dims)]), kappa)
+    log_score = float(val) if criterion == "log" else float(np.mean(per_fold(pred, noise[list(tdims)])))
+    band = coverage(pred, noise[list(tdims)])
     return {"noise_var": noise, "prior_strength": kappa, "score": float(val), "log_score": log_score,
+            "coverage": band,
             "criterion": criterion, "n_evals": n_evals,
             "seconds": time.perf_counter() - t0, "folds": [int(i) for i in folds],
             "fractions": [list(f) for f in fr_of] if len(set(fr_of)) > 1 else list(fr_of[0]),

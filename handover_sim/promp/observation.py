@@ -137,7 +137,7 @@ def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims
                                    kappa_start=rec["prior_strength"] if search == "climb" else None, **kw)
             r = np.asarray(rec2["noise_var"], dtype=float)
             rec["trace_refit"] = rec2["trace"]
-            for k in ("prior_strength", "score", "log_score", "log10_kappa", "edge"):
+            for k in ("prior_strength", "score", "log_score", "coverage", "log10_kappa", "edge"):
                 rec[k] = rec2[k] if k != "edge" else rec[k] + rec2[k]
             if never:
                 rec["log10_s_dof"] = rec2["log10_s_dof"]
