@@ -3,14 +3,24 @@ calibration's cost and choices per fold.
 
 Two parts:
 
-``compare``: read LOOCV results directories written by ``handover-sim loocv`` (``loocv.json``) in
-pairs (hand-set, calibrated) and print, per pair, over the folds both ran: successes, median grasp
+``compare``: read LOOCV results directories written by ``handover-sim loocv`` (``loocv.json``), or
+``handover-sim sweep`` folders, in pairs (hand-set, calibrated) and print, per pair, over the folds both ran: successes, median grasp
 error (episodes in which the gripper closed), joint RMS (mean +- sd), median alpha error at the
 decision (50 cm of wrist motion), mean +-2 sigma coverage, per method::
 
     handover-sim loocv --demos runs/d0.npz --seed 0 --workers 1 --observation-model hand-set --out runs/cmp/task_hand_s0
     handover-sim loocv --demos runs/d0.npz --seed 0 --workers 1 --out runs/cmp/task_cal_s0
     python scripts/measure_handover_calib.py compare runs/cmp/task_hand_s0 runs/cmp/task_cal_s0 [more pairs]
+
+and, per method, the paired difference of joint RMS (second minus first, mean +- standard error
+over the folds where both have it).
+
+``decompose``: the LOOCV of one demo set under fixed observation models that change one value at a
+time from the hand-set one (the prior strength kappa, the wrist noise), beside the calibrated
+model; each run's results go to ``OUT/<variant>/`` and the table (success, joint RMS, its paired
+difference from the hand-set run, median alpha error, coverage, per method) is printed::
+
+    python scripts/measure_handover_calib.py decompose --demos runs/d0.npz --seed 0 --out runs/decomp [--workers 2]
 
 ``cost``: fit the interaction model of some folds both ways (as the LOOCV does) and print the CPU
 time of each, the calibration's share, its evaluations and the values it chose (wrist noise, kappa,
@@ -31,8 +41,23 @@ import numpy as np
 
 
 def _records(path):
-    d = json.loads((Path(path) / "loocv.json").read_text())
-    return d["config"], d["folds"]
+    """(config, records) of a ``handover-sim loocv`` results directory, or of a ``handover-sim sweep``
+    folder (its finished nominal tasks; a record's fold is then (demo-set seed, fold))."""
+    path = Path(path)
+    if (path / "loocv.json").exists() or not (path / "tasks").is_dir():
+        d = json.loads((path / "loocv.json").read_text())
+        return d["config"], d["folds"]
+    recs, cfg, seeds = [], None, set()
+    for f in sorted((path / "tasks").glob("seed*.json")):
+        t = json.loads(f.read_text())
+        if t.get("status") != "ok" or t["task"]["condition"] != "nominal":
+            continue
+        cfg = cfg or t["loocv_config"]
+        seeds.add(t["task"]["seed"])
+        recs += [dict(r, fold=(t["task"]["seed"], r["fold"])) for r in t["records"]]
+    if cfg is None:
+        raise SystemExit(f"{path}: no finished nominal sweep task")
+    return dict(cfg, seed="s " + ",".join(str(x) for x in sorted(seeds))), recs
 
 
 def _summary(recs):
@@ -58,11 +83,58 @@ def compare(dirs):
         ca, ra = _records(a)
         cb, rb = _records(b)
         folds = sorted({r["fold"] for r in ra} & {r["fold"] for r in rb})
+        if folds and isinstance(folds[0], tuple):  # sweep folders: the demo sets both ran
+            ca = dict(ca, seed="s " + ",".join(str(x) for x in sorted({f[0] for f in folds})))
         for m in ca["methods"]:
             s = [_summary([r for r in rr if r["method"] == m and r["fold"] in folds]) for rr in (ra, rb)]
             cells = [" / ".join(x[k] for k in ("success", "grasp_cm", "joint_rms", "alpha_pct", "coverage"))
                      for x in s]
             print(f"| seed {ca['seed']} {ca['representation']} ({len(folds)} folds) | {m} | {cells[0]} | {cells[1]} |")
+        for m in ca["methods"]:
+            d, se, n = _paired_rms(ra, rb, m, folds)
+            if n:
+                print(f"  seed {ca['seed']} {m}: joint RMS calibrated - hand-set {d:+.4f} +- {se:.4f} rad ({n} folds)")
+
+
+def _paired_rms(ra, rb, method, folds):
+    """Mean and standard error of the per-fold joint RMS difference b - a of ``method``."""
+    a = {r["fold"]: r["joint_rms"] for r in ra if r["method"] == method and r.get("joint_rms") is not None}
+    b = {r["fold"]: r["joint_rms"] for r in rb if r["method"] == method and r.get("joint_rms") is not None}
+    both = [f for f in folds if f in a and f in b]
+    if not both:
+        return 0.0, 0.0, 0
+    d = np.array([b[f] - a[f] for f in both])
+    se = float(d.std(ddof=1) / np.sqrt(d.size)) if d.size > 1 else 0.0
+    return float(d.mean()), se, d.size
+
+
+#: (name, observation model, wrist noise m, kappa): one value changed at a time from the hand-set
+DECOMPOSITION = (("hand-set", "hand-set", 0.003, 1e-3), ("kappa 1e-6", "hand-set", 0.003, 1e-6),
+                 ("kappa 1e-2", "hand-set", 0.003, 1e-2), ("wrist 3.6 mm, kappa 1e-6", "hand-set", 0.0036, 1e-6),
+                 ("wrist 2 mm, kappa 1e-6", "hand-set", 0.002, 1e-6), ("wrist 1 mm, kappa 1e-6", "hand-set", 0.001, 1e-6),
+                 ("calibrated", "calibrated", 0.003, 1e-3))
+
+
+def decompose(demos_path, seed, out, workers, methods):
+    from handover_sim.experiments.handover import LoocvConfig, run_loocv, write_results
+
+    runs = {}
+    for name, om, wrist, kappa in DECOMPOSITION:
+        cfg = LoocvConfig(seed=seed, representation="task", methods=tuple(methods), observation_model=om,
+                          model_wrist_noise=wrist, model_cov_prior=kappa)
+        res = run_loocv(demos_path, cfg, workers=workers, progress=False)
+        write_results(res, Path(out) / name.replace(" ", "_").replace(",", ""))
+        runs[name] = res["folds"]
+    base = runs["hand-set"]
+    folds = sorted({r["fold"] for r in base})
+    print("| variant | method | success / grasp med cm / joint RMS rad / alpha err % / coverage | joint RMS - hand-set |")
+    print("|---|---|---|---|")
+    for name, recs in runs.items():
+        for m in methods:
+            x = _summary([r for r in recs if r["method"] == m])
+            d, se, n = _paired_rms(base, recs, m, folds)
+            cell = " / ".join(x[k] for k in ("success", "grasp_cm", "joint_rms", "alpha_pct", "coverage"))
+            print(f"| {name} | {m} | {cell} | {d:+.4f} +- {se:.4f} |")
 
 
 def cost(demos_path, folds, representation, repeat=1):
@@ -114,6 +186,12 @@ def main(argv=None) -> int:
     sub = ap.add_subparsers(dest="cmd", required=True)
     c = sub.add_parser("compare")
     c.add_argument("dirs", nargs="+")
+    dc = sub.add_parser("decompose")
+    dc.add_argument("--demos", required=True)
+    dc.add_argument("--seed", type=int, default=0)
+    dc.add_argument("--out", required=True)
+    dc.add_argument("--workers", type=int, default=2)
+    dc.add_argument("--methods", nargs="+", default=["online-paper", "online-continuous"])
     k = sub.add_parser("cost")
     k.add_argument("--demos", required=True)
     k.add_argument("--folds", type=int, nargs="+", default=[0])
@@ -122,6 +200,8 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.cmd == "compare":
         compare(a.dirs)
+    elif a.cmd == "decompose":
+        decompose(a.demos, a.seed, a.out, a.workers, a.methods)
     else:
         cost(a.demos, a.folds, a.representation, a.repeat)
     return 0

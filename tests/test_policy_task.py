@@ -199,3 +199,14 @@ def test_cli_flags_reach_the_config():
     assert a.observation_model == "hand-set"
     with pytest.raises(UnknownNameError, match="hand-set"):
         LoocvConfig(observation_model="learned")
+
+
+def test_the_hand_set_observation_model_takes_the_configured_values():
+    from handover_sim.experiments.handover.folds import _observation_model
+
+    cfg = LoocvConfig(observation_model="hand-set", model_wrist_noise=0.002, model_cov_prior=1e-6)
+    assert _observation_model(cfg) == {"noise_std": (0.002, 0.003), "cov_prior": 1e-6}
+    assert _observation_model(LoocvConfig())["noise_std"] is None  # calibrated: nothing fixed
+    for bad in (-1.0, float("nan"), "1e-3"):
+        with pytest.raises(InvalidInputError, match="model_cov_prior"):
+            LoocvConfig(model_cov_prior=bad)

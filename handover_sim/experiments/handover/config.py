@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from handover_sim.errors import InvalidInputError, UnknownNameError
-from handover_sim.policy.model import check_representation
+from handover_sim.policy.model import HAND_SET_COV_PRIOR, check_representation
 from handover_sim.policy.phase import Continuous, PlanOnce
 from handover_sim.policy.policy import POLICY_NAMES
 from handover_sim.policy.tracking import Tracking
@@ -51,11 +52,14 @@ class LoocvConfig:
         ProMP assumes, m; the model uses ``max(model_wrist_noise, sensor noise)``: the robot knows
         its sensor's noise, so under 1 cm noise its model (and the evidence threshold calibrated
         with it) assumes 1 cm. Calibrated: the sensor noise is the floor of the calibrated value.
+    model_cov_prior : float
+        With ``observation_model="hand-set"``: the strength (pseudo-demos) of the interaction
+        ProMP's Sigma_w prior (default the hand-set 1e-3).
     observation_model : str
         "calibrated" (default: the interaction ProMP learns its noise and prior strength from the
         training demos, the sensor noise as the wrist noise's floor) or "hand-set" (wrist
-        ``model_wrist_noise``, joints 3 mrad, ``cov_prior`` 1e-3, the values chosen by hand before
-        the calibration).
+        ``model_wrist_noise``, joints 3 mrad, ``model_cov_prior``: by default the values chosen by
+        hand before the calibration).
     phase_prior_scale : float
         Factor on the phase prior's std before sampling (see ``fit_interaction_model``).
     refine : int
@@ -88,6 +92,7 @@ class LoocvConfig:
     tracker_particles: int = Tracking.DEFAULT_N_PARTICLES
     obs_noise_std: float = 0.001
     model_wrist_noise: float = 0.003
+    model_cov_prior: float = HAND_SET_COV_PRIOR
     observation_model: str = "calibrated"
     phase_prior_scale: float = 1.0
     refine: int = 4
@@ -105,6 +110,10 @@ class LoocvConfig:
         check_representation(self.representation)  # a wrong name fails here, not in a worker
         if self.observation_model not in OBSERVATION_MODELS:
             raise UnknownNameError("observation model", self.observation_model, OBSERVATION_MODELS)
+        for name in ("model_wrist_noise", "model_cov_prior"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise InvalidInputError(f"{name} must be a finite number >= 0, got {v!r}")
         if self.n_folds is not None and (not isinstance(self.n_folds, int) or self.n_folds < 2):
             raise InvalidInputError(f"n_folds must be None (leave-one-out) or an int >= 2, got {self.n_folds!r}")
 

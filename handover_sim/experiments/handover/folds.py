@@ -211,11 +211,11 @@ def fold_setup(demos, fold: int, config: LoocvConfig, *, scene=None, kinematics=
 
 def _observation_model(config: LoocvConfig) -> dict:
     """The observation-model arguments of ``fit_interaction_model`` under ``config``."""
-    from handover_sim.policy.model import HAND_SET_COV_PRIOR, HAND_SET_NOISE_STD
+    from handover_sim.policy.model import HAND_SET_NOISE_STD
 
     if config.observation_model == "hand-set":
         return {"noise_std": (max(config.model_wrist_noise, sensor_noise(config)), HAND_SET_NOISE_STD[1]),
-                "cov_prior": HAND_SET_COV_PRIOR}
+                "cov_prior": config.model_cov_prior}
     return {"noise_std": None, "cov_prior": None, "wrist_noise_floor": sensor_noise(config)}
 
 
