@@ -137,7 +137,7 @@ def decompose(demos_path, seed, out, workers, methods):
             print(f"| {name} | {m} | {cell} | {d:+.4f} +- {se:.4f} |")
 
 
-def cost(demos_path, folds, representation, repeat=1):
+def cost(demos_path, folds, representation, repeat=1, seed=0):
     from threadpoolctl import threadpool_limits
 
     from handover_sim.demos import DemoSet
@@ -157,7 +157,7 @@ def cost(demos_path, folds, representation, repeat=1):
             cpu, models = {}, {}
             for _ in range(max(1, repeat)):  # the least of repeated timings (alternating): the machine is shared
                 for om in ("hand-set", "calibrated"):
-                    cfg = LoocvConfig(seed=0, representation=representation, observation_model=om)
+                    cfg = LoocvConfig(seed=seed, representation=representation, observation_model=om)
                     t0 = time.process_time()
                     with warnings.catch_warnings(record=True):
                         warnings.simplefilter("always")
@@ -173,6 +173,8 @@ def cost(demos_path, folds, representation, repeat=1):
                     rec.update(calibration_s=round(c["seconds"], 2), evaluations=c["n_evals"],
                                kappa=p.prior_strength_,
                                wrist_noise_mm=np.round(1000 * np.sqrt(p.predict_noise_var_[:3]), 2).tolist(),
+                               wrist_noise_chosen_mm=np.round(  # before the sensor's floor
+                                   1000 * np.sqrt(np.asarray(p.calibration_["noise_var"][:3])), 2).tolist(),
                                robot_noise_none=c.get("noise_at_floor"), edge=c["edge"])
                 out[om] = rec
             ratios.append(out["calibrated"]["cpu_s"] / out["hand-set"]["cpu_s"])
@@ -196,6 +198,7 @@ def main(argv=None) -> int:
     k.add_argument("--demos", required=True)
     k.add_argument("--folds", type=int, nargs="+", default=[0])
     k.add_argument("--representation", default="task")
+    k.add_argument("--seed", type=int, default=0, help="the LOOCV seed (its recording noise and model seeds)")
     k.add_argument("--repeat", type=int, default=1, help="fit each model this many times and report the least CPU time")
     a = ap.parse_args(argv)
     if a.cmd == "compare":
@@ -203,7 +206,7 @@ def main(argv=None) -> int:
     elif a.cmd == "decompose":
         decompose(a.demos, a.seed, a.out, a.workers, a.methods)
     else:
-        cost(a.demos, a.folds, a.representation, a.repeat)
+        cost(a.demos, a.folds, a.representation, a.repeat, a.seed)
     return 0
 
 
