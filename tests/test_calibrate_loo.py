@@ -206,7 +206,7 @@ def test_each_criterion_chooses_what_scores_best_under_it(monkeypatch):
     of the never-observed DoF's predicted mean, "log" for its log score: each choice scores at
     least as well as the other's under its own criterion (both evaluated on the same held-out
     prefixes, the values fixed), and on this set the two choose differently."""
-    demos = _demos(12, 1)
+    demos = _demos(12, 0)
     a, kw, log = _first_pass(monkeypatch, demos, "log")
     _, _, mean = _first_pass(monkeypatch, demos, "mean")
     assert (mean["log10_s_dof"][0], mean["prior_strength"]) != (log["log10_s_dof"][0], log["prior_strength"])
@@ -221,7 +221,27 @@ def test_each_criterion_chooses_what_scores_best_under_it(monkeypatch):
     assert log["score"] > at(mean, "log")
     # the record keeps the log score of the values chosen for the mean (the band's calibration)
     assert mean["log_score"] == pytest.approx(at(mean, "log"), rel=1e-10)
-    assert mean["score"] < 0 < mean["log_score"]
+
+
+def test_the_mean_criterion_counts_each_prefix_by_its_relative_error():
+    """The "mean" score of a held-out demo is minus sum_p n_p log MSE_p (units of v_d): doubling an
+    early prefix's large errors costs as much as doubling a late prefix's small ones, where a plain
+    sum of squared errors would see only the early prefix."""
+    v_t = np.array([4.0, 0.25])
+    tg = np.ones((5, 2), dtype=bool)
+    early, late = np.full((5, 2), 100.0) * v_t, np.full((5, 2), 0.01) * v_t  # MSE 100 and 0.01
+
+    def score(a, b):
+        return float(calib.prefix_log_mse([[(a, None, tg), (b, None, tg)]], v_t, 20)[0])
+
+    base = score(early, late)
+    assert base == pytest.approx(-(10 * np.log(100.0) + 10 * np.log(0.01)) / 20)
+    assert score(2 * early, late) == pytest.approx(score(early, 2 * late)) == pytest.approx(base - np.log(2) / 2)
+    # masked entries do not count; a prefix predicted exactly scores at the floor, not +inf
+    half = tg.copy()
+    half[:, 1] = False
+    assert float(calib.prefix_log_mse([[(early, None, half)]], v_t, 5)[0]) == pytest.approx(-np.log(100.0))
+    assert np.isfinite(calib.prefix_log_mse([[(0 * early, None, tg)]], v_t, 10)[0])
 
 
 def test_unknown_criterion_is_a_named_error():

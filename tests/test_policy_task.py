@@ -210,3 +210,19 @@ def test_the_hand_set_observation_model_takes_the_configured_values():
     for bad in (-1.0, float("nan"), "1e-3"):
         with pytest.raises(InvalidInputError, match="model_cov_prior"):
             LoocvConfig(model_cov_prior=bad)
+
+
+def test_the_calibration_prefixes_span_the_decision_point_to_the_final_approach():
+    from handover_sim.policy.model import LAST_PREFIX, calibration_fractions
+
+    # a wrist moving 1 m in a straight line over 101 rows: 0.5 m of motion is half the demo
+    x = np.zeros((101, 10))
+    x[:, 0] = np.linspace(0.0, 1.0, 101)
+    (fr,) = calibration_fractions([x], 0.5, n=3)
+    assert len(fr) == 3 and fr[-1] == pytest.approx(LAST_PREFIX)
+    assert 0.45 < fr[0] < 0.55 and fr[1] == pytest.approx(0.5 * (fr[0] + LAST_PREFIX))
+    # a decision point later than the last prefix: that prefix only
+    (late,) = calibration_fractions([x], 0.99, n=3)
+    assert len(late) == 1 and late[0] > LAST_PREFIX
+    with pytest.raises(InvalidInputError, match="n must be"):
+        calibration_fractions([x], 0.5, n=1)

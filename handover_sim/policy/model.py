@@ -25,7 +25,8 @@ The observation model of inference (the noise the ProMP assumes per DoF and the 
 Sigma_w prior) is learned from the training demos by the core's calibration
 (:mod:`handover_sim.promp.calibrate`), set up for how the policies use the model: held-out demos
 are observed on the wrist only (prefixes from the paper mode's decision point, ``observe_distance``
-of wrist motion, on: the continuous mode re-plans on every longer prefix); the wrist noise and the
+of wrist motion, to the final approach, :func:`calibration_fractions`: the continuous mode re-plans
+on every longer prefix and closes the gripper at the end); the wrist noise and the
 prior strength are chosen for the held-out error of the robot DoFs' predicted mean (the robot
 executes the mean: ``criterion="mean"``), and each robot DoF's noise, which sets the width of its
 predicted band, for the log score of its own entries. The values set by hand before
@@ -70,6 +71,9 @@ HAND_SET_COV_PRIOR = 1e-3
 #: the fit is repeated for every cross-validation fold, so 10 rather than the core's 20
 CALIBRATION_FOLDS = 10
 CALIBRATION_CRITERION = "mean"
+#: observed fraction of the last held-out prefix of the calibration (:func:`calibration_fractions`):
+#: the rest, the last 5 % of the approach, is where the continuous mode closes the gripper
+LAST_PREFIX = 0.95
 
 
 def check_representation(name) -> str:
@@ -105,26 +109,35 @@ def calibration_fractions(trajectories: Sequence[np.ndarray], observe_distance: 
     """Per demonstration, the observed fractions of its held-out prefixes in the calibration.
 
     The paper mode predicts once, after ``observe_distance`` of wrist motion (fraction f of the
-    demo); the continuous mode re-plans on every longer prefix. The calibration observes f and
-    ``n - 1`` evenly spaced fractions between f and the end: f + k (1 - f) / n, k = 0..n-1.
+    demo); the continuous mode re-plans on every longer prefix, up to the end of the approach where
+    the gripper closes. The calibration observes n fractions evenly spaced from f to
+    :data:`LAST_PREFIX`: f + k (LAST_PREFIX - f) / (n - 1), k = 0..n-1 (only f if f is later).
+    Without a late prefix the score sees only predictions of the whole remaining approach, whose
+    timing errors a large wrist noise hedges, and none of the final approach, which a large wrist
+    noise blurs (the grasp pose predicted 1-2 cm off on some folds).
 
     Parameters
     ----------
     trajectories : sequence of ndarray (T_i, D), wrist xyz in columns 0-2
     observe_distance : float, m
-    n : int, fractions per demo
+    n : int >= 2, fractions per demo
 
     Returns
     -------
-    list of K tuples of n floats in (0, 1)
+    list of K tuples of floats in (0, 1)
     """
+    if int(n) < 2:
+        raise InvalidInputError(f"n must be an int >= 2 (the decision point and the last prefix), got {n!r}")
     out = []
     for x in trajectories:
         T = x.shape[0]
         m = window_length(x[:, :3], observe_distance)
         f = min(m if m is not None else T // 2, T - 1) / T
         f = max(f, 1.0 / T)
-        out.append(tuple(f + k * (1.0 - f) / n for k in range(n)))
+        if f >= LAST_PREFIX:
+            out.append((f,))
+        else:
+            out.append(tuple(f + k * (LAST_PREFIX - f) / (n - 1) for k in range(n)))
     return out
 
 

@@ -64,10 +64,18 @@ time that covers the mean's errors better, and the log score prefers it although
 is worse. With ``criterion="mean"`` the searched values (the observed DoFs' noise and
 kappa) maximise instead
 
-    M = - sum_{i,f} sum_{k, d in targets} (y_ikd - E[y_ikd | Y_i^obs])^2 / v_d
+    M = - sum_{i,f} n_if log MSE_if,   MSE_if = 1/n_if sum_{k, d in targets} (y_ikd - E[y_ikd | Y_i^obs])^2 / v_d
 
-per predicted value, the held-out squared error of the predicted mean (eq. 23) in units of each
-target DoF's scale v_d: the scoring rule for which the mean is the best point forecast. The
+per predicted value, with n_if the predicted values of held-out prefix (i, f): the held-out squared
+error of the predicted mean (eq. 23) in units of each target DoF's scale v_d, scored per prefix as
+the Gaussian log score of its errors under one error variance per prefix, profiled out (up to
+constants). The mean is the best point forecast under it, as under the plain sum of squared errors,
+but the prefixes count by their relative errors: those errors shrink by orders of magnitude from an
+early prefix (the whole remaining movement, whose timing is still open) to a late one (the final
+approach), so a plain sum is decided by the early prefixes and by which of them flip to another
+mode of the phase posterior, and a large observed-DoF noise that hedges those wins although it
+blurs every late prediction (the handover: a wrist noise of 3-100 mm chosen on some folds, and the
+grasp pose predicted 1-2 cm off). The
 never-observed target DoFs' noise moves no mean and sets only their band: each is the smallest of
 `PROFILE_DECADES` whose +-2 sd band (eq. 24 plus r_d) holds `BAND_COVERAGE` (the Gaussian's
 95.45 %) of its held-out entries, a band calibrated to its nominal coverage. Target DoFs that are
@@ -166,6 +174,7 @@ S_DECADES = np.arange(-7.0, 0.5, 1.0)  # log10 s, noise in units of v_d
 KAPPA_DECADES = np.arange(-6.0, 2.5, 1.0)  # log10 kappa, pseudo-demos
 GRID_SPAN = 3.0  # the phase grid covers mean +- GRID_SPAN std of the phase prior (and the demos)
 PROFILE_DECADES = np.arange(-8.0, 4.01, 0.25)  # log10 s of a never-observed target DoF
+MSE_FLOOR = 1e-12  # (units of v_d) a prefix predicted exactly does not score +inf
 PRUNE = 1e-10  # posterior mass of the phase grid left out of the predictive moments
 REFINE_CACHE = 6  # refined phase grids (with their statistics) kept per held-out prefix
 CHUNK = 48  # posterior precisions built per chunk (small enough to stay in cache)
@@ -350,6 +359,26 @@ def _lse(x: np.ndarray) -> float:
     """log sum exp of a 1-D array (stable; numpy only, the hot loops call it thousands of times)."""
     m = float(np.max(x))
     return m + math.log(float(np.sum(np.exp(x - m)))) if np.isfinite(m) else m
+
+
+def prefix_log_mse(pred, v_t: np.ndarray, n_pred: int) -> np.ndarray:
+    """The ``criterion="mean"`` score per held-out demo (see the module docstring): minus the sum
+    over its prefixes of n_p log MSE_p, MSE_p the squared error of the predicted mean over prefix
+    p's n_p predicted target values, each in units of its DoF's v_d (``v_t``); divided by the
+    ``n_pred`` predicted values of all demos and times their number, so that the mean over demos is
+    the score per predicted value (as the log score's).
+
+    ``pred``: per held-out demo, a list of (e2, A, tg) per prefix: squared errors (rows, targets),
+    predicted variances (unused here) and the mask of scored entries.
+    """
+    tot = np.zeros(len(pred))
+    for f_i, res in enumerate(pred):
+        for e2, _A, tg in res:
+            n = int(np.count_nonzero(tg))
+            if n:
+                mse = float(np.sum(np.where(tg, e2 / v_t, 0.0))) / n
+                tot[f_i] -= n * math.log(max(mse, MSE_FLOOR))
+    return tot / max(n_pred, 1) * len(pred)
 
 
 def _block_idx(dims, N):
@@ -647,13 +676,7 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
     v_t = np.asarray(target_var, dtype=float)[list(tdims)]
 
     def per_fold_mean(pred):
-        """Minus the squared error of the predicted mean per held-out demo, each target DoF's in
-        units of its v_d (normalised as ``per_fold``)."""
-        tot = np.zeros(len(data))
-        for f_i, res in enumerate(pred):
-            for e2, A, tg in res:
-                tot[f_i] -= float(np.sum(np.where(tg, e2 / v_t, 0.0)))
-        return tot / max(n_pred, 1) * len(data)
+        return prefix_log_mse(pred, v_t, n_pred)
 
     v = np.asarray(target_var, dtype=float)
     prof_ls = {}

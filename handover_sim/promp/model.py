@@ -305,9 +305,10 @@ class ProMP:
             repeated on the other K - 1 demos (K more EMs), or of n EM iterations on them
             warm-started at the EM on all demos (see `calibrate`)
         calibrate_criterion : "log" (default) or "mean", what the noise of the observed DoFs and
-            kappa maximise: the held-out log score of the target entries, or minus their squared
-            error from the predicted mean (for an application that uses the mean of DoFs it never
-            observes, e.g. a robot's joints predicted from a person's wrist; see `calibrate`)
+            kappa maximise: the held-out log score of the target entries, or the log score of their
+            errors from the predicted mean with one error variance per held-out prefix, profiled
+            out (for an application that uses the mean of DoFs it never observes, e.g. a robot's
+            joints predicted from a person's wrist; see `calibrate`)
 
         Returns
         -------
