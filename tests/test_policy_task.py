@@ -140,7 +140,7 @@ def test_the_learned_grasp_pose_follows_the_wrist_rigidly(demos):
     # training demos give millimetres; 1 cm is the gripper's tolerance (the closing gate's 2 cm
     # halved), which the joint representation misses on this set. The observation model is the
     # hand-set one: the property is the representation's; the calibrated model of 9 demos trusts
-    # the wrist less (its chosen wrist noise is 0.5-3 cm) and misses 1 cm on fold 3 (1.4 cm)
+    # the wrist less (its chosen wrist noise is 0.5-6 cm) and misses 1 cm on fold 3 (1.4 cm)
     cfg = LoocvConfig(representation="task", observation_model="hand-set")
     kin = ArmKinematics(HandoverScene())
     errs = []
