@@ -97,6 +97,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--quick", action="store_true", help="defaults and calibrate=False only")
+    ap.add_argument("--criterion-mean", action="store_true",
+                    help="also fit with calibrate_criterion='mean' (the handover's) and evaluate it")
     ap.add_argument("--repeat", type=int, default=1,
                     help="time each fit this many times (alternating) and report the least CPU time")
     args = ap.parse_args(argv)
@@ -122,7 +124,13 @@ def main(argv=None):
                 train, DT, calibrate=False), {}),
             ("uncalibrated, noise 1e-4, refine=4", None, {"refine": 4}),
         ]
-        for name, model, kw in [conds[0], conds[2]] if args.quick else conds:
+        if args.criterion_mean:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                mm = ProMP(2, n_basis=20).fit(train, DT, calibrate_criterion="mean")
+            conds.append(("calibrate_criterion='mean'", mm, {}))
+        todo = [conds[0], conds[2]] if args.quick else conds[:5]
+        for name, model, kw in todo + conds[5:]:
             model = conds[3][1] if model is None else model
             ae, rmse, cv = evaluate(model, test, **kw)
             print(f"{seed} | {name} | {100 * ae:.2f} % | {rmse:.4f} | {cv:.3f}")
@@ -131,6 +139,8 @@ def main(argv=None):
               f"{c['n_evals']} evaluations; fit(calibrate=False) {t_fit:.2f} s, fit() {t_cal:.2f} s "
               f"(ratio {t_cal / t_fit:.2f}; CPU time {c_fit:.2f} s, {c_cal:.2f} s, ratio {c_cal / c_fit:.2f}); "
               f"warnings: {[str(w.message)[:80] for w in wl]}")
+        if args.criterion_mean:
+            print(f"{seed} | criterion 'mean': noise_var {_fmt(mm.predict_noise_var_)}, kappa {mm.prior_strength_:.3g}")
 
 
 if __name__ == "__main__":
