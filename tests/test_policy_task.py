@@ -226,3 +226,24 @@ def test_the_calibration_prefixes_span_the_decision_point_to_the_final_approach(
     assert len(late) == 1 and late[0] > LAST_PREFIX
     with pytest.raises(InvalidInputError, match="n must be"):
         calibration_fractions([x], 0.5, n=1)
+
+
+@pytest.mark.slow
+def test_the_calibrated_model_trusts_the_wrist_where_the_gripper_closes():
+    # Seed-3 set, fold 18: the calibration that scored whole remaining approaches by their summed
+    # squared error chose a wrist noise of 72-115 mm there: the grasp predicted from the whole wrist
+    # path landed 1.3 cm from the taught one at the true phase (2.1 cm at the estimated phase, past
+    # the closing gate's 2 cm), and the fold timed out; both checks below fail on that version.
+    # Scored per prefix up to the final approach, the wrist noise must stay near the sensor's 1 mm
+    # (a few mm: the hand-set value was 3 mm) and the grasp within the gripper's 1 cm.
+    from handover_sim.demos import make_demos
+
+    demos = make_demos(n=22, seed=3, progress=False)
+    cfg = LoocvConfig(representation="task", seed=3)
+    _, test, model, motion, _ = fold_setup(demos, 18, cfg)
+    wrist_sd = np.sqrt(model.promp.predict_noise_var_[:3])
+    assert np.all(wrist_sd < 0.005), wrist_sd
+    pred = model.promp.predict(test.trajectory()[:, :3], test.dt, dims=[0, 1, 2], alpha=1.0 / motion.t_end,
+                               return_var=False)
+    err = np.linalg.norm(pred.mean[-1, 10:13] - ArmKinematics(HandoverScene()).pose(test.q[-1])[0])
+    assert err < 0.01, err
