@@ -71,6 +71,9 @@ HAND_SET_COV_PRIOR = 1e-3
 #: the fit is repeated for every cross-validation fold, so 10 rather than the core's 20
 CALIBRATION_FOLDS = 10
 CALIBRATION_CRITERION = "mean"
+#: the calibration's search: every decade of the wrist noise and of kappa ("climb" stops at a local
+#: optimum of the wrist-noise profile on some folds: 3-6 mm where the sweep finds 1-2 mm)
+CALIBRATION_SEARCH = "sweep"
 #: observed fraction of the last held-out prefix of the calibration (:func:`calibration_fractions`):
 #: the rest, the last 5 % of the approach, is where the continuous mode closes the gripper
 LAST_PREFIX = 0.95
@@ -376,7 +379,7 @@ def fit_interaction_model(
     promp.fit(trajectories, dt, method=method, max_iter=max_iter, calibrate_dims=list(WRIST_DIMS),
               calibrate_target_dims=list(robot_dims(representation)),
               calibrate_fractions=calibration_fractions(trajectories, observe_distance),
-              calibrate_refine=refine, calibrate_search="climb", calibrate_max_folds=CALIBRATION_FOLDS,
+              calibrate_refine=refine, calibrate_search=CALIBRATION_SEARCH, calibrate_max_folds=CALIBRATION_FOLDS,
               calibrate_criterion=CALIBRATION_CRITERION)
     if noise_var is None and promp.calibration_ is not None:
         w = list(WRIST_DIMS)
