@@ -71,9 +71,10 @@ HAND_SET_COV_PRIOR = 1e-3
 #: the fit is repeated for every cross-validation fold, so 10 rather than the core's 20
 CALIBRATION_FOLDS = 10
 CALIBRATION_CRITERION = "mean"
-#: the calibration's search: every decade of the wrist noise and of kappa ("climb" stops at a local
-#: optimum of the wrist-noise profile on some folds: 3-6 mm where the sweep finds 1-2 mm)
-CALIBRATION_SEARCH = "sweep"
+#: the calibration's search (see `handover_sim.promp.calibrate`): "climb" stops at a local optimum of
+#: the wrist-noise profile on some folds (3-6 mm where "sweep" finds 1-2 mm, 5 of 88 folds of seeds
+#: 0-3), but "sweep" costs 1.5x the evaluations and changed no closed-loop outcome at 22 demos (README)
+CALIBRATION_SEARCH = "climb"
 #: observed fraction of the last held-out prefix of the calibration (:func:`calibration_fractions`):
 #: the rest, the last 5 % of the approach, is where the continuous mode closes the gripper
 LAST_PREFIX = 0.95
