@@ -124,13 +124,13 @@ def main(argv=None):
                 train, DT, calibrate=False), {}),
             ("uncalibrated, noise 1e-4, refine=4", None, {"refine": 4}),
         ]
+        todo = [conds[0], conds[2]] if args.quick else conds
         if args.criterion_mean:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 mm = ProMP(2, n_basis=20).fit(train, DT, calibrate_criterion="mean")
-            conds.append(("calibrate_criterion='mean'", mm, {}))
-        todo = [conds[0], conds[2]] if args.quick else conds[:5]
-        for name, model, kw in todo + conds[5:]:
+            todo = todo + [("calibrate_criterion='mean'", mm, {})]
+        for name, model, kw in todo:
             model = conds[3][1] if model is None else model
             ae, rmse, cv = evaluate(model, test, **kw)
             print(f"{seed} | {name} | {100 * ae:.2f} % | {rmse:.4f} | {cv:.3f}")

@@ -203,7 +203,7 @@ def _first_pass(monkeypatch, demos, criterion):
 
 def test_each_criterion_chooses_what_scores_best_under_it(monkeypatch):
     """criterion="mean" chooses the observed DoF's noise and kappa for the held-out squared error
-    of the never-observed DoF's predicted mean, "log" for its log score: each choice scores at
+    of the never-observed DoF's predicted mean (per prefix, in logs), "log" for its log score: each choice scores at
     least as well as the other's under its own criterion (both evaluated on the same held-out
     prefixes, the values fixed), and on this set the two choose differently."""
     demos = _demos(12, 0)
