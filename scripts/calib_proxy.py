@@ -97,11 +97,14 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--quick", action="store_true", help="defaults and calibrate=False only")
-    ap.add_argument("--criterion-mean", action="store_true",
-                    help="also fit with calibrate_criterion='mean' (the handover's) and evaluate it")
+    ap.add_argument("--criteria", nargs="+", default=[], choices=["log", "mean", "split"],
+                    help="also fit with these calibrate_criterion values (the default is 'split'; 'mean' "
+                         "is the handover's) and evaluate them")
+    ap.add_argument("--criterion-mean", action="store_true", help="the same as --criteria mean")
     ap.add_argument("--repeat", type=int, default=1,
                     help="time each fit this many times (alternating) and report the least CPU time")
     args = ap.parse_args(argv)
+    extra = list(dict.fromkeys(args.criteria + (["mean"] if args.criterion_mean else [])))
     print("seed | condition | median alpha error | RMSE unobserved half | +-2 sigma coverage")
     for seed in args.seeds:
         train, test = dataset(seed)
@@ -125,22 +128,25 @@ def main(argv=None):
             ("uncalibrated, noise 1e-4, refine=4", None, {"refine": 4}),
         ]
         todo = [conds[0], conds[2]] if args.quick else conds
-        if args.criterion_mean:
+        others = {}
+        for crit in extra:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                mm = ProMP(2, n_basis=20).fit(train, DT, calibrate_criterion="mean")
-            todo = todo + [("calibrate_criterion='mean'", mm, {})]
+                others[crit] = ProMP(2, n_basis=20).fit(train, DT, calibrate_criterion=crit)
+            todo = todo + [(f"calibrate_criterion='{crit}'", others[crit], {})]
         for name, model, kw in todo:
             model = conds[3][1] if model is None else model
             ae, rmse, cv = evaluate(model, test, **kw)
             print(f"{seed} | {name} | {100 * ae:.2f} % | {rmse:.4f} | {cv:.3f}")
         print(f"{seed} | calibrated: noise_var {_fmt(m.predict_noise_var_)} "
               f"(EM residual {_fmt(m.noise_var_)}), kappa {m.prior_strength_:.3g}, "
+              f"band factor {_fmt(m.predict_var_scale_)}, "
               f"{c['n_evals']} evaluations; fit(calibrate=False) {t_fit:.2f} s, fit() {t_cal:.2f} s "
               f"(ratio {t_cal / t_fit:.2f}; CPU time {c_fit:.2f} s, {c_cal:.2f} s, ratio {c_cal / c_fit:.2f}); "
               f"warnings: {[str(w.message)[:80] for w in wl]}")
-        if args.criterion_mean:
-            print(f"{seed} | criterion 'mean': noise_var {_fmt(mm.predict_noise_var_)}, kappa {mm.prior_strength_:.3g}")
+        for crit, mm in others.items():
+            print(f"{seed} | criterion '{crit}': noise_var {_fmt(mm.predict_noise_var_)}, kappa "
+                  f"{mm.prior_strength_:.3g}, band factor {_fmt(mm.predict_var_scale_)}")
 
 
 if __name__ == "__main__":

@@ -7,7 +7,7 @@ import warnings
 import numpy as np
 import pytest
 
-from handover_sim.errors import InvalidInputError
+from handover_sim.errors import FileFormatError, InvalidInputError
 from handover_sim.promp import ProMP
 from handover_sim.promp import calibrate as calib
 from handover_sim.promp.calibrate import CalibrationWarning, TooFewDemosError
@@ -110,11 +110,27 @@ def test_save_load_round_trip_and_version_1_files(tmp_path):
         m = ProMP(2, n_basis=6).fit(demos, DT)
     m.save(tmp_path / "m.npz")
     m2 = ProMP.load(tmp_path / "m.npz")
-    for k in ("predict_noise_var_", "Sigma_w_predict_", "mu_w_predict_", "weight_scatter_", "noise_var_"):
+    for k in ("predict_noise_var_", "Sigma_w_predict_", "mu_w_predict_", "weight_scatter_", "noise_var_",
+              "predict_var_scale_"):
         np.testing.assert_array_equal(getattr(m2, k), getattr(m, k))
     assert m2.prior_strength_ == m.prior_strength_ and m2.phase_sampling_ == "grid"
+    assert np.all(m.predict_var_scale_ != 1.0)  # the default criterion calibrates the band's factor
     y = demos[1][:30]
-    np.testing.assert_array_equal(m2.predict(y, DT, rng=1).mean, m.predict(y, DT, rng=1).mean)
+    p2, p = m2.predict(y, DT, rng=1), m.predict(y, DT, rng=1)
+    np.testing.assert_array_equal(p2.mean, p.mean)
+    np.testing.assert_array_equal(p2.var, p.var)
+    # a version-2 file written before the band's factor existed predicts with factor 1; a factor
+    # that is not > 0 is a malformed file
+    z = dict(np.load(tmp_path / "m.npz"))
+    z.pop("predict_var_scale_")
+    with open(tmp_path / "old2.npz", "wb") as f:
+        np.savez(f, **z)
+    np.testing.assert_array_equal(ProMP.load(tmp_path / "old2.npz").predict_var_scale_, np.ones(2))
+    z["predict_var_scale_"] = np.array([1.0, 0.0])
+    with open(tmp_path / "bad.npz", "wb") as f:
+        np.savez(f, **z)
+    with pytest.raises(FileFormatError, match="predict_var_scale_ must be > 0"):
+        ProMP.load(tmp_path / "bad.npz")
     # a version-1 file (written before calibration): inference uses the EM's values, prior sampling
     z = dict(np.load(tmp_path / "m.npz"))
     z["version"] = np.array(1)

@@ -223,6 +223,64 @@ def test_each_criterion_chooses_what_scores_best_under_it(monkeypatch):
     assert mean["log_score"] == pytest.approx(at(mean, "log"), rel=1e-10)
 
 
+def test_split_chooses_the_noise_as_log_does_and_then_kappa_for_the_mean(monkeypatch):
+    """criterion="split" (fit's default): the first pass is the log criterion's (same noise, same
+    kappa, same refit); the second pass, with the noise fixed, chooses kappa for the mean's
+    criterion, and scores at least as well under it as the log criterion's second-pass kappa
+    (both evaluated on the same held-out prefixes); on this set the two kappas differ. The
+    observed target DoFs' band gets the record's factor, applied only with the calibrated
+    values. (Fixture seed 2: on seeds 0 and 1 of this generator the two criteria choose the same
+    kappa, and the test needs a set where they differ.)"""
+    demos = _demos(12, 2)
+    log_calls = _capture(monkeypatch)
+    m_log = _fit(demos, calibrate_criterion="log")
+    monkeypatch.undo()
+    split_calls = _capture(monkeypatch)
+    m = _fit(demos)
+    monkeypatch.undo()
+    assert m.calibration_["criterion"] == "split"
+    (_, _, log1), (_, _, log2) = log_calls
+    (_, _, sp1), (a, kw, sp2) = split_calls
+    np.testing.assert_array_equal(sp1["noise_var"], log1["noise_var"])
+    assert sp1["prior_strength"] == log1["prior_strength"]
+    np.testing.assert_array_equal(m.predict_noise_var_, m_log.predict_noise_var_)
+    np.testing.assert_array_equal(m.mu_w_predict_, m_log.mu_w_predict_)
+    assert sp2["score_criterion"] == "mean" and log2["score_criterion"] == "log"
+    assert m.prior_strength_ != m_log.prior_strength_
+
+    def mean_score(kappa):
+        return calib.calibrate(*a, **dict(kw, setup=None, kappa_fixed=kappa, criterion="mean"))["score"]
+
+    assert sp2["score"] == pytest.approx(mean_score(m.prior_strength_), rel=1e-10)
+    assert sp2["score"] > mean_score(m_log.prior_strength_)
+    # the band: factor on both (observed, target) DoFs, 1 under "log"; the default prediction's
+    # variance is the one with the calibrated values passed explicitly times the factor
+    c = m.calibration_["band_scale"]
+    assert m.calibration_["band_dims"] == [0, 1] and c > 0 and c != 1.0
+    np.testing.assert_array_equal(m.predict_var_scale_, [c, c])
+    np.testing.assert_array_equal(m_log.predict_var_scale_, [1.0, 1.0])
+    y = demos[2][:40]
+    p = m.predict(y, DT, rng=0, horizon=90)
+    pe = m.predict(y, DT, rng=0, horizon=90, noise_var=m.predict_noise_var_, prior_strength=m.prior_strength_)
+    np.testing.assert_array_equal(p.mean, pe.mean)
+    np.testing.assert_allclose(p.var, c * pe.var, rtol=1e-12)
+
+
+def test_the_band_factor_is_the_geometric_mean_of_the_prefixes_error_ratios():
+    """Two held-out prefixes whose squared errors are 4x and 1x their predicted variance give a
+    factor of 2 (the pooled log-score factor would be 2.5, decided by the worse prefix); masked
+    entries and other columns do not count, and the noise adds to the predicted variance."""
+    A = np.full((3, 2), 0.5)
+    nt = np.array([0.5, 7.0])  # predicted variance 1 in column 0
+    tg = np.array([[True, True], [True, True], [False, True]])
+    bad = np.array([[4.0, 1e6], [4.0, 1e6], [1e6, 1e6]])  # the masked row and column 1 are ignored
+    good = np.array([[1.0, 0.0], [1.0, 0.0], [1e6, 0.0]])
+    assert calib.band_factor([[(bad, A, tg)], [(good, A, tg)]], [0], nt) == pytest.approx(2.0)
+    assert calib.band_factor([[(bad, A, tg), (bad, A, tg)]], [0], nt) == pytest.approx(4.0)
+    no_entries = np.zeros((3, 2), dtype=bool)
+    assert calib.band_factor([[(bad, A, no_entries)]], [0], nt) == 1.0
+
+
 def test_the_mean_criterion_counts_each_prefix_by_its_relative_error():
     """The "mean" score of a held-out demo is minus sum_p n_p log MSE_p (units of v_d): doubling an
     early prefix's large errors costs as much as doubling a late prefix's small ones, where a plain
@@ -245,7 +303,7 @@ def test_the_mean_criterion_counts_each_prefix_by_its_relative_error():
 
 
 def test_unknown_criterion_is_a_named_error():
-    with pytest.raises(UnknownNameError, match="unknown calibration criterion 'mse'; valid names: log, mean"):
+    with pytest.raises(UnknownNameError, match="unknown calibration criterion 'mse'; valid names: log, mean, split"):
         ProMP(2, n_basis=6).fit(_demos(4), DT, calibrate_criterion="mse")
 
 

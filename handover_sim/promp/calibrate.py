@@ -79,9 +79,37 @@ grasp pose predicted 1-2 cm off). The
 never-observed target DoFs' noise moves no mean and sets only their band: each is the smallest of
 `PROFILE_DECADES` whose +-2 sd band (eq. 24 plus r_d) holds `BAND_COVERAGE` (the Gaussian's
 95.45 %) of its held-out entries, a band calibrated to its nominal coverage. Target DoFs that are
-also observed have no noise of their own to widen their band, so "log" (the default) is the
-criterion that keeps their band calibrated. Either way the record carries the held-out coverage
-of the chosen values ("coverage").
+also observed have no noise of their own to widen their band: under "mean" they get a band
+factor (below). Either way
+the record carries the held-out coverage of the chosen values ("coverage").
+
+The default of `ProMP.fit`: noise by the log score, kappa by the mean (``criterion="split"``)
+---------------------------------------------------------------------------------------------
+The two quantities do different work. The noise r sets how sharply p(D | alpha) (eq. 20-22) ranks
+the phases and how much the weights' posterior trusts each observation (eq. 12-13): a quantity of
+the predictive observation model, which the log score (a proper scoring rule) chooses. kappa
+regularises Sigma_w, the sample covariance of K demos' weights (rank <= K - 1 in its spread): in
+the conditioning of the unobserved weights on the observed ones (eq. 12-13 and the Gaussian
+conditioning of `_kept_moments`) it acts as a ridge on a regression fitted to K demos, so it moves
+the predicted mean most. The log score also prefers a larger kappa for its spread: the added
+isotropic variance widens every prediction and covers the held-out prefixes whose phase
+posterior flips to another mode (a few prefixes with errors 10-100 times the rest). With
+``criterion="split"`` the first pass of `ProMP.fit` chooses r and kappa by the log score, as
+"log"; after the refit under r, kappa alone is chosen again by the mean's criterion M above (the
+second pass, r fixed). A never-observed target DoF's noise is chosen by the log score.
+
+The band of the observed DoFs (``criterion`` "split" or "mean")
+----------------------------------------------------------------
+kappa chosen by the mean's error no longer sets the band, and the observed target DoFs have no
+noise of their own to widen it. Their predicted variance V (eq. 24 with r_d) is multiplied by one
+factor c (`ProMP.predict_var_scale_`, the record's "band_scale"): with c_if = 1/n_if sum_{k, d}
+e_ikd^2 / V_ikd, the mean ratio of squared error to predicted variance of held-out prefix
+(i, f) on those DoFs, c = exp(mean_{i,f} log c_if), the geometric mean over the prefixes. It is
+the band of the typical held-out prefix, counted as M counts the mean's errors (one error scale
+per prefix, each prefix alike): the pooled log-score factor (the arithmetic mean of the ratios)
+is decided by the few prefixes whose phase posterior flips, as the log score's kappa is, and
+overcovers every other prediction. The factor is applied only when inference uses the
+calibrated values (a caller's own ``noise_var`` or ``prior_strength`` predicts without it).
 
 Sharp phase posteriors: grid refinement
 ---------------------------------------
@@ -165,7 +193,7 @@ __all__ = ["CalibrationWarning", "TooFewDemosError", "phase_grid", "weight_momen
            "MAX_FOLDS", "N_GRID", "CRITERIA"]
 
 LOG2PI = float(np.log(2.0 * np.pi))
-CRITERIA = ("log", "mean")
+CRITERIA = ("log", "mean", "split")
 BAND_COVERAGE = 0.9545  # P(|x| <= 2 sd) of a Gaussian: the +-2 sd band's nominal coverage  # what the calibration maximises (see the module docstring)
 MAX_FOLDS = 20  # held-out demos evaluated (evenly spaced) when there are more demos
 MAX_ROWS = 100  # scored rows per held-out prefix (evenly spaced over the predicted rows)
@@ -381,6 +409,24 @@ def prefix_log_mse(pred, v_t: np.ndarray, n_pred: int) -> np.ndarray:
     return tot / max(n_pred, 1) * len(pred)
 
 
+def band_factor(pred, cols, nt: np.ndarray) -> float:
+    """The factor c on the predicted variance of the target columns ``cols`` (see "The band of the
+    observed DoFs" in the module docstring): c = exp(mean_p log c_p) over the held-out prefixes p
+    with entries in those columns, c_p = mean over them of e^2 / (A + nt), the geometric mean of
+    the prefixes' ratios of squared error to predicted variance (1 without such entries).
+
+    ``pred``: per held-out demo a list of (e2, A, tg) per prefix, (R, nT) each: squared errors,
+    predicted variances without the noise, and which entries are scored; ``nt`` (nT,) the noise."""
+    logs = []
+    for res in pred:
+        for e2, A, tg in res:
+            t = tg[:, cols]
+            if t.any():
+                ratio = e2[:, cols][t] / (A[:, cols] + nt[cols])[t]
+                logs.append(math.log(max(float(np.mean(ratio)), MSE_FLOOR)))
+    return math.exp(float(np.mean(logs))) if logs else 1.0
+
+
 def _block_idx(dims, N):
     return np.concatenate([d * N + np.arange(N) for d in dims])
 
@@ -428,10 +474,12 @@ def calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_f
     setup : dict or None, a cache of the held-out demos' phase grids and grid statistics, shared
         by calls on the same demos, alphas, basis, ``dims`` and ``target_dims`` (`ProMP.fit`'s two
         passes); they depend on none of the moments
-    criterion : "log" (default) or "mean": what the searched values (the observed DoFs' noise
-        and kappa) maximise: the Gaussian log score of the target entries, or minus their squared
-        error from the predicted mean in units of v_d (see "The criterion for an application
-        that uses the mean" in the module docstring); the never-observed target DoFs' noise is
+    criterion : "log" (default here), "mean" or "split": what the searched values (the observed
+        DoFs' noise and kappa) maximise: the Gaussian log score of the target entries, or the log
+        score of their errors from the predicted mean with one error variance per held-out prefix
+        (see "The criterion for an application that uses the mean" in the module docstring);
+        "split": kappa by "mean" when ``noise_fixed`` is given, else both by "log" (`ProMP.fit`'s
+        default, see "The default of `ProMP.fit`"); the never-observed target DoFs' noise is
         chosen by the log score, or with "mean" for the band's nominal held-out coverage
 
     Returns
@@ -441,7 +489,9 @@ def calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_f
     "target_dims", "log10_s", "log10_s_dof", "log10_kappa", "edge", "criterion", "coverage" (the
     share of held-out target entries inside the chosen values' +-2 sd band); with
     ``criterion="mean"`` "score" is minus the mean squared error per predicted value (units of
-    v_d) and "log_score" the log score of the chosen values.
+    v_d) and "log_score" the log score of the chosen values ("score_criterion": the criterion
+    of the last search stage, whose value "score" is); "band_scale" (float) the factor on the
+    predicted variance of the DoFs "band_dims" (the observed target DoFs; none under "log").
     """
     K = len(demos)
     if K < 3:
@@ -702,18 +752,27 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
             out[d] = float(PROFILE_DECADES[int(np.argmax(tot))])
         return out
 
-    def coverage(pred, nt):
-        """Share of the held-out target entries inside the predicted +-2 sd band, target noise nt."""
-        inside = sum(float(np.sum((e2 <= 4.0 * (A + nt)) & tg)) for res in pred for e2, A, tg in res)
+    def coverage(pred, nt, scale=1.0):
+        """Share of the held-out target entries inside the predicted +-2 sd band, target noise nt,
+        predicted variance times ``scale`` (nT,)."""
+        inside = sum(float(np.sum((e2 <= 4.0 * scale * (A + nt)) & tg)) for res in pred for e2, A, tg in res)
         return inside / max(n_pred, 1)
+
+    def band_scale(pred, nt):
+        """`band_factor` of the observed target DoFs; 1 when no searched value was chosen by the
+        mean's criterion, or without such DoFs."""
+        if "mean" not in crit_of.values() or not obs_cols:
+            return 1.0
+        return band_factor(pred, obs_cols, nt)
 
     def noise_of(ls, fac):
         noise = noise_fixed.copy() if noise_fixed is not None else v * 10.0 ** (ls + fac)
         return noise
 
-    def score(noise, kappa):
-        """Mean Gaussian log score of the held-out entries under the predictions (eq. 19-26); the
-        never-observed target DoFs' noise is profiled (returned in prof_ls)."""
+    def score(noise, kappa, crit):
+        """Per held-out demo, the criterion ``crit`` ("log": the Gaussian log score of the held-out
+        entries under the predictions, eq. 19-26; "mean": `prefix_log_mse`); the never-observed
+        target DoFs' noise is profiled (returned in prof_ls)."""
         no = np.ascontiguousarray(noise[list(dims)])
         pred = predictions(no, kappa)
         noise = noise.copy()
@@ -722,7 +781,7 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
             for d, l in pl.items():
                 noise[d] = v[d] * 10.0 ** l
             prof_ls[(float(kappa), no.tobytes())] = pl
-        if criterion == "mean":
+        if crit == "mean":
             return per_fold_mean(pred), noise
         return per_fold(pred, noise[list(tdims)]), noise
 
@@ -730,21 +789,45 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
     results = {}
 
     folds_of = {}
+    best_noise = {}
+    # the criterion of each searched quantity; under "split" (see the module docstring) the noise
+    # and kappa by the log score while the noise is searched, kappa alone by the mean's error once
+    # the noise is fixed (`ProMP.fit`'s second pass)
+    k_crit = "mean" if criterion == "mean" or (criterion == "split" and noise_fixed is not None) else "log"
+    crit_of = {"s": "mean" if criterion == "mean" else "log", "k": k_crit}
+    cur = crit_of["s"]
+
+    def stage(kind):
+        """Search ``kind`` ("s" or "k") next: under another criterion than the last stage's, the
+        best so far is forgotten (a conditional maximum under the new criterion, from the
+        current point)."""
+        nonlocal best, cur
+        if crit_of[kind] != cur:
+            cur = crit_of[kind]
+            if best is not None:
+                _, ls, lk, fac, _, _ = best
+                best = None
+                consider(ls, lk, fac)
 
     def consider(ls, lk, fac, guard=False):
-        """Score a candidate; it becomes the best if it scores higher (with ``guard``: higher by
-        more than the standard error of the per-fold differences, the one-standard-error rule)."""
+        """Score a candidate under the current criterion; it becomes the best if it scores higher
+        (with ``guard``: higher by more than the standard error of the per-fold differences, the
+        one-standard-error rule)."""
         nonlocal best
-        key = (round(ls, 6), round(lk, 6), tuple(np.round(fac, 6)))
+        key = (round(ls, 6), round(lk, 6), tuple(np.round(fac, 6)), cur)
         if key in results:
-            return results[key]
+            val = results[key]
+            if best is None:
+                best = (val, ls, lk, fac.copy(), key, best_noise[key])
+            return val
         kappa = kappa_fixed if kappa_fixed is not None else 10.0 ** lk
-        per, noise = score(noise_of(ls, fac), kappa)
+        per, noise = score(noise_of(ls, fac), kappa, cur)
         val = float(np.mean(per))
         if not np.isfinite(val):
             val = -np.inf
         results[key] = val
         folds_of[key] = per
+        best_noise[key] = noise
         better = best is None or val > best[0]
         if better and guard and np.isfinite(val):
             d = per - folds_of[best[4]]
@@ -773,6 +856,7 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
                 j += step
 
     def sweep_s(lk):
+        stage("s")
         if search_s and search == "climb":
             climb(S_DECADES, best[1] if best is not None else ls_start, lambda x: consider(x, lk, fac0))
         elif search_s:
@@ -783,6 +867,7 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
         return best[1]
 
     def sweep_k(ls):
+        stage("k")
         if kappa_fixed is None and search == "climb":
             climb(KAPPA_DECADES, best[2] if best is not None else lk_start, lambda x: consider(ls, x, fac0))
         elif kappa_fixed is None:
@@ -804,16 +889,19 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
                     f"1e{KAPPA_DECADES[-1]:+.0f})")
     # 2. half-decade refinement, one coordinate at a time
     if search_s:
+        stage("s")
         ls0, lk0 = best[1], best[2]
         for step in (-0.5, 0.5):
             consider(ls0 + step, lk0, fac0)
     if kappa_fixed is None:
+        stage("k")
         ls0, lk0 = best[1], best[2]
         for step in (-0.5, 0.5):
             consider(ls0, lk0 + step, fac0)
     # 3. per-DoF noise factors (of the DoFs not profiled), coordinate ascent in half decades
     free = [d for d in range(D) if d not in prof]
     if search_s and len(free) > 1:
+        stage("s")
         _, ls, lk, fac, _, _ = best
         for _ in range(2 if search == "sweep" else 1):
             moved = False
@@ -842,10 +930,14 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
                       + f" (noise_var {np.array2string(noise, precision=3)}, kappa {kappa:.3g})",
                       CalibrationWarning, stacklevel=3)
     pred = predictions(np.ascontiguousarray(noise[list(dims)]), kappa)
-    log_score = float(val) if criterion == "log" else float(np.mean(per_fold(pred, noise[list(tdims)])))
-    band = coverage(pred, noise[list(tdims)])
+    log_score = float(val) if cur == "log" else float(np.mean(per_fold(pred, noise[list(tdims)])))
+    scale = band_scale(pred, noise[list(tdims)])
+    col_scale = np.ones(nT)
+    col_scale[obs_cols] = scale
+    band = coverage(pred, noise[list(tdims)], col_scale)
     return {"noise_var": noise, "prior_strength": kappa, "score": float(val), "log_score": log_score,
-            "coverage": band,
+            "score_criterion": cur, "coverage": band, "band_scale": scale,
+            "band_dims": [tdims[j] for j in obs_cols] if scale != 1.0 else [],
             "criterion": criterion, "n_evals": n_evals,
             "seconds": time.perf_counter() - t0, "folds": [int(i) for i in folds],
             "fractions": [list(f) for f in fr_of] if len(set(fr_of)) > 1 else list(fr_of[0]),
@@ -854,4 +946,5 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
             "log10_s_dof": [float(x) for x in ls_dof] if (search_s or prof) else None,
             "log10_kappa": float(lk) if kappa_fixed is None else None, "edge": edge,
             "noise_at_floor": floor, "search": search,
-            "trace": [[k[0], k[1], list(k[2]), v] for k, v in results.items()]}
+            "trace": [[k[0], k[1], list(k[2]), v] + ([k[3]] if criterion == "split" else [])
+                      for k, v in results.items()]}

@@ -289,6 +289,11 @@ class OnlinePredictor:
         # the observation model of inference: per-DoF noise (D,) and the weight prior (the
         # calibrated ones of `ProMP.fit` unless the caller chose others, see `ProMP._inference`)
         self._noise = model.predict_noise_var_ if noise_var is None else noise_var
+        # the calibrated factor on the predicted variance of the observed target DoFs (None: 1),
+        # for the calibrated observation model only
+        vs = getattr(model, "predict_var_scale_", None)
+        self._vscale = vs if (noise_var is None and prior_key is None and vs is not None
+                              and np.any(vs != 1.0)) else None
         self.dims = dims
         self.dt = float(dt)
         self.alphas = alphas
@@ -754,6 +759,8 @@ class OnlinePredictor:
         Q = np.matmul(P, blocks.transpose(0, 2, 1, 3).reshape(Sa, N, no * N)).reshape(Sa, R, no, N)
         vars_ = np.maximum(np.einsum("srpn,srn->srp", Q, P), 0.0)  # eq. (26) without the noise
         var = np.einsum("s,srd->rd", w, vars_ + dev * dev) + noise_out  # eq. (24) diagonal
+        if self._vscale is not None:
+            var *= self._vscale[list(out)]
         return mean, var
 
     def _moments_cov(self, vias, out, act, w, T_eff):
@@ -785,6 +792,10 @@ class OnlinePredictor:
         C = np.einsum("stn,sdnem,stm->stde", Psi, Sig_oo, Psi)
         C = np.einsum("s,stde->tde", w, C + dev[:, :, :, None] * dev[:, :, None, :])
         C = symmetrize(C) + np.diag(noise_out)[None]
+        if self._vscale is not None:
+            sc = self._vscale[list(out)]
+            var *= sc
+            C *= np.sqrt(np.outer(sc, sc))[None]
         return mean, var, C
 
     def _apply_via(self, vias, U, act, mu_U, Sig):

@@ -123,6 +123,9 @@ class ProMP:
         for MultiPhase EM eq. (17)-(18)
     predict_noise_var_ : (D,) the noise inference assumes (calibrated; = noise_var_ or the given
         noise_var when not calibrated)
+    predict_var_scale_ : (D,) factor on the predicted variance of each DoF (calibrated for the
+        observed target DoFs under ``calibrate_criterion`` "split" or "mean", else 1; see
+        `handover_sim.promp.calibrate`); applied when inference uses the calibrated values
     prior_strength_ : float or None, calibrated kappa of inference (None: Sigma_w_ as fitted)
     mu_w_predict_ : (D N,), Sigma_w_predict_ : (D N, D N) the weight mean and covariance inference
         uses (refitted under the calibrated noise, see `fit`)
@@ -270,7 +273,7 @@ class ProMP:
             calibrate_fractions=(0.3, 0.5, 0.7), calibrate_target_dims=None,
             calibrate_refine: int = 0, calibrate_search: str = "sweep",
             calibrate_max_folds: int = calib.MAX_FOLDS, calibrate_loo="shared",
-            calibrate_criterion: str = "log") -> "ProMP":
+            calibrate_criterion: str = "split") -> "ProMP":
         """Learn mu_w, Sigma_w, sigma_d^2 and the phase distribution from demos.
 
         Parameters
@@ -304,11 +307,14 @@ class ProMP:
             priors: those of the EM on all demos (the held-out demo's own removed), of the fit
             repeated on the other K - 1 demos (K more EMs), or of n EM iterations on them
             warm-started at the EM on all demos (see `calibrate`)
-        calibrate_criterion : "log" (default) or "mean", what the noise of the observed DoFs and
-            kappa maximise: the held-out log score of the target entries, or the log score of their
-            errors from the predicted mean with one error variance per held-out prefix, profiled
-            out (for an application that uses the mean of DoFs it never observes, e.g. a robot's
-            joints predicted from a person's wrist; see `calibrate`)
+        calibrate_criterion : "split" (default), "log" or "mean", what the noise of the observed
+            DoFs and kappa maximise: "log" the held-out log score of the target entries; "mean"
+            the log score of their errors from the predicted mean with one error variance per
+            held-out prefix, profiled out (for an application that uses the mean of DoFs it never
+            observes, e.g. a robot's joints predicted from a person's wrist); "split" the noise by
+            the log score and kappa by the mean's. Under "split" and "mean" the observed target
+            DoFs' predicted variance gets a calibrated factor (`predict_var_scale_`; see
+            `handover_sim.promp.calibrate`)
 
         Returns
         -------
@@ -619,6 +625,7 @@ class ProMP:
                   "prior_strength_": self.prior_strength_, "phase_sampling_": self.phase_sampling_,
                   "calibration_": self.calibration_}
         arrays = {k: getattr(self, k) for k in self._ARRAYS + self._ARRAYS_V2}
+        arrays["predict_var_scale_"] = self.predict_var_scale_
         if self.weight_scatter_ is not None:
             arrays["weight_scatter_"] = self.weight_scatter_
         with atomic_path(path) as tmp, open(tmp, "wb") as f:
@@ -661,8 +668,9 @@ class ProMP:
             shapes = {"mu_w_": (D * N,), "Sigma_w_": (D * N, D * N), "noise_var_": (D,),
                       "mu_alpha_": (P,), "Sigma_alpha_": (P, P), "cov_prior_target_": (D,),
                       "predict_noise_var_": (D,), "Sigma_w_predict_": (D * N, D * N),
-                      "weight_scatter_": (D * N, D * N), "mu_w_predict_": (D * N,)}
-            opt = tuple(k for k in ("weight_scatter_", "mu_w_predict_") if version >= 2 and k in data)
+                      "weight_scatter_": (D * N, D * N), "mu_w_predict_": (D * N,), "predict_var_scale_": (D,)}
+            opt = tuple(k for k in ("weight_scatter_", "mu_w_predict_", "predict_var_scale_")
+                        if version >= 2 and k in data)
             for k in need + opt:
                 a = np.asarray(data[k], dtype=float)
                 if k in shapes and a.shape != shapes[k]:
@@ -694,6 +702,10 @@ class ProMP:
                 m.weight_scatter_ = None
             if "mu_w_predict_" not in opt:  # version 1, or 2 before the refit under the calibrated noise
                 m.mu_w_predict_ = m.mu_w_
+            if "predict_var_scale_" not in opt:  # written before the band's calibration existed
+                m.predict_var_scale_ = np.ones(D)
+            elif np.any(m.predict_var_scale_ <= 0):
+                raise FileFormatError(f"{path!r}: predict_var_scale_ must be > 0, got {m.predict_var_scale_}")
         except FileFormatError:
             raise
         except (KeyError, TypeError, ValueError, json.JSONDecodeError) as e:

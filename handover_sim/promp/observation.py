@@ -81,6 +81,7 @@ def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims
     `mu_w_predict_`, `Sigma_w_predict_` and `weight_scatter_` are those of step 2-3.
     """
     model.predict_noise_var_ = model.noise_var_.copy()
+    model.predict_var_scale_ = np.ones(model.n_dofs)
     model.mu_w_predict_ = model.mu_w_
     model.Sigma_w_predict_ = model.Sigma_w_
     model.prior_strength_ = None
@@ -137,7 +138,8 @@ def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims
                                    kappa_start=rec["prior_strength"] if search == "climb" else None, **kw)
             r = np.asarray(rec2["noise_var"], dtype=float)
             rec["trace_refit"] = rec2["trace"]
-            for k in ("prior_strength", "score", "log_score", "coverage", "log10_kappa", "edge"):
+            for k in ("prior_strength", "score", "log_score", "score_criterion", "coverage", "band_scale",
+                      "band_dims", "log10_kappa", "edge"):
                 rec[k] = rec2[k] if k != "edge" else rec[k] + rec2[k]
             if never:
                 rec["log10_s_dof"] = rec2["log10_s_dof"]
@@ -146,6 +148,7 @@ def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims
     model.weight_scatter_ = calib.scatter(mus, covs)
     model.mu_w_predict_ = np.asarray(mu_p, dtype=float)
     model.predict_noise_var_ = r
+    model.predict_var_scale_[list(rec["band_dims"])] = float(rec["band_scale"])
     if model.cov_prior is None:
         model.prior_strength_ = float(rec["prior_strength"])
         model.Sigma_w_predict_ = calib.shrunk(model.weight_scatter_, model.cov_prior_target_, len(Ys),

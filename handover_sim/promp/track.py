@@ -176,6 +176,7 @@ class PhaseTracker:
         # `ProMP.fit`, else the EM's values)
         mu, Sigma = model.mu_w_predict_, model.Sigma_w_predict_
         self._noise = np.asarray(model.predict_noise_var_, float)
+        self._vscale = np.asarray(getattr(model, "predict_var_scale_", np.ones(D)), float)  # band factor
         self._mu = mu
         self._mu_o = mu[oi]
         self._S_oo = Sigma[np.ix_(oi, oi)]
@@ -492,7 +493,7 @@ class PhaseTracker:
             v1 = np.einsum("sio,sio->si", np.matmul(V, self._C), V).reshape(S, R, nu)
             dev = means - mean[None]
             var = np.einsum("s,srd->rd", w, np.maximum(v0 + v1, 0.0) + dev * dev)  # eq. (24)
-            var_full[:, list(out)] = var + self._noise[list(out)]
+            var_full[:, list(out)] = (var + self._noise[list(out)]) * self._vscale[list(out)]
         return TrackPrediction(steps=st, t=st * dt, z_mean=z_mean, z_var=z_var, mean=mean_full,
                                var=var_full)
 
