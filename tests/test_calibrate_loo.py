@@ -266,16 +266,25 @@ def test_split_chooses_the_noise_as_log_does_and_then_kappa_for_the_mean(monkeyp
     np.testing.assert_allclose(p.var, c * pe.var, rtol=1e-12)
 
 
-def test_the_band_factor_is_the_geometric_mean_of_the_prefixes_error_ratios():
-    """Two held-out prefixes whose squared errors are 4x and 1x their predicted variance give a
-    factor of 2 (the pooled log-score factor would be 2.5, decided by the worse prefix); masked
-    entries and other columns do not count, and the noise adds to the predicted variance."""
+def test_the_band_factor_maximises_the_held_out_log_score_of_the_band():
+    """Two held-out prefixes whose squared errors are 4x and 1x their predicted variance (two
+    entries each) give the factor 2.5, the mean ratio, which maximises the Gaussian log score
+    sum -1/2 (log(c V) + e^2 / (c V)) over c; masked entries and other columns do not count, and
+    the noise adds to the predicted variance."""
     A = np.full((3, 2), 0.5)
     nt = np.array([0.5, 7.0])  # predicted variance 1 in column 0
     tg = np.array([[True, True], [True, True], [False, True]])
     bad = np.array([[4.0, 1e6], [4.0, 1e6], [1e6, 1e6]])  # the masked row and column 1 are ignored
     good = np.array([[1.0, 0.0], [1.0, 0.0], [1e6, 0.0]])
-    assert calib.band_factor([[(bad, A, tg)], [(good, A, tg)]], [0], nt) == pytest.approx(2.0)
+    pred = [[(bad, A, tg)], [(good, A, tg)]]
+    c = calib.band_factor(pred, [0], nt)
+    assert c == pytest.approx(2.5)
+    e = np.array([4.0, 4.0, 1.0, 1.0])
+
+    def log_score(x):
+        return float(np.sum(-0.5 * (np.log(x) + e / x)))
+
+    assert log_score(c) > max(log_score(0.99 * c), log_score(1.01 * c))
     assert calib.band_factor([[(bad, A, tg), (bad, A, tg)]], [0], nt) == pytest.approx(4.0)
     no_entries = np.zeros((3, 2), dtype=bool)
     assert calib.band_factor([[(bad, A, no_entries)]], [0], nt) == 1.0

@@ -102,14 +102,12 @@ The band of the observed DoFs (``criterion`` "split" or "mean")
 ----------------------------------------------------------------
 kappa chosen by the mean's error no longer sets the band, and the observed target DoFs have no
 noise of their own to widen it. Their predicted variance V (eq. 24 with r_d) is multiplied by one
-factor c (`ProMP.predict_var_scale_`, the record's "band_scale"): with c_if = 1/n_if sum_{k, d}
-e_ikd^2 / V_ikd, the mean ratio of squared error to predicted variance of held-out prefix
-(i, f) on those DoFs, c = exp(mean_{i,f} log c_if), the geometric mean over the prefixes. It is
-the band of the typical held-out prefix, counted as M counts the mean's errors (one error scale
-per prefix, each prefix alike): the pooled log-score factor (the arithmetic mean of the ratios)
-is decided by the few prefixes whose phase posterior flips, as the log score's kappa is, and
-overcovers every other prediction. The factor is applied only when inference uses the
-calibrated values (a caller's own ``noise_var`` or ``prior_strength`` predicts without it).
+factor c (`ProMP.predict_var_scale_`, the record's "band_scale"), the one that maximises the
+held-out log score of their entries given the predictions: c = mean_{i,f,k,d} e_ikd^2 / V_ikd,
+the mean ratio of squared error to predicted variance (`band_factor`). The noise and kappa stay
+those of the search: c only rescales the band, and it is 1 when both were chosen by the log
+score. The factor is applied only when inference uses the calibrated values (a caller's own
+``noise_var`` or ``prior_strength`` predicts without it).
 
 Sharp phase posteriors: grid refinement
 ---------------------------------------
@@ -411,20 +409,19 @@ def prefix_log_mse(pred, v_t: np.ndarray, n_pred: int) -> np.ndarray:
 
 def band_factor(pred, cols, nt: np.ndarray) -> float:
     """The factor c on the predicted variance of the target columns ``cols`` (see "The band of the
-    observed DoFs" in the module docstring): c = exp(mean_p log c_p) over the held-out prefixes p
-    with entries in those columns, c_p = mean over them of e^2 / (A + nt), the geometric mean of
-    the prefixes' ratios of squared error to predicted variance (1 without such entries).
+    observed DoFs" in the module docstring): the mean over the held-out entries of those columns
+    of e^2 / (A + nt), the ratio of squared error to predicted variance, which maximises their
+    Gaussian log score over c (1 without such entries; at least MSE_FLOOR).
 
     ``pred``: per held-out demo a list of (e2, A, tg) per prefix, (R, nT) each: squared errors,
     predicted variances without the noise, and which entries are scored; ``nt`` (nT,) the noise."""
-    logs = []
+    tot, n = 0.0, 0
     for res in pred:
         for e2, A, tg in res:
             t = tg[:, cols]
-            if t.any():
-                ratio = e2[:, cols][t] / (A[:, cols] + nt[cols])[t]
-                logs.append(math.log(max(float(np.mean(ratio)), MSE_FLOOR)))
-    return math.exp(float(np.mean(logs))) if logs else 1.0
+            tot += float(np.sum(e2[:, cols][t] / (A[:, cols] + nt[cols])[t]))
+            n += int(t.sum())
+    return max(tot / n, MSE_FLOOR) if n else 1.0
 
 
 def _block_idx(dims, N):
