@@ -103,6 +103,21 @@ def test_edge_of_range_warns_with_the_values(monkeypatch):
     assert m.calibration_["edge"]
 
 
+def test_kappa_at_its_floor_is_the_limit_of_no_prior_not_an_edge(monkeypatch):
+    """On this set both passes choose the lowest kappa decade, where the criterion has converged
+    (Sigma(kappa) -> S as kappa -> 0): no warning, recorded as kappa_at_floor. A range whose lowest
+    decade (0.1) still gains more than the criterion's standard error warns with the values."""
+    demos = _demos(12, 3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", CalibrationWarning)
+        m = ProMP(2, n_basis=6).fit(demos, DT)
+    assert m.prior_strength_ < 1e-6 and m.calibration_["kappa_at_floor"] and not m.calibration_["edge"]
+    monkeypatch.setattr(calib, "KAPPA_DECADES", np.array([-1.0, 0.0, 1.0, 2.0]))
+    with pytest.warns(CalibrationWarning, match=r"edge of its search range: prior strength kappa = 1e-1"):
+        m = ProMP(2, n_basis=6).fit(demos, DT)
+    assert not m.calibration_["kappa_at_floor"]
+
+
 def test_save_load_round_trip_and_version_1_files(tmp_path):
     demos = _demos(5)
     with warnings.catch_warnings():

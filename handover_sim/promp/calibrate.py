@@ -155,7 +155,11 @@ Search
    decades from the shared value); a step is taken only if it raises the score by more than the
    standard error of its per-held-out-demo differences (the one-standard-error rule: D - 1 more
    free values must earn their place, else the shared factor stands).
-A choice on the edge of range 1 raises `CalibrationWarning` naming the values.
+A choice on the edge of range 1 raises `CalibrationWarning` naming the values, except kappa at its
+lowest decade when the criterion has converged there (the step down from the next decade gains
+less than the criterion's standard error over the held-out demos): Sigma(kappa) tends to the
+moments S as kappa -> 0, so that is the limit of no prior, not an edge of the search (recorded as
+``kappa_at_floor``).
 
 The refit (`ProMP.fit`, after this search)
 ------------------------------------------
@@ -874,6 +878,20 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
             consider(ls, lk_start, fac0)
         return best[2]
 
+    def _flat_below(b):
+        """At the lowest kappa decade, has the kappa criterion converged? Sigma(kappa) tends to S as
+        kappa -> 0 (linearly in kappa), so the criterion's gain per decade shrinks about tenfold
+        per decade there; the lowest decade counts as the limit kappa -> 0, not as the edge of
+        the range, when the step to it from the next decade up gains less than the criterion's
+        own standard error (the spread of its per-held-out-demo values / sqrt(their number))."""
+        _, ls_b, lk_b, fac_b, _, _ = b
+        key = lambda lk: (round(ls_b, 6), round(lk, 6), tuple(np.round(fac_b, 6)), crit_of["k"])
+        lo, up = key(lk_b), key(lk_b + 1.0)
+        if lo not in folds_of or up not in folds_of or folds_of[lo].size < 2:
+            return False
+        gain = float(np.mean(folds_of[lo]) - np.mean(folds_of[up]))
+        return gain <= float(np.std(folds_of[lo], ddof=1)) / math.sqrt(folds_of[lo].size)
+
     # 1. coordinate sweeps over decades: s at kappa = 1, kappa at that s, s again at that kappa
     ls = sweep_s(lk_start)
     lk = sweep_k(ls)
@@ -881,7 +899,8 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
     edge = []
     if search_s and best[1] in (S_DECADES[0], S_DECADES[-1]):
         edge.append(f"noise factor s = 1e{best[1]:+.0f} (range 1e{S_DECADES[0]:+.0f}..1e{S_DECADES[-1]:+.0f})")
-    if kappa_fixed is None and best[2] in (KAPPA_DECADES[0], KAPPA_DECADES[-1]):
+    kappa_floor = kappa_fixed is None and best[2] == KAPPA_DECADES[0] and _flat_below(best)
+    if kappa_fixed is None and best[2] in (KAPPA_DECADES[0], KAPPA_DECADES[-1]) and not kappa_floor:
         edge.append(f"prior strength kappa = 1e{best[2]:+.0f} (range 1e{KAPPA_DECADES[0]:+.0f}.."
                     f"1e{KAPPA_DECADES[-1]:+.0f})")
     # 2. half-decade refinement, one coordinate at a time
@@ -942,6 +961,6 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
             "log10_s": float(ls) if search_s else None,
             "log10_s_dof": [float(x) for x in ls_dof] if (search_s or prof) else None,
             "log10_kappa": float(lk) if kappa_fixed is None else None, "edge": edge,
-            "noise_at_floor": floor, "search": search,
+            "noise_at_floor": floor, "kappa_at_floor": bool(kappa_floor), "search": search,
             "trace": [[k[0], k[1], list(k[2]), v] + ([k[3]] if criterion == "split" else [])
                       for k, v in results.items()]}

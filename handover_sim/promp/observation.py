@@ -139,7 +139,7 @@ def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims
             r = np.asarray(rec2["noise_var"], dtype=float)
             rec["trace_refit"] = rec2["trace"]
             for k in ("prior_strength", "score", "log_score", "score_criterion", "coverage", "band_scale",
-                      "band_dims", "log10_kappa", "edge"):
+                      "band_dims", "log10_kappa", "kappa_at_floor", "edge"):
                 rec[k] = rec2[k] if k != "edge" else rec[k] + rec2[k]
             if never:
                 rec["log10_s_dof"] = rec2["log10_s_dof"]
