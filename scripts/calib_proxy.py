@@ -101,6 +101,9 @@ def main(argv=None):
                     help="also fit with these calibrate_criterion values (the default is 'split'; 'mean' "
                          "is the handover's) and evaluate them")
     ap.add_argument("--criterion-mean", action="store_true", help="the same as --criteria mean")
+    ap.add_argument("--refine", type=int, default=0,
+                    help="also fit with calibrate_refine=R and predict with refine=R (the calibration "
+                         "integrates the phase as the prediction does)")
     ap.add_argument("--repeat", type=int, default=1,
                     help="time each fit this many times (alternating) and report the least CPU time")
     args = ap.parse_args(argv)
@@ -134,6 +137,11 @@ def main(argv=None):
                 warnings.simplefilter("ignore")
                 others[crit] = ProMP(2, n_basis=20).fit(train, DT, calibrate_criterion=crit)
             todo = todo + [(f"calibrate_criterion='{crit}'", others[crit], {})]
+        if args.refine > 0:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                mr = ProMP(2, n_basis=20).fit(train, DT, calibrate_refine=args.refine)
+            todo = todo + [(f"calibrate_refine={args.refine}, refine={args.refine}", mr, {"refine": args.refine})]
         for name, model, kw in todo:
             model = conds[3][1] if model is None else model
             ae, rmse, cv = evaluate(model, test, **kw)
