@@ -182,7 +182,7 @@ def test_batched_posteriors_match_one_prefix_at_a_time_and_the_fallback(monkeypa
         np.testing.assert_allclose(ll[i], ll1[0], rtol=1e-12)
         np.testing.assert_allclose(np.tril(Ls[i]), np.tril(L1[0]), rtol=1e-12, atol=1e-14)
     real = calib._potrf
-    monkeypatch.setattr(calib, "_potrf", lambda a, **kw: (a, 1))  # every factorisation fails: the fallback
+    monkeypatch.setattr(calib, "_potrf", lambda a: np.ones(a.shape[0], dtype=int))  # every one fails: the fallback
     ll2, Ls2 = calib._posteriors(np.stack(Lams), np.array(lds), *stack, noise)
     np.testing.assert_allclose(ll2, ll, rtol=1e-12)
     for a, b in zip(Ls2, Ls):

@@ -149,6 +149,7 @@ Fewer than 3 demos: `TooFewDemosError` (leave-one-out needs >= 2 demos for each 
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 import warnings
@@ -157,7 +158,7 @@ import numpy as np
 from scipy.linalg import lapack, solve_triangular
 
 from handover_sim.errors import InvalidInputError, UnknownNameError
-from handover_sim.promp import learn
+from handover_sim.promp import _lapack, learn
 from handover_sim.promp._threads import single_blas_thread
 from handover_sim.promp.gaussian import chol, inv_from_chol, logdet_from_chol, symmetrize
 
@@ -178,7 +179,7 @@ MSE_FLOOR = 1e-12  # (units of v_d) a prefix predicted exactly does not score +i
 PRUNE = 1e-10  # posterior mass of the phase grid left out of the predictive moments
 REFINE_CACHE = 6  # refined phase grids (with their statistics) kept per held-out prefix
 CHUNK = 48  # posterior precisions built per chunk (small enough to stay in cache)
-_potrf = lapack.dpotrf  # looked up once: the hot loop calls it per matrix
+_potrf = _lapack.potrf_lower  # LAPACK dpotrf "L" in place on a column-major stack (info per matrix)
 
 
 class CalibrationWarning(RuntimeWarning):
@@ -286,27 +287,31 @@ def _posteriors(Lam, logdet_S, A, bm, r, n, noise, work=None, slot=0):
     precision, u = (b - A m) / noise and g > u^T P^-1 u is [[L, 0], [y^T, d]] with L L^T = P and
     y = L^-1 u, so the quadratic form of eq. (22) is sum_k r_k / noise_k - y^T y. g = 2 sum_k
     r_k / noise_k + 1 exceeds u^T P^-1 u (= sum_k r_k / noise_k minus that quadratic form, >= 0).
+    The bordered matrices are built in column-major order (`_lapack`'s layout) in the array that
+    keeps their factors, and factorised there in place (LAPACK dpotrf, "L").
     ``work``: a dict the caller keeps across calls, for the scratch arrays (fresh ones of this size
     cost page faults on every call); the factors are written to its array ``("L", slot)``, so that
     they stay valid until the next call with the same ``slot``.
-    Returns ll (B, G) and the B factors L (G, oN, oN)."""
+    Returns ll (B, G) and the B factors L (G, oN, oN): their lower triangles (the strict upper
+    triangles hold other values; `_kept_moments` reads the lower ones only).
+    """
     B, G, o, N = bm.shape
     oN = o * N
     ll = np.empty((B, G))
     Ls = []
     step = max(1, CHUNK // G)
     work = {} if work is None else work
-    shape = (min(step, B), G, oN + 1, oN + 1)
-    if work.get("P") is None or work["P"].shape[1:] != shape[1:] or work["P"].shape[0] < shape[0]:
-        work["P"] = np.empty(shape)
-        work["tmp"] = np.empty(shape[:2] + (N, N))
+    shape = (G, oN + 1, oN + 1)
+    if work.get("tmp") is None or work["tmp"].shape[1:] != (G, N, N) or work["tmp"].shape[0] < min(step, B):
+        work["tmp"] = np.empty((min(step, B), G, N, N))
     Lbuf = work.get(("L", slot))
-    if Lbuf is None or Lbuf.shape[1:] != shape[1:] or Lbuf.shape[0] < B:
-        work[("L", slot)] = np.empty((B,) + shape[1:])
+    if Lbuf is None or Lbuf.shape[1:] != shape or Lbuf.shape[0] < B:
+        work[("L", slot)] = np.empty((B,) + shape)
     for c0 in range(0, B, step):  # in chunks that stay in cache
         c1 = min(B, c0 + step)
-        P = work["P"][:c1 - c0]
         tmp = work["tmp"][:c1 - c0]
+        F = work[("L", slot)][c0:c1]  # (b, G, oN + 1, oN + 1): F[i, g] = the bordered matrix transposed
+        P = np.swapaxes(F, 2, 3)  # the bordered matrices, written through their transposes
         P[:, :, :oN, :oN] = Lam[c0:c1, None]
         for k in range(o):
             np.divide(A[c0:c1, :, k], noise[k], out=tmp)
@@ -315,19 +320,17 @@ def _posteriors(Lam, logdet_S, A, bm, r, n, noise, work=None, slot=0):
         rq = np.sum(r[c0:c1] / noise, axis=2)
         P[:, :, oN, :oN] = u  # the lower triangle only: Cholesky (LAPACK dpotrf, "L") reads no other
         P[:, :, oN, oN] = 2.0 * rq + 1.0
-        La = work[("L", slot)][c0:c1]
-        for i in range(c1 - c0):
-            for g in range(G):
-                # LAPACK dpotrf per matrix (a C-ordered matrix's lower triangle), faster than
-                # numpy's batched Cholesky on matrices of this size
-                f, info = _potrf(P[i, g], lower=1, clean=1)
-                if info == 0:
-                    La[i, g] = f
-                    continue
-                L1 = chol(P[i, g, :oN, :oN], what="posterior precision in calibration")  # jitter, warned
-                La[i, g, :oN, :oN] = L1
-                La[i, g, oN, :oN] = solve_triangular(L1, u[i, g], lower=True, check_finite=False)
-        L, y = La[:, :, :oN, :oN], La[:, :, oN, :oN]
+        flat = F.view()
+        flat.shape = (-1, oN + 1, oN + 1)  # a view of the chunk, never a copy
+        info = _potrf(flat)  # P[i, g] = its factor [[L, 0], [y^T, d]] in its lower triangle
+        for i, g in zip(*np.nonzero(info.reshape(c1 - c0, G))):
+            Pp = Lam[c0 + i].copy()  # the posterior precision again (as above): dpotrf overwrote it
+            for k in range(o):
+                Pp[k * N:(k + 1) * N, k * N:(k + 1) * N] += A[c0 + i, g, k] / noise[k]
+            L1 = chol(Pp, what="posterior precision in calibration")  # jitter, warned
+            P[i, g, :oN, :oN] = L1
+            P[i, g, oN, :oN] = solve_triangular(L1, u[i, g], lower=True, check_finite=False)
+        L, y = P[:, :, :oN, :oN], P[:, :, oN, :oN]
         quad = rq - np.sum(y * y, axis=2)
         logdet = np.sum(n[c0:c1] * np.log(noise), axis=1)[:, None] + logdet_S[c0:c1, None] + logdet_from_chol(L)
         ll[c0:c1] = -0.5 * (np.sum(n[c0:c1], axis=1)[:, None] * LOG2PI + logdet + quad)  # eq. (21)-(22)
@@ -338,21 +341,30 @@ def _posteriors(Lam, logdet_S, A, bm, r, n, noise, work=None, slot=0):
 def _kept_moments(L, keep, h0, b, noise, J):
     """J m (g, M) and Z^T (g, M, oN), Z = L^-1 J^T, at the grid points ``keep`` (g,), with m the
     posterior mean of the weights (eq. 13) and L (G, oN, oN) the Cholesky factors of their
-    posterior precisions P (eq. 12): J m = J P^-1 h = Z^T L^-1 h and J C J^T = Z^T Z with C = P^-1.
-    L^-1 by LAPACK's triangular inversion (dtrtri), then Z^T = J L^-T in one batched product.
+    posterior precisions P (eq. 12; only their lower triangles are read): J m = J P^-1 h =
+    Z^T L^-1 h and J C J^T = Z^T Z with C = P^-1.
+    L^-T by LAPACK's triangular inversion (dtrtri, "U", of L^T), then Z^T = J L^-T in one batched
+    product.
 
     h0 = Lam mu_o (oN,), b (G, o, N) of `_stats_grid`, noise (o,), J (M, oN)."""
     g = keep.size
     h = h0 + (b[keep] / noise[None, :, None]).reshape(g, -1)  # eq. (13)
-    LiT = np.empty((g,) + L[0].shape)
+    LiT = np.empty((g,) + L.shape[1:])
     for x, k in enumerate(keep):
-        inv, info = lapack.dtrtri(L[k].T, lower=0)  # (L^T)^-1 = L^-T
+        inv, info = lapack.dtrtri(L[k].T, lower=0)  # (L^T)^-1 = L^-T, from L^T's upper triangle
         if info != 0:
             raise np.linalg.LinAlgError(f"dtrtri failed (info {info}) on a posterior precision factor")
         LiT[x] = inv
+    np.copyto(LiT, 0.0, where=_strict_lower(LiT.shape[1]))  # dtrtri left the rest of L^T there
     Zt = np.matmul(J, LiT)  # (L^-1 J^T)^T
     Lh = np.einsum("gji,gj->gi", LiT, h)  # L^-1 h
     return np.einsum("gmk,gk->gm", Zt, Lh), Zt
+
+
+@functools.lru_cache(maxsize=8)
+def _strict_lower(n: int) -> np.ndarray:
+    """The mask (n, n) of an (n, n) matrix's strict lower triangle."""
+    return np.tril(np.ones((n, n), dtype=bool), -1)
 
 
 def _lse(x: np.ndarray) -> float:

@@ -1,0 +1,73 @@
+"""`promp._lapack`: scipy's LAPACK routines through their pointers give the f2py wrappers' bits."""
+
+import numpy as np
+import pytest
+from scipy.linalg import lapack
+
+from handover_sim.promp import _lapack
+
+
+def _spd_stack(rng, M, n):
+    X = rng.standard_normal((M, n, n + 3))
+    P = X @ np.swapaxes(X, 1, 2) / n
+    return P + np.triu(rng.standard_normal((M, n, n)), 1)  # other values above the diagonal: not read
+
+
+def _colmajor(P):
+    """A stack whose a[m] is the column-major storage of P[m] (a[m] = P[m]^T), C-contiguous."""
+    return np.swapaxes(P, 1, 2).copy()  # a fresh array, never a view of P
+
+
+def _same_bits(a, b):
+    return a.shape == b.shape and np.array_equal(np.ascontiguousarray(a).view(np.int64),
+                                                 np.ascontiguousarray(b).view(np.int64))
+
+
+@pytest.fixture(params=[True, False], ids=["pointers", "f2py"])
+def route(request, monkeypatch):
+    if request.param and not _lapack.USE_POINTERS:
+        pytest.skip("scipy.linalg.cython_lapack's pointers are not available")
+    monkeypatch.setattr(_lapack, "USE_POINTERS", request.param)
+    return request.param
+
+
+@pytest.mark.parametrize("n", [1, 7, 33, 61, 64, 121])
+def test_potrf_potri_trtri_give_the_wrappers_bits(route, n):
+    rng = np.random.default_rng(n)
+    P = _spd_stack(rng, 6, n)
+    a = _colmajor(P)
+    info = _lapack.potrf_lower(a)
+    assert not info.any()
+    for m in range(P.shape[0]):
+        ref, ref_info = lapack.dpotrf(P[m], lower=1, clean=1)
+        assert ref_info == 0 and _same_bits(np.tril(a[m].T), ref)
+    L = np.tril(np.swapaxes(a, 1, 2))  # the factors, upper triangles zero
+    # dpotri from the factor (as learn's EM: potri of the factor potrf returned)
+    b = _colmajor(L)
+    assert not _lapack.potri_lower(b).any()
+    for m in range(P.shape[0]):
+        ref = lapack.dpotri(L[m], lower=1)[0]
+        assert _same_bits(np.tril(b[m].T), np.tril(ref))
+    # dtrtri "U" of L^T (as the calibration's target moments)
+    c = L.copy()  # c[m] = L^T in column-major order
+    assert not _lapack.trtri_upper(c).any()
+    for m in range(P.shape[0]):
+        ref = lapack.dtrtri(L[m].T, lower=0)[0]
+        assert _same_bits(np.triu(c[m].T), ref)
+
+
+def test_potrf_reports_each_failure(route):
+    rng = np.random.default_rng(0)
+    P = _spd_stack(rng, 4, 10)
+    P[2, 4, 4] = -1.0  # leading minor 5 not positive definite
+    info = _lapack.potrf_lower(_colmajor(P))
+    assert info[2] == lapack.dpotrf(P[2], lower=1)[1] == 5
+    assert not np.delete(info, 2).any()
+
+
+def test_a_stack_in_another_layout_is_refused():
+    a = np.zeros((3, 5, 5))
+    with pytest.raises(ValueError, match="C-contiguous"):
+        _lapack.potrf_lower(np.swapaxes(a, 1, 2))
+    with pytest.raises(ValueError, match="float64"):
+        _lapack.potrf_lower(a.astype(np.float32))
