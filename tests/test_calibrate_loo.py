@@ -140,7 +140,7 @@ def test_posterior_moments_by_one_factorisation_match_a_direct_solve():
                                n[None], noise)
     ll = ll[0]
     sel = np.array([0, 2, 4])
-    Jm, Zt = calib._kept_moments(Ls[0], sel, Lam @ mu, b, noise, Jt.T)
+    Jm, Zt = calib._kept_moments(Ls[0][sel], sel, Lam @ mu, b, noise, Jt.T)
     Z = np.swapaxes(Zt, 1, 2)
     for k, g in enumerate(sel):
         P = Lam.copy()
@@ -160,7 +160,7 @@ def test_posterior_moments_by_one_factorisation_match_a_direct_solve():
 def test_batched_posteriors_match_one_prefix_at_a_time_and_the_fallback(monkeypatch):
     """`_posteriors` factorises many prefixes in chunks; each prefix's evidence and factors must not
     depend on the chunk it is in, nor on the fallback (`gaussian.chol` and a triangular solve)
-    taken when a bordered factorisation fails."""
+    taken when a bordered factorisation fails, and ``select`` returns the factors it names."""
     rng = np.random.default_rng(5)
     G, o, N, B = 4, 2, 3, 5
     terms, Lams, lds = [], [], []
@@ -180,13 +180,21 @@ def test_batched_posteriors_match_one_prefix_at_a_time_and_the_fallback(monkeypa
     for i in range(B):
         ll1, L1 = calib._posteriors(Lams[i][None], np.array([lds[i]]), *[x[i:i + 1] for x in stack], noise)
         np.testing.assert_allclose(ll[i], ll1[0], rtol=1e-12)
-        np.testing.assert_allclose(np.tril(Ls[i]), np.tril(L1[0]), rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(np.triu(Ls[i]), np.triu(L1[0]), rtol=1e-12, atol=1e-14)
+    # ``select``: only the factors asked for, the same bits as those of all points
+    asked = []
+    ll3, Ls3 = calib._posteriors(np.stack(Lams), np.array(lds), *stack, noise,
+                                 select=lambda b, llb: asked.append((b, llb.copy())) or (None if b == 1 else np.array([3, 0])))
+    assert np.array_equal(ll3, ll) and [b for b, _ in asked] == list(range(B))
+    assert all(np.array_equal(llb, ll[b]) for b, llb in asked)
+    for i in range(B):
+        assert Ls3[i] is None if i == 1 else np.array_equal(Ls3[i], Ls[i][[3, 0]])
     real = calib._potrf
     monkeypatch.setattr(calib, "_potrf", lambda a: np.ones(a.shape[0], dtype=int))  # every one fails: the fallback
     ll2, Ls2 = calib._posteriors(np.stack(Lams), np.array(lds), *stack, noise)
     np.testing.assert_allclose(ll2, ll, rtol=1e-12)
     for a, b in zip(Ls2, Ls):
-        np.testing.assert_allclose(np.tril(a), np.tril(b), rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(np.triu(a), np.triu(b), rtol=1e-12, atol=1e-14)
     assert real is not calib._potrf
 
 

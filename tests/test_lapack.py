@@ -54,6 +54,9 @@ def test_potrf_potri_trtri_give_the_wrappers_bits(route, n):
     for m in range(P.shape[0]):
         ref = lapack.dtrtri(L[m].T, lower=0)[0]
         assert _same_bits(np.triu(c[m].T), ref)
+        # the strict lower triangle of the input is not read (the calibration passes other values there)
+        other = L[m].T + np.tril(rng.standard_normal((n, n)), -1)
+        assert _same_bits(np.triu(lapack.dtrtri(other, lower=0)[0]), ref)
 
 
 def test_potrf_reports_each_failure(route):

@@ -275,7 +275,7 @@ def _prior_terms(st, mu_o):
     return A, b - Am, r, n, b
 
 
-def _posteriors(Lam, logdet_S, A, bm, r, n, noise, work=None, slot=0):
+def _posteriors(Lam, logdet_S, A, bm, r, n, noise, work=None, select=None):
     """log p(Y | alpha_g) (eq. 20-22) of a batch of prefixes at every grid phase g, and the
     Cholesky factors of their weights' posterior precisions (eq. 12), information form as
     `learn.e_step`.
@@ -287,13 +287,16 @@ def _posteriors(Lam, logdet_S, A, bm, r, n, noise, work=None, slot=0):
     precision, u = (b - A m) / noise and g > u^T P^-1 u is [[L, 0], [y^T, d]] with L L^T = P and
     y = L^-1 u, so the quadratic form of eq. (22) is sum_k r_k / noise_k - y^T y. g = 2 sum_k
     r_k / noise_k + 1 exceeds u^T P^-1 u (= sum_k r_k / noise_k minus that quadratic form, >= 0).
-    The bordered matrices are built in column-major order (`_lapack`'s layout) in the array that
-    keeps their factors, and factorised there in place (LAPACK dpotrf, "L").
+    The bordered matrices of a chunk of prefixes are built in column-major order (`_lapack`'s
+    layout) in a scratch array that stays in cache, and factorised there in place (LAPACK dpotrf,
+    "L"); only the factors asked for are copied out.
     ``work``: a dict the caller keeps across calls, for the scratch arrays (fresh ones of this size
-    cost page faults on every call); the factors are written to its array ``("L", slot)``, so that
-    they stay valid until the next call with the same ``slot``.
-    Returns ll (B, G) and the B factors L (G, oN, oN): their lower triangles (the strict upper
-    triangles hold other values; `_kept_moments` reads the lower ones only).
+    cost page faults on every call).
+    ``select``: ``select(b, ll_b)`` -> the grid points (int array) whose factors prefix b needs,
+    or None for none, called once per prefix with its row ll_b (G,) of ll; default: all of them.
+    Returns ll (B, G) and per prefix the factors' transposes L^T (k, oN, oN) at its selected
+    points (C-contiguous; their upper triangles hold L^T, their strict lower triangles other
+    values), or None.
     """
     B, G, o, N = bm.shape
     oN = o * N
@@ -301,16 +304,14 @@ def _posteriors(Lam, logdet_S, A, bm, r, n, noise, work=None, slot=0):
     Ls = []
     step = max(1, CHUNK // G)
     work = {} if work is None else work
-    shape = (G, oN + 1, oN + 1)
-    if work.get("tmp") is None or work["tmp"].shape[1:] != (G, N, N) or work["tmp"].shape[0] < min(step, B):
-        work["tmp"] = np.empty((min(step, B), G, N, N))
-    Lbuf = work.get(("L", slot))
-    if Lbuf is None or Lbuf.shape[1:] != shape or Lbuf.shape[0] < B:
-        work[("L", slot)] = np.empty((B,) + shape)
+    shape = (min(step, B), G, oN + 1, oN + 1)
+    if work.get("F") is None or work["F"].shape[1:] != shape[1:] or work["F"].shape[0] < shape[0]:
+        work["F"] = np.empty(shape)
+        work["tmp"] = np.empty(shape[:2] + (N, N))
     for c0 in range(0, B, step):  # in chunks that stay in cache
         c1 = min(B, c0 + step)
         tmp = work["tmp"][:c1 - c0]
-        F = work[("L", slot)][c0:c1]  # (b, G, oN + 1, oN + 1): F[i, g] = the bordered matrix transposed
+        F = work["F"][:c1 - c0]  # F[i, g] = the bordered matrix transposed (its column-major storage)
         P = np.swapaxes(F, 2, 3)  # the bordered matrices, written through their transposes
         P[:, :, :oN, :oN] = Lam[c0:c1, None]
         for k in range(o):
@@ -334,28 +335,31 @@ def _posteriors(Lam, logdet_S, A, bm, r, n, noise, work=None, slot=0):
         quad = rq - np.sum(y * y, axis=2)
         logdet = np.sum(n[c0:c1] * np.log(noise), axis=1)[:, None] + logdet_S[c0:c1, None] + logdet_from_chol(L)
         ll[c0:c1] = -0.5 * (np.sum(n[c0:c1], axis=1)[:, None] * LOG2PI + logdet + quad)  # eq. (21)-(22)
-        Ls.extend(L)
+        for i in range(c1 - c0):
+            pts = np.arange(G) if select is None else select(c0 + i, ll[c0 + i])
+            Ls.append(None if pts is None else F[i, pts, :oN, :oN])  # fancy indexing: a copy
     return ll, Ls
 
 
-def _kept_moments(L, keep, h0, b, noise, J):
+def _kept_moments(Lt, keep, h0, b, noise, J):
     """J m (g, M) and Z^T (g, M, oN), Z = L^-1 J^T, at the grid points ``keep`` (g,), with m the
-    posterior mean of the weights (eq. 13) and L (G, oN, oN) the Cholesky factors of their
-    posterior precisions P (eq. 12; only their lower triangles are read): J m = J P^-1 h =
-    Z^T L^-1 h and J C J^T = Z^T Z with C = P^-1.
+    posterior mean of the weights (eq. 13) and L the Cholesky factors of their posterior
+    precisions P (eq. 12), given as their transposes Lt (g, oN, oN) (upper triangles; the strict
+    lower ones are not read), as `_posteriors` returns them: J m = J P^-1 h = Z^T L^-1 h and
+    J C J^T = Z^T Z with C = P^-1.
     L^-T by LAPACK's triangular inversion (dtrtri, "U", of L^T), then Z^T = J L^-T in one batched
     product.
 
     h0 = Lam mu_o (oN,), b (G, o, N) of `_stats_grid`, noise (o,), J (M, oN)."""
     g = keep.size
     h = h0 + (b[keep] / noise[None, :, None]).reshape(g, -1)  # eq. (13)
-    LiT = np.empty((g,) + L.shape[1:])
-    for x, k in enumerate(keep):
-        inv, info = lapack.dtrtri(L[k].T, lower=0)  # (L^T)^-1 = L^-T, from L^T's upper triangle
+    LiT = np.empty(Lt.shape)
+    for x in range(g):
+        inv, info = lapack.dtrtri(Lt[x], lower=0)  # (L^T)^-1 = L^-T, from L^T's upper triangle
         if info != 0:
             raise np.linalg.LinAlgError(f"dtrtri failed (info {info}) on a posterior precision factor")
         LiT[x] = inv
-    np.copyto(LiT, 0.0, where=_strict_lower(LiT.shape[1]))  # dtrtri left the rest of L^T there
+    np.copyto(LiT, 0.0, where=_strict_lower(LiT.shape[1]))  # dtrtri left the rest of Lt there
     Zt = np.matmul(J, LiT)  # (L^-1 J^T)^T
     Lh = np.einsum("gji,gj->gi", LiT, h)  # L^-1 h
     return np.einsum("gmk,gk->gm", Zt, Lh), Zt
@@ -598,7 +602,7 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
         pri, Lams, lds = priors(kappa)
         # round 0 of every prefix on its base grid in one batch, then the prefixes whose posterior
         # is not resolved again on a finer grid, in one batch per round
-        state = [None] * len(flat)  # (keep, w, L, terms, Pr) of the final round
+        state = [None] * len(flat)  # (keep, w, L^T at keep, terms, Pr) of the final round
         active = list(range(len(flat)))
         grids = [(data[f_i][4][2], data[f_i][2], (), data[f_i][3][j][0], data[f_i][3][j][1], base[q])
                  for q, (f_i, j) in enumerate(flat)]
@@ -610,16 +614,26 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
             else:
                 A_, bm_, r_, n_ = (np.stack([grids[q][5][k] for q in active]) for k in range(4))
             fa = flat_fold[active]
-            ll, L = _posteriors(Lams[fa], lds[fa], A_, bm_, r_, n_, no, work, slot=rnd)
+            kept = {}
+
+            def select(row, ll_row):
+                """The prefix's posterior weights and kept grid points (eq. 19); the factors at
+                those points if this is its final round."""
+                lw = grids[active[row]][1]
+                lwp = ll_row + lw
+                w = np.exp(lwp - _lse(lwp))  # eq. (19)
+                order = np.argsort(-w, kind="stable")
+                keep = order[:int(np.searchsorted(np.cumsum(w[order]), 1.0 - PRUNE)) + 1]
+                kept[row] = (w, keep)
+                return keep if rnd == grid_rounds or keep.size >= 3 else None
+
+            _, L = _posteriors(Lams[fa], lds[fa], A_, bm_, r_, n_, no, work, select=select)
             nxt = []
             for row, q in enumerate(active):
                 f_i, j = flat[q]
                 grid, lw, path, st, Pr, terms = grids[q]
-                lwp = ll[row] + lw
-                w = np.exp(lwp - _lse(lwp))  # eq. (19)
-                order = np.argsort(-w, kind="stable")
-                keep = order[:int(np.searchsorted(np.cumsum(w[order]), 1.0 - PRUNE)) + 1]
-                if rnd == grid_rounds or keep.size >= 3:
+                w, keep = kept[row]
+                if L[row] is not None:  # the final round of this prefix
                     state[q] = (keep, w, L[row], terms, Pr)
                     continue
                 # the posterior is not resolved: integrate again, finer. The new grid depends
@@ -662,7 +676,7 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
             # J m and J C J^T at the kept grid points, with m the posterior mean of the weights (eq.
             # 13) and C = P^-1 their posterior covariance (eq. 12), P = L L^T: with Z = L^-1 J^T,
             # J m = J P^-1 h = Z^T L^-1 h and J C J^T = Z^T Z
-            Jm, Z = _kept_moments(L, keep, h0, terms[4], no, J)
+            Jm, Z = _kept_moments(L, keep, h0, terms[4], no, J)  # L: the factors' transposes at keep
             mw = (mt + Jm).reshape(g, nT, N)  # conditional mean of the targets' weights
             means = np.matmul(P, np.swapaxes(mw, 1, 2))  # (g, R, nT), eq. (25)
             Zd = Z.reshape(g, nT, N, -1)  # (g, nT, N, oN): the rows of Z^T per target DoF
