@@ -158,7 +158,8 @@ import numpy as np
 from scipy.linalg import lapack, solve_triangular
 
 from handover_sim.errors import InvalidInputError, UnknownNameError
-from handover_sim.promp import _lapack, learn
+from handover_sim.promp import learn
+from handover_sim.promp._lapack import potrf_lower
 from handover_sim.promp._threads import single_blas_thread
 from handover_sim.promp.gaussian import chol, inv_from_chol, logdet_from_chol, symmetrize
 
@@ -179,7 +180,7 @@ MSE_FLOOR = 1e-12  # (units of v_d) a prefix predicted exactly does not score +i
 PRUNE = 1e-10  # posterior mass of the phase grid left out of the predictive moments
 REFINE_CACHE = 6  # refined phase grids (with their statistics) kept per held-out prefix
 CHUNK = 48  # posterior precisions built per chunk (small enough to stay in cache)
-_potrf = _lapack.potrf_lower  # LAPACK dpotrf "L" in place on a column-major stack (info per matrix)
+_potrf = potrf_lower  # LAPACK dpotrf "L" in place on a column-major stack (info per matrix)
 
 
 class CalibrationWarning(RuntimeWarning):
