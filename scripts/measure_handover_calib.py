@@ -24,7 +24,8 @@ difference from the hand-set run, median alpha error, coverage, per method) is p
 
 ``cost``: fit the interaction model of some folds both ways (as the LOOCV does) and print the CPU
 time of each, the calibration's share, its evaluations and the values it chose (wrist noise, kappa,
-the never-observed DoFs whose noise needed nothing, the choices at a search range's edge)::
+the never-observed DoFs whose noise needed nothing, the choices at a search range's edge; with
+``--repeat``, the least and the median CPU time of the repeated fits)::
 
     python scripts/measure_handover_calib.py cost --demos runs/d0.npz --folds 0 11 [--representation task] [--repeat 3]
 """
@@ -162,12 +163,13 @@ def cost(demos_path, folds, representation, repeat=1, seed=0):
                     with warnings.catch_warnings(record=True):
                         warnings.simplefilter("always")
                         _, _, model, _, _ = fold_setup(ds, fold, cfg, scene=scene, kinematics=kin)
-                    cpu[om] = min(cpu.get(om, float("inf")), time.process_time() - t0)
+                    cpu.setdefault(om, []).append(time.process_time() - t0)
                     models[om] = model
             for om in ("hand-set", "calibrated"):
                 model = models[om]
                 p = model.promp
-                rec = {"cpu_s": round(cpu[om], 2), "threshold": round(model.evidence_threshold, 2)}
+                rec = {"cpu_s": round(min(cpu[om]), 2), "cpu_s_median": round(float(np.median(cpu[om])), 2),
+                       "threshold": round(model.evidence_threshold, 2)}
                 if p.calibration_:
                     c = p.calibration_
                     rec.update(calibration_s=round(c["seconds"], 2), evaluations=c["n_evals"],
@@ -199,7 +201,8 @@ def main(argv=None) -> int:
     k.add_argument("--folds", type=int, nargs="+", default=[0])
     k.add_argument("--representation", default="task")
     k.add_argument("--seed", type=int, default=0, help="the LOOCV seed (its recording noise and model seeds)")
-    k.add_argument("--repeat", type=int, default=1, help="fit each model this many times and report the least CPU time")
+    k.add_argument("--repeat", type=int, default=1,
+                   help="fit each model this many times and report the least and the median CPU time")
     a = ap.parse_args(argv)
     if a.cmd == "compare":
         compare(a.dirs)

@@ -32,7 +32,7 @@ def route(request, monkeypatch):
 
 
 @pytest.mark.parametrize("n", [1, 7, 33, 61, 64, 121])
-def test_potrf_potri_trtri_give_the_wrappers_bits(route, n):
+def test_potrf_gives_the_wrappers_bits(route, n):
     rng = np.random.default_rng(n)
     P = _spd_stack(rng, 6, n)
     a = _colmajor(P)
@@ -41,22 +41,12 @@ def test_potrf_potri_trtri_give_the_wrappers_bits(route, n):
     for m in range(P.shape[0]):
         ref, ref_info = lapack.dpotrf(P[m], lower=1, clean=1)
         assert ref_info == 0 and _same_bits(np.tril(a[m].T), ref)
-    L = np.tril(np.swapaxes(a, 1, 2))  # the factors, upper triangles zero
-    # dpotri from the factor (as learn's EM: potri of the factor potrf returned)
-    b = _colmajor(L)
-    assert not _lapack.potri_lower(b).any()
+    # the calibration's dtrtri (the f2py wrapper, "U", of L^T) reads no entry below the diagonal:
+    # `calibrate._posteriors` leaves other values there
+    L = np.tril(np.swapaxes(a, 1, 2))
     for m in range(P.shape[0]):
-        ref = lapack.dpotri(L[m], lower=1)[0]
-        assert _same_bits(np.tril(b[m].T), np.tril(ref))
-    # dtrtri "U" of L^T (as the calibration's target moments)
-    c = L.copy()  # c[m] = L^T in column-major order
-    assert not _lapack.trtri_upper(c).any()
-    for m in range(P.shape[0]):
-        ref = lapack.dtrtri(L[m].T, lower=0)[0]
-        assert _same_bits(np.triu(c[m].T), ref)
-        # the strict lower triangle of the input is not read (the calibration passes other values there)
         other = L[m].T + np.tril(rng.standard_normal((n, n)), -1)
-        assert _same_bits(np.triu(lapack.dtrtri(other, lower=0)[0]), ref)
+        assert _same_bits(np.triu(lapack.dtrtri(other, lower=0)[0]), lapack.dtrtri(L[m].T, lower=0)[0])
 
 
 def test_potrf_reports_each_failure(route):

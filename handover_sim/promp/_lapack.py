@@ -1,6 +1,6 @@
 """scipy's LAPACK routines on stacks of small matrices, in place, without the per-call wrapper.
 
-The ProMP core factorises thousands of small matrices (40-320 rows) per fit. Through scipy's
+The calibration factorises tens of thousands of small matrices (40-60 rows) per fit. Through scipy's
 f2py wrappers (``scipy.linalg.lapack.dpotrf`` ...) every call parses its arguments, copies its
 matrix into a fresh Fortran-ordered array (transposing a C-ordered one) and returns that array,
 which the caller then copies where it wants it. The functions here call the same routines of
@@ -19,6 +19,8 @@ OpenBLAS build, which need not give the same bits.
 
 Without the pointers (another scipy layout, or ``USE_POINTERS = False``) each function calls the
 f2py wrapper in place on the same buffer, one matrix at a time: the same results, more slowly.
+Only dpotrf is here: the other routines the core calls per matrix (the calibration's dtrtri at 60
+rows, the EM's dpotrf / dpotri at 200-320 rows) cost far more than their wrappers' Python.
 For float64 arrays only.
 """
 
@@ -29,11 +31,11 @@ import ctypes
 import numpy as np
 from scipy.linalg import lapack
 
-__all__ = ["USE_POINTERS", "potrf_lower", "potri_lower", "trtri_upper"]
+__all__ = ["USE_POINTERS", "potrf_lower"]
 
 
 def _pointers():
-    """ctypes functions of scipy.linalg.cython_lapack's dpotrf, dpotri and dtrtri, or None."""
+    """ctypes functions of scipy.linalg.cython_lapack's routines used here, or None."""
     try:
         from scipy.linalg import cython_lapack
 
@@ -44,7 +46,7 @@ def _pointers():
         get_ptr.restype, get_ptr.argtypes = ctypes.c_void_p, [ctypes.py_object, ctypes.c_char_p]
         out = {}
         # every argument is a pointer (the Fortran convention), passed as an address (a Python int)
-        for name, n_args in (("dpotrf", 5), ("dpotri", 5), ("dtrtri", 6)):
+        for name, n_args in (("dpotrf", 5),):
             cap = capi[name]
             out[name] = ctypes.CFUNCTYPE(None, *([ctypes.c_void_p] * n_args))(get_ptr(cap, get_name(cap)))
         return out
@@ -57,7 +59,7 @@ _FN = _pointers()
 USE_POINTERS = _FN is not None
 
 # the character arguments, in buffers that live as long as the module
-_CHARS = {c: ctypes.create_string_buffer(c.encode()) for c in "LUN"}
+_CHARS = {c: ctypes.create_string_buffer(c.encode()) for c in "L"}
 _CHAR = {c: ctypes.addressof(b) for c, b in _CHARS.items()}
 
 
@@ -102,40 +104,4 @@ def potrf_lower(a: np.ndarray) -> np.ndarray:
     info = np.zeros(M, dtype=int)
     for m in range(M):
         _, info[m] = lapack.dpotrf(a[m].T, lower=1, clean=0, overwrite_a=1)  # in place on the F-ordered view
-    return info
-
-
-def potri_lower(a: np.ndarray) -> np.ndarray:
-    """X_m^-1 from its Cholesky factor in place, LAPACK dpotri "L", as ``lapack.dpotri(L_m, lower=1)``.
-
-    a : (M, n, n), a[m] = L_m^T in its upper triangle (as `potrf_lower` leaves it). On return the
-        upper triangle of a[m] holds the lower triangle of X_m^-1 transposed: the lower triangle of
-        a[m].T is that of X_m^-1 (the rest untouched).
-
-    Returns info (M,) int: 0, or k > 0 if L_m's diagonal entry k is zero.
-    """
-    if USE_POINTERS:
-        return _loop("dpotri", ("L",), a)
-    M, _ = _check(a)
-    info = np.zeros(M, dtype=int)
-    for m in range(M):
-        _, info[m] = lapack.dpotri(a[m].T, lower=1, overwrite_c=1)
-    return info
-
-
-def trtri_upper(a: np.ndarray) -> np.ndarray:
-    """U_m^-1 of upper-triangular U_m in place, LAPACK dtrtri "U", non-unit diagonal, as
-    ``lapack.dtrtri(U_m, lower=0)``.
-
-    a : (M, n, n), a[m] = U_m^T (a lower-triangular matrix; its strict upper triangle is not read
-        and stays as it is). On return a[m] = (U_m^-1)^T in its lower triangle.
-
-    Returns info (M,) int: 0, or k > 0 if U_m's diagonal entry k is zero.
-    """
-    if USE_POINTERS:
-        return _loop("dtrtri", ("U", "N"), a)
-    M, _ = _check(a)
-    info = np.zeros(M, dtype=int)
-    for m in range(M):
-        _, info[m] = lapack.dtrtri(a[m].T, lower=0, overwrite_c=1)
     return info
