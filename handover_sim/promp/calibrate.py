@@ -179,6 +179,7 @@ Fewer than 3 demos: `TooFewDemosError` (leave-one-out needs >= 2 demos for each 
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 import warnings
@@ -188,6 +189,7 @@ from scipy.linalg import lapack, solve_triangular
 
 from handover_sim.errors import InvalidInputError, UnknownNameError
 from handover_sim.promp import learn
+from handover_sim.promp._lapack import potrf_lower
 from handover_sim.promp._threads import single_blas_thread
 from handover_sim.promp.gaussian import chol, inv_from_chol, logdet_from_chol, symmetrize
 
@@ -208,7 +210,7 @@ MSE_FLOOR = 1e-12  # (units of v_d) a prefix predicted exactly does not score +i
 PRUNE = 1e-10  # posterior mass of the phase grid left out of the predictive moments
 REFINE_CACHE = 6  # refined phase grids (with their statistics) kept per held-out prefix
 CHUNK = 48  # posterior precisions built per chunk (small enough to stay in cache)
-_potrf = lapack.dpotrf  # looked up once: the hot loop calls it per matrix
+_potrf = potrf_lower  # LAPACK dpotrf "L" in place on a column-major stack (info per matrix)
 
 
 class CalibrationWarning(RuntimeWarning):
@@ -304,7 +306,7 @@ def _prior_terms(st, mu_o):
     return A, b - Am, r, n, b
 
 
-def _posteriors(Lam, logdet_S, A, bm, r, n, noise, work=None, slot=0):
+def _posteriors(Lam, logdet_S, A, bm, r, n, noise, work=None, select=None):
     """log p(Y | alpha_g) (eq. 20-22) of a batch of prefixes at every grid phase g, and the
     Cholesky factors of their weights' posterior precisions (eq. 12), information form as
     `learn.e_step`.
@@ -316,10 +318,17 @@ def _posteriors(Lam, logdet_S, A, bm, r, n, noise, work=None, slot=0):
     precision, u = (b - A m) / noise and g > u^T P^-1 u is [[L, 0], [y^T, d]] with L L^T = P and
     y = L^-1 u, so the quadratic form of eq. (22) is sum_k r_k / noise_k - y^T y. g = 2 sum_k
     r_k / noise_k + 1 exceeds u^T P^-1 u (= sum_k r_k / noise_k minus that quadratic form, >= 0).
+    The bordered matrices of a chunk of prefixes are built in column-major order (`_lapack`'s
+    layout) in a scratch array that stays in cache, and factorised there in place (LAPACK dpotrf,
+    "L"); only the factors asked for are copied out.
     ``work``: a dict the caller keeps across calls, for the scratch arrays (fresh ones of this size
-    cost page faults on every call); the factors are written to its array ``("L", slot)``, so that
-    they stay valid until the next call with the same ``slot``.
-    Returns ll (B, G) and the B factors L (G, oN, oN)."""
+    cost page faults on every call).
+    ``select``: ``select(b, ll_b)`` -> the grid points (int array) whose factors prefix b needs,
+    or None for none, called once per prefix with its row ll_b (G,) of ll; default: all of them.
+    Returns ll (B, G) and per prefix the factors' transposes L^T (k, oN, oN) at its selected
+    points (C-contiguous; their upper triangles hold L^T, their strict lower triangles other
+    values), or None.
+    """
     B, G, o, N = bm.shape
     oN = o * N
     ll = np.empty((B, G))
@@ -327,16 +336,14 @@ def _posteriors(Lam, logdet_S, A, bm, r, n, noise, work=None, slot=0):
     step = max(1, CHUNK // G)
     work = {} if work is None else work
     shape = (min(step, B), G, oN + 1, oN + 1)
-    if work.get("P") is None or work["P"].shape[1:] != shape[1:] or work["P"].shape[0] < shape[0]:
-        work["P"] = np.empty(shape)
+    if work.get("F") is None or work["F"].shape[1:] != shape[1:] or work["F"].shape[0] < shape[0]:
+        work["F"] = np.empty(shape)
         work["tmp"] = np.empty(shape[:2] + (N, N))
-    Lbuf = work.get(("L", slot))
-    if Lbuf is None or Lbuf.shape[1:] != shape[1:] or Lbuf.shape[0] < B:
-        work[("L", slot)] = np.empty((B,) + shape[1:])
     for c0 in range(0, B, step):  # in chunks that stay in cache
         c1 = min(B, c0 + step)
-        P = work["P"][:c1 - c0]
         tmp = work["tmp"][:c1 - c0]
+        F = work["F"][:c1 - c0]  # F[i, g] = the bordered matrix transposed (its column-major storage)
+        P = np.swapaxes(F, 2, 3)  # the bordered matrices, written through their transposes
         P[:, :, :oN, :oN] = Lam[c0:c1, None]
         for k in range(o):
             np.divide(A[c0:c1, :, k], noise[k], out=tmp)
@@ -345,44 +352,54 @@ def _posteriors(Lam, logdet_S, A, bm, r, n, noise, work=None, slot=0):
         rq = np.sum(r[c0:c1] / noise, axis=2)
         P[:, :, oN, :oN] = u  # the lower triangle only: Cholesky (LAPACK dpotrf, "L") reads no other
         P[:, :, oN, oN] = 2.0 * rq + 1.0
-        La = work[("L", slot)][c0:c1]
-        for i in range(c1 - c0):
-            for g in range(G):
-                # LAPACK dpotrf per matrix (a C-ordered matrix's lower triangle), faster than
-                # numpy's batched Cholesky on matrices of this size
-                f, info = _potrf(P[i, g], lower=1, clean=1)
-                if info == 0:
-                    La[i, g] = f
-                    continue
-                L1 = chol(P[i, g, :oN, :oN], what="posterior precision in calibration")  # jitter, warned
-                La[i, g, :oN, :oN] = L1
-                La[i, g, oN, :oN] = solve_triangular(L1, u[i, g], lower=True, check_finite=False)
-        L, y = La[:, :, :oN, :oN], La[:, :, oN, :oN]
+        flat = F.view()
+        flat.shape = (-1, oN + 1, oN + 1)  # a view of the chunk, never a copy
+        info = _potrf(flat)  # P[i, g] = its factor [[L, 0], [y^T, d]] in its lower triangle
+        for i, g in zip(*np.nonzero(info.reshape(c1 - c0, G))):
+            Pp = Lam[c0 + i].copy()  # the posterior precision again (as above): dpotrf overwrote it
+            for k in range(o):
+                Pp[k * N:(k + 1) * N, k * N:(k + 1) * N] += A[c0 + i, g, k] / noise[k]
+            L1 = chol(Pp, what="posterior precision in calibration")  # jitter, warned
+            P[i, g, :oN, :oN] = L1
+            P[i, g, oN, :oN] = solve_triangular(L1, u[i, g], lower=True, check_finite=False)
+        L, y = P[:, :, :oN, :oN], P[:, :, oN, :oN]
         quad = rq - np.sum(y * y, axis=2)
         logdet = np.sum(n[c0:c1] * np.log(noise), axis=1)[:, None] + logdet_S[c0:c1, None] + logdet_from_chol(L)
         ll[c0:c1] = -0.5 * (np.sum(n[c0:c1], axis=1)[:, None] * LOG2PI + logdet + quad)  # eq. (21)-(22)
-        Ls.extend(L)
+        for i in range(c1 - c0):
+            pts = np.arange(G) if select is None else select(c0 + i, ll[c0 + i])
+            Ls.append(None if pts is None else F[i, pts, :oN, :oN])  # fancy indexing: a copy
     return ll, Ls
 
 
-def _kept_moments(L, keep, h0, b, noise, J):
+def _kept_moments(Lt, keep, h0, b, noise, J):
     """J m (g, M) and Z^T (g, M, oN), Z = L^-1 J^T, at the grid points ``keep`` (g,), with m the
-    posterior mean of the weights (eq. 13) and L (G, oN, oN) the Cholesky factors of their
-    posterior precisions P (eq. 12): J m = J P^-1 h = Z^T L^-1 h and J C J^T = Z^T Z with C = P^-1.
-    L^-1 by LAPACK's triangular inversion (dtrtri), then Z^T = J L^-T in one batched product.
+    posterior mean of the weights (eq. 13) and L the Cholesky factors of their posterior
+    precisions P (eq. 12), given as their transposes Lt (g, oN, oN) (upper triangles; the strict
+    lower ones are not read), as `_posteriors` returns them: J m = J P^-1 h = Z^T L^-1 h and
+    J C J^T = Z^T Z with C = P^-1.
+    L^-T by LAPACK's triangular inversion (dtrtri, "U", of L^T), then Z^T = J L^-T in one batched
+    product.
 
     h0 = Lam mu_o (oN,), b (G, o, N) of `_stats_grid`, noise (o,), J (M, oN)."""
     g = keep.size
     h = h0 + (b[keep] / noise[None, :, None]).reshape(g, -1)  # eq. (13)
-    LiT = np.empty((g,) + L[0].shape)
-    for x, k in enumerate(keep):
-        inv, info = lapack.dtrtri(L[k].T, lower=0)  # (L^T)^-1 = L^-T
+    LiT = np.empty(Lt.shape)
+    for x in range(g):
+        inv, info = lapack.dtrtri(Lt[x], lower=0)  # (L^T)^-1 = L^-T, from L^T's upper triangle
         if info != 0:
             raise np.linalg.LinAlgError(f"dtrtri failed (info {info}) on a posterior precision factor")
         LiT[x] = inv
+    np.copyto(LiT, 0.0, where=_strict_lower(LiT.shape[1]))  # dtrtri left the rest of Lt there
     Zt = np.matmul(J, LiT)  # (L^-1 J^T)^T
     Lh = np.einsum("gji,gj->gi", LiT, h)  # L^-1 h
     return np.einsum("gmk,gk->gm", Zt, Lh), Zt
+
+
+@functools.lru_cache(maxsize=8)
+def _strict_lower(n: int) -> np.ndarray:
+    """The mask (n, n) of an (n, n) matrix's strict lower triangle."""
+    return np.tril(np.ones((n, n), dtype=bool), -1)
 
 
 def _lse(x: np.ndarray) -> float:
@@ -637,7 +654,7 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
         pri, Lams, lds = priors(kappa)
         # round 0 of every prefix on its base grid in one batch, then the prefixes whose posterior
         # is not resolved again on a finer grid, in one batch per round
-        state = [None] * len(flat)  # (keep, w, L, terms, Pr) of the final round
+        state = [None] * len(flat)  # (keep, w, L^T at keep, terms, Pr) of the final round
         active = list(range(len(flat)))
         grids = [(data[f_i][4][2], data[f_i][2], (), data[f_i][3][j][0], data[f_i][3][j][1], base[q])
                  for q, (f_i, j) in enumerate(flat)]
@@ -649,16 +666,26 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
             else:
                 A_, bm_, r_, n_ = (np.stack([grids[q][5][k] for q in active]) for k in range(4))
             fa = flat_fold[active]
-            ll, L = _posteriors(Lams[fa], lds[fa], A_, bm_, r_, n_, no, work, slot=rnd)
+            kept = {}
+
+            def select(row, ll_row):
+                """The prefix's posterior weights and kept grid points (eq. 19); the factors at
+                those points if this is its final round."""
+                lw = grids[active[row]][1]
+                lwp = ll_row + lw
+                w = np.exp(lwp - _lse(lwp))  # eq. (19)
+                order = np.argsort(-w, kind="stable")
+                keep = order[:int(np.searchsorted(np.cumsum(w[order]), 1.0 - PRUNE)) + 1]
+                kept[row] = (w, keep)
+                return keep if rnd == grid_rounds or keep.size >= 3 else None
+
+            _, L = _posteriors(Lams[fa], lds[fa], A_, bm_, r_, n_, no, work, select=select)
             nxt = []
             for row, q in enumerate(active):
                 f_i, j = flat[q]
                 grid, lw, path, st, Pr, terms = grids[q]
-                lwp = ll[row] + lw
-                w = np.exp(lwp - _lse(lwp))  # eq. (19)
-                order = np.argsort(-w, kind="stable")
-                keep = order[:int(np.searchsorted(np.cumsum(w[order]), 1.0 - PRUNE)) + 1]
-                if rnd == grid_rounds or keep.size >= 3:
+                w, keep = kept[row]
+                if L[row] is not None:  # the final round of this prefix
                     state[q] = (keep, w, L[row], terms, Pr)
                     continue
                 # the posterior is not resolved: integrate again, finer. The new grid depends
@@ -701,7 +728,7 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
             # J m and J C J^T at the kept grid points, with m the posterior mean of the weights (eq.
             # 13) and C = P^-1 their posterior covariance (eq. 12), P = L L^T: with Z = L^-1 J^T,
             # J m = J P^-1 h = Z^T L^-1 h and J C J^T = Z^T Z
-            Jm, Z = _kept_moments(L, keep, h0, terms[4], no, J)
+            Jm, Z = _kept_moments(L, keep, h0, terms[4], no, J)  # L: the factors' transposes at keep
             mw = (mt + Jm).reshape(g, nT, N)  # conditional mean of the targets' weights
             means = np.matmul(P, np.swapaxes(mw, 1, 2))  # (g, R, nT), eq. (25)
             Zd = Z.reshape(g, nT, N, -1)  # (g, nT, N, oN): the rows of Z^T per target DoF
