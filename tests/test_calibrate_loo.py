@@ -10,6 +10,7 @@ import pytest
 from handover_sim.errors import InvalidInputError, UnknownNameError
 from handover_sim.promp import ProMP, learn, observation
 from handover_sim.promp import calibrate as calib
+from handover_sim.promp import heldout
 from handover_sim.promp.calibrate import CalibrationWarning
 from handover_sim.promp.phase import LinearPhase
 
@@ -128,19 +129,19 @@ def test_posterior_moments_by_one_factorisation_match_a_direct_solve():
     G, o, N = 5, 2, 4
     Psi = rng.random((G, 30, N))
     Y = rng.standard_normal((30, o))
-    st = calib._stats_grid(Psi, Y)
+    st = heldout.stats_grid(Psi, Y)
     X = rng.standard_normal((o * N, o * N))
     Sig = X @ X.T + np.eye(o * N)
     Lam = np.linalg.solve(Sig, np.eye(o * N))
     mu = rng.standard_normal(o * N)
     noise = np.array([0.3, 0.1])
     Jt = rng.standard_normal((o * N, 7))
-    A, bm, r, n, b = calib._prior_terms(st, mu)
-    ll, Ls = calib._posteriors(Lam[None], np.array([np.linalg.slogdet(Sig)[1]]), A[None], bm[None], r[None],
+    A, bm, r, n, b = heldout.prior_terms(st, mu)
+    ll, Ls = heldout.posteriors(Lam[None], np.array([np.linalg.slogdet(Sig)[1]]), A[None], bm[None], r[None],
                                n[None], noise)
     ll = ll[0]
     sel = np.array([0, 2, 4])
-    Jm, Zt = calib._kept_moments(Ls[0][sel], sel, Lam @ mu, b, noise, Jt.T)
+    Jm, Zt = heldout.kept_moments(Ls[0][sel], sel, Lam @ mu, b, noise, Jt.T)
     Z = np.swapaxes(Zt, 1, 2)
     for k, g in enumerate(sel):
         P = Lam.copy()
@@ -166,36 +167,36 @@ def test_batched_posteriors_match_one_prefix_at_a_time_and_the_fallback(monkeypa
     terms, Lams, lds = [], [], []
     for _ in range(B):
         Psi = rng.random((G, 20, N))
-        st = calib._stats_grid(Psi, rng.standard_normal((20, o)))
+        st = heldout.stats_grid(Psi, rng.standard_normal((20, o)))
         X = rng.standard_normal((o * N, o * N))
         Sig = X @ X.T + np.eye(o * N)
         Lams.append(np.linalg.solve(Sig, np.eye(o * N)))
         lds.append(np.linalg.slogdet(Sig)[1])
-        terms.append(calib._prior_terms(st, rng.standard_normal(o * N)))
+        terms.append(heldout.prior_terms(st, rng.standard_normal(o * N)))
     stack = [np.stack([t[k] for t in terms]) for k in range(4)]
     noise = np.array([0.2, 0.05])
-    monkeypatch.setattr(calib, "CHUNK", 2 * G)  # chunks of 2 prefixes: 3 chunks for 5
-    ll, Ls = calib._posteriors(np.stack(Lams), np.array(lds), *stack, noise)
+    monkeypatch.setattr(heldout, "CHUNK", 2 * G)  # chunks of 2 prefixes: 3 chunks for 5
+    ll, Ls = heldout.posteriors(np.stack(Lams), np.array(lds), *stack, noise)
     assert ll.shape == (B, G) and len(Ls) == B
     for i in range(B):
-        ll1, L1 = calib._posteriors(Lams[i][None], np.array([lds[i]]), *[x[i:i + 1] for x in stack], noise)
+        ll1, L1 = heldout.posteriors(Lams[i][None], np.array([lds[i]]), *[x[i:i + 1] for x in stack], noise)
         np.testing.assert_allclose(ll[i], ll1[0], rtol=1e-12)
         np.testing.assert_allclose(np.triu(Ls[i]), np.triu(L1[0]), rtol=1e-12, atol=1e-14)
     # ``select``: only the factors asked for, the same bits as those of all points
     asked = []
-    ll3, Ls3 = calib._posteriors(np.stack(Lams), np.array(lds), *stack, noise,
+    ll3, Ls3 = heldout.posteriors(np.stack(Lams), np.array(lds), *stack, noise,
                                  select=lambda b, llb: asked.append((b, llb.copy())) or (None if b == 1 else np.array([3, 0])))
     assert np.array_equal(ll3, ll) and [b for b, _ in asked] == list(range(B))
     assert all(np.array_equal(llb, ll[b]) for b, llb in asked)
     for i in range(B):
         assert Ls3[i] is None if i == 1 else np.array_equal(Ls3[i], Ls[i][[3, 0]])
-    real = calib._potrf
-    monkeypatch.setattr(calib, "_potrf", lambda a: np.ones(a.shape[0], dtype=int))  # every one fails: the fallback
-    ll2, Ls2 = calib._posteriors(np.stack(Lams), np.array(lds), *stack, noise)
+    real = heldout._potrf
+    monkeypatch.setattr(heldout, "_potrf", lambda a: np.ones(a.shape[0], dtype=int))  # every one fails: the fallback
+    ll2, Ls2 = heldout.posteriors(np.stack(Lams), np.array(lds), *stack, noise)
     np.testing.assert_allclose(ll2, ll, rtol=1e-12)
     for a, b in zip(Ls2, Ls):
         np.testing.assert_allclose(np.triu(a), np.triu(b), rtol=1e-12, atol=1e-14)
-    assert real is not calib._potrf
+    assert real is not heldout._potrf
 
 
 def _first_pass(monkeypatch, demos, criterion):

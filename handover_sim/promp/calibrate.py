@@ -8,7 +8,9 @@ each demo's own weights are fitted, and Sigma_w as the spread of those weights. 
 one of the training demos departs from the span of Sigma_w by far more than that residual, so with the
 EM's values p(D | alpha) is far too sharp and the posterior falls on whichever phase fits the wrong
 details. What inference needs is the *predictive* observation model of a new movement; this module
-learns it from the training demos by cross-validation.
+learns it from the training demos by cross-validation. The search is here; what it evaluates
+for one candidate (the phase grid, the held-out posteriors and predictive moments, the scores) is
+in `handover_sim.promp.heldout`.
 
 The family (two kinds of parameters)
 ------------------------------------
@@ -90,7 +92,7 @@ the phases and how much the weights' posterior trusts each observation (eq. 12-1
 the predictive observation model, which the log score (a proper scoring rule) chooses. kappa
 regularises Sigma_w, the sample covariance of K demos' weights (rank <= K - 1 in its spread): in
 the conditioning of the unobserved weights on the observed ones (eq. 12-13 and the Gaussian
-conditioning of `_kept_moments`) it acts as a ridge on a regression fitted to K demos, so it moves
+conditioning of `heldout.kept_moments`) it acts as a ridge on a regression fitted to K demos, so it moves
 the predicted mean most. The log score also prefers a larger kappa for its spread: the added
 isotropic variance widens every prediction and covers the held-out prefixes whose phase
 posterior flips to another mode (a few prefixes with errors 10-100 times the rest). With
@@ -134,8 +136,8 @@ shared by `ProMP.fit`'s two passes; the parts of eq. (21)-(22) that depend on th
 mean only once per pass. An evaluation factorises the weights' posterior precision of every
 prefix at every grid point (eq. 12), built in chunks: the Cholesky factor of the precision bordered by
 the data vector gives the log-determinant and the quadratic form of eq. (22) at once
-(`_posteriors`); the target moments (eq. 23-26) need the factors' triangular inverses at the kept
-grid points only (`_kept_moments`). What remains is that factorisation (prefixes x grid points
+(`heldout.posteriors`); the target moments (eq. 23-26) need the factors' triangular inverses at the kept
+grid points only (`heldout.kept_moments`). What remains is that factorisation (prefixes x grid points
 small Cholesky factorisations per evaluation) and, when many DoFs are predicted, the target
 moments at the kept points. An eigendecomposition per kappa, which would give the evidence for
 every noise factor of a sweep at that kappa, costs more than the factorisations it saves at these
@@ -179,24 +181,22 @@ Fewer than 3 demos: `TooFewDemosError` (leave-one-out needs >= 2 demos for each 
 
 from __future__ import annotations
 
-import functools
 import math
 import time
 import warnings
 
 import numpy as np
-from scipy.linalg import lapack, solve_triangular
 
 from handover_sim.errors import InvalidInputError, UnknownNameError
-from handover_sim.promp import learn
-from handover_sim.promp._lapack import potrf_lower
 from handover_sim.promp._threads import single_blas_thread
 from handover_sim.promp.gaussian import chol, inv_from_chol, logdet_from_chol, symmetrize
+from handover_sim.promp.heldout import (  # re-exported: the calibration's public helpers
+    LOG2PI, band_factor, block_idx, kept_moments, lse, phase_grid, posteriors,
+    prefix_log_mse, prior_terms, scatter, shrunk, stats_grid, weight_moments)
 
-__all__ = ["CalibrationWarning", "TooFewDemosError", "phase_grid", "weight_moments", "calibrate",
-           "MAX_FOLDS", "N_GRID", "CRITERIA"]
+__all__ = ["CalibrationWarning", "TooFewDemosError", "phase_grid", "weight_moments", "scatter", "shrunk",
+           "prefix_log_mse", "band_factor", "calibrate", "MAX_FOLDS", "N_GRID", "CRITERIA"]
 
-LOG2PI = float(np.log(2.0 * np.pi))
 CRITERIA = ("log", "mean", "split")
 BAND_COVERAGE = 0.9545  # P(|x| <= 2 sd) of a Gaussian: the +-2 sd band's nominal coverage  # what the calibration maximises (see the module docstring)
 MAX_FOLDS = 20  # held-out demos evaluated (evenly spaced) when there are more demos
@@ -204,13 +204,9 @@ MAX_ROWS = 100  # scored rows per held-out prefix (evenly spaced over the predic
 N_GRID = 24  # phase grid points per held-out demo
 S_DECADES = np.arange(-7.0, 0.5, 1.0)  # log10 s, noise in units of v_d
 KAPPA_DECADES = np.arange(-6.0, 2.5, 1.0)  # log10 kappa, pseudo-demos
-GRID_SPAN = 3.0  # the phase grid covers mean +- GRID_SPAN std of the phase prior (and the demos)
 PROFILE_DECADES = np.arange(-8.0, 4.01, 0.25)  # log10 s of a never-observed target DoF
-MSE_FLOOR = 1e-12  # (units of v_d) a prefix predicted exactly does not score +inf
 PRUNE = 1e-10  # posterior mass of the phase grid left out of the predictive moments
 REFINE_CACHE = 6  # refined phase grids (with their statistics) kept per held-out prefix
-CHUNK = 48  # posterior precisions built per chunk (small enough to stay in cache)
-_potrf = potrf_lower  # LAPACK dpotrf "L" in place on a column-major stack (info per matrix)
 
 
 class CalibrationWarning(RuntimeWarning):
@@ -219,234 +215,6 @@ class CalibrationWarning(RuntimeWarning):
 
 class TooFewDemosError(InvalidInputError):
     """Leave-one-demo-out calibration needs at least 3 demos."""
-
-
-def phase_grid(mean: float, var: float, n: int, *, a_min: float, span=None):
-    """Evenly spaced phase parameters over the prior's support, with quadrature weights.
-
-    The grid covers mean +- 3 std (and the interval ``span``, e.g. the demos' alphas), cut below at
-    ``a_min``. As samples of eq. (19) they carry log importance weights log p(alpha_j) - log q with
-    q the uniform density on the grid's interval, so that the weights and the evidence mean_j
-    p(D | alpha_j) p(alpha_j) / q (eq. 20) are the trapezoid-free midpoint quadrature of the integrals.
-
-    Parameters
-    ----------
-    mean, var : float, the Gaussian phase prior N(mean, var) (var > 0)
-    n : int, number of grid points (>= 1; 1 gives the mean)
-    a_min : float, smallest allowed alpha (1 / longest duration)
-    span : (lo, hi), optional, an interval the grid must cover too
-
-    Returns
-    -------
-    alphas : (n, 1), log_iw : (n,)
-    """
-    sd = math.sqrt(var)
-    if n == 1:
-        return np.array([[max(mean, a_min)]]), np.zeros(1)
-    lo, hi = mean - GRID_SPAN * sd, mean + GRID_SPAN * sd
-    if span is not None:
-        lo, hi = min(lo, span[0]), max(hi, span[1])
-    lo = max(lo, a_min)
-    hi = max(hi, lo * (1 + 1e-6))
-    a = np.linspace(lo, hi, n)
-    log_iw = -0.5 * (a - mean) ** 2 / var - 0.5 * math.log(2 * math.pi * var) + math.log(hi - lo)
-    return a[:, None], log_iw
-
-
-def weight_moments(stats, mu, Sigma, noise):
-    """Posterior mean (K, D N) and covariance (K, D N, D N) of each demo's weights, eq. (7)-(8)."""
-    mus, covs, _ = learn.e_step(stats, mu, Sigma, noise, need_cov=True)
-    return mus, covs
-
-
-def scatter(mus: np.ndarray, covs: np.ndarray) -> np.ndarray:
-    """S = 1/K sum_i [(mu_i - mu)(mu_i - mu)^T + Sigma_i], the M-step's moment (eq. 10)."""
-    E = mus - mus.mean(axis=0)
-    return symmetrize((E.T @ E + covs.sum(axis=0)) / mus.shape[0])
-
-
-def shrunk(S: np.ndarray, target_var: np.ndarray, K: int, kappa: float) -> np.ndarray:
-    """Sigma(kappa) = (K S + kappa T) / (K + kappa), T = block-diag(v_d I_N) (MAP form of eq. 10)."""
-    D = target_var.shape[0]
-    N = S.shape[0] // D
-    X = K * S
-    X[np.diag_indices_from(X)] += kappa * np.repeat(np.asarray(target_var, dtype=float), N)  # + kappa T
-    return symmetrize(X / (K + kappa))
-
-
-def _stats_grid(Psi: np.ndarray, Y: np.ndarray):
-    """Sufficient statistics of Y (T, o) under every grid phase: Psi (G, T, N).
-
-    Returns A (G, o, N, N), b (G, o, N), c (o,), n (o,)."""
-    mask = ~np.isnan(Y)
-    Y0 = np.where(mask, Y, 0.0)
-    G, _, N = Psi.shape
-    o = Y.shape[1]
-    A = np.empty((G, o, N, N))
-    cache = {}
-    for d in range(o):
-        key = mask[:, d].tobytes()
-        if key not in cache:
-            Pm = Psi[:, mask[:, d]]
-            cache[key] = np.matmul(np.swapaxes(Pm, 1, 2), Pm)
-        A[:, d] = cache[key]
-    b = np.einsum("gtn,td->gdn", Psi, Y0)
-    return A, b, np.sum(Y0 * Y0, axis=0), mask.sum(axis=0).astype(float)
-
-
-def _prior_terms(st, mu_o):
-    """The parts of a prefix's statistics that depend on its prior mean only (neither on the noise
-    nor on kappa), for eq. (21)-(22): (A, b - A m, r, n, b) with m = mu_o (o N,) per DoF and
-    r = c - 2 m.b + m.A m, the residual of Y about the prior mean's trajectory (G, o)."""
-    A, b, c, n = st
-    o, N = b.shape[1], b.shape[2]
-    m = mu_o.reshape(o, N)
-    Am = np.einsum("gknm,km->gkn", A, m)
-    r = c[None] - 2.0 * np.einsum("kn,gkn->gk", m, b) + np.einsum("kn,gkn->gk", m, Am)
-    return A, b - Am, r, n, b
-
-
-def _posteriors(Lam, logdet_S, A, bm, r, n, noise, work=None, select=None):
-    """log p(Y | alpha_g) (eq. 20-22) of a batch of prefixes at every grid phase g, and the
-    Cholesky factors of their weights' posterior precisions (eq. 12), information form as
-    `learn.e_step`.
-
-    Lam (B, oN, oN) prior precisions, logdet_S (B,) their covariances' log-determinants,
-    A (B, G, o, N, N), bm (B, G, o, N), r (B, G, o), n (B, o) of `_prior_terms`, noise (o,).
-
-    One factorisation gives both: the Cholesky factor of [[P, u], [u^T, g]] with P the posterior
-    precision, u = (b - A m) / noise and g > u^T P^-1 u is [[L, 0], [y^T, d]] with L L^T = P and
-    y = L^-1 u, so the quadratic form of eq. (22) is sum_k r_k / noise_k - y^T y. g = 2 sum_k
-    r_k / noise_k + 1 exceeds u^T P^-1 u (= sum_k r_k / noise_k minus that quadratic form, >= 0).
-    The bordered matrices of a chunk of prefixes are built in column-major order (`_lapack`'s
-    layout) in a scratch array that stays in cache, and factorised there in place (LAPACK dpotrf,
-    "L"); only the factors asked for are copied out.
-    ``work``: a dict the caller keeps across calls, for the scratch arrays (fresh ones of this size
-    cost page faults on every call).
-    ``select``: ``select(b, ll_b)`` -> the grid points (int array) whose factors prefix b needs,
-    or None for none, called once per prefix with its row ll_b (G,) of ll; default: all of them.
-    Returns ll (B, G) and per prefix the factors' transposes L^T (k, oN, oN) at its selected
-    points (C-contiguous; their upper triangles hold L^T, their strict lower triangles other
-    values), or None.
-    """
-    B, G, o, N = bm.shape
-    oN = o * N
-    ll = np.empty((B, G))
-    Ls = []
-    step = max(1, CHUNK // G)
-    work = {} if work is None else work
-    shape = (min(step, B), G, oN + 1, oN + 1)
-    if work.get("F") is None or work["F"].shape[1:] != shape[1:] or work["F"].shape[0] < shape[0]:
-        work["F"] = np.empty(shape)
-        work["tmp"] = np.empty(shape[:2] + (N, N))
-    for c0 in range(0, B, step):  # in chunks that stay in cache
-        c1 = min(B, c0 + step)
-        tmp = work["tmp"][:c1 - c0]
-        F = work["F"][:c1 - c0]  # F[i, g] = the bordered matrix transposed (its column-major storage)
-        P = np.swapaxes(F, 2, 3)  # the bordered matrices, written through their transposes
-        P[:, :, :oN, :oN] = Lam[c0:c1, None]
-        for k in range(o):
-            np.divide(A[c0:c1, :, k], noise[k], out=tmp)
-            P[:, :, k * N:(k + 1) * N, k * N:(k + 1) * N] += tmp  # eq. (12)
-        u = (bm[c0:c1] / noise[None, None, :, None]).reshape(c1 - c0, G, oN)
-        rq = np.sum(r[c0:c1] / noise, axis=2)
-        P[:, :, oN, :oN] = u  # the lower triangle only: Cholesky (LAPACK dpotrf, "L") reads no other
-        P[:, :, oN, oN] = 2.0 * rq + 1.0
-        flat = F.view()
-        flat.shape = (-1, oN + 1, oN + 1)  # a view of the chunk, never a copy
-        info = _potrf(flat)  # P[i, g] = its factor [[L, 0], [y^T, d]] in its lower triangle
-        for i, g in zip(*np.nonzero(info.reshape(c1 - c0, G))):
-            Pp = Lam[c0 + i].copy()  # the posterior precision again (as above): dpotrf overwrote it
-            for k in range(o):
-                Pp[k * N:(k + 1) * N, k * N:(k + 1) * N] += A[c0 + i, g, k] / noise[k]
-            L1 = chol(Pp, what="posterior precision in calibration")  # jitter, warned
-            P[i, g, :oN, :oN] = L1
-            P[i, g, oN, :oN] = solve_triangular(L1, u[i, g], lower=True, check_finite=False)
-        L, y = P[:, :, :oN, :oN], P[:, :, oN, :oN]
-        quad = rq - np.sum(y * y, axis=2)
-        logdet = np.sum(n[c0:c1] * np.log(noise), axis=1)[:, None] + logdet_S[c0:c1, None] + logdet_from_chol(L)
-        ll[c0:c1] = -0.5 * (np.sum(n[c0:c1], axis=1)[:, None] * LOG2PI + logdet + quad)  # eq. (21)-(22)
-        for i in range(c1 - c0):
-            pts = np.arange(G) if select is None else select(c0 + i, ll[c0 + i])
-            Ls.append(None if pts is None else F[i, pts, :oN, :oN])  # fancy indexing: a copy
-    return ll, Ls
-
-
-def _kept_moments(Lt, keep, h0, b, noise, J):
-    """J m (g, M) and Z^T (g, M, oN), Z = L^-1 J^T, at the grid points ``keep`` (g,), with m the
-    posterior mean of the weights (eq. 13) and L the Cholesky factors of their posterior
-    precisions P (eq. 12), given as their transposes Lt (g, oN, oN) (upper triangles; the strict
-    lower ones are not read), as `_posteriors` returns them: J m = J P^-1 h = Z^T L^-1 h and
-    J C J^T = Z^T Z with C = P^-1.
-    L^-T by LAPACK's triangular inversion (dtrtri, "U", of L^T), then Z^T = J L^-T in one batched
-    product.
-
-    h0 = Lam mu_o (oN,), b (G, o, N) of `_stats_grid`, noise (o,), J (M, oN)."""
-    g = keep.size
-    h = h0 + (b[keep] / noise[None, :, None]).reshape(g, -1)  # eq. (13)
-    LiT = np.empty(Lt.shape)
-    for x in range(g):
-        inv, info = lapack.dtrtri(Lt[x], lower=0)  # (L^T)^-1 = L^-T, from L^T's upper triangle
-        if info != 0:
-            raise np.linalg.LinAlgError(f"dtrtri failed (info {info}) on a posterior precision factor")
-        LiT[x] = inv
-    np.copyto(LiT, 0.0, where=_strict_lower(LiT.shape[1]))  # dtrtri left the rest of Lt there
-    Zt = np.matmul(J, LiT)  # (L^-1 J^T)^T
-    Lh = np.einsum("gji,gj->gi", LiT, h)  # L^-1 h
-    return np.einsum("gmk,gk->gm", Zt, Lh), Zt
-
-
-@functools.lru_cache(maxsize=8)
-def _strict_lower(n: int) -> np.ndarray:
-    """The mask (n, n) of an (n, n) matrix's strict lower triangle."""
-    return np.tril(np.ones((n, n), dtype=bool), -1)
-
-
-def _lse(x: np.ndarray) -> float:
-    """log sum exp of a 1-D array (stable; numpy only, the hot loops call it thousands of times)."""
-    m = float(np.max(x))
-    return m + math.log(float(np.sum(np.exp(x - m)))) if np.isfinite(m) else m
-
-
-def prefix_log_mse(pred, v_t: np.ndarray, n_pred: int) -> np.ndarray:
-    """The ``criterion="mean"`` score per held-out demo (see the module docstring): minus the sum
-    over its prefixes of n_p log MSE_p, MSE_p the squared error of the predicted mean over prefix
-    p's n_p predicted target values, each in units of its DoF's v_d (``v_t``); divided by the
-    ``n_pred`` predicted values of all demos and times their number, so that the mean over demos is
-    the score per predicted value (as the log score's).
-
-    ``pred``: per held-out demo, a list of (e2, A, tg) per prefix: squared errors (rows, targets),
-    predicted variances (unused here) and the mask of scored entries.
-    """
-    tot = np.zeros(len(pred))
-    for f_i, res in enumerate(pred):
-        for e2, _A, tg in res:
-            n = int(np.count_nonzero(tg))
-            if n:
-                mse = float(np.sum(np.where(tg, e2 / v_t, 0.0))) / n
-                tot[f_i] -= n * math.log(max(mse, MSE_FLOOR))
-    return tot / max(n_pred, 1) * len(pred)
-
-
-def band_factor(pred, cols, nt: np.ndarray) -> float:
-    """The factor c on the predicted variance of the target columns ``cols`` (see "The band of the
-    observed DoFs" in the module docstring): the mean over the held-out entries of those columns
-    of e^2 / (A + nt), the ratio of squared error to predicted variance, which maximises their
-    Gaussian log score over c (1 without such entries; at least MSE_FLOOR).
-
-    ``pred``: per held-out demo a list of (e2, A, tg) per prefix, (R, nT) each: squared errors,
-    predicted variances without the noise, and which entries are scored; ``nt`` (nT,) the noise."""
-    tot, n = 0.0, 0
-    for res in pred:
-        for e2, A, tg in res:
-            t = tg[:, cols]
-            tot += float(np.sum(e2[:, cols][t] / (A[:, cols] + nt[cols])[t]))
-            n += int(t.sum())
-    return max(tot / n, MSE_FLOOR) if n else 1.0
-
-
-def _block_idx(dims, N):
-    return np.concatenate([d * N + np.arange(N) for d in dims])
 
 
 @single_blas_thread  # small matrices: one BLAS thread is faster, whatever the user's setting
@@ -554,8 +322,8 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
     prof_col = [tdims.index(d) for d in prof]
     fr_of = _fractions_of(fractions, K)
     folds = np.arange(K) if K <= max_folds else np.unique(np.round(np.linspace(0, K - 1, max_folds)).astype(int))
-    oi = _block_idx(dims, N)
-    ti = _block_idx(tdims, N)
+    oi = block_idx(dims, N)
+    ti = block_idx(tdims, N)
     nT = len(tdims)
     obs_cols = [j for j, d in enumerate(tdims) if d in dims]
     a = alphas[:, 0]
@@ -571,7 +339,7 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
             ar = a[rest]
             a_mean, a_var = float(ar.mean()), float(np.var(ar, ddof=1)) + alpha_floor
             g, lw = phase_grid(a_mean, a_var, n_grid, a_min=a_min, span=(float(ar.min()), float(ar.max())))
-            lw = lw - _lse(lw)  # normalised quadrature weights of p(alpha_j)
+            lw = lw - lse(lw)  # normalised quadrature weights of p(alpha_j)
             Y = demos[i]
             T = Y.shape[0]
             Psi = basis(phase.z(g, T, dt))  # (G, T, N)
@@ -579,7 +347,7 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
             n_i = 0
             for f in fr_of[i]:
                 m = max(1, int(round(f * T)))
-                st = _stats_grid(Psi[:, :m], Y[:m, list(dims)])
+                st = stats_grid(Psi[:, :m], Y[:m, list(dims)])
                 # targets: every observed entry of the target DoFs that is not evidence (rows >= m
                 # of the observed DoFs, all rows of the others), scored on at most MAX_ROWS evenly
                 # spaced rows
@@ -634,9 +402,9 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
     # every held-out prefix (fold, item) in one flat list: their posteriors are factorised in batches
     flat = [(f_i, j) for f_i, d in enumerate(data) for j in range(len(d[3]))]
     flat_fold = np.array([f_i for f_i, _ in flat], dtype=int)
-    base = [_prior_terms(data[f_i][3][j][0], data[f_i][0][oi]) for f_i, j in flat]
+    base = [prior_terms(data[f_i][3][j][0], data[f_i][0][oi]) for f_i, j in flat]
     base_stack = tuple(np.stack([b[k] for b in base]) for k in range(4)) if base else None  # A, b - A m, r, n
-    refined: list = [{} for _ in flat]  # per prefix: path -> _prior_terms of that refined grid
+    refined: list = [{} for _ in flat]  # per prefix: path -> prior_terms of that refined grid
 
     n_evals = 0
     pred_cache: dict = {}
@@ -673,13 +441,13 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
                 those points if this is its final round."""
                 lw = grids[active[row]][1]
                 lwp = ll_row + lw
-                w = np.exp(lwp - _lse(lwp))  # eq. (19)
+                w = np.exp(lwp - lse(lwp))  # eq. (19)
                 order = np.argsort(-w, kind="stable")
                 keep = order[:int(np.searchsorted(np.cumsum(w[order]), 1.0 - PRUNE)) + 1]
                 kept[row] = (w, keep)
                 return keep if rnd == grid_rounds or keep.size >= 3 else None
 
-            _, L = _posteriors(Lams[fa], lds[fa], A_, bm_, r_, n_, no, work, select=select)
+            _, L = posteriors(Lams[fa], lds[fa], A_, bm_, r_, n_, no, work, select=select)
             nxt = []
             for row, q in enumerate(active):
                 f_i, j = flat[q]
@@ -701,7 +469,7 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
                     gr = np.linspace(lo, hi, n_grid)
                     lwr = -0.5 * (gr - a_mean) ** 2 / a_var
                     z = phase.z(gr[:, None], Y.shape[0], dt)
-                    entry = (gr, lwr - _lse(lwr), _stats_grid(basis(z[:, :m]), Y[:m, list(dims)]),
+                    entry = (gr, lwr - lse(lwr), stats_grid(basis(z[:, :m]), Y[:m, list(dims)]),
                              basis(z[:, rows]))
                     if REFINE_CACHE > 0:
                         while len(rcache) >= REFINE_CACHE:
@@ -710,7 +478,7 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
                 rc = refined[q]
                 terms = rc.get(path)
                 if terms is None:
-                    terms = _prior_terms(entry[2], data[f_i][0][oi])
+                    terms = prior_terms(entry[2], data[f_i][0][oi])
                     while REFINE_CACHE > 0 and len(rc) >= REFINE_CACHE:
                         rc.pop(next(iter(rc)))
                     rc[path] = terms
@@ -728,7 +496,7 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
             # J m and J C J^T at the kept grid points, with m the posterior mean of the weights (eq.
             # 13) and C = P^-1 their posterior covariance (eq. 12), P = L L^T: with Z = L^-1 J^T,
             # J m = J P^-1 h = Z^T L^-1 h and J C J^T = Z^T Z
-            Jm, Z = _kept_moments(L, keep, h0, terms[4], no, J)  # L: the factors' transposes at keep
+            Jm, Z = kept_moments(L, keep, h0, terms[4], no, J)  # L: the factors' transposes at keep
             mw = (mt + Jm).reshape(g, nT, N)  # conditional mean of the targets' weights
             means = np.matmul(P, np.swapaxes(mw, 1, 2))  # (g, R, nT), eq. (25)
             Zd = Z.reshape(g, nT, N, -1)  # (g, nT, N, oN): the rows of Z^T per target DoF
