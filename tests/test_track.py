@@ -43,6 +43,7 @@ def test_equals_online_predictor_without_motion_noise(data):
     tp = tr.predict(steps=np.arange(61))  # rows 39..99 from the start
     np.testing.assert_allclose(tp.mean, pr.mean[39:100], atol=1e-9)
     np.testing.assert_allclose(tp.var, pr.var[39:100], atol=1e-9)
+    assert np.all(m.predict_var_scale_ != 1.0)  # both apply the calibrated band factor
     assert abs(s.log_evidence - pr.log_evidence) < 1e-8 * abs(pr.log_evidence)  # chain rule, eq. (20)
     np.testing.assert_allclose(tp.z_mean[0], op.weights @ pr.phase_samples[:, 0] * 39 * DT, atol=1e-12)
 
