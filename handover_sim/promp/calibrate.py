@@ -82,8 +82,8 @@ never-observed target DoFs' noise moves no mean and sets only their band: each i
 `PROFILE_DECADES` whose +-2 sd band (eq. 24 plus r_d) holds `BAND_COVERAGE` (the Gaussian's
 95.45 %) of its held-out entries, a band calibrated to its nominal coverage. Target DoFs that are
 also observed have no noise of their own to widen their band: under "mean" they get a band
-factor (below). Either way
-the record carries the held-out coverage of the chosen values ("coverage").
+factor (below). Either way the record carries the held-out coverage of the chosen values
+("coverage").
 
 The default of `ProMP.fit`: noise by the log score, kappa by the mean (``criterion="split"``)
 ---------------------------------------------------------------------------------------------
@@ -190,7 +190,7 @@ import numpy as np
 from handover_sim.errors import InvalidInputError, UnknownNameError
 from handover_sim.promp._threads import single_blas_thread
 from handover_sim.promp.gaussian import chol, inv_from_chol, logdet_from_chol, symmetrize
-from handover_sim.promp.heldout import (  # re-exported: the calibration's public helpers
+from handover_sim.promp.heldout import (  # the evaluation; phase_grid .. band_factor re-exported
     LOG2PI, band_factor, block_idx, kept_moments, lse, phase_grid, posteriors,
     prefix_log_mse, prior_terms, scatter, shrunk, stats_grid, weight_moments)
 
