@@ -678,14 +678,18 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
         kappa -> 0 (linearly in kappa), so the criterion's gain per decade shrinks about tenfold
         per decade there; the lowest decade counts as the limit kappa -> 0, not as the edge of
         the range, when the step to it from the next decade up gains less than the criterion's
-        own standard error (the spread of its per-held-out-demo values / sqrt(their number))."""
-        _, ls_b, lk_b, fac_b, _, _ = b
-        key = lambda lk: (round(ls_b, 6), round(lk, 6), tuple(np.round(fac_b, 6)), crit_of["k"])
-        lo, up = key(lk_b), key(lk_b + 1.0)
-        if lo not in folds_of or up not in folds_of or folds_of[lo].size < 2:
+        own standard error (the spread of its per-held-out-demo values / sqrt(their number)).
+        The kappa profiles searched (at any noise, e.g. the one the kappa sweep ran at before the
+        noise moved) must all have converged there; without such a pair of decades it warns."""
+        _, _, lk_b, fac_b, _, _ = b
+        tail = (tuple(np.round(fac_b, 6)), crit_of["k"])
+        pairs = [(k, (k[0], round(lk_b + 1.0, 6)) + tail) for k in folds_of
+                 if k[1] == round(lk_b, 6) and k[2:] == tail]
+        pairs = [(lo, up) for lo, up in pairs if up in folds_of and folds_of[lo].size > 1]
+        if not pairs:
             return False
-        gain = float(np.mean(folds_of[lo]) - np.mean(folds_of[up]))
-        return gain <= float(np.std(folds_of[lo], ddof=1)) / math.sqrt(folds_of[lo].size)
+        return all(float(np.mean(folds_of[lo]) - np.mean(folds_of[up]))
+                   <= float(np.std(folds_of[lo], ddof=1)) / math.sqrt(folds_of[lo].size) for lo, up in pairs)
 
     # 1. coordinate sweeps over decades: s at kappa = 1, kappa at that s, s again at that kappa
     ls = sweep_s(lk_start)
