@@ -1,6 +1,8 @@
 """The task representation: names, SO(3) maps, the arm's kinematics, the executions, the learned
 grasp pose, the closed loop without the corrections, K-fold grouping and the CLI flags."""
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -247,3 +249,19 @@ def test_the_calibrated_model_trusts_the_wrist_where_the_gripper_closes():
                                return_var=False)
     err = np.linalg.norm(pred.mean[-1, 10:13] - ArmKinematics(HandoverScene()).pose(test.q[-1])[0])
     assert err < 0.01, err
+
+
+def test_kappa_at_the_floor_of_the_handover_climb_is_not_an_edge():
+    # Seed-0 set, fold 3: the climb sweeps kappa down to its lowest decade at one wrist noise and
+    # then moves the noise; the criterion has converged toward kappa -> 0 on the profile it ran,
+    # so the choice is the limit of no prior, not an edge of the search (this fit warned "prior
+    # strength kappa = 1e-6 (range 1e-6..1e+2)" when only a profile at the final noise counted).
+    from handover_sim.demos import make_demos
+    from handover_sim.promp.calibrate import CalibrationWarning
+
+    demos = make_demos(n=22, seed=0, progress=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", CalibrationWarning)
+        _, _, model, _, _ = fold_setup(demos, 3, LoocvConfig(representation="task", seed=0))
+    c = model.promp.calibration_
+    assert model.promp.prior_strength_ < 1e-6 and c["kappa_at_floor"] and not c["edge"]

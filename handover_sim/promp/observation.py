@@ -139,8 +139,9 @@ def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims
             r = np.asarray(rec2["noise_var"], dtype=float)
             rec["trace_refit"] = rec2["trace"]
             for k in ("prior_strength", "score", "log_score", "score_criterion", "coverage", "band_scale",
-                      "band_dims", "log10_kappa", "kappa_at_floor", "edge"):
+                      "band_dims", "log10_kappa", "edge"):
                 rec[k] = rec2[k] if k != "edge" else rec[k] + rec2[k]
+            rec["kappa_at_floor"] = rec["kappa_at_floor"] or rec2["kappa_at_floor"]  # either pass
             if never:
                 rec["log10_s_dof"] = rec2["log10_s_dof"]
             rec["n_evals"] += rec2["n_evals"]
