@@ -140,8 +140,11 @@ def main(argv=None):
         if args.refine > 0:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
+                c0 = time.process_time()
                 mr = ProMP(2, n_basis=20).fit(train, DT, calibrate_refine=args.refine)
-            todo = todo + [(f"calibrate_refine={args.refine}, refine={args.refine}", mr, {"refine": args.refine})]
+                c_ref = time.process_time() - c0
+            todo = todo + [(f"calibrate_refine={args.refine}, refine={args.refine} (fit CPU {c_ref:.2f} s)", mr,
+                            {"refine": args.refine})]
         for name, model, kw in todo:
             model = conds[3][1] if model is None else model
             ae, rmse, cv = evaluate(model, test, **kw)
