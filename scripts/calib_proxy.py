@@ -26,6 +26,16 @@ import numpy as np
 from handover_sim.promp import ProMP
 
 DT = 0.01
+# generator variants (``--variant``): how far the movements depart from what a ProMP with a linear
+# phase spans. "base" is the generator above; the others widen one departure (or all three) to
+# check that the calibrated defaults are not tuned to one generator's figures.
+VARIANTS = {
+    "base": {"warp": 0.04, "shape": 0.03, "detail": 0.01},
+    "warp": {"warp": 0.15, "shape": 0.03, "detail": 0.01},  # within-movement speed +-15 %
+    "shape": {"warp": 0.04, "shape": 0.10, "detail": 0.01},  # local shape variation 10 %
+    "detail": {"warp": 0.04, "shape": 0.03, "detail": 0.03},  # out-of-span detail 3x
+    "hard": {"warp": 0.15, "shape": 0.10, "detail": 0.03},
+}
 
 
 def make_letter(rng):
@@ -37,16 +47,16 @@ def make_letter(rng):
     return amp, ph
 
 
-def movement(rng, letter, T):
+def movement(rng, letter, T, warp=0.04, shape=0.03, detail=0.01):
     amp, ph = letter
     k = np.arange(1, 4)
     t = np.linspace(0.0, 1.0, T)
-    # smooth speed variation: u(t) = t + sum_j c_j sin(pi j t) / (pi j), j = 2..4, |du/dt - 1| <= 0.04
+    # smooth speed variation: u(t) = t + sum_j c_j sin(pi j t) / (pi j), j = 2..4, |du/dt - 1| <= warp
     c = rng.uniform(-1, 1, 3)
-    c *= 0.04 / max(np.sum(np.abs(c)), 1e-9)
+    c *= warp / max(np.sum(np.abs(c)), 1e-9)
     u = t + sum(c[i] * np.sin(np.pi * j * t) / (np.pi * j) for i, j in enumerate((2, 3, 4)))
-    a = amp * (1 + 0.03 * rng.standard_normal(amp.shape))  # small local shape variation
-    p = ph + 0.03 * rng.standard_normal(ph.shape)
+    a = amp * (1 + shape * rng.standard_normal(amp.shape))  # local shape variation
+    p = ph + shape * rng.standard_normal(ph.shape)
     Y = np.einsum("dk,tdk->td", a, np.sin(2 * np.pi * k[None, None, :] * u[:, None, None] + p[None]))
     # the writer's size, slant and place: a global affine map (scale 8 %, shear 0.1, offset 0.1)
     M = np.eye(2) * (1 + 0.08 * rng.standard_normal()) + np.array([[0, 0.1], [0, 0]]) * rng.standard_normal()
@@ -55,22 +65,25 @@ def movement(rng, letter, T):
     # 1/19 resolve (their response falls below 1/e above ~3 cycles per movement)
     for d in range(2):
         for kh in rng.integers(5, 10, 2):
-            Y[:, d] += 0.01 * np.sin(2 * np.pi * kh * u + rng.uniform(0, 2 * np.pi))
+            Y[:, d] += detail * np.sin(2 * np.pi * kh * u + rng.uniform(0, 2 * np.pi))
     return Y + 1e-3 * rng.standard_normal(Y.shape)
 
 
-def dataset(seed):
+def dataset(seed, variant="base"):
+    if variant not in VARIANTS:
+        raise ValueError(f"proxy variant must be one of {sorted(VARIANTS)}, got {variant!r}")
+    kw = VARIANTS[variant]
     rng = np.random.default_rng(seed)
     letter = make_letter(rng)
     train, test = [], []
     for _ in range(20):
         T = int(rng.integers(400, 1001))
-        Y = movement(rng, letter, T)
+        Y = movement(rng, letter, T, **kw)
         g = int(rng.integers(0, T - 180))
         Y[g:g + 180] = np.nan
         train.append(Y)
     for _ in range(20):
-        test.append(movement(rng, letter, int(rng.integers(400, 1001))))
+        test.append(movement(rng, letter, int(rng.integers(400, 1001)), **kw))
     return train, test
 
 
@@ -96,6 +109,8 @@ def _fmt(a):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--variant", default="base", choices=sorted(VARIANTS),
+                    help="the generator: base (the default) or one with a wider departure from the ProMP's span")
     ap.add_argument("--quick", action="store_true", help="defaults and calibrate=False only")
     ap.add_argument("--criteria", nargs="+", default=[], choices=["log", "mean", "split"],
                     help="also fit with these calibrate_criterion values (the default is 'split'; 'mean' "
@@ -104,13 +119,16 @@ def main(argv=None):
     ap.add_argument("--refine", type=int, default=0,
                     help="also fit with calibrate_refine=R and predict with refine=R (the calibration "
                          "integrates the phase as the prediction does)")
+    ap.add_argument("--grid", type=int, nargs="+", default=[],
+                    help="also fit with calibrate_grid=G (phase grid points per held-out demo; the default is 50) "
+                         "and evaluate it")
     ap.add_argument("--repeat", type=int, default=1,
                     help="time each fit this many times (alternating) and report the least CPU time")
     args = ap.parse_args(argv)
     extra = list(dict.fromkeys(args.criteria + (["mean"] if args.criterion_mean else [])))
     print("seed | condition | median alpha error | RMSE unobserved half | +-2 sigma coverage")
     for seed in args.seeds:
-        train, test = dataset(seed)
+        train, test = dataset(seed, args.variant)
         t_fit = c_fit = t_cal = c_cal = float("inf")
         for _ in range(max(1, args.repeat)):  # the least of repeated timings: the machine is shared
             t0, c0 = time.perf_counter(), time.process_time()
@@ -137,6 +155,11 @@ def main(argv=None):
                 warnings.simplefilter("ignore")
                 others[crit] = ProMP(2, n_basis=20).fit(train, DT, calibrate_criterion=crit)
             todo = todo + [(f"calibrate_criterion='{crit}'", others[crit], {})]
+        for g in args.grid:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                mg = ProMP(2, n_basis=20).fit(train, DT, calibrate_grid=g)
+            todo = todo + [(f"calibrate_grid={g}", mg, {})]
         if args.refine > 0:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")

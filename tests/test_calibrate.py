@@ -104,10 +104,12 @@ def test_edge_of_range_warns_with_the_values(monkeypatch):
 
 
 def test_kappa_at_its_floor_is_the_limit_of_no_prior_not_an_edge(monkeypatch):
-    """On this set both passes choose the lowest kappa decade, where the criterion has converged
-    (Sigma(kappa) -> S as kappa -> 0): no warning, recorded as kappa_at_floor. A range whose lowest
-    decade (0.1) still gains more than the criterion's standard error warns with the values."""
-    demos = _demos(12, 3)
+    """On this set the kappa passes choose the lowest kappa decade, where the criterion has
+    converged (Sigma(kappa) -> S as kappa -> 0): no warning, recorded as kappa_at_floor. A range
+    whose lowest decade (0.1) still gains more than the criterion's standard error warns with the
+    values. (Set 3 was this test's until the noise was chosen again at the mean's kappa, which
+    moves its kappa to 0.01; set 2 ends at the floor.)"""
+    demos = _demos(12, 2)
     with warnings.catch_warnings():
         warnings.simplefilter("error", CalibrationWarning)
         m = ProMP(2, n_basis=6).fit(demos, DT)
@@ -115,7 +117,9 @@ def test_kappa_at_its_floor_is_the_limit_of_no_prior_not_an_edge(monkeypatch):
     monkeypatch.setattr(calib, "KAPPA_DECADES", np.array([-1.0, 0.0, 1.0, 2.0]))
     with pytest.warns(CalibrationWarning, match=r"edge of its search range: prior strength kappa = 1e-1"):
         m = ProMP(2, n_basis=6).fit(demos, DT)
-    assert not m.calibration_["kappa_at_floor"]
+    # the record names the edge; kappa_at_floor says whether any pass converged there (the log
+    # score's first pass can, at 0.1, while the mean's pass still gains below it)
+    assert any(e.startswith("prior strength kappa = 1e-1") for e in m.calibration_["edge"])
 
 
 def test_save_load_round_trip_and_version_1_files(tmp_path):

@@ -232,36 +232,52 @@ def test_each_criterion_chooses_what_scores_best_under_it(monkeypatch):
     assert mean["log_score"] == pytest.approx(at(mean, "log"), rel=1e-10)
 
 
-def test_split_chooses_the_noise_as_log_does_and_then_kappa_for_the_mean(monkeypatch):
-    """criterion="split" (fit's default): the first pass is the log criterion's (same noise, same
-    kappa, same refit); the second pass, with the noise fixed, chooses kappa for the mean's
-    criterion, and scores at least as well under it as the log criterion's second-pass kappa
-    (both evaluated on the same held-out prefixes); on this set the two kappas differ. The
-    observed target DoFs' band gets the record's factor, applied only with the calibrated
-    values. (Fixture seed 2: on seeds 0 and 1 of this generator the two criteria choose the same
-    kappa, and the test needs a set where they differ.)"""
-    demos = _demos(12, 2)
+def test_split_chooses_the_noise_as_log_does_then_kappa_for_the_mean_then_the_noise_again(monkeypatch):
+    """criterion="split" (fit's default), four passes: the first is the log criterion's (same
+    noise, same kappa, same refit); the second, with the noise fixed, chooses kappa for the mean's
+    criterion and scores at least as well under it as the log criterion's second-pass kappa; the
+    third chooses the noise again by the log score at that kappa, scoring at least as well there
+    as the first pass's noise; the fourth chooses kappa for the mean again at the new noise. The
+    model predicts with the third pass's noise and the fourth's kappa; the observed target DoFs'
+    band gets the record's factor, applied only with the calibrated values. (Fixture seed 0: the
+    noise moves in the third pass and the two criteria's kappas differ; with the 24-point grid
+    used before, seed 2 was this test's.)"""
+    demos = _demos(12, 0)
     log_calls = _capture(monkeypatch)
     m_log = _fit(demos, calibrate_criterion="log")
     monkeypatch.undo()
     split_calls = _capture(monkeypatch)
     m = _fit(demos)
     monkeypatch.undo()
-    assert m.calibration_["criterion"] == "split"
+    assert m.calibration_["criterion"] == "split" and m.calibration_["noise_moved"]
     (_, _, log1), (_, _, log2) = log_calls
-    (_, _, sp1), (a, kw, sp2) = split_calls
+    (_, _, sp1), (a, kw, sp2), (a3, kw3, sp3), (a4, kw4, sp4) = split_calls
     np.testing.assert_array_equal(sp1["noise_var"], log1["noise_var"])
     assert sp1["prior_strength"] == log1["prior_strength"]
-    np.testing.assert_array_equal(m.predict_noise_var_, m_log.predict_noise_var_)
-    np.testing.assert_array_equal(m.mu_w_predict_, m_log.mu_w_predict_)
+    np.testing.assert_array_equal(m.mu_w_predict_, m_log.mu_w_predict_)  # the same refit
     assert sp2["score_criterion"] == "mean" and log2["score_criterion"] == "log"
-    assert m.prior_strength_ != m_log.prior_strength_
+    assert sp2["prior_strength"] != m_log.prior_strength_
 
-    def mean_score(kappa):
-        return calib.calibrate(*a, **dict(kw, setup=None, kappa_fixed=kappa, criterion="mean"))["score"]
+    def mean_score(args, kwargs, kappa):
+        return calib.calibrate(*args, **dict(kwargs, setup=None, kappa_fixed=kappa, criterion="mean"))["score"]
 
-    assert sp2["score"] == pytest.approx(mean_score(m.prior_strength_), rel=1e-10)
-    assert sp2["score"] > mean_score(m_log.prior_strength_)
+    assert sp2["score"] == pytest.approx(mean_score(a, kw, sp2["prior_strength"]), rel=1e-10)
+    assert sp2["score"] > mean_score(a, kw, m_log.prior_strength_)
+    # the third pass: the noise by the log score at the second pass's kappa
+    assert kw3["noise_fixed"] is None and kw3["kappa_fixed"] == sp2["prior_strength"] and kw3["criterion"] == "log"
+
+    def log_score(noise):
+        return calib.calibrate(*a3, **dict(kw3, setup=None, noise_fixed=np.asarray(noise, dtype=float)))["score"]
+
+    assert sp3["score"] == pytest.approx(log_score(sp3["noise_var"]), rel=1e-10)
+    assert sp3["score"] > log_score(sp1["noise_var"])
+    np.testing.assert_array_equal(m.predict_noise_var_, sp3["noise_var"])
+    # the fourth: kappa for the mean at that noise
+    np.testing.assert_array_equal(kw4["noise_fixed"], sp3["noise_var"])
+    assert m.prior_strength_ == sp4["prior_strength"] and sp4["score_criterion"] == "mean"
+    assert sp4["score"] == pytest.approx(mean_score(a4, kw4, m.prior_strength_), rel=1e-10)
+    for k in calib.KAPPA_DECADES:
+        assert sp4["score"] >= mean_score(a4, kw4, 10.0 ** k) - 1e-12
     # the band: factor on both (observed, target) DoFs, 1 under "log"; the default prediction's
     # variance is the one with the calibrated values passed explicitly times the factor
     c = m.calibration_["band_scale"]

@@ -71,6 +71,9 @@ HAND_SET_COV_PRIOR = 1e-3
 #: the fit is repeated for every cross-validation fold, so 10 rather than the core's 20
 CALIBRATION_FOLDS = 10
 CALIBRATION_CRITERION = "mean"
+#: phase grid points per held-out demo in the calibration: the policy samples 20 phases
+#: (`ProMP.n_phase_samples`), so 24 rather than the core's 50 (`ProMP.predict`'s default)
+CALIBRATION_GRID = 24
 #: the calibration's search (see `handover_sim.promp.calibrate`): "climb" stops at a local optimum of
 #: the wrist-noise profile on some folds (3-6 mm where "sweep" finds 1-2 mm, 5 of 88 folds of seeds
 #: 0-3), but "sweep" costs 1.5x the evaluations and changed no closed-loop outcome at 22 demos (README)
@@ -381,7 +384,7 @@ def fit_interaction_model(
               calibrate_target_dims=list(robot_dims(representation)),
               calibrate_fractions=calibration_fractions(trajectories, observe_distance),
               calibrate_refine=refine, calibrate_search=CALIBRATION_SEARCH, calibrate_max_folds=CALIBRATION_FOLDS,
-              calibrate_criterion=CALIBRATION_CRITERION)
+              calibrate_criterion=CALIBRATION_CRITERION, calibrate_grid=CALIBRATION_GRID)
     if noise_var is None and promp.calibration_ is not None:
         w = list(WRIST_DIMS)
         promp.predict_noise_var_[w] = np.maximum(promp.predict_noise_var_[w], float(wrist_noise_floor) ** 2)

@@ -98,7 +98,14 @@ isotropic variance widens every prediction and covers the held-out prefixes whos
 posterior flips to another mode (a few prefixes with errors 10-100 times the rest). With
 ``criterion="split"`` the first pass of `ProMP.fit` chooses r and kappa by the log score, as
 "log"; after the refit under r, kappa alone is chosen again by the mean's criterion M above (the
-second pass, r fixed). A never-observed target DoF's noise is chosen by the log score.
+second pass, r fixed). The noise and kappa trade off in the log score (both widen the predictive
+distribution, one in observation space, one in weight space), so the first pass's noise is the
+best one at the log score's kappa, not at the mean's, which is usually orders of magnitude
+smaller: a third pass chooses r again by the log score at the second pass's kappa (on the same
+refitted moments), and when r moved a fourth chooses kappa again by M at the new r (which also
+sets the band factor below at the final values; `fit_observation_model`, step 4). On the
+synthetic proxy of `scripts/calib_proxy.py` the noise moves up by about a decade on most seeds
+(README). A never-observed target DoF's noise is chosen by the log score.
 
 The band of the observed DoFs (``criterion`` "split" or "mean")
 ----------------------------------------------------------------
@@ -110,6 +117,16 @@ the mean ratio of squared error to predicted variance (`band_factor`). The noise
 those of the search: c only rescales the band, and it is 1 when both were chosen by the log
 score. The factor is applied only when inference uses the calibrated values (a caller's own
 ``noise_var`` or ``prior_strength`` predicts without it).
+
+The phase grid
+--------------
+Each held-out demo's phase is integrated on `N_GRID` = 50 evenly spaced points (`phase_grid`),
+the design and size of `ProMP.predict`'s default (``n_samples=50``, grid sampling): a coarser
+grid than the application's makes the held-out predictions worse than the application's (the
+phase posterior falls on the nearest point), and the search then chooses a noise that covers
+that quantisation, with a band that overcovers the application's predictions (on the proxy:
+`scripts/calib_proxy.py --grid 24`, README). `ProMP.fit(calibrate_grid=)` sets it; the handover's
+policy, which samples 20 phases, passes 24.
 
 Sharp phase posteriors: grid refinement
 ---------------------------------------
@@ -201,7 +218,7 @@ CRITERIA = ("log", "mean", "split")
 BAND_COVERAGE = 0.9545  # P(|x| <= 2 sd) of a Gaussian: the +-2 sd band's nominal coverage  # what the calibration maximises (see the module docstring)
 MAX_FOLDS = 20  # held-out demos evaluated (evenly spaced) when there are more demos
 MAX_ROWS = 100  # scored rows per held-out prefix (evenly spaced over the predicted rows)
-N_GRID = 24  # phase grid points per held-out demo
+N_GRID = 50  # phase grid points per held-out demo: `ProMP.predict`'s default n_samples (its grid design)
 S_DECADES = np.arange(-7.0, 0.5, 1.0)  # log10 s, noise in units of v_d
 KAPPA_DECADES = np.arange(-6.0, 2.5, 1.0)  # log10 kappa, pseudo-demos
 PROFILE_DECADES = np.arange(-8.0, 4.01, 0.25)  # log10 s of a never-observed target DoF

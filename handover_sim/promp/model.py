@@ -273,7 +273,7 @@ class ProMP:
             calibrate_fractions=(0.3, 0.5, 0.7), calibrate_target_dims=None,
             calibrate_refine: int = 0, calibrate_search: str = "sweep",
             calibrate_max_folds: int = calib.MAX_FOLDS, calibrate_loo="shared",
-            calibrate_criterion: str = "split") -> "ProMP":
+            calibrate_criterion: str = "split", calibrate_grid: int = calib.N_GRID) -> "ProMP":
         """Learn mu_w, Sigma_w, sigma_d^2 and the phase distribution from demos.
 
         Parameters
@@ -314,7 +314,12 @@ class ProMP:
             observes, e.g. a robot's joints predicted from a person's wrist); "split" the noise by
             the log score and kappa by the mean's. Under "split" and "mean" the observed target
             DoFs' predicted variance gets a calibrated factor (`predict_var_scale_`; see
-            `handover_sim.promp.calibrate`)
+            `handover_sim.promp.calibrate`); under "split" the noise is then chosen again by the
+            log score at that kappa, and kappa again by the mean's (see "The default of `ProMP.fit`")
+        calibrate_grid : int >= 2, phase grid points per held-out demo (default 50, the phase
+            samples of `predict`'s default ``n_samples``): the calibration integrates the phase as
+            the prediction will, so an application that predicts with fewer samples passes that
+            number (a coarser grid makes the held-out predictions worse than the application's)
 
         Returns
         -------
@@ -329,6 +334,9 @@ class ProMP:
             raise InvalidInputError(f"tol must be None or a finite float >= 0, got {tol!r}")
         if calibrate_criterion not in calib.CRITERIA:
             raise UnknownNameError("calibration criterion", calibrate_criterion, calib.CRITERIA)
+        if (not isinstance(calibrate_grid, (int, np.integer)) or isinstance(calibrate_grid, bool)
+                or calibrate_grid < 2):
+            raise InvalidInputError(f"calibrate_grid must be an int >= 2 (phase grid points), got {calibrate_grid!r}")
         if not (calibrate_loo in ("shared", "exact") or (isinstance(calibrate_loo, (int, np.integer))
                                                           and not isinstance(calibrate_loo, bool)
                                                           and calibrate_loo >= 0)):
@@ -398,7 +406,7 @@ class ProMP:
         observation.fit_observation_model(
             self, Ys, dt, stats, bool(calibrate), calibrate_dims, calibrate_fractions, calibrate_target_dims,
             int(calibrate_refine), calibrate_search, int(calibrate_max_folds), floor=floor, loo=calibrate_loo,
-            max_iter=int(max_iter), tol=tol, criterion=calibrate_criterion)
+            max_iter=int(max_iter), tol=tol, criterion=calibrate_criterion, n_grid=calibrate_grid)
         self._cond_cache = {}
         return self
 

@@ -62,9 +62,24 @@ def fold_moments(model, stats, mu, Sigma, noise, noise_fixed, loo, floor, max_it
     return fm
 
 
+def _take_kappa_pass(rec, rec2, never, trace_key):
+    """Merge a fixed-noise pass (kappa and the never-observed DoFs' noise chosen) into the record
+    ``rec``; returns the noise (D,) it ends with."""
+    rec[trace_key] = rec2["trace"]
+    for k in ("prior_strength", "score", "log_score", "score_criterion", "coverage", "band_scale",
+              "band_dims", "log10_kappa", "edge"):
+        rec[k] = rec2[k] if k != "edge" else rec[k] + rec2[k]
+    rec["kappa_at_floor"] = rec["kappa_at_floor"] or rec2["kappa_at_floor"]  # either pass
+    if never:
+        rec["log10_s_dof"] = rec2["log10_s_dof"]
+    rec["n_evals"] += rec2["n_evals"]
+    rec["seconds"] += rec2["seconds"]
+    return np.asarray(rec2["noise_var"], dtype=float)
+
+
 def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims, rounds, search, max_folds, *, floor,
                loo="shared", max_iter,
-               tol, criterion="log") -> None:
+               tol, criterion="log", n_grid=calib.N_GRID) -> None:
     """Set the observation model of inference (see `fit`'s ``calibrate``).
 
     1. `calibrate.calibrate` chooses the noise r and kappa on the EM's per-demo moments;
@@ -77,8 +92,11 @@ def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims
        calibrated noise is the spread of its prediction given the observed DoFs, not noise on
        its demonstrations;
     3. kappa is chosen again, with r fixed (the never-observed DoFs' noise chosen again), on
-       the refitted moments.
-    `mu_w_predict_`, `Sigma_w_predict_` and `weight_scatter_` are those of step 2-3.
+       the refitted moments;
+    4. under ``criterion="split"``, when both were searched: r again by the log score at that
+       kappa, on the same moments; if r moved, kappa again by the mean's criterion at the new r
+       (step 3 without a refit), which also sets the band factor at the final values.
+    `mu_w_predict_`, `Sigma_w_predict_` and `weight_scatter_` are those of step 2-4.
     """
     model.predict_noise_var_ = model.noise_var_.copy()
     model.predict_var_scale_ = np.ones(model.n_dofs)
@@ -111,7 +129,7 @@ def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims
     a_floor = (1e-3 * float(np.mean(np.abs(a_cal)))) ** 2
     kw = dict(alpha_floor=a_floor, a_min=1.0 / model.max_duration_, dims=dims, fractions=fractions,
               target_dims=target_dims, grid_rounds=rounds, search=search, max_folds=max_folds,
-              setup={}, criterion=criterion)  # the held-out grids and their statistics, shared by the two passes
+              setup={}, criterion=criterion, n_grid=n_grid)  # the held-out grids and their statistics, shared by the two passes
     fold_fits: dict = {}
     fm = fold_moments(model, stats, model.mu_w_, model.Sigma_w_, model.noise_var_, model.noise_var, loo, floor,
                             max_iter, tol, record=fold_fits)
@@ -136,16 +154,29 @@ def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims
                                    a_cal, noise_fixed=r, kappa_fixed=model.cov_prior, profile_targets=True,
                                    fold_moments=fm,
                                    kappa_start=rec["prior_strength"] if search == "climb" else None, **kw)
-            r = np.asarray(rec2["noise_var"], dtype=float)
-            rec["trace_refit"] = rec2["trace"]
-            for k in ("prior_strength", "score", "log_score", "score_criterion", "coverage", "band_scale",
-                      "band_dims", "log10_kappa", "edge"):
-                rec[k] = rec2[k] if k != "edge" else rec[k] + rec2[k]
-            rec["kappa_at_floor"] = rec["kappa_at_floor"] or rec2["kappa_at_floor"]  # either pass
-            if never:
-                rec["log10_s_dof"] = rec2["log10_s_dof"]
-            rec["n_evals"] += rec2["n_evals"]
-            rec["seconds"] += rec2["seconds"]
+            r = _take_kappa_pass(rec, rec2, never, "trace_refit")
+            if criterion == "split" and model.cov_prior is None:
+                # 4. the noise again by the log score at the chosen kappa, then kappa at that noise
+                rec3 = calib.calibrate(Ys, dt, model.basis_, LinearPhase(), mus, covs, model.cov_prior_target_,
+                                       a_cal, noise_fixed=None, kappa_fixed=rec["prior_strength"], fold_moments=fm,
+                                       **dict(kw, criterion="log"))
+                rec["trace_noise_at_kappa"] = rec3["trace"]
+                rec["n_evals"] += rec3["n_evals"]
+                rec["seconds"] += rec3["seconds"]
+                rec["edge"] = rec["edge"] + rec3["edge"]
+                r3 = np.asarray(rec3["noise_var"], dtype=float)
+                obs = [d for d in range(model.n_dofs) if d not in never]
+                rec["noise_moved"] = not np.array_equal(r3[obs], r[obs])
+                if rec["noise_moved"]:
+                    r3[never] = r[never]
+                    rec4 = calib.calibrate(Ys, dt, model.basis_, LinearPhase(), mus, covs,
+                                           model.cov_prior_target_, a_cal, noise_fixed=r3, kappa_fixed=None,
+                                           profile_targets=True, fold_moments=fm,
+                                           kappa_start=rec["prior_strength"] if search == "climb" else None, **kw)
+                    r = _take_kappa_pass(rec, rec4, never, "trace_kappa_at_noise")
+                    rec["log10_s"] = rec3["log10_s"]
+                    if not never:
+                        rec["log10_s_dof"] = rec3["log10_s_dof"]
     model.weight_scatter_ = calib.scatter(mus, covs)
     model.mu_w_predict_ = np.asarray(mu_p, dtype=float)
     model.predict_noise_var_ = r
