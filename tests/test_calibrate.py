@@ -94,6 +94,30 @@ def test_fewer_than_three_demos_falls_back_with_a_warning_never_nan():
                         np.ones(2), m.alphas_, alpha_floor=1e-6, a_min=0.1)
 
 
+def test_the_calibration_grid_is_checked_and_sets_the_held_out_grid(monkeypatch):
+    """calibrate_grid: an int >= 2, else a named error before any work; the value reaches every
+    pass's held-out phase grid (default 50, predict's default samples)."""
+    demos = _demos(5)
+    for bad in (1, 0, 2.5, True, "50"):
+        with pytest.raises(InvalidInputError, match="calibrate_grid must be an int >= 2"):
+            ProMP(2, n_basis=6).fit(demos, DT, calibrate_grid=bad)
+    seen = []
+    real = calib.calibrate
+
+    def spy(*a, **kw):
+        seen.append(kw["n_grid"])
+        return real(*a, **kw)
+
+    monkeypatch.setattr(calib, "calibrate", spy)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CalibrationWarning)
+        ProMP(2, n_basis=6).fit(demos, DT)
+        assert seen and set(seen) == {50}
+        seen.clear()
+        ProMP(2, n_basis=6).fit(demos, DT, calibrate_grid=7)
+    assert len(seen) >= 2 and set(seen) == {7}
+
+
 def test_edge_of_range_warns_with_the_values(monkeypatch):
     # the demos' out-of-span detail needs a noise far above 1e-6 v_d: a range that stops there
     # makes the choice sit on its upper edge
