@@ -149,7 +149,7 @@ EM iterations on them warm-started at the shared EM.
 Cost
 ----
 The phase grids and the sufficient statistics of every held-out prefix are computed once and
-shared by `ProMP.fit`'s two passes; the parts of eq. (21)-(22) that depend on the held-out prior's
+shared by all of `ProMP.fit`'s passes; the parts of eq. (21)-(22) that depend on the held-out prior's
 mean only once per pass. An evaluation factorises the weights' posterior precision of every
 prefix at every grid point (eq. 12), built in chunks: the Cholesky factor of the precision bordered by
 the data vector gives the log-determinant and the quadratic form of eq. (22) at once
@@ -261,7 +261,7 @@ def calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_f
     noise_fixed : (D,) or None, use this noise (do not search it)
     kappa_fixed : float or None, use this kappa (do not search it)
     profile_targets : bool, with ``noise_fixed``: still choose the noise of the target DoFs outside
-        ``dims`` (`ProMP.fit`'s second pass, after the refit)
+        ``dims`` (`ProMP.fit`'s second and fourth passes, after the refit)
     search : "sweep" (every decade of each range in stage 1, two passes of per-DoF steps) or
         "climb" (from the start value, decade steps while the score rises; one per-DoF pass)
     kappa_start : float or None, where the kappa search starts (default 1, the EM's)
@@ -605,7 +605,7 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
     best_noise = {}
     # the criterion of each searched quantity; under "split" (see the module docstring) the noise
     # and kappa by the log score while the noise is searched, kappa alone by the mean's error once
-    # the noise is fixed (`ProMP.fit`'s second pass)
+    # the noise is fixed (`ProMP.fit`'s second and fourth passes)
     k_crit = "mean" if criterion == "mean" or (criterion == "split" and noise_fixed is not None) else "log"
     crit_of = {"s": "mean" if criterion == "mean" else "log", "k": k_crit}
     cur = crit_of["s"]

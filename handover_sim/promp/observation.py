@@ -129,7 +129,7 @@ def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims
     a_floor = (1e-3 * float(np.mean(np.abs(a_cal)))) ** 2
     kw = dict(alpha_floor=a_floor, a_min=1.0 / model.max_duration_, dims=dims, fractions=fractions,
               target_dims=target_dims, grid_rounds=rounds, search=search, max_folds=max_folds,
-              setup={}, criterion=criterion, n_grid=n_grid)  # the held-out grids and their statistics, shared by the two passes
+              setup={}, criterion=criterion, n_grid=n_grid)  # the held-out grids and their statistics, shared by all passes
     fold_fits: dict = {}
     fm = fold_moments(model, stats, model.mu_w_, model.Sigma_w_, model.noise_var_, model.noise_var, loo, floor,
                             max_iter, tol, record=fold_fits)
