@@ -224,6 +224,7 @@ KAPPA_DECADES = np.arange(-6.0, 2.5, 1.0)  # log10 kappa, pseudo-demos
 PROFILE_DECADES = np.arange(-8.0, 4.01, 0.25)  # log10 s of a never-observed target DoF
 PRUNE = 1e-10  # posterior mass of the phase grid left out of the predictive moments
 REFINE_CACHE = 6  # refined phase grids (with their statistics) kept per held-out prefix
+PRED_CACHE = 64  # predictions kept per search, so that a revisited candidate is not recomputed (each is small)
 
 
 class CalibrationWarning(RuntimeWarning):
@@ -522,7 +523,7 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
             mean = np.einsum("g,grd->rd", wk, means)  # eq. (23)
             A = np.einsum("g,grd->rd", wk, np.maximum(var0, 0.0) + (means - mean) ** 2)  # eq. (24)
             out[f_i].append(((Yr - mean) ** 2, A, tg))
-        if len(pred_cache) >= 8:
+        if len(pred_cache) >= PRED_CACHE:
             pred_cache.pop(next(iter(pred_cache)))
         pred_cache[key] = out
         return out
