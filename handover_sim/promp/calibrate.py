@@ -104,8 +104,8 @@ best one at the log score's kappa, not at the mean's, which is usually orders of
 smaller: a third pass chooses r again by the log score at the second pass's kappa (on the same
 refitted moments), and when r moved a fourth chooses kappa again by M at the new r (which also
 sets the band factor below at the final values; `fit_observation_model`, step 4). On the
-synthetic proxy of `scripts/calib_proxy.py` the noise moves up by about a decade on most seeds
-(README). A never-observed target DoF's noise is chosen by the log score.
+synthetic proxy of `scripts/calib_proxy.py` (``--criteria log`` prints the first pass's noise
+beside the default's) it moves by half a decade to 1.5 decades on 13 of 17 seeds, up on 9. A never-observed target DoF's noise is chosen by the log score.
 
 The band of the observed DoFs (``criterion`` "split" or "mean")
 ----------------------------------------------------------------
