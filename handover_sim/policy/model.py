@@ -71,8 +71,8 @@ HAND_SET_COV_PRIOR = 1e-3
 #: the fit is repeated for every cross-validation fold, so 10 rather than the core's 20
 CALIBRATION_FOLDS = 10
 CALIBRATION_CRITERION = "mean"
-#: phase grid points per held-out demo in the calibration: the policy samples 20 phases
-#: (`ProMP.n_phase_samples`), so 24 rather than the core's 50 (`ProMP.predict`'s default)
+#: phase grid points per held-out demo in the calibration: the policies sample 15-20 phases and
+#: refine them (`policy.phase`), so 24 rather than the core's 50 (`ProMP.predict`'s default)
 CALIBRATION_GRID = 24
 #: the calibration's search (see `handover_sim.promp.calibrate`): "climb" stops at a local optimum of
 #: the wrist-noise profile on some folds (3-6 mm where "sweep" finds 1-2 mm, 5 of 88 folds of seeds

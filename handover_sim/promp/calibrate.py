@@ -126,7 +126,7 @@ grid than the application's makes the held-out predictions worse than the applic
 phase posterior falls on the nearest point), and the search then chooses a noise that covers
 that quantisation, with a band that overcovers the application's predictions (on the proxy:
 `scripts/calib_proxy.py --grid 24`, README). `ProMP.fit(calibrate_grid=)` sets it; the handover's
-policy, which samples 20 phases, passes 24.
+policy, which samples 15-20 phases and refines them, passes 24.
 
 Sharp phase posteriors: grid refinement
 ---------------------------------------
