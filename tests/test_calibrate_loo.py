@@ -357,3 +357,22 @@ def test_the_mean_criterion_calibrates_the_band_of_never_observed_dofs_to_its_co
     # the log criterion's band is the log score's choice, not bound to the nominal coverage
     _, _, log = _first_pass(monkeypatch, demos, "log")
     assert 0.0 < log["coverage"] <= 1.0
+
+
+def test_split_with_a_never_observed_target_profiles_its_noise_after_the_noise_moves(monkeypatch):
+    """Under the default with DoF 0 observed and DoF 1 a never-observed target (a robot's joint
+    predicted from a person's wrist): the third pass moves the observed DoF's noise, the fourth
+    pass runs at that noise and chooses the never-observed DoF's noise again on its own entries;
+    the model predicts with those two. (Fixture seed 1: the noise moves there.)"""
+    demos = _demos(12, 1)
+    calls = _capture(monkeypatch)
+    m = _fit(demos, calibrate_dims=[0], calibrate_target_dims=[0, 1])
+    monkeypatch.undo()
+    assert m.calibration_["noise_moved"] and m.calibration_["profiled_dims"] == [1]
+    (_, _, sp1), _, (_, kw3, sp3), (_, kw4, sp4) = calls
+    assert kw3["noise_fixed"] is None and kw4["profile_targets"]
+    assert sp3["noise_var"][0] != sp1["noise_var"][0]
+    assert kw4["noise_fixed"][0] == sp3["noise_var"][0]
+    np.testing.assert_array_equal(m.predict_noise_var_, sp4["noise_var"])
+    assert m.predict_noise_var_[0] == sp3["noise_var"][0]
+    assert m.calibration_["log10_s_dof"][1] == pytest.approx(np.log10(sp4["noise_var"][1] / m.cov_prior_target_[1]))
