@@ -5,7 +5,8 @@ of three Fourier harmonics per seed), per movement the writer's size, slant and 
 affine map), small local shape perturbations of the harmonics, detail outside the basis' span
 (harmonics 5-9 over the movement, finer than 20 basis functions resolve), smooth within-movement
 speed variations (a monotone time warp, +-4 %), durations 4-10 s at dt = 0.01 s and 1e-3 sensor
-noise. 20 training demos, each with a 180-step gap of NaNs at a
+noise (``--variant`` widens the speed variation, the shape variation or the detail; `VARIANTS`).
+20 training demos, each with a 180-step gap of NaNs at a
 random place; 20 test movements, the first 50 % observed, the rest predicted with
 ``ProMP(2, n_basis=20).fit(train, dt)`` and ``predict(observed, dt, n_samples=50)``.
 
@@ -47,7 +48,7 @@ def make_letter(rng):
     return amp, ph
 
 
-def movement(rng, letter, T, warp=0.04, shape=0.03, detail=0.01):
+def movement(rng, letter, T, *, warp, shape, detail):  # the departures: a VARIANTS entry
     amp, ph = letter
     k = np.arange(1, 4)
     t = np.linspace(0.0, 1.0, T)
@@ -175,7 +176,7 @@ def main(argv=None):
         print(f"{seed} | calibrated: noise_var {_fmt(m.predict_noise_var_)} "
               f"(EM residual {_fmt(m.noise_var_)}), kappa {m.prior_strength_:.3g}, "
               f"band factor {_fmt(m.predict_var_scale_)}, "
-              f"{c['n_evals']} evaluations; fit(calibrate=False) {t_fit:.2f} s, fit() {t_cal:.2f} s "
+              f"held-out coverage {c['coverage']:.3f}, {c['n_evals']} evaluations; fit(calibrate=False) {t_fit:.2f} s, fit() {t_cal:.2f} s "
               f"(ratio {t_cal / t_fit:.2f}; CPU time {c_fit:.2f} s, {c_cal:.2f} s, ratio {c_cal / c_fit:.2f}); "
               f"warnings: {[str(w.message)[:80] for w in wl]}")
         for crit, mm in others.items():

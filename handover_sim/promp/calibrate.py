@@ -105,7 +105,8 @@ smaller: a third pass chooses r again by the log score at the second pass's kapp
 refitted moments), and when r moved a fourth chooses kappa again by M at the new r (which also
 sets the band factor below at the final values; `fit_observation_model`, step 4). On the
 synthetic proxy of `scripts/calib_proxy.py` (``--criteria log`` prints the first pass's noise
-beside the default's) it moves by half a decade to 1.5 decades on 13 of 17 seeds, up on 9. A never-observed target DoF's noise is chosen by the log score.
+beside the default's) it moves by half a decade to 1.5 decades on 13 of 17 seeds, up on 9. A
+never-observed target DoF's noise is chosen by the log score.
 
 The band of the observed DoFs (``criterion`` "split" or "mean")
 ----------------------------------------------------------------
