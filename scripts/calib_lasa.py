@@ -90,6 +90,11 @@ def load_shape(name: str) -> list[np.ndarray]:
     return [Y * s for Y in demos]
 
 
+def fold_rng(name: str, i: int) -> np.random.Generator:
+    """The gaps' random generator of fold i of a shape (independent of which shapes run)."""
+    return np.random.default_rng([sum(map(ord, name)), i])
+
+
 def fold(demos, i, rng):
     train = []
     for j, Y in enumerate(demos):
@@ -155,9 +160,8 @@ def main(argv=None):
         demos = load_shape(name)
         per = {c: [] for c in args.conditions}
         for i in range(min(args.folds, len(demos))):
-            seed = [sum(map(ord, name)), i]  # per shape and fold, independent of which shapes run
             for c in args.conditions:
-                train, test = fold(demos, i, np.random.default_rng(seed))
+                train, test = fold(demos, i, fold_rng(name, i))
                 fit_kw, pred_kw = conditions[c]
                 fit_kw = dict(fit_kw)
                 ctor = {k: fit_kw.pop(k) for k in ("noise_var", "cov_prior") if k in fit_kw}
