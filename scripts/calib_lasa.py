@@ -54,6 +54,14 @@ CONDITIONS = {
 # movements themselves (an optimistic reference, not a method: what the best constant would reach)
 HAND_NOISE = (1e-5, 1e-4, 1e-3, 1e-2)
 HAND_KAPPA = (0.1, 1.0, 10.0, 100.0)
+# ``--loo-select``: a reference method, not the core's: the fixed noise_var x cov_prior of
+# HAND_NOISE x HAND_KAPPA that maximises the exact leave-one-out log score of the 6 training demos
+# (each predicted from its first 30 / 50 / 70 % by ProMP(noise_var, cov_prior).fit(the other 5,
+# calibrate=False), the score per predicted value of its observed rest), then fitted on all 6
+LOO_FRACTIONS = (0.3, 0.5, 0.7)
+
+
+LOO = "fixed values by exact leave-one-out"
 
 
 class DataSetMissing(RuntimeError):
@@ -119,6 +127,27 @@ def score(model, Y, observe=0.5, **kw):
             int(np.sum(np.abs(e) <= 2 * np.sqrt(p.var[m:]))), e.size)
 
 
+def loo_select(train):
+    """(noise, kappa) of HAND_NOISE x HAND_KAPPA by the exact leave-one-out log score (``--loo-select``)."""
+    best = None
+    for nv in HAND_NOISE:
+        for k in HAND_KAPPA:
+            total = 0.0
+            for j, Y in enumerate(train):
+                rest = train[:j] + train[j + 1:]
+                m = ProMP(2, n_basis=N_BASIS, noise_var=[nv, nv], cov_prior=k).fit(rest, DT, calibrate=False)
+                T = Y.shape[0]
+                for f in LOO_FRACTIONS:
+                    h = int(f * T)
+                    p = m.predict(Y[:h], DT, n_samples=50, horizon=T, rng=0)
+                    e, v = Y[h:] - p.mean[h:], p.var[h:]
+                    ok = np.isfinite(e)  # the rest of a gapped demo
+                    total += float(np.mean(-0.5 * (np.log(2 * np.pi * v[ok]) + e[ok] ** 2 / v[ok])))
+            if best is None or total > best[0]:
+                best = (total, nv, k)
+    return best[1], best[2]
+
+
 def summary(rows):
     a = np.array([r[0] for r in rows])
     sq, cov, n = (sum(r[k] for r in rows) for k in (1, 2, 3))
@@ -137,6 +166,9 @@ def main(argv=None):
                          "(calibrate=False) and print the best of them in hindsight")
     ap.add_argument("--observe", type=float, default=0.5,
                     help="observed fraction of the left-out demo (default 0.5, the protocol's)")
+    ap.add_argument("--loo-select", action="store_true",
+                    help="also the reference method LOO_FRACTIONS describes: fixed values chosen by exact "
+                         "leave-one-out over the training demos (96 extra fits per fold)")
     args = ap.parse_args(argv)
     if not 1 <= args.folds <= 7:
         sys.exit(f"--folds must be 1..7 (each shape has 7 demos), got {args.folds}")
@@ -149,6 +181,9 @@ def main(argv=None):
                 conditions[f"noise {nv:g}, cov_prior {k:g}"] = ({"calibrate": False, "noise_var": [nv, nv],
                                                                 "cov_prior": k}, {})
         args.conditions = list(dict.fromkeys(args.conditions + [c for c in conditions if c not in CONDITIONS]))
+    if args.loo_select:
+        conditions[LOO] = (None, {})
+        args.conditions = list(dict.fromkeys(args.conditions + [LOO]))
     try:
         names = shape_names()
     except DataSetMissing as e:
@@ -171,6 +206,14 @@ def main(argv=None):
             for c in args.conditions:
                 train, test = fold(demos, i, fold_rng(name, i))
                 fit_kw, pred_kw = conditions[c]
+                if c == LOO:
+                    c0 = time.process_time()
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore")
+                        nv, k = loo_select(train)
+                    fit_kw = {"calibrate": False, "noise_var": [nv, nv], "cov_prior": k}
+                    cpu[c] += time.process_time() - c0
+                    chosen[c].append((nv, k))
                 fit_kw = dict(fit_kw)
                 ctor = {k: fit_kw.pop(k) for k in ("noise_var", "cov_prior") if k in fit_kw}
                 c0 = time.process_time()
@@ -184,10 +227,10 @@ def main(argv=None):
                                       float(model.prior_strength_)))
         for c in args.conditions:
             rows[c] += per[c]
-            if c in CONDITIONS:
+            if c in CONDITIONS or c == LOO:
                 ae, rmse, cv = summary(per[c])
                 ch = chosen[c][-len(per[c]):] if chosen[c] else []
-                spread = (f" | calibrated noise {min(x for x, _ in ch):.1e}..{max(x for x, _ in ch):.1e} (geometric "
+                spread = (f" | chosen noise {min(x for x, _ in ch):.1e}..{max(x for x, _ in ch):.1e} (geometric "
                           f"mean over DoFs), kappa {min(k for _, k in ch):.1e}..{max(k for _, k in ch):.1e}"
                           if ch else "")
                 print(f"{name} | {c} | {100 * ae:.2f} % | {rmse:.4f} | {cv:.3f}{spread}", flush=True)
@@ -201,9 +244,9 @@ def main(argv=None):
             # within a shape, how far apart the folds' calibrated noises lie (decades, max / min)
             dec = [np.log10(max(x for x, _ in ch) / min(x for x, _ in ch))
                    for ch in (chosen[c][j:j + args.folds] for j in range(0, len(chosen[c]), args.folds))]
-            print(f"    calibrated noise within a shape spans {np.median(dec):.1f} decades (median over shapes; "
+            print(f"    chosen noise within a shape spans {np.median(dec):.1f} decades (median over shapes; "
                   f"{min(dec):.1f}-{max(dec):.1f})")
-    hand = [c for c in args.conditions if c not in CONDITIONS]
+    hand = [c for c in args.conditions if c not in CONDITIONS and c != LOO]
     if hand:
         by_alpha = min(hand, key=lambda c: summary(rows[c])[0])
         by_rmse = min(hand, key=lambda c: summary(rows[c])[1])
