@@ -123,6 +123,9 @@ def main(argv=None):
     ap.add_argument("--grid", type=int, nargs="+", default=[],
                     help="also fit with calibrate_grid=G (phase grid points per held-out demo; the default is 50) "
                          "and evaluate it")
+    ap.add_argument("--loo-select", action="store_true",
+                    help="also the reference method of scripts/calib_lasa.py --loo-select (fixed noise_var x "
+                         "cov_prior chosen by exact leave-one-out; 320 extra fits per seed)")
     ap.add_argument("--repeat", type=int, default=1,
                     help="time each fit this many times (alternating) and report the least CPU time")
     args = ap.parse_args(argv)
@@ -169,6 +172,16 @@ def main(argv=None):
                 c_ref = time.process_time() - c0
             todo = todo + [(f"calibrate_refine={args.refine}, refine={args.refine} (fit CPU {c_ref:.2f} s)", mr,
                             {"refine": args.refine})]
+        if args.loo_select:
+            import sys
+            from pathlib import Path
+            sys.path.insert(0, str(Path(__file__).resolve().parent))
+            from calib_lasa import loo_select
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                nv, k = loo_select(train)
+                ml = ProMP(2, n_basis=20, noise_var=[nv, nv], cov_prior=k).fit(train, DT, calibrate=False)
+            todo = todo + [(f"fixed values by exact leave-one-out (noise {nv:g}, cov_prior {k:g})", ml, {})]
         for name, model, kw in todo:
             model = conds[3][1] if model is None else model
             ae, rmse, cv = evaluate(model, test, **kw)
