@@ -55,9 +55,9 @@ CONDITIONS = {
 HAND_NOISE = (1e-5, 1e-4, 1e-3, 1e-2)
 HAND_KAPPA = (0.1, 1.0, 10.0, 100.0)
 # ``--loo-select``: a reference method, not the core's: the fixed noise_var x cov_prior of
-# HAND_NOISE x HAND_KAPPA that maximises the exact leave-one-out log score of the 6 training demos
-# (each predicted from its first 30 / 50 / 70 % by ProMP(noise_var, cov_prior).fit(the other 5,
-# calibrate=False), the score per predicted value of its observed rest), then fitted on all 6
+# HAND_NOISE x HAND_KAPPA that maximises the exact leave-one-out log score of the training demos
+# (6 here; each predicted from its first 30 / 50 / 70 % by ProMP(noise_var, cov_prior).fit(the
+# others, calibrate=False), the score per predicted value of its observed rest), then fitted on all
 LOO_FRACTIONS = (0.3, 0.5, 0.7)
 
 
