@@ -104,13 +104,14 @@ def fold_rng(name: str, i: int) -> np.random.Generator:
     return np.random.default_rng([sum(map(ord, name)), i])
 
 
-def fold(demos, i, rng):
+def fold(demos, i, rng, gap_steps=None):
+    """Demo i left out; the others each with a gap of GAP of their rows (or ``gap_steps`` rows)."""
     train = []
     for j, Y in enumerate(demos):
         if j == i:
             continue
         Y = Y.copy()
-        n = int(round(GAP * Y.shape[0]))
+        n = int(round(GAP * Y.shape[0])) if gap_steps is None else min(int(gap_steps), Y.shape[0] - 2)
         g = int(rng.integers(0, Y.shape[0] - n))
         Y[g:g + n] = np.nan
         train.append(Y)
@@ -169,7 +170,12 @@ def main(argv=None):
     ap.add_argument("--loo-select", action="store_true",
                     help="also the reference method LOO_FRACTIONS describes: fixed values chosen by exact "
                          "leave-one-out over the training demos (96 extra fits per fold)")
+    ap.add_argument("--gap-steps", type=int, default=None,
+                    help="hide this many rows of each training demo instead of 25 %% (the issue's 180 steps is a "
+                         "stress here: it hides most of LASA's short demos)")
     args = ap.parse_args(argv)
+    if args.gap_steps is not None and args.gap_steps < 1:
+        sys.exit(f"--gap-steps must be >= 1, got {args.gap_steps}")
     if not 1 <= args.folds <= 7:
         sys.exit(f"--folds must be 1..7 (each shape has 7 demos), got {args.folds}")
     if not 0.0 < args.observe < 1.0:
@@ -204,7 +210,7 @@ def main(argv=None):
         per = {c: [] for c in args.conditions}
         for i in range(min(args.folds, len(demos))):
             for c in args.conditions:
-                train, test = fold(demos, i, fold_rng(name, i))
+                train, test = fold(demos, i, fold_rng(name, i), args.gap_steps)
                 fit_kw, pred_kw = conditions[c]
                 if c == LOO:
                     c0 = time.process_time()
