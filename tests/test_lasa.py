@@ -71,3 +71,23 @@ def test_on_real_movements_the_calibrated_defaults_beat_the_uncalibrated_inferen
     _, rmse0, cov0 = cl.summary(unc)
     assert rmse < rmse0
     assert abs(cov - 0.9545) < abs(cov0 - 0.9545)
+
+
+def test_the_fit_warns_when_its_weight_prior_predicts_a_spread_no_demo_showed():
+    """The README's failure mode: Sine, fold 2, the issue's 180-step gaps. Where four of the six
+    training demos' gaps overlap, the fitted prior predicts about 100x the data's variance (94x and
+    130x, far above the 10x that warns); with 25 % gaps (Zshape, fold 0) it stays below 1x."""
+    from handover_sim.promp import PriorSpreadWarning
+
+    demos = cl.load_shape("Sine")
+    train, _ = cl.fold(demos, 2, cl.fold_rng("Sine", 2), gap_steps=180)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CalibrationWarning)
+        with pytest.warns(PriorSpreadWarning, match=r"of DoF 0 of .* at phase 0\.6\d, \d+x its variance"):
+            ProMP(2, n_basis=cl.N_BASIS).fit(train, cl.DT)
+    demos = cl.load_shape("Zshape")
+    train, _ = cl.fold(demos, 0, cl.fold_rng("Zshape", 0))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CalibrationWarning)
+        warnings.simplefilter("error", PriorSpreadWarning)
+        ProMP(2, n_basis=cl.N_BASIS).fit(train, cl.DT)

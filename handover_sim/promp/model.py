@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import warnings
 import zipfile
 
 import numpy as np
@@ -19,7 +20,7 @@ from handover_sim.promp.gaussian import as_rng, mvn_logpdf, sample_mvn, symmetri
 from handover_sim.promp.infer import Conditioner, OnlinePredictor, Prediction, check_dims
 from handover_sim.promp.phase import LinearPhase, MultiPhase, phase_from_dict
 
-__all__ = ["ProMP", "FILE_FORMAT", "FILE_VERSION"]
+__all__ = ["ProMP", "FILE_FORMAT", "FILE_VERSION", "PriorSpreadWarning", "PRIOR_SPREAD_WARN"]
 
 FILE_FORMAT = "handover_sim.promp.ProMP"
 FILE_VERSION = 2  # 2: the calibrated observation model of inference; version 1 files still load
@@ -27,6 +28,33 @@ _METHODS = ("em", "lstsq")
 _PROPOSALS = ("constrained", "posterior", "prior")
 _SAMPLINGS = ("auto", "grid", "prior")
 _EM_KAPPA = 1.0  # the EM's prior strength when cov_prior is not given
+# `fit` warns when the weight prior of inference predicts, at some phase, a trajectory variance this
+# many times a DoF's variance over all demo rows: a spread no demo showed (see PriorSpreadWarning)
+PRIOR_SPREAD_WARN = 10.0
+
+
+class PriorSpreadWarning(RuntimeWarning):
+    """The fitted weight prior predicts a trajectory spread far beyond the demos'.
+
+    Where most demos' gaps overlap, a weight is seen only through the tails of its Gaussian basis
+    function; at a small noise those tails pin it to large values, Sigma_w gets variances far above
+    the data's, and a prediction conditioned on a prefix can swing far out there. Held-out scores
+    rarely see it (the held-out demos have their gaps in the same place)."""
+
+
+def _prior_spread(basis, Sigma, n_dofs, data_var, n_grid: int = 101):
+    """Per DoF: the largest prior trajectory variance diag(Phi Sigma_d Phi^T) over the phase
+    [0, 1] divided by the DoF's data variance, and the phase where it occurs."""
+    z = np.linspace(0.0, 1.0, n_grid)
+    Phi = basis(z)
+    N = Phi.shape[1]
+    out = []
+    for d in range(n_dofs):
+        v = np.einsum("zn,nm,zm->z", Phi, Sigma[d * N:(d + 1) * N, d * N:(d + 1) * N], Phi)
+        k = int(np.argmax(v))
+        dv = float(data_var[d])
+        out.append((float(v[k]) / dv if dv > 1e-12 else float("nan"), float(z[k]), float(v[k])))  # nan: constant
+    return out
 
 
 def _check_noise_var(noise_var, n_dofs: int) -> np.ndarray:
@@ -408,6 +436,16 @@ class ProMP:
             int(calibrate_refine), calibrate_search, int(calibrate_max_folds), floor=floor, loo=calibrate_loo,
             max_iter=int(max_iter), tol=tol, criterion=calibrate_criterion, n_grid=calibrate_grid)
         self._cond_cache = {}
+        wide = [(d, r, z, v) for d, (r, z, v) in enumerate(_prior_spread(self.basis_, self.Sigma_w_predict_, D,
+                                                                          data_var)) if r > PRIOR_SPREAD_WARN]
+        if wide:
+            warnings.warn("the weight prior inference uses (Sigma_w_predict_) predicts a trajectory variance "
+                          + "; ".join(f"of DoF {d} of {v:.3g} at phase {z:.2f}, {r:.0f}x its variance in the demos "
+                                      f"({data_var[d]:.3g})" for d, r, z, v in wide)
+                          + f" (warning above {PRIOR_SPREAD_WARN:g}x): weights seen only through basis-function "
+                          "tails, e.g. where the demos' gaps overlap, can make predictions swing there; fit with "
+                          "noise_var set by hand, fewer basis functions or demos with shorter gaps",
+                          PriorSpreadWarning, stacklevel=2)
         return self
 
     # ------------------------------------------------------------------------------------------
