@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 from scipy.io import loadmat
 
-from handover_sim.promp import ProMP
+from handover_sim.promp import PriorSpreadWarning, ProMP
 
 DT = 0.01
 GAP = 0.25  # fraction of each training demo's rows hidden
@@ -204,6 +204,7 @@ def main(argv=None):
     rows = {c: [] for c in args.conditions}
     cpu = {c: 0.0 for c in args.conditions}
     chosen = {c: [] for c in args.conditions}  # (noise, kappa) of each calibrated fold fit
+    warned_of = {c: [] for c in args.conditions}  # did the fold's fit raise PriorSpreadWarning?
     print("shape | condition | median alpha error | RMSE unobserved half | +-2 sigma coverage")
     for si, name in enumerate(names):
         demos = load_shape(name)
@@ -223,11 +224,12 @@ def main(argv=None):
                 fit_kw = dict(fit_kw)
                 ctor = {k: fit_kw.pop(k) for k in ("noise_var", "cov_prior") if k in fit_kw}
                 c0 = time.process_time()
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")
+                with warnings.catch_warnings(record=True) as wl:
+                    warnings.simplefilter("always")
                     model = ProMP(2, n_basis=N_BASIS, **ctor).fit(train, DT, **fit_kw)
                 cpu[c] += time.process_time() - c0
                 per[c].append(score(model, test, args.observe, **pred_kw))
+                warned_of[c].append(any(issubclass(w.category, PriorSpreadWarning) for w in wl))
                 if model.calibration_ is not None:
                     chosen[c].append((float(np.exp(np.mean(np.log(model.predict_noise_var_)))),
                                       float(model.prior_strength_)))
@@ -246,6 +248,11 @@ def main(argv=None):
         a = np.array([r[0] for r in rows[c]])
         print(f"  {c}: median alpha error {100 * ae:.2f} % (mean {100 * a.mean():.2f} %, 90th percentile "
               f"{100 * np.percentile(a, 90):.2f} %), RMSE {rmse:.4f}, coverage {cv:.3f}, fit CPU {cpu[c]:.0f} s")
+        warned = [r for r, w in zip(rows[c], warned_of[c]) if w]
+        others = [r for r, w in zip(rows[c], warned_of[c]) if not w]
+        print(f"    PriorSpreadWarning on {len(warned)} of {len(rows[c])} folds"
+              + (f": RMSE of those folds {summary(warned)[1]:.4f}, of the others "
+                 f"{summary(others)[1] if others else float('nan'):.4f}" if warned else ""))
         if chosen[c]:
             # within a shape, how far apart the folds' calibrated noises lie (decades, max / min)
             dec = [np.log10(max(x for x, _ in ch) / min(x for x, _ in ch))
