@@ -445,7 +445,7 @@ class ProMP:
                           + f" (warning above {PRIOR_SPREAD_WARN:g}x): weights seen only through basis-function "
                           "tails, e.g. where the demos' gaps overlap, can make predictions swing there; fit with "
                           "noise_var set by hand, fewer basis functions or demos with shorter gaps",
-                          PriorSpreadWarning, stacklevel=2)
+                          PriorSpreadWarning, stacklevel=3)  # the caller of fit (through its thread wrapper)
         return self
 
     # ------------------------------------------------------------------------------------------
