@@ -118,11 +118,13 @@ def fold(demos, i, rng, gap_steps=None):
     return train, demos[i]
 
 
-def score(model, Y, observe=0.5, **kw):
+def score(model, Y, observe=0.5, dt=DT, **kw):
+    """One movement observed for its first ``observe``: (relative alpha error, squared error of
+    the rest, its entries inside mean +- 2 std, their number); `summary` pools them."""
     T = Y.shape[0]
     m = int(observe * T)
-    p = model.predict(Y[:m], DT, n_samples=50, horizon=T, rng=0, **kw)
-    a_true = 1.0 / ((T - 1) * DT)
+    p = model.predict(Y[:m], dt, n_samples=50, horizon=T, rng=0, **kw)
+    a_true = 1.0 / ((T - 1) * dt)
     e = Y[m:] - p.mean[m:]
     return (abs(float(p.alpha_mean[0]) - a_true) / a_true, float(np.sum(e * e)),
             int(np.sum(np.abs(e) <= 2 * np.sqrt(p.var[m:]))), e.size)

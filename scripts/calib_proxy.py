@@ -19,12 +19,17 @@ of the unobserved entries by mean +- 2 std, and the fit / calibration times of t
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 
 from handover_sim.promp import ProMP
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from calib_lasa import loo_select, score, summary  # noqa: E402  (the same per-movement scores as on LASA)
 
 DT = 0.01
 # generator variants (``--variant``): how far the movements depart from what a ProMP with a linear
@@ -89,18 +94,8 @@ def dataset(seed, variant="base"):
 
 
 def evaluate(model, test, **kw):
-    errs, sq, cov, n = [], 0.0, 0, 0
-    for Y in test:
-        T = Y.shape[0]
-        m = T // 2
-        p = model.predict(Y[:m], DT, n_samples=50, horizon=T, rng=0, **kw)
-        a_true = 1.0 / ((T - 1) * DT)
-        errs.append(abs(float(p.alpha_mean[0]) - a_true) / a_true)
-        e = Y[m:] - p.mean[m:]
-        sq += float(np.sum(e * e))
-        cov += int(np.sum(np.abs(e) <= 2 * np.sqrt(p.var[m:])))
-        n += e.size
-    return float(np.median(errs)), float(np.sqrt(sq / n)), cov / n
+    """(median alpha error, RMSE, +-2 sigma coverage) of the unobserved halves of ``test``."""
+    return summary([score(model, Y, 0.5, DT, **kw) for Y in test])
 
 
 def _fmt(a):
@@ -173,10 +168,6 @@ def main(argv=None):
             todo = todo + [(f"calibrate_refine={args.refine}, refine={args.refine} (fit CPU {c_ref:.2f} s)", mr,
                             {"refine": args.refine})]
         if args.loo_select:
-            import sys
-            from pathlib import Path
-            sys.path.insert(0, str(Path(__file__).resolve().parent))
-            from calib_lasa import loo_select
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 nv, k = loo_select(train)
