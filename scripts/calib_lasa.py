@@ -49,6 +49,7 @@ CONDITIONS = {
     "noise 1e-4 by hand": ({"calibrate": False, "noise_var": [1e-4, 1e-4]}, {}),
     "log": ({"calibrate_criterion": "log"}, {}),
     "exact": ({"calibrate_loo": "exact"}, {}),
+    "spread warn": ({"calibrate_spread": "warn"}, {}),  # the calibration's choice kept under a wide prior
 }
 # ``--hand-grid``: fixed noise and EM prior strength set by hand, chosen in hindsight on the test
 # movements themselves (an optimistic reference, not a method: what the best constant would reach)
@@ -207,6 +208,7 @@ def main(argv=None):
     cpu = {c: 0.0 for c in args.conditions}
     chosen = {c: [] for c in args.conditions}  # (noise, kappa) of each calibrated fold fit
     warned_of = {c: [] for c in args.conditions}  # did the fold's fit raise PriorSpreadWarning?
+    contained = {c: [] for c in args.conditions}  # did the fit raise its refit noise (calibrate_spread)?
     print("shape | condition | median alpha error | RMSE unobserved half | +-2 sigma coverage")
     for si, name in enumerate(names):
         demos = load_shape(name)
@@ -232,6 +234,7 @@ def main(argv=None):
                 cpu[c] += time.process_time() - c0
                 per[c].append(score(model, test, args.observe, **pred_kw))
                 warned_of[c].append(any(issubclass(w.category, PriorSpreadWarning) for w in wl))
+                contained[c].append(bool(model.calibration_ and model.calibration_.get("spread_raised")))
                 if model.calibration_ is not None:
                     chosen[c].append((float(np.exp(np.mean(np.log(model.predict_noise_var_)))),
                                       float(model.prior_strength_)))
@@ -255,6 +258,10 @@ def main(argv=None):
         print(f"    PriorSpreadWarning on {len(warned)} of {len(rows[c])} folds"
               + (f": RMSE of those folds {summary(warned)[1]:.4f}, of the others "
                  f"{summary(others)[1] if others else float('nan'):.4f}" if warned else ""))
+        raised = [r for r, w in zip(rows[c], contained[c]) if w]
+        if raised:
+            print(f"    refit noise raised for a wide prior on {len(raised)} of {len(rows[c])} folds: RMSE of those "
+                  f"folds {summary(raised)[1]:.4f}")
         if chosen[c]:
             # within a shape, how far apart the folds' calibrated noises lie (decades, max / min)
             dec = [np.log10(max(x for x, _ in ch) / min(x for x, _ in ch))

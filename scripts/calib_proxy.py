@@ -182,7 +182,8 @@ def main(argv=None):
               f"band factor {_fmt(m.predict_var_scale_)}, "
               f"held-out coverage {c['coverage']:.3f}, {c['n_evals']} evaluations; fit(calibrate=False) {t_fit:.2f} s, fit() {t_cal:.2f} s "
               f"(ratio {t_cal / t_fit:.2f}; CPU time {c_fit:.2f} s, {c_cal:.2f} s, ratio {c_cal / c_fit:.2f}); "
-              f"warnings: {[str(w.message)[:200] for w in wl]}")
+              f"refit noise raised for a wide weight prior (DoF, before, after, spread before, after): "
+              f"{c.get('spread_raised') or 'none'}; warnings: {[str(w.message)[:200] for w in wl]}")
         for crit, mm in others.items():
             print(f"{seed} | criterion '{crit}': noise_var {_fmt(mm.predict_noise_var_)}, kappa "
                   f"{mm.prior_strength_:.3g}, band factor {_fmt(mm.predict_var_scale_)}")

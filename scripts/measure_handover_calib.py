@@ -24,7 +24,8 @@ difference from the hand-set run, median alpha error, coverage, per method) is p
 
 ``cost``: fit the interaction model of some folds both ways (as the LOOCV does) and print the CPU
 time of each, the calibration's share, its evaluations and the values it chose (wrist noise, kappa,
-the never-observed DoFs whose noise needed nothing, the choices at a search range's edge; with
+the never-observed DoFs whose noise needed nothing, the choices at a search range's edge, the
+refit noises raised for a wide weight prior (``spread_raised``, `ProMP.fit`'s ``calibrate_spread``); with
 ``--repeat``, the least and the median CPU time of the repeated fits)::
 
     python scripts/measure_handover_calib.py cost --demos runs/d0.npz --folds 0 11 [--representation task] [--repeat 3]
@@ -177,7 +178,8 @@ def cost(demos_path, folds, representation, repeat=1, seed=0):
                                wrist_noise_mm=np.round(1000 * np.sqrt(p.predict_noise_var_[:3]), 2).tolist(),
                                wrist_noise_chosen_mm=np.round(  # before the sensor's floor
                                    1000 * np.sqrt(np.asarray(p.calibration_["noise_var"][:3])), 2).tolist(),
-                               robot_noise_none=c.get("noise_at_floor"), edge=c["edge"])
+                               robot_noise_none=c.get("noise_at_floor"), edge=c["edge"],
+                               spread_raised=c.get("spread_raised"))
                 out[om] = rec
             ratios.append(out["calibrated"]["cpu_s"] / out["hand-set"]["cpu_s"])
             print(json.dumps(out), flush=True)

@@ -75,8 +75,9 @@ def test_on_real_movements_the_calibrated_defaults_beat_the_uncalibrated_inferen
 
 def test_the_fit_warns_when_its_weight_prior_predicts_a_spread_no_demo_showed():
     """The README's failure mode: Sine, fold 2, the issue's 180-step gaps. Where four of the six
-    training demos' gaps overlap, the fitted prior predicts about 100x the data's variance (94x and
-    130x, far above the 10x that warns); with 25 % gaps (Zshape, fold 0) it stays below 1x."""
+    training demos' gaps overlap, the calibration's weight prior predicts about 100x the data's
+    variance (94x and 130x, far above the 10x that warns) when its choice is kept
+    (``calibrate_spread="warn"``); with 25 % gaps (Zshape, fold 0) it stays below 1x."""
     from handover_sim.promp import PriorSpreadWarning
 
     demos = cl.load_shape("Sine")
@@ -84,10 +85,60 @@ def test_the_fit_warns_when_its_weight_prior_predicts_a_spread_no_demo_showed():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", CalibrationWarning)
         with pytest.warns(PriorSpreadWarning, match=r"of DoF 0 of .* at phase 0\.6\d, \d+x its variance"):
-            ProMP(2, n_basis=cl.N_BASIS).fit(train, cl.DT)
+            ProMP(2, n_basis=cl.N_BASIS).fit(train, cl.DT, calibrate_spread="warn")
     demos = cl.load_shape("Zshape")
     train, _ = cl.fold(demos, 0, cl.fold_rng("Zshape", 0))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", CalibrationWarning)
         warnings.simplefilter("error", PriorSpreadWarning)
-        ProMP(2, n_basis=cl.N_BASIS).fit(train, cl.DT)
+        ProMP(2, n_basis=cl.N_BASIS).fit(train, cl.DT, calibrate_spread="warn")
+
+
+def test_the_default_contains_the_wide_prior_by_refitting_at_a_larger_noise():
+    """The same Sine fold under the default (``calibrate_spread="contain"``): the refit noise of
+    both DoFs is raised until the prior's spread is below the 10x that warns, no warning is left,
+    the noise of inference is the calibration's (the same as under "warn"), and the left-out
+    demo's unobserved half is predicted far better: RMSE 0.034 against 0.59 when measured. The
+    fold is seeded, so the figures are fixed; the bound (half the "warn" fit's RMSE) asks only for
+    the swing to be gone, which is what the containment is for."""
+    from handover_sim.promp import PRIOR_SPREAD_WARN, PriorSpreadWarning
+
+    demos = cl.load_shape("Sine")
+    train, test = cl.fold(demos, 2, cl.fold_rng("Sine", 2), gap_steps=180)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CalibrationWarning)
+        warnings.simplefilter("ignore", PriorSpreadWarning)
+        kept = ProMP(2, n_basis=cl.N_BASIS).fit(train, cl.DT, calibrate_spread="warn")
+        warnings.simplefilter("error", PriorSpreadWarning)
+        m = ProMP(2, n_basis=cl.N_BASIS).fit(train, cl.DT)
+    raised = m.calibration_["spread_raised"]
+    assert [d for d, *_ in raised] == [0, 1]
+    for d, before, after, ratio0, ratio1 in raised:
+        assert after > before and ratio0 > PRIOR_SPREAD_WARN >= ratio1
+    assert "spread_raised" not in kept.calibration_
+    np.testing.assert_array_equal(m.predict_noise_var_, kept.predict_noise_var_)
+    _, se, _, n = cl.score(m, test)
+    _, se0, _, n0 = cl.score(kept, test)
+    assert np.sqrt(se / n) < 0.5 * np.sqrt(se0 / n0)
+
+
+def test_the_containment_changes_nothing_when_the_prior_is_not_wide():
+    """Zshape fold 0 (25 % gaps, prior spread below 1x): "contain" and "warn" give the same model."""
+    demos = cl.load_shape("Zshape")
+    train, test = cl.fold(demos, 0, cl.fold_rng("Zshape", 0))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CalibrationWarning)
+        a = ProMP(2, n_basis=cl.N_BASIS).fit(train, cl.DT)
+        b = ProMP(2, n_basis=cl.N_BASIS).fit(train, cl.DT, calibrate_spread="warn")
+    assert a.calibration_["spread_raised"] == []
+    np.testing.assert_array_equal(a.Sigma_w_predict_, b.Sigma_w_predict_)
+    np.testing.assert_array_equal(a.mu_w_predict_, b.mu_w_predict_)
+    assert cl.score(a, test) == cl.score(b, test)
+
+
+def test_an_unknown_spread_mode_is_a_named_error():
+    from handover_sim.errors import UnknownNameError
+
+    demos = cl.load_shape("Zshape")
+    with pytest.raises(UnknownNameError, match="calibrate_spread"):
+        ProMP(2, n_basis=cl.N_BASIS).fit(demos[:3], cl.DT, calibrate_spread="raise")

@@ -10,10 +10,10 @@ from handover_sim.promp.basis import GaussianBasis
 from handover_sim.promp.calibrate import CalibrationWarning, TooFewDemosError
 from handover_sim.promp.gaussian import JitterWarning
 from handover_sim.promp.infer import OnlinePredictor, Prediction
-from handover_sim.promp.model import PriorSpreadWarning, ProMP
+from handover_sim.promp.model import PRIOR_SPREAD_WARN, PriorSpreadWarning, ProMP
 from handover_sim.promp.phase import AcceleratingPhase, LinearPhase, MultiPhase
 from handover_sim.promp.track import PhaseTracker, TrackPrediction, TrackState
 
 __all__ = ["ProMP", "LinearPhase", "MultiPhase", "AcceleratingPhase", "GaussianBasis", "Prediction", "OnlinePredictor",
            "JitterWarning", "PhaseTracker", "TrackState", "TrackPrediction", "CalibrationWarning",
-           "TooFewDemosError", "PriorSpreadWarning"]
+           "TooFewDemosError", "PriorSpreadWarning", "PRIOR_SPREAD_WARN"]

@@ -18,6 +18,7 @@ from handover_sim.promp._threads import single_blas_thread
 from handover_sim.promp.basis import GaussianBasis
 from handover_sim.promp.gaussian import as_rng, mvn_logpdf, sample_mvn, symmetrize
 from handover_sim.promp.infer import Conditioner, OnlinePredictor, Prediction, check_dims
+from handover_sim.promp.observation import PRIOR_SPREAD_WARN, PriorSpreadWarning, prior_spread
 from handover_sim.promp.phase import LinearPhase, MultiPhase, phase_from_dict
 
 __all__ = ["ProMP", "FILE_FORMAT", "FILE_VERSION", "PriorSpreadWarning", "PRIOR_SPREAD_WARN"]
@@ -28,35 +29,6 @@ _METHODS = ("em", "lstsq")
 _PROPOSALS = ("constrained", "posterior", "prior")
 _SAMPLINGS = ("auto", "grid", "prior")
 _EM_KAPPA = 1.0  # the EM's prior strength when cov_prior is not given
-# `fit` warns when the weight prior of inference predicts, at some phase, a trajectory variance this
-# many times a DoF's variance over all demo rows: a spread no demo showed (see PriorSpreadWarning)
-PRIOR_SPREAD_WARN = 10.0
-
-
-class PriorSpreadWarning(RuntimeWarning):
-    """The fitted weight prior predicts a trajectory spread far beyond the demos'.
-
-    Where most demos' gaps overlap, a weight is seen only through the tails of its Gaussian basis
-    function; at a small noise those tails pin it to large values, Sigma_w gets variances far above
-    the data's, and a prediction conditioned on a prefix can swing far out there. Held-out scores
-    rarely see it (the held-out demos have their gaps in the same place)."""
-
-
-def _prior_spread(basis, Sigma, n_dofs, data_var, n_grid: int = 101):
-    """Per DoF: the largest prior trajectory variance diag(Phi Sigma_d Phi^T) over the phase
-    [0, 1] divided by the DoF's data variance, and the phase where it occurs."""
-    z = np.linspace(0.0, 1.0, n_grid)
-    Phi = basis(z)
-    N = Phi.shape[1]
-    out = []
-    for d in range(n_dofs):
-        v = np.einsum("zn,nm,zm->z", Phi, Sigma[d * N:(d + 1) * N, d * N:(d + 1) * N], Phi)
-        k = int(np.argmax(v))
-        dv = float(data_var[d])
-        out.append((float(v[k]) / dv if dv > 1e-12 else float("nan"), float(z[k]), float(v[k])))  # nan: constant
-    return out
-
-
 def _check_noise_var(noise_var, n_dofs: int) -> np.ndarray:
     """Per-DoF noise variances as a new (D,) array (a scalar is broadcast); finite and > 0."""
     nv = np.asarray(noise_var, dtype=float)
@@ -301,7 +273,8 @@ class ProMP:
             calibrate_fractions=(0.3, 0.5, 0.7), calibrate_target_dims=None,
             calibrate_refine: int = 0, calibrate_search: str = "sweep",
             calibrate_max_folds: int = calib.MAX_FOLDS, calibrate_loo="shared",
-            calibrate_criterion: str = "split", calibrate_grid: int = calib.N_GRID) -> "ProMP":
+            calibrate_criterion: str = "split", calibrate_grid: int = calib.N_GRID,
+            calibrate_spread: str = "contain") -> "ProMP":
         """Learn mu_w, Sigma_w, sigma_d^2 and the phase distribution from demos.
 
         Parameters
@@ -348,6 +321,13 @@ class ProMP:
             samples of `predict`'s default ``n_samples``): the calibration integrates the phase as
             the prediction will, so an application that predicts with fewer samples passes that
             number (a coarser grid makes the held-out predictions worse than the application's)
+        calibrate_spread : "contain" (default) or "warn", when the calibrated weight prior predicts at
+            some phase a trajectory variance over PRIOR_SPREAD_WARN times a DoF's variance in the
+            demos (weights seen only through basis-function tails, where the demos' gaps overlap):
+            "contain" raises that DoF's calibrated noise by half-decades and refits until it does
+            not (recorded in ``calibration_["spread_raised"]``; see
+            `observation.fit_observation_model`, step 5); "warn" keeps the calibration's choice.
+            Either way a prior still that wide raises PriorSpreadWarning
 
         Returns
         -------
@@ -362,6 +342,8 @@ class ProMP:
             raise InvalidInputError(f"tol must be None or a finite float >= 0, got {tol!r}")
         if calibrate_criterion not in calib.CRITERIA:
             raise UnknownNameError("calibration criterion", calibrate_criterion, calib.CRITERIA)
+        if calibrate_spread not in observation.SPREAD_MODES:
+            raise UnknownNameError("calibrate_spread", calibrate_spread, observation.SPREAD_MODES)
         if (not isinstance(calibrate_grid, (int, np.integer)) or isinstance(calibrate_grid, bool)
                 or calibrate_grid < 2):
             raise InvalidInputError(f"calibrate_grid must be an int >= 2 (phase grid points), got {calibrate_grid!r}")
@@ -434,9 +416,10 @@ class ProMP:
         observation.fit_observation_model(
             self, Ys, dt, stats, bool(calibrate), calibrate_dims, calibrate_fractions, calibrate_target_dims,
             int(calibrate_refine), calibrate_search, int(calibrate_max_folds), floor=floor, loo=calibrate_loo,
-            max_iter=int(max_iter), tol=tol, criterion=calibrate_criterion, n_grid=calibrate_grid)
+            max_iter=int(max_iter), tol=tol, criterion=calibrate_criterion, n_grid=calibrate_grid,
+            spread=calibrate_spread)
         self._cond_cache = {}
-        wide = [(d, r, z, v) for d, (r, z, v) in enumerate(_prior_spread(self.basis_, self.Sigma_w_predict_, D,
+        wide = [(d, r, z, v) for d, (r, z, v) in enumerate(prior_spread(self.basis_, self.Sigma_w_predict_, D,
                                                                           data_var)) if r > PRIOR_SPREAD_WARN]
         if wide:
             warnings.warn("the weight prior inference uses (Sigma_w_predict_) predicts a trajectory variance "

@@ -17,7 +17,39 @@ from handover_sim.promp import learn
 from handover_sim.promp.infer import check_dims
 from handover_sim.promp.phase import LinearPhase
 
-__all__ = ["fold_moments", "fit_observation_model"]
+__all__ = ["fold_moments", "fit_observation_model", "prior_spread", "PriorSpreadWarning", "PRIOR_SPREAD_WARN",
+           "SPREAD_MODES"]
+
+# the weight prior of inference is "wide" where it predicts, at some phase, a trajectory variance this
+# many times a DoF's variance over all demo rows: a spread no demo showed (see PriorSpreadWarning)
+PRIOR_SPREAD_WARN = 10.0
+SPREAD_MODES = ("contain", "warn")  # what fit does about a wide prior (see fit_observation_model, step 5)
+SPREAD_STEP = 10.0 ** 0.5  # step 5 raises a wide DoF's noise by half a decade per refit
+
+
+class PriorSpreadWarning(RuntimeWarning):
+    """The fitted weight prior predicts a trajectory spread far beyond the demos'.
+
+    Where most demos' gaps overlap, a weight is seen only through the tails of its Gaussian basis
+    function; at a small noise those tails pin it to large values, Sigma_w gets variances far above
+    the data's, and a prediction conditioned on a prefix can swing far out there. Held-out scores
+    rarely see it (the held-out demos have their gaps in the same place)."""
+
+
+def prior_spread(basis, Sigma, n_dofs, data_var, n_grid: int = 101):
+    """Per DoF: the largest prior trajectory variance diag(Phi Sigma_d Phi^T) over the phase
+    [0, 1] divided by the DoF's data variance, the phase where it occurs and the variance
+    (ratio nan for a DoF of constant data)."""
+    z = np.linspace(0.0, 1.0, n_grid)
+    Phi = basis(z)
+    N = Phi.shape[1]
+    out = []
+    for d in range(n_dofs):
+        v = np.einsum("zn,nm,zm->z", Phi, Sigma[d * N:(d + 1) * N, d * N:(d + 1) * N], Phi)
+        k = int(np.argmax(v))
+        dv = float(data_var[d])
+        out.append((float(v[k]) / dv if dv > 1e-12 else float("nan"), float(z[k]), float(v[k])))
+    return out
 
 
 def fold_moments(model, stats, mu, Sigma, noise, noise_fixed, loo, floor, max_iter, tol, *, record=None,
@@ -77,9 +109,51 @@ def _take_kappa_pass(rec, rec2, never, trace_key):
     return np.asarray(rec2["noise_var"], dtype=float)
 
 
+def _predictive_sigma(model, mus, covs, kappa, K):
+    """The Sigma_w_predict_ that `fit_observation_model` sets from these moments."""
+    if model.cov_prior is None:
+        return calib.shrunk(calib.scatter(mus, covs), model.cov_prior_target_, K, kappa)
+    return model.Sigma_w_
+
+
+def _contain_spread(model, Ys, dt, a_cal, stats, rec, r, r_fit, res, mus, covs, never, loo, floor, max_iter, tol,
+                    kw):
+    """Step 5 of `fit_observation_model`; returns (r, mu_p, mus, covs) and records in ``rec``
+    "spread_raised" (per raised DoF: [DoF, refit noise before, after, spread ratio before, after])."""
+    D, K = model.n_dofs, len(Ys)
+    data_var = np.nanvar(np.concatenate(Ys), axis=0)
+    top = np.asarray(model.cov_prior_target_, dtype=float)  # s = 1, the top of the noise search
+    first = {}
+    ratios = [q[0] for q in prior_spread(model.basis_, _predictive_sigma(model, mus, covs, rec["prior_strength"], K),
+                                         D, data_var)]
+    while True:
+        wide = [d for d in range(D) if ratios[d] > PRIOR_SPREAD_WARN and r_fit[d] < top[d]]
+        if not wide:
+            break
+        for d in wide:
+            first.setdefault(d, (float(r_fit[d]), float(ratios[d])))
+            r_fit[d] = min(r_fit[d] * SPREAD_STEP, top[d])
+        res = learn.em_single(stats, res.mu, res.Sigma, r_fit, target_var=model.cov_prior_target_,
+                              kappa=model.cov_prior_, noise_fixed=r_fit, noise_floor=floor,
+                              max_iter=max_iter, tol=tol)
+        mus, covs = calib.weight_moments(stats, res.mu, res.Sigma, r_fit)
+        if model.cov_prior is None or never:
+            fm = fold_moments(model, stats, res.mu, res.Sigma, r_fit, r_fit, loo, floor, max_iter, tol)
+            rec5 = calib.calibrate(Ys, dt, model.basis_, LinearPhase(), mus, covs, model.cov_prior_target_,
+                                   a_cal, noise_fixed=r, kappa_fixed=model.cov_prior, profile_targets=True,
+                                   fold_moments=fm, **kw)
+            r = _take_kappa_pass(rec, rec5, never, "trace_spread")
+        ratios = [q[0] for q in prior_spread(model.basis_,
+                                             _predictive_sigma(model, mus, covs, rec["prior_strength"], K),
+                                             D, data_var)]
+    rec["spread_raised"] = [[d, v0, float(r_fit[d]), q0, float(ratios[d])]
+                            for d, (v0, q0) in sorted(first.items())]
+    return r, res.mu, mus, covs
+
+
 def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims, rounds, search, max_folds, *, floor,
                loo="shared", max_iter,
-               tol, criterion="log", n_grid=calib.N_GRID) -> None:
+               tol, criterion="log", n_grid=calib.N_GRID, spread="contain") -> None:
     """Set the observation model of inference (see `fit`'s ``calibrate``).
 
     1. `calibrate.calibrate` chooses the noise r and kappa on the EM's per-demo moments;
@@ -96,7 +170,16 @@ def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims
     4. under ``criterion="split"``, when both were searched: r again by the log score at that
        kappa, on the same moments; if r moved, kappa again by the mean's criterion at the new r
        (step 3 without a refit), which also sets the band factor at the final values.
-    `mu_w_predict_`, `Sigma_w_predict_` and `weight_scatter_` are those of step 2-4.
+    5. under ``spread="contain"`` (the default), when r was chosen: while the weight prior of
+       inference is wide on some DoF (`prior_spread` over PRIOR_SPREAD_WARN times its variance in
+       the demos), the noise under which step 2 refits that DoF is raised by half a decade
+       (`SPREAD_STEP`, at most to its scale v_d, the top of the noise search) and step 2 repeated
+       at it, warm-started, then step 3 (kappa, and the never-observed DoFs' noise, on the new
+       moments). The noise r of inference stays the calibrated one. The criterion is blind there: a
+       prior wide where most demos' gaps overlap is wide where the held-out demos have no rows to
+       score. ``spread="warn"`` leaves the choice of steps 1-4 (`ProMP.fit` warns either way when
+       the prior stays wide).
+    `mu_w_predict_`, `Sigma_w_predict_` and `weight_scatter_` are those of the last step.
     """
     model.predict_noise_var_ = model.noise_var_.copy()
     model.predict_var_scale_ = np.ones(model.n_dofs)
@@ -177,6 +260,9 @@ def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims
                     rec["log10_s"] = rec3["log10_s"]
                     if not never:
                         rec["log10_s_dof"] = rec3["log10_s_dof"]
+        if spread == "contain":  # 5. a weight prior wider than the demos: raise the noise, refit
+            r, mu_p, mus, covs = _contain_spread(model, Ys, dt, a_cal, stats, rec, r, r_fit.copy(), res, mus, covs,
+                                                 never, loo, floor, max_iter, tol, kw)
     model.weight_scatter_ = calib.scatter(mus, covs)
     model.mu_w_predict_ = np.asarray(mu_p, dtype=float)
     model.predict_noise_var_ = r
