@@ -213,3 +213,42 @@ def test_synthetic_proxy_calibrated_defaults_estimate_the_phase():
     ae0, _, _ = cp.evaluate(m0, test)
     assert ae <= 0.05 < ae0
     assert 0.85 <= cov <= 0.99
+
+
+def _overlapping_gap_demos():
+    """8 short 3-DoF demos (250-320 steps) whose gaps all cover about 40-70 % of the phase: the
+    weights there are seen only through basis-function tails (the failure mode of
+    `observation.fit_observation_model`'s step 5)."""
+    rng = np.random.default_rng(0)
+    demos = []
+    for k in range(8):
+        T = int(rng.integers(250, 320))
+        t = np.linspace(0, 1, T)
+        a = 1 + 0.1 * rng.standard_normal(3)
+        Y = np.stack([a[0] * np.sin(2 * np.pi * t) + 0.02 * np.sin(25 * t + k),
+                      a[1] * np.cos(3 * t) + 0.02 * np.cos(31 * t * a[2]),
+                      a[2] * t ** 2 + 0.1 * np.sin(7 * t)], axis=1)
+        Y[int((0.35 + 0.05 * rng.random()) * T):int((0.7 + 0.05 * rng.random()) * T)] = np.nan
+        demos.append(Y)
+    return demos
+
+
+def test_a_wide_prior_of_a_never_observed_dof_is_contained_and_saved(tmp_path):
+    """With DoF 2 never observed in the calibration, its weight prior comes out at about 13x its data
+    variance when the choice is kept ("warn": PriorSpreadWarning); the default raises its refit
+    noise by half-decades until the spread is under the 10x that warns, leaves the observed DoFs'
+    noise of inference alone, and the record survives save / load."""
+    from handover_sim.promp import PRIOR_SPREAD_WARN, PriorSpreadWarning
+
+    demos = _overlapping_gap_demos()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CalibrationWarning)
+        with pytest.warns(PriorSpreadWarning, match="of DoF 2 of"):
+            kept = ProMP(3, n_basis=20).fit(demos, 0.01, calibrate_dims=[0, 1], calibrate_spread="warn")
+        warnings.simplefilter("error", PriorSpreadWarning)
+        m = ProMP(3, n_basis=20).fit(demos, 0.01, calibrate_dims=[0, 1])
+    (d, before, after, ratio0, ratio1), = m.calibration_["spread_raised"]
+    assert d == 2 and after > before and ratio0 > PRIOR_SPREAD_WARN >= ratio1
+    np.testing.assert_array_equal(m.predict_noise_var_[:2], kept.predict_noise_var_[:2])
+    m.save(tmp_path / "m.npz")
+    assert ProMP.load(tmp_path / "m.npz").calibration_["spread_raised"] == m.calibration_["spread_raised"]
