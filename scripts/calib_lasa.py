@@ -209,6 +209,7 @@ def main(argv=None):
     chosen = {c: [] for c in args.conditions}  # (noise, kappa) of each calibrated fold fit
     warned_of = {c: [] for c in args.conditions}  # did the fold's fit raise PriorSpreadWarning?
     contained = {c: [] for c in args.conditions}  # did the fit raise its refit noise (calibrate_spread)?
+    restarted = {c: [] for c in args.conditions}  # ... and restart the wide DoFs' weights?
     print("shape | condition | median alpha error | RMSE unobserved half | +-2 sigma coverage")
     for si, name in enumerate(names):
         demos = load_shape(name)
@@ -235,6 +236,7 @@ def main(argv=None):
                 per[c].append(score(model, test, args.observe, **pred_kw))
                 warned_of[c].append(any(issubclass(w.category, PriorSpreadWarning) for w in wl))
                 contained[c].append(bool(model.calibration_ and model.calibration_.get("spread_raised")))
+                restarted[c].append(bool(model.calibration_ and model.calibration_.get("spread_restarted")))
                 if model.calibration_ is not None:
                     chosen[c].append((float(np.exp(np.mean(np.log(model.predict_noise_var_)))),
                                       float(model.prior_strength_)))
@@ -261,7 +263,7 @@ def main(argv=None):
         raised = [r for r, w in zip(rows[c], contained[c]) if w]
         if raised:
             print(f"    refit noise raised for a wide prior on {len(raised)} of {len(rows[c])} folds: RMSE of those "
-                  f"folds {summary(raised)[1]:.4f}")
+                  f"folds {summary(raised)[1]:.4f}; weights restarted on {sum(restarted[c])} of them")
         if chosen[c]:
             # within a shape, how far apart the folds' calibrated noises lie (decades, max / min)
             dec = [np.log10(max(x for x, _ in ch) / min(x for x, _ in ch))

@@ -142,3 +142,23 @@ def test_an_unknown_spread_mode_is_a_named_error():
     demos = cl.load_shape("Zshape")
     with pytest.raises(UnknownNameError, match="calibrate_spread"):
         ProMP(2, n_basis=cl.N_BASIS).fit(demos[:3], cl.DT, calibrate_spread="raise")
+
+
+def test_a_prior_still_wide_at_the_top_of_the_noise_restarts_its_weights():
+    """Line, fold 4, 180-step gaps: warm-started refits leave the prior about 18 000x the data's
+    variance even with the noise at the top of its range, and that prediction is off by an RMSE of
+    about 10 (measured); restarted at the prior scale, the spread is contained at a small noise and
+    the RMSE is 0.23. The bound (1.0, a tenth of the stuck fit's) asks only that the divergence is
+    gone."""
+    from handover_sim.promp import PRIOR_SPREAD_WARN, PriorSpreadWarning
+
+    demos = cl.load_shape("Line")
+    train, test = cl.fold(demos, 4, cl.fold_rng("Line", 4), gap_steps=180)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CalibrationWarning)
+        warnings.simplefilter("error", PriorSpreadWarning)
+        m = ProMP(2, n_basis=cl.N_BASIS).fit(train, cl.DT)
+    assert m.calibration_["spread_restarted"] == [0, 1]
+    assert all(ratio1 <= PRIOR_SPREAD_WARN for *_, ratio1 in m.calibration_["spread_raised"])
+    _, se, _, n = cl.score(m, test)
+    assert np.sqrt(se / n) < 1.0

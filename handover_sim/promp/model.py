@@ -324,8 +324,9 @@ class ProMP:
         calibrate_spread : "contain" (default) or "warn", when the calibrated weight prior predicts at
             some phase a trajectory variance over PRIOR_SPREAD_WARN times a DoF's variance in the
             demos (weights seen only through basis-function tails, where the demos' gaps overlap):
-            "contain" raises that DoF's calibrated noise by half-decades and refits until it does
-            not (recorded in ``calibration_["spread_raised"]``; see
+            "contain" raises the noise of that DoF's refit by half-decades and refits until it does
+            not, restarting its weights at the prior scale if the top of the noise range does not
+            suffice (recorded in ``calibration_["spread_raised"]``; see
             `observation.fit_observation_model`, step 5); "warn" keeps the calibration's choice.
             Either way a prior still that wide raises PriorSpreadWarning
 

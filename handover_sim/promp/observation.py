@@ -119,36 +119,68 @@ def _predictive_sigma(model, mus, covs, kappa, K):
 def _contain_spread(model, Ys, dt, a_cal, stats, rec, r, r_fit, res, mus, covs, never, loo, floor, max_iter, tol,
                     kw):
     """Step 5 of `fit_observation_model`; returns (r, mu_p, mus, covs) and records in ``rec``
-    "spread_raised" (per raised DoF: [DoF, refit noise before, after, spread ratio before, after])."""
+    "spread_raised" (per raised DoF: [DoF, refit noise before, after, spread ratio before, after])
+    and, when the restart was taken, "spread_restarted" (the DoFs restarted)."""
     D, K = model.n_dofs, len(Ys)
+    N = model.n_basis
     data_var = np.nanvar(np.concatenate(Ys), axis=0)
     top = np.asarray(model.cov_prior_target_, dtype=float)  # s = 1, the top of the noise search
-    first = {}
-    ratios = [q[0] for q in prior_spread(model.basis_, _predictive_sigma(model, mus, covs, rec["prior_strength"], K),
-                                         D, data_var)]
-    while True:
-        wide = [d for d in range(D) if ratios[d] > PRIOR_SPREAD_WARN and r_fit[d] < top[d]]
-        if not wide:
-            break
-        for d in wide:
-            first.setdefault(d, (float(r_fit[d]), float(ratios[d])))
-            r_fit[d] = min(r_fit[d] * SPREAD_STEP, top[d])
-        res = learn.em_single(stats, res.mu, res.Sigma, r_fit, target_var=model.cov_prior_target_,
-                              kappa=model.cov_prior_, noise_fixed=r_fit, noise_floor=floor,
-                              max_iter=max_iter, tol=tol)
-        mus, covs = calib.weight_moments(stats, res.mu, res.Sigma, r_fit)
-        if model.cov_prior is None or never:
-            fm = fold_moments(model, stats, res.mu, res.Sigma, r_fit, r_fit, loo, floor, max_iter, tol)
-            rec5 = calib.calibrate(Ys, dt, model.basis_, LinearPhase(), mus, covs, model.cov_prior_target_,
-                                   a_cal, noise_fixed=r, kappa_fixed=model.cov_prior, profile_targets=True,
-                                   fold_moments=fm, **kw)
-            r = _take_kappa_pass(rec, rec5, never, "trace_spread")
-        ratios = [q[0] for q in prior_spread(model.basis_,
-                                             _predictive_sigma(model, mus, covs, rec["prior_strength"], K),
-                                             D, data_var)]
-    rec["spread_raised"] = [[d, v0, float(r_fit[d]), q0, float(ratios[d])]
-                            for d, (v0, q0) in sorted(first.items())]
-    return r, res.mu, mus, covs
+
+    def spread(mus, covs, kappa):
+        return [q[0] for q in prior_spread(model.basis_, _predictive_sigma(model, mus, covs, kappa, K), D, data_var)]
+
+    def attempt(rec, r, r_fit, res, mus, covs, restart):
+        first = {}
+        ratios = spread(mus, covs, rec["prior_strength"])
+        while True:
+            wide = [d for d in range(D) if ratios[d] > PRIOR_SPREAD_WARN and r_fit[d] < top[d]]
+            if not wide:
+                break
+            S0 = res.Sigma
+            if restart:  # the wide DoFs' weights start again at the prior scale T, uncorrelated
+                S0 = S0.copy()
+                for d in wide:
+                    b = slice(d * N, (d + 1) * N)
+                    S0[b, :] = 0.0
+                    S0[:, b] = 0.0
+                    S0[b, b] = top[d] * np.eye(N)
+            for d in wide:
+                first.setdefault(d, (float(r_fit[d]), float(ratios[d])))
+                r_fit[d] = min(r_fit[d] * SPREAD_STEP, top[d])
+            res = learn.em_single(stats, res.mu, S0, r_fit, target_var=model.cov_prior_target_,
+                                  kappa=model.cov_prior_, noise_fixed=r_fit, noise_floor=floor,
+                                  max_iter=max_iter, tol=tol)
+            mus, covs = calib.weight_moments(stats, res.mu, res.Sigma, r_fit)
+            if model.cov_prior is None or never:
+                fm = fold_moments(model, stats, res.mu, res.Sigma, r_fit, r_fit, loo, floor, max_iter, tol)
+                rec5 = calib.calibrate(Ys, dt, model.basis_, LinearPhase(), mus, covs, model.cov_prior_target_,
+                                       a_cal, noise_fixed=r, kappa_fixed=model.cov_prior, profile_targets=True,
+                                       fold_moments=fm, **kw)
+                r = _take_kappa_pass(rec, rec5, never, "trace_spread")
+            ratios = spread(mus, covs, rec["prior_strength"])
+        rec["spread_raised"] = [[d, v0, float(r_fit[d]), q0, float(ratios[d])]
+                                for d, (v0, q0) in sorted(first.items())]
+        return rec, r, res, mus, covs, ratios
+
+    start = (dict(rec), r, r_fit.copy(), res, mus, covs)
+    rec1, r1, res1, mus1, covs1, ratios = attempt(rec, r, r_fit, res, mus, covs, False)
+    stuck = [d for d in range(D) if ratios[d] > PRIOR_SPREAD_WARN]
+    if stuck:
+        # the warm-started EM stayed wide at the top of the noise: from a start that wide, the EM
+        # moves little where the data barely inform the weights; the whole step again, the wide
+        # DoFs' weight blocks restarted at the prior scale at each raise
+        rec0, r0, rf0, res0, m0, c0 = start
+        rec2, r2, res2, mus2, covs2, ratios2 = attempt(rec0, r0, rf0, res0, m0, c0, True)
+        if max(ratios2) < max(ratios):
+            rec2["n_evals"] += rec1["n_evals"] - start[0]["n_evals"]
+            rec2["seconds"] += rec1["seconds"] - start[0]["seconds"]
+            rec2["spread_restarted"] = [d for d, *_ in rec2["spread_raised"]]
+            rec.clear()
+            rec.update(rec2)
+            return r2, res2.mu, mus2, covs2
+        rec1["n_evals"] += rec2["n_evals"] - start[0]["n_evals"]
+        rec1["seconds"] += rec2["seconds"] - start[0]["seconds"]
+    return r1, res1.mu, mus1, covs1
 
 
 def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims, rounds, search, max_folds, *, floor,
@@ -175,7 +207,11 @@ def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims
        the demos), the noise under which step 2 refits that DoF is raised by half a decade
        (`SPREAD_STEP`, at most to its scale v_d, the top of the noise search) and step 2 repeated
        at it, warm-started, then step 3 (kappa, and the never-observed DoFs' noise, on the new
-       moments). The noise r of inference stays the calibrated one. The criterion is blind there: a
+       moments). The noise r of inference stays the calibrated one. If a DoF is still wide with its
+       noise at the top (from a start that wide the EM moves little where the data barely inform the
+       weights), step 5 runs again from step 2's result with the wide DoFs' weight blocks restarted
+       at the prior scale T (uncorrelated) at each raise, and is kept if its widest spread is smaller
+       ("spread_restarted" in the record). The criterion is blind there: a
        prior wide where most demos' gaps overlap is wide where the held-out demos have no rows to
        score. ``spread="warn"`` leaves the choice of steps 1-4 (`ProMP.fit` warns either way when
        the prior stays wide).
