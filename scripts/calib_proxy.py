@@ -75,21 +75,25 @@ def movement(rng, letter, T, *, warp, shape, detail):  # the departures: a VARIA
     return Y + 1e-3 * rng.standard_normal(Y.shape)
 
 
-def dataset(seed, variant="base"):
+def dataset(seed, variant="base", steps=(400, 1000)):
+    """20 training demos with a 180-step gap each and 20 test movements, of steps[0]..steps[1] rows."""
     if variant not in VARIANTS:
         raise ValueError(f"proxy variant must be one of {sorted(VARIANTS)}, got {variant!r}")
+    lo, hi = steps
+    if not 182 <= lo <= hi:
+        raise ValueError(f"steps must be LO <= HI with LO >= 182 (a 180-step gap leaves 2 rows), got {steps}")
     kw = VARIANTS[variant]
     rng = np.random.default_rng(seed)
     letter = make_letter(rng)
     train, test = [], []
     for _ in range(20):
-        T = int(rng.integers(400, 1001))
+        T = int(rng.integers(lo, hi + 1))
         Y = movement(rng, letter, T, **kw)
         g = int(rng.integers(0, T - 180))
         Y[g:g + 180] = np.nan
         train.append(Y)
     for _ in range(20):
-        test.append(movement(rng, letter, int(rng.integers(400, 1001)), **kw))
+        test.append(movement(rng, letter, int(rng.integers(lo, hi + 1)), **kw))
     return train, test
 
 
@@ -121,13 +125,21 @@ def main(argv=None):
     ap.add_argument("--loo-select", action="store_true",
                     help="also the reference method of scripts/calib_lasa.py --loo-select (fixed noise_var x "
                          "cov_prior chosen by exact leave-one-out; 320 extra fits per seed)")
+    ap.add_argument("--steps", type=int, nargs=2, default=[400, 1000], metavar=("LO", "HI"),
+                    help="rows per movement (default 400 1000, 4-10 s); shorter movements make the 180-step gaps "
+                         "overlap more (the failure mode calibrate_spread contains)")
+    ap.add_argument("--spread-warn", action="store_true",
+                    help="also fit with calibrate_spread='warn' (the calibration's choice kept under a wide prior)")
     ap.add_argument("--repeat", type=int, default=1,
                     help="time each fit this many times (alternating) and report the least CPU time")
     args = ap.parse_args(argv)
     extra = list(dict.fromkeys(args.criteria + (["mean"] if args.criterion_mean else [])))
     print("seed | condition | median alpha error | RMSE unobserved half | +-2 sigma coverage")
     for seed in args.seeds:
-        train, test = dataset(seed, args.variant)
+        try:
+            train, test = dataset(seed, args.variant, tuple(args.steps))
+        except ValueError as e:
+            sys.exit(str(e))
         t_fit = c_fit = t_cal = c_cal = float("inf")
         for _ in range(max(1, args.repeat)):  # the least of repeated timings: the machine is shared
             t0, c0 = time.perf_counter(), time.process_time()
@@ -154,6 +166,11 @@ def main(argv=None):
                 warnings.simplefilter("ignore")
                 others[crit] = ProMP(2, n_basis=20).fit(train, DT, calibrate_criterion=crit)
             todo = todo + [(f"calibrate_criterion='{crit}'", others[crit], {})]
+        if args.spread_warn:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                mw = ProMP(2, n_basis=20).fit(train, DT, calibrate_spread="warn")
+            todo = todo + [("calibrate_spread='warn'", mw, {})]
         for g in args.grid:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
