@@ -327,8 +327,9 @@ class ProMP:
             "contain" raises the noise of that DoF's refit by half-decades and refits until it does
             not, restarting its weights at the prior scale if the top of the noise range does not
             suffice (recorded in ``calibration_["spread_raised"]``; see
-            `observation.fit_observation_model`, step 5); "warn" keeps the calibration's choice.
-            Either way a prior still that wide raises PriorSpreadWarning
+            `observation.fit_observation_model`, step 5; only when neither ``noise_var`` nor
+            ``cov_prior`` is fixed); "warn" keeps the calibration's choice. Either way a prior
+            still that wide raises PriorSpreadWarning
 
         Returns
         -------

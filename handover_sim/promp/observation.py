@@ -109,13 +109,6 @@ def _take_kappa_pass(rec, rec2, never, trace_key):
     return np.asarray(rec2["noise_var"], dtype=float)
 
 
-def _predictive_sigma(model, mus, covs, kappa, K):
-    """The Sigma_w_predict_ that `fit_observation_model` sets from these moments."""
-    if model.cov_prior is None:
-        return calib.shrunk(calib.scatter(mus, covs), model.cov_prior_target_, K, kappa)
-    return model.Sigma_w_
-
-
 def _contain_spread(model, Ys, dt, a_cal, stats, rec, r, r_fit, res, mus, covs, never, loo, floor, max_iter, tol,
                     kw):
     """Step 5 of `fit_observation_model`; returns (r, mu_p, mus, covs) and records in ``rec``
@@ -126,8 +119,9 @@ def _contain_spread(model, Ys, dt, a_cal, stats, rec, r, r_fit, res, mus, covs, 
     data_var = np.nanvar(np.concatenate(Ys), axis=0)
     top = np.asarray(model.cov_prior_target_, dtype=float)  # s = 1, the top of the noise search
 
-    def spread(mus, covs, kappa):
-        return [q[0] for q in prior_spread(model.basis_, _predictive_sigma(model, mus, covs, kappa, K), D, data_var)]
+    def spread(mus, covs, kappa):  # of the Sigma_w_predict_ these moments give (kappa chosen)
+        Sigma = calib.shrunk(calib.scatter(mus, covs), model.cov_prior_target_, K, kappa)
+        return [q[0] for q in prior_spread(model.basis_, Sigma, D, data_var)]
 
     def attempt(rec, r, r_fit, res, mus, covs, restart):
         first = {}
@@ -151,12 +145,11 @@ def _contain_spread(model, Ys, dt, a_cal, stats, rec, r, r_fit, res, mus, covs, 
                                   kappa=model.cov_prior_, noise_fixed=r_fit, noise_floor=floor,
                                   max_iter=max_iter, tol=tol)
             mus, covs = calib.weight_moments(stats, res.mu, res.Sigma, r_fit)
-            if model.cov_prior is None or never:
-                fm = fold_moments(model, stats, res.mu, res.Sigma, r_fit, r_fit, loo, floor, max_iter, tol)
-                rec5 = calib.calibrate(Ys, dt, model.basis_, LinearPhase(), mus, covs, model.cov_prior_target_,
-                                       a_cal, noise_fixed=r, kappa_fixed=model.cov_prior, profile_targets=True,
-                                       fold_moments=fm, **kw)
-                r = _take_kappa_pass(rec, rec5, never, "trace_spread")
+            fm = fold_moments(model, stats, res.mu, res.Sigma, r_fit, r_fit, loo, floor, max_iter, tol)
+            rec5 = calib.calibrate(Ys, dt, model.basis_, LinearPhase(), mus, covs, model.cov_prior_target_,
+                                   a_cal, noise_fixed=r, kappa_fixed=None, profile_targets=True,
+                                   fold_moments=fm, **kw)
+            r = _take_kappa_pass(rec, rec5, never, "trace_spread")
             ratios = spread(mus, covs, rec["prior_strength"])
         rec["spread_raised"] = [[d, v0, float(r_fit[d]), q0, float(ratios[d])]
                                 for d, (v0, q0) in sorted(first.items())]
@@ -164,14 +157,14 @@ def _contain_spread(model, Ys, dt, a_cal, stats, rec, r, r_fit, res, mus, covs, 
 
     start = (dict(rec), r, r_fit.copy(), res, mus, covs)
     rec1, r1, res1, mus1, covs1, ratios = attempt(rec, r, r_fit, res, mus, covs, False)
-    stuck = [d for d in range(D) if ratios[d] > PRIOR_SPREAD_WARN]
+    stuck = [d for d in range(D) if ratios[d] > PRIOR_SPREAD_WARN]  # (a constant DoF's nan never is)
     if stuck:
         # the warm-started EM stayed wide at the top of the noise: from a start that wide, the EM
         # moves little where the data barely inform the weights; the whole step again, the wide
         # DoFs' weight blocks restarted at the prior scale at each raise
         rec0, r0, rf0, res0, m0, c0 = start
         rec2, r2, res2, mus2, covs2, ratios2 = attempt(rec0, r0, rf0, res0, m0, c0, True)
-        if max(ratios2) < max(ratios):
+        if np.nanmax(ratios2) < np.nanmax(ratios):
             rec2["n_evals"] += rec1["n_evals"] - start[0]["n_evals"]
             rec2["seconds"] += rec1["seconds"] - start[0]["seconds"]
             rec2["spread_restarted"] = [d for d, *_ in rec2["spread_raised"]]
@@ -202,7 +195,8 @@ def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims
     4. under ``criterion="split"``, when both were searched: r again by the log score at that
        kappa, on the same moments; if r moved, kappa again by the mean's criterion at the new r
        (step 3 without a refit), which also sets the band factor at the final values.
-    5. under ``spread="contain"`` (the default), when r was chosen: while the weight prior of
+    5. under ``spread="contain"`` (the default), when r and kappa were chosen (with the caller's
+       ``cov_prior``, Sigma_w_predict_ is the EM's and no refit changes it): while the weight prior of
        inference is wide on some DoF (`prior_spread` over PRIOR_SPREAD_WARN times its variance in
        the demos), the noise under which step 2 refits that DoF is raised by half a decade
        (`SPREAD_STEP`, at most to its scale v_d, the top of the noise search) and step 2 repeated
@@ -296,7 +290,7 @@ def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims
                     rec["log10_s"] = rec3["log10_s"]
                     if not never:
                         rec["log10_s_dof"] = rec3["log10_s_dof"]
-        if spread == "contain":  # 5. a weight prior wider than the demos: raise the noise, refit
+        if spread == "contain" and model.cov_prior is None:  # 5. a prior wider than the demos: raise, refit
             r, mu_p, mus, covs = _contain_spread(model, Ys, dt, a_cal, stats, rec, r, r_fit.copy(), res, mus, covs,
                                                  never, loo, floor, max_iter, tol, kw)
     model.weight_scatter_ = calib.scatter(mus, covs)
