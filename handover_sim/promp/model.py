@@ -428,8 +428,13 @@ class ProMP:
                           + "; ".join(f"of DoF {d} of {v:.3g} at phase {z:.2f}, {r:.0f}x its variance in the demos "
                                       f"({data_var[d]:.3g})" for d, r, z, v in wide)
                           + f" (warning above {PRIOR_SPREAD_WARN:g}x): weights seen only through basis-function "
-                          "tails, e.g. where the demos' gaps overlap, can make predictions swing there; fit with "
-                          "noise_var set by hand, fewer basis functions or demos with shorter gaps",
+                          "tails, e.g. where the demos' gaps overlap, can make predictions swing there; "
+                          + ("fit with calibrate_spread='contain' (the default), " if self.calibration_ is not None
+                             and "spread_raised" not in self.calibration_ and self.cov_prior is None
+                             and self.noise_var is None else
+                             "fit with the noise and prior strength calibrated (the default) to contain it, "
+                             if self.calibration_ is None else "")
+                          + "noise_var set by hand, fewer basis functions or demos with shorter gaps",
                           PriorSpreadWarning, stacklevel=3)  # the caller of fit (through its thread wrapper)
         return self
 
