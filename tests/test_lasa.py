@@ -84,7 +84,8 @@ def test_the_fit_warns_when_its_weight_prior_predicts_a_spread_no_demo_showed():
     train, _ = cl.fold(demos, 2, cl.fold_rng("Sine", 2), gap_steps=180)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", CalibrationWarning)
-        with pytest.warns(PriorSpreadWarning, match=r"of DoF 0 of .* at phase 0\.6\d, \d+x its variance"):
+        with pytest.warns(PriorSpreadWarning, match=r"of DoF 0 of .* at phase 0\.6\d, \d+x its variance.*"
+                                                    r"calibrate_spread='contain' \(the default\)"):
             ProMP(2, n_basis=cl.N_BASIS).fit(train, cl.DT, calibrate_spread="warn")
     demos = cl.load_shape("Zshape")
     train, _ = cl.fold(demos, 0, cl.fold_rng("Zshape", 0))
