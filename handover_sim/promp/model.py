@@ -419,22 +419,23 @@ class ProMP:
             self, Ys, dt, stats, bool(calibrate), calibrate_dims, calibrate_fractions, calibrate_target_dims,
             int(calibrate_refine), calibrate_search, int(calibrate_max_folds), floor=floor, loo=calibrate_loo,
             max_iter=int(max_iter), tol=tol, criterion=calibrate_criterion, n_grid=calibrate_grid,
-            spread=calibrate_spread)
+            spread=calibrate_spread, data_var=data_var)
         self._cond_cache = {}
         wide = [(d, r, z, v) for d, (r, z, v) in enumerate(prior_spread(self.basis_, self.Sigma_w_predict_, D,
                                                                           data_var)) if r > PRIOR_SPREAD_WARN]
         if wide:
+            if self.calibration_ is None:  # the paper's inference (or too few demos to calibrate)
+                remedy = "fit with the noise and prior strength calibrated (the default) to contain it, "
+            elif calibrate_spread == "warn" and self.noise_var is None and self.cov_prior is None:
+                remedy = "fit with calibrate_spread='contain' (the default), "
+            else:  # contained as far as it goes, or values fixed by the caller
+                remedy = ""
             warnings.warn("the weight prior inference uses (Sigma_w_predict_) predicts a trajectory variance "
                           + "; ".join(f"of DoF {d} of {v:.3g} at phase {z:.2f}, {r:.0f}x its variance in the demos "
                                       f"({data_var[d]:.3g})" for d, r, z, v in wide)
                           + f" (warning above {PRIOR_SPREAD_WARN:g}x): weights seen only through basis-function "
                           "tails, e.g. where the demos' gaps overlap, can make predictions swing there; "
-                          + ("fit with calibrate_spread='contain' (the default), " if self.calibration_ is not None
-                             and "spread_raised" not in self.calibration_ and self.cov_prior is None
-                             and self.noise_var is None else
-                             "fit with the noise and prior strength calibrated (the default) to contain it, "
-                             if self.calibration_ is None else "")
-                          + "noise_var set by hand, fewer basis functions or demos with shorter gaps",
+                          + remedy + "noise_var set by hand, fewer basis functions or demos with shorter gaps",
                           PriorSpreadWarning, stacklevel=3)  # the caller of fit (through its thread wrapper)
         return self
 

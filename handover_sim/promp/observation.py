@@ -110,13 +110,12 @@ def _take_kappa_pass(rec, rec2, never, trace_key):
 
 
 def _contain_spread(model, Ys, dt, a_cal, stats, rec, r, r_fit, res, mus, covs, never, loo, floor, max_iter, tol,
-                    kw):
+                    kw, data_var):
     """Step 5 of `fit_observation_model`; returns (r, mu_p, mus, covs) and records in ``rec``
     "spread_raised" (per raised DoF: [DoF, refit noise before, after, spread ratio before, after])
     and, when the restart was taken, "spread_restarted" (the DoFs restarted)."""
     D, K = model.n_dofs, len(Ys)
     N = model.n_basis
-    data_var = np.nanvar(np.concatenate(Ys), axis=0)
     top = np.asarray(model.cov_prior_target_, dtype=float)  # s = 1, the top of the noise search
 
     def spread(mus, covs, kappa):  # of the Sigma_w_predict_ these moments give (kappa chosen)
@@ -178,8 +177,9 @@ def _contain_spread(model, Ys, dt, a_cal, stats, rec, r, r_fit, res, mus, covs, 
 
 def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims, rounds, search, max_folds, *, floor,
                loo="shared", max_iter,
-               tol, criterion="log", n_grid=calib.N_GRID, spread="contain") -> None:
-    """Set the observation model of inference (see `fit`'s ``calibrate``).
+               tol, criterion="log", n_grid=calib.N_GRID, spread="contain", data_var=None) -> None:
+    """Set the observation model of inference (see `fit`'s ``calibrate``). ``data_var``: each DoF's
+    variance over all demo rows (computed when not given), the scale of step 5's spread check.
 
     1. `calibrate.calibrate` chooses the noise r and kappa on the EM's per-demo moments;
     2. when r was chosen (not fixed by the user), the weight distribution is refitted with the
@@ -292,7 +292,8 @@ def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims
                         rec["log10_s_dof"] = rec3["log10_s_dof"]
         if spread == "contain" and model.cov_prior is None:  # 5. a prior wider than the demos: raise, refit
             r, mu_p, mus, covs = _contain_spread(model, Ys, dt, a_cal, stats, rec, r, r_fit.copy(), res, mus, covs,
-                                                 never, loo, floor, max_iter, tol, kw)
+                                                 never, loo, floor, max_iter, tol, kw,
+                                                 np.nanvar(np.concatenate(Ys), axis=0) if data_var is None else data_var)
     model.weight_scatter_ = calib.scatter(mus, covs)
     model.mu_w_predict_ = np.asarray(mu_p, dtype=float)
     model.predict_noise_var_ = r
