@@ -195,6 +195,7 @@ def main(argv=None):
     # ---- EM ----------------------------------------------------------------------------------
     if not args.no_em:
         em_section(args, demos, reps, mpp)
+        calib_section(reps)
     infer_section(args, demos, reps, mpp, rate)
 
 
@@ -237,11 +238,31 @@ def em_section(args, demos, reps, mpp):
     row("EM, 100 iterations, 2 per-demo threads (set_threads(2))" + sc, t100_p1, "s", t_core * 101, "",
         note=f"(default: {threads} per-demo thread(s); the floor is one thread's)")
     ph = MultiPhase(2, 4.0)
-    t_multi, mm = med(lambda: ProMP(D, n_basis=N, phase=ph).fit(demos, DT, calibrate=False, rng=0), 1)
+    t_multi, mm = med(lambda: ProMP(D, n_basis=N, phase=ph).fit(demos, DT, calibrate=False, rng=0), reps)
     row(f"MultiPhase(2) EM to convergence (S={mm.n_phase_samples}, {mm.n_iter_} iterations)", t_multi, "s",
         t_core * mm.n_phase_samples * (mm.n_iter_ + 1), "<= 5 s",
         note="(floor: the LAPACK core per demo and sample)")
 
+
+
+def calib_section(reps):
+    """The default fit, which calibrates the observation model of inference, beside the EM alone,
+    on the calibration's own problem (`scripts/calib_proxy.py`'s seed-0 training set: 2 DoFs, 20
+    demos of 400-1000 steps with 180-step gaps); the issue-17 budget is the fit plus 5x."""
+    import warnings
+
+    import calib_proxy as cp
+
+    train, _ = cp.dataset(0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        t_em, _ = med(lambda: ProMP(2, n_basis=20).fit(train, cp.DT, calibrate=False), reps)
+        t_cal, m = med(lambda: ProMP(2, n_basis=20).fit(train, cp.DT), reps)
+    print("calibrated fit (scripts/calib_proxy.py seed 0: 2 DoFs, 20 demos with 180-step gaps; the floor "
+          "column is fit(calibrate=False))")
+    row(f"fit() with the defaults ({m.calibration_['n_evals']} score evaluations)", t_cal, "s", t_em,
+        "<= 6x fit(calibrate=False) (issue 17: the fit plus 5x)",
+        note=f"(of which the searches {m.calibration_['seconds']:.3f} s)")
 
 
 def infer_section(args, demos, reps, mpp, rate):

@@ -64,3 +64,38 @@ def test_a_stack_in_another_layout_is_refused():
         _lapack.potrf_lower(np.swapaxes(a, 1, 2))
     with pytest.raises(ValueError, match="float64"):
         _lapack.potrf_lower(a.astype(np.float32))
+
+
+@pytest.mark.parametrize("n", [1, 7, 61, 200])
+def test_potri_gives_the_wrappers_bits(route, n):
+    rng = np.random.default_rng(100 + n)
+    P = _spd_stack(rng, 4, n)
+    a = _colmajor(P)
+    assert not _lapack.potrf_lower(a).any()
+    L = np.tril(np.swapaxes(a, 1, 2))
+    assert not _lapack.potri_lower(a).any()
+    for m in range(P.shape[0]):
+        ref, info = lapack.dpotri(L[m], lower=1)
+        assert info == 0 and _same_bits(np.tril(a[m].T), np.tril(ref))
+
+
+def test_the_ems_posterior_inverse_gives_the_wrappers_bits(route):
+    """`learn._chol_inv` through `_lapack` (so that the EM's per-demo posteriors can run on threads)
+    returns what the f2py wrappers gave it, bit for bit: log det from potrf's factor, the inverse
+    mirrored from potri's lower triangle, in the same memory layout (later products round by it)."""
+    from handover_sim.promp import learn
+    from handover_sim.promp.gaussian import logdet_from_chol
+
+    rng = np.random.default_rng(7)
+    X = rng.standard_normal((120, 130))
+    P = X @ X.T / 120
+    c, info = lapack.dpotrf(P, lower=1, clean=1, overwrite_a=0)
+    inv, info2 = lapack.dpotri(c, lower=1)
+    assert info == info2 == 0
+    inv = inv + inv.T
+    inv[np.diag_indices_from(inv)] *= 0.5
+    ld, got = learn._chol_inv(P, "test matrix")
+    assert ld == float(logdet_from_chol(c))
+    assert _same_bits(got, inv) and got.flags["C_CONTIGUOUS"] == inv.flags["C_CONTIGUOUS"]
+    h = rng.standard_normal(120)
+    assert _same_bits(got @ h, inv @ h)

@@ -19,9 +19,11 @@ OpenBLAS build, which need not give the same bits.
 
 Without the pointers (another scipy layout, or ``USE_POINTERS = False``) each function calls the
 f2py wrapper in place on the same buffer, one matrix at a time: the same results, more slowly.
-Only dpotrf is here: the other routines the core calls per matrix (the calibration's dtrtri at 60
-rows, the EM's dpotrf / dpotri at 200-320 rows) cost far more than their wrappers' Python.
-For float64 arrays only.
+Here: dpotrf (the calibration's small precisions) and dpotri (with dpotrf, the EM's per-demo
+posteriors at 200-320 rows). At that size a call costs far more than the wrapper's Python, but the
+f2py wrappers hold the GIL while LAPACK runs and ctypes releases it, so the EM's per-demo
+posteriors can run on two threads at once (`promp._threads.per_item`). The calibration's dtrtri at
+60 rows stays with its wrapper. For float64 arrays only.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ import ctypes
 import numpy as np
 from scipy.linalg import lapack
 
-__all__ = ["USE_POINTERS", "potrf_lower"]
+__all__ = ["USE_POINTERS", "potrf_lower", "potri_lower"]
 
 
 def _pointers():
@@ -46,7 +48,7 @@ def _pointers():
         get_ptr.restype, get_ptr.argtypes = ctypes.c_void_p, [ctypes.py_object, ctypes.c_char_p]
         out = {}
         # every argument is a pointer (the Fortran convention), passed as an address (a Python int)
-        for name, n_args in (("dpotrf", 5),):
+        for name, n_args in (("dpotrf", 5), ("dpotri", 5)):
             cap = capi[name]
             out[name] = ctypes.CFUNCTYPE(None, *([ctypes.c_void_p] * n_args))(get_ptr(cap, get_name(cap)))
         return out
@@ -104,4 +106,24 @@ def potrf_lower(a: np.ndarray) -> np.ndarray:
     info = np.zeros(M, dtype=int)
     for m in range(M):
         _, info[m] = lapack.dpotrf(a[m].T, lower=1, clean=0, overwrite_a=1)  # in place on the F-ordered view
+    return info
+
+
+def potri_lower(a: np.ndarray) -> np.ndarray:
+    """Inverses X_m^-1 from the Cholesky factors in place, LAPACK dpotri "L", as
+    ``lapack.dpotri(L_m, lower=1)``.
+
+    a : (M, n, n), a[m] = the column-major storage of a matrix whose lower triangle is L_m (as
+        `potrf_lower` leaves it: a[m]'s upper triangle holds L_m^T). On return the upper triangle
+        of a[m] holds the lower triangle of X_m^-1 (transposed: X_m^-1's lower triangle is
+        np.tril(a[m].T)); the strict lower triangle of a[m] is untouched.
+
+    Returns info (M,) int: 0, or k > 0 if L_m[k-1, k-1] is zero.
+    """
+    if USE_POINTERS:
+        return _loop("dpotri", ("L",), a)
+    M, _ = _check(a)
+    info = np.zeros(M, dtype=int)
+    for m in range(M):
+        _, info[m] = lapack.dpotri(a[m].T, lower=1, overwrite_c=1)  # in place on the F-ordered view
     return info

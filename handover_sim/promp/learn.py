@@ -26,6 +26,7 @@ import numpy as np
 import scipy.linalg.lapack as lapack
 
 from handover_sim.errors import NumericalError
+from handover_sim.promp._lapack import potrf_lower, potri_lower
 from handover_sim.promp._threads import per_item
 from handover_sim.promp.gaussian import (
     as_rng, chol, inv_from_chol, logdet_from_chol, logsumexp, symmetrize)
@@ -86,17 +87,21 @@ def _blocks_add(P: np.ndarray, A: np.ndarray, scale: np.ndarray) -> None:
 
 
 def _chol_inv(P: np.ndarray, what: str):
-    """(L, P^{-1}) for a symmetric PD matrix using LAPACK potrf/potri; jitter fallback."""
-    c, info = lapack.dpotrf(P, lower=1, clean=1, overwrite_a=0)
-    if info != 0:
-        c = chol(P, what=what)
-    inv, info = lapack.dpotri(c, lower=1)
+    """(log det P, P^{-1}) for a symmetric PD matrix using LAPACK potrf/potri; jitter fallback.
+
+    Through `_lapack`'s pointers: the f2py wrappers' bits (the same routines on the same
+    column-major layout), without the GIL, so that `e_step`'s per-demo posteriors run on threads."""
+    a = np.ascontiguousarray(P.T)[None]  # the column-major storage of P
+    if potrf_lower(a)[0] != 0:
+        a = np.ascontiguousarray(chol(P, what=what).T)[None]
+    logdet = float(logdet_from_chol(a[0].T))  # from the factor's diagonal
+    info = potri_lower(a)[0]
     if info != 0:
         raise NumericalError(f"inverting the {what} failed (LAPACK info {info})")
-    # potri fills the lower triangle; the upper one holds potrf's zeros (clean=1): mirror it
-    inv = inv + inv.T
+    inv = np.tril(a[0].T)  # potri filled the lower triangle; the upper one still holds P's
+    inv = inv + inv.T  # mirror it
     inv[np.diag_indices_from(inv)] *= 0.5
-    return c, inv
+    return logdet, inv
 
 
 def _residual_terms(st: DemoStats, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -138,7 +143,7 @@ def e_step(stats: list[DemoStats], mu: np.ndarray, Sigma: np.ndarray, noise: np.
         _blocks_add(P, st.A, inv_noise)  # eq. (7): Sigma_wi^{-1} = sigma^-2 Psi^T Psi + Sigma_w^-1
         h = h0 + (st.b * inv_noise[:, None]).ravel()  # eq. (8) right-hand side
         if need_cov:
-            Lp, C = _chol_inv(P, "posterior precision of the weights")
+            ldP, C = _chol_inv(P, "posterior precision of the weights")
             mus[i] = C @ h
             covs[i] = C
             r, cv = _residual_terms(st, m)
@@ -153,7 +158,8 @@ def e_step(stats: list[DemoStats], mu: np.ndarray, Sigma: np.ndarray, noise: np.
             cv = (cv * inv_noise[:, None]).ravel()
             y = lapack.dtrtrs(Lp, cv, lower=1)[0]
             quad = float(np.sum(r * inv_noise)) - float(y @ y)
-        logdet = float(np.sum(st.n * log_noise)) + logdet_S + float(logdet_from_chol(Lp))
+            ldP = float(logdet_from_chol(Lp))
+        logdet = float(np.sum(st.n * log_noise)) + logdet_S + ldP
         ll[i] = -0.5 * (float(np.sum(st.n)) * LOG2PI + logdet + quad)  # eq. (2), one demo
 
     per_item(one, len(stats))
