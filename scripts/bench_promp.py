@@ -15,9 +15,9 @@ user's OpenBLAS does; nothing is set before numpy loads), printed beside
   is not installed (said so);
 * the issue-16 target.
 
-The EM's per-demo posteriors can run on `handover_sim.promp._threads.per_item`'s threads
-(`set_threads(2)`; default 1; the results are bit-identical): the EM rows are timed with the
-default, and once with two threads.
+The EM's per-demo posteriors run on `handover_sim.promp._threads.per_item`'s threads (default 2
+where the process may use two CPUs; the results are bit-identical): the EM rows are timed with the
+default, and once with the plain loop (`set_threads(1)`).
 
 The calls are the policy's (handover_sim/policy/phase.py, ``Continuous.update``):
 ``op.update(wrist)`` then ``op.predict(out_dims=robot, return_var=False, horizon=k + 2,
@@ -208,7 +208,7 @@ def em_section(args, demos, reps, mpp):
     with threadpool_limits(limits=1):
         t100_1, _ = med(lambda: ProMP(D, n_basis=N).fit(demos, DT, max_iter=it, tol=None, calibrate=False), reps)
     threads = get_threads()
-    set_threads(2)
+    set_threads(1)
     try:
         t100_p1, _ = med(lambda: ProMP(D, n_basis=N).fit(demos, DT, max_iter=it, tol=None, calibrate=False), reps)
     finally:
@@ -235,7 +235,7 @@ def em_section(args, demos, reps, mpp):
         note=f"(m_p imitate on the demos resampled to a common grid, {MP_ITERS} iterations timed on one BLAS thread, x{100 // MP_ITERS})"
         if mp100 else "")
     row("EM, 100 iterations, one BLAS thread" + sc, t100_1, "s", t_core * 101, "")
-    row("EM, 100 iterations, 2 per-demo threads (set_threads(2))" + sc, t100_p1, "s", t_core * 101, "",
+    row("EM, 100 iterations, the plain loop (set_threads(1))" + sc, t100_p1, "s", t_core * 101, "",
         note=f"(default: {threads} per-demo thread(s); the floor is one thread's)")
     ph = MultiPhase(2, 4.0)
     t_multi, mm = med(lambda: ProMP(D, n_basis=N, phase=ph).fit(demos, DT, calibrate=False, rng=0), reps)

@@ -1,5 +1,8 @@
 """The per-demo thread pool of the EM: same results bit for bit, errors raised, bad settings refused."""
 
+import threading
+import time
+
 import numpy as np
 import pytest
 
@@ -24,7 +27,20 @@ def _demos():
     return demos
 
 
-def test_em_with_two_threads_is_bit_identical():
+def test_em_with_two_threads_is_bit_identical(monkeypatch):
+    from handover_sim.promp import learn
+
+    monkeypatch.setattr(learn, "MIN_ROWS", 0)  # these 24 weights would run in the calling thread
+    seen = set()
+    real = learn.per_item
+
+    def item(fn, i):
+        seen.add(threading.get_ident())
+        if i == 0:
+            time.sleep(0.005)  # whoever takes the first item leaves the others to the second thread
+        fn(i)
+
+    monkeypatch.setattr(learn, "per_item", lambda fn, n, parallel=True: real(lambda i: item(fn, i), n, parallel))
     demos = _demos()
     old = set_threads(1)
     try:
@@ -35,6 +51,23 @@ def test_em_with_two_threads_is_bit_identical():
         set_threads(old)
     for name in ("mu_w_", "Sigma_w_", "noise_var_", "predict_noise_var_"):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert len(seen) == 2  # the two-thread fit did run posteriors on a second thread
+
+
+def test_small_posteriors_stay_in_the_calling_thread(monkeypatch):
+    """Below `MIN_ROWS` weights the E-step's items run in the caller's thread, whatever the setting."""
+    from handover_sim.promp import learn
+
+    seen = set()
+    real = learn.per_item
+    monkeypatch.setattr(learn, "per_item", lambda fn, n, parallel=True: real(
+        lambda i: (seen.add(threading.get_ident()), fn(i)), n, parallel))
+    old = set_threads(2)
+    try:
+        ProMP(3, n_basis=8).fit(_demos(), 0.01, max_iter=3, tol=None, calibrate=False)
+    finally:
+        set_threads(old)
+    assert seen == {threading.get_ident()}
 
 
 def test_per_item_runs_every_item_once_and_raises(two_threads):

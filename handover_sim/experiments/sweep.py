@@ -250,7 +250,10 @@ class _ProcessExecutor:
         from concurrent.futures import ProcessPoolExecutor
 
         self.workers = workers
-        self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"))
+        from handover_sim.experiments.handover.loocv import init_worker
+
+        self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                                         initializer=init_worker)
 
     def demo_source(self, path: Path):
         return str(path)  # a shared folder: each worker loads the set once

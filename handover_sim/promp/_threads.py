@@ -12,17 +12,20 @@ The BLAS thread count is a process-wide setting: while a decorated call runs, BL
 Python threads runs on one thread too.
 
 `per_item` runs independent per-item work (the EM's per-demo posteriors) on a small pool of Python
-threads instead: LAPACK and BLAS release the GIL, so two one-thread factorisations run at once on
-two cores. Each item's arithmetic is the same code on the same inputs whichever thread runs it,
-and every item writes its own output slots, so the results are those of the plain loop bit for
-bit; only the wall time changes. `set_threads` chooses the pool's size (default 1: the plain
-loop; 2 lets the per-demo posteriors of an EM use two free cores).
+threads instead: the posteriors' LAPACK calls go through ctypes (`promp._lapack`), which releases
+the GIL while they run (scipy's f2py wrappers hold it), so two one-thread factorisations run at
+once on two cores. Each item's arithmetic is the same code on the same inputs whichever thread
+runs it, and every item writes its own output slots, so the results are those of the plain loop
+bit for bit; only the wall time changes. `set_threads` chooses the pool's size: by default 2 where
+the process may run on two or more CPUs, else 1 (the plain loop). Worker processes that already
+share the cores (the LOOCV's and the sweep's pools) set 1.
 """
 
 from __future__ import annotations
 
 import functools
 import itertools
+import os
 import threading
 
 import scipy.linalg  # noqa: F401  (loads scipy's OpenBLAS, so that the controller below sees it)
@@ -30,11 +33,26 @@ import scipy.linalg  # noqa: F401  (loads scipy's OpenBLAS, so that the controll
 __all__ = ["single_blas_thread", "per_item", "set_threads", "get_threads"]
 
 _LIBS = None
-_N_THREADS = 1  # opt-in: on the shared 2-core machine two threads were not measurably faster
+
+
+def _usable_cpus() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+# two threads: the EM's per-demo posteriors at the handover's size run 1.3x faster on an idle
+# 2-core machine (MultiPhase EM 1.4x), and about 5 % slower with another process on one core
+_N_THREADS = min(2, _usable_cpus())
 _POOL = None
 _POOL_SIZE = 0
 _POOL_LOCK = threading.Lock()
 _MIN_ITEMS = 4  # fewer items run in the calling thread (a hand-off costs ~50 us)
+#: the EM's per-demo posteriors use the threads from this many weights (D N) on: below it the GIL
+#: hand-offs cost more than the factorisations save (20 demos, 30 EM iterations, an idle 2-core
+#: machine: 2.5x slower at D N = 40, 1.5x at 100, 1.08x faster at 160, 1.3x at 200)
+MIN_ROWS = 200
 
 
 def set_threads(n: int) -> int:
@@ -67,14 +85,15 @@ def _pool(n: int):
         return _POOL
 
 
-def per_item(fn, n_items: int) -> None:
-    """Call ``fn(i)`` for i in 0..n_items-1, on up to `get_threads` threads (the caller's included).
+def per_item(fn, n_items: int, parallel: bool = True) -> None:
+    """Call ``fn(i)`` for i in 0..n_items-1, on up to `get_threads` threads (the caller's included;
+    with ``parallel=False`` in the calling thread alone, the caller judging the items too small).
 
     ``fn`` must write only its own item's outputs; the order in which items run is not fixed. The
     BLAS thread setting of the caller (see `single_blas_thread`) holds in every thread. An
     exception in any item is raised here after all running items stopped.
     """
-    n = min(_N_THREADS, n_items)
+    n = min(_N_THREADS, n_items) if parallel else 1
     if n <= 1 or n_items < _MIN_ITEMS or threading.current_thread().name.startswith("promp"):
         for i in range(n_items):
             fn(i)

@@ -27,7 +27,7 @@ import scipy.linalg.lapack as lapack
 
 from handover_sim.errors import NumericalError
 from handover_sim.promp._lapack import potrf_lower, potri_lower
-from handover_sim.promp._threads import per_item
+from handover_sim.promp._threads import MIN_ROWS, per_item
 from handover_sim.promp.gaussian import (
     as_rng, chol, inv_from_chol, logdet_from_chol, logsumexp, symmetrize)
 
@@ -162,7 +162,7 @@ def e_step(stats: list[DemoStats], mu: np.ndarray, Sigma: np.ndarray, noise: np.
         logdet = float(np.sum(st.n * log_noise)) + logdet_S + ldP
         ll[i] = -0.5 * (float(np.sum(st.n)) * LOG2PI + logdet + quad)  # eq. (2), one demo
 
-    per_item(one, len(stats))
+    per_item(one, len(stats), parallel=DN >= MIN_ROWS)
     return mus, covs, ll
 
 

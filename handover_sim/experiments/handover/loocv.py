@@ -43,8 +43,8 @@ def _fold_job(args):
     return run_fold(demos, fold, config, keep_artifacts=keep, model_cache=cache if config.n_folds else None)
 
 
-def _worker_init() -> None:
-    """A LOOCV worker process: the ProMP core's per-demo thread pool off (the workers already
+def init_worker() -> None:
+    """A LOOCV or sweep worker process: the ProMP core's per-demo thread pool off (the workers already
     share the cores; the results are the same either way)."""
     from handover_sim.promp._threads import set_threads
 
@@ -56,7 +56,7 @@ def _executor(workers: int):
     import multiprocessing as mp
 
     return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                               initializer=_worker_init)
+                               initializer=init_worker)
 
 
 class _Pending:
