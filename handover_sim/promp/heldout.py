@@ -122,15 +122,10 @@ def posteriors(Lam, logdet_S, A, bm, r, n, noise, work=None, select=None):
     Lam (B, oN, oN) prior precisions, logdet_S (B,) their covariances' log-determinants,
     A (B, G, o, N, N), bm (B, G, o, N), r (B, G, o), n (B, o) of `prior_terms`, noise (o,).
 
-    The precision is factorised scaled: with D = block-diag(sqrt(noise_k) I_N), the posterior
-    precision P = Lam + block-diag(A_k / noise_k) gives D P D = D Lam D + block-diag(A_k), in which
-    the statistics enter unscaled (D Lam D is formed once per prefix, not once per grid point), and
-    log det P = log det(D P D) - N sum_k log noise_k.
-    One factorisation gives both the factor and the evidence: the Cholesky factor of
-    [[D P D, u], [u^T, g]] with u = D (b - A m) / noise (per DoF (b - A m)_k / sqrt(noise_k)) and
-    g > u^T (D P D)^-1 u is [[L, 0], [y^T, d]] with L L^T = D P D and y = L^-1 u, so the quadratic
-    form of eq. (22) is sum_k r_k / noise_k - y^T y. g = 2 sum_k r_k / noise_k + 1 exceeds
-    u^T (D P D)^-1 u (= sum_k r_k / noise_k minus that quadratic form, >= 0).
+    One factorisation gives both: the Cholesky factor of [[P, u], [u^T, g]] with P the posterior
+    precision, u = (b - A m) / noise and g > u^T P^-1 u is [[L, 0], [y^T, d]] with L L^T = P and
+    y = L^-1 u, so the quadratic form of eq. (22) is sum_k r_k / noise_k - y^T y. g = 2 sum_k
+    r_k / noise_k + 1 exceeds u^T P^-1 u (= sum_k r_k / noise_k minus that quadratic form, >= 0).
     The bordered matrices of a chunk of prefixes are built in column-major order (`_lapack`'s
     layout) in a scratch array that stays in cache, and factorised there in place (LAPACK dpotrf,
     "L"); only the factors asked for are copied out.
@@ -138,9 +133,9 @@ def posteriors(Lam, logdet_S, A, bm, r, n, noise, work=None, select=None):
     cost page faults on every call).
     ``select``: ``select(b, ll_b)`` -> the grid points (int array) whose factors prefix b needs,
     or None for none, called once per prefix with its row ll_b (G,) of ll; default: all of them.
-    Returns ll (B, G) and per prefix the transposes L^T (k, oN, oN) of the factors of D P D at its
-    selected points (C-contiguous; their upper triangles hold L^T, their strict lower triangles
-    other values), or None. `kept_moments` takes them with the same noise.
+    Returns ll (B, G) and per prefix the factors' transposes L^T (k, oN, oN) at its selected
+    points (C-contiguous; their upper triangles hold L^T, their strict lower triangles other
+    values), or None.
     """
     B, G, o, N = bm.shape
     oN = o * N
@@ -151,21 +146,17 @@ def posteriors(Lam, logdet_S, A, bm, r, n, noise, work=None, select=None):
     shape = (min(step, B), G, oN + 1, oN + 1)
     if work.get("F") is None or work["F"].shape[1:] != shape[1:] or work["F"].shape[0] < shape[0]:
         work["F"] = np.empty(shape)
-    sq = np.sqrt(noise)
-    dsc = np.repeat(sq, N)
-    Lam_s = Lam * dsc[:, None] * dsc[None, :]  # D Lam D (B, oN, oN)
-    # the evidence's constant per prefix: n log 2 pi + sum_k n_k log noise_k + log det Sigma_o, and
-    # the - N sum_k log noise_k of the scaling
-    const = (np.sum(n, axis=1) * LOG2PI + np.sum(n * np.log(noise), axis=1) + logdet_S
-             - N * float(np.sum(np.log(noise))))
+        work["tmp"] = np.empty(shape[:2] + (N, N))
     for c0 in range(0, B, step):  # in chunks that stay in cache
         c1 = min(B, c0 + step)
+        tmp = work["tmp"][:c1 - c0]
         F = work["F"][:c1 - c0]  # F[i, g] = the bordered matrix transposed (its column-major storage)
         P = np.swapaxes(F, 2, 3)  # the bordered matrices, written through their transposes
-        F[:, :, :oN, :oN] = Lam_s[c0:c1, None]  # symmetric: written untransposed (dpotrf reads one triangle)
+        P[:, :, :oN, :oN] = Lam[c0:c1, None]
         for k in range(o):
-            F[:, :, k * N:(k + 1) * N, k * N:(k + 1) * N] += A[c0:c1, :, k]  # eq. (12), scaled
-        u = (bm[c0:c1] / sq[None, None, :, None]).reshape(c1 - c0, G, oN)
+            np.divide(A[c0:c1, :, k], noise[k], out=tmp)
+            P[:, :, k * N:(k + 1) * N, k * N:(k + 1) * N] += tmp  # eq. (12)
+        u = (bm[c0:c1] / noise[None, None, :, None]).reshape(c1 - c0, G, oN)
         rq = np.sum(r[c0:c1] / noise, axis=2)
         P[:, :, oN, :oN] = u  # the lower triangle only: Cholesky (LAPACK dpotrf, "L") reads no other
         P[:, :, oN, oN] = 2.0 * rq + 1.0
@@ -173,15 +164,16 @@ def posteriors(Lam, logdet_S, A, bm, r, n, noise, work=None, select=None):
         flat.shape = (-1, oN + 1, oN + 1)  # a view of the chunk, never a copy
         info = _potrf(flat)  # P[i, g] = its factor [[L, 0], [y^T, d]] in its lower triangle
         for i, g in zip(*np.nonzero(info.reshape(c1 - c0, G))):
-            Pp = Lam_s[c0 + i].copy()  # the scaled posterior precision again (as above): dpotrf overwrote it
+            Pp = Lam[c0 + i].copy()  # the posterior precision again (as above): dpotrf overwrote it
             for k in range(o):
-                Pp[k * N:(k + 1) * N, k * N:(k + 1) * N] += A[c0 + i, g, k]
+                Pp[k * N:(k + 1) * N, k * N:(k + 1) * N] += A[c0 + i, g, k] / noise[k]
             L1 = chol(Pp, what="posterior precision in calibration")  # jitter, warned
             P[i, g, :oN, :oN] = L1
             P[i, g, oN, :oN] = solve_triangular(L1, u[i, g], lower=True, check_finite=False)
         L, y = P[:, :, :oN, :oN], P[:, :, oN, :oN]
         quad = rq - np.sum(y * y, axis=2)
-        ll[c0:c1] = -0.5 * (const[c0:c1, None] + logdet_from_chol(L) + quad)  # eq. (21)-(22)
+        logdet = np.sum(n[c0:c1] * np.log(noise), axis=1)[:, None] + logdet_S[c0:c1, None] + logdet_from_chol(L)
+        ll[c0:c1] = -0.5 * (np.sum(n[c0:c1], axis=1)[:, None] * LOG2PI + logdet + quad)  # eq. (21)-(22)
         for i in range(c1 - c0):
             pts = np.arange(G) if select is None else select(c0 + i, ll[c0 + i])
             Ls.append(None if pts is None else F[i, pts, :oN, :oN])  # fancy indexing: a copy
@@ -189,18 +181,16 @@ def posteriors(Lam, logdet_S, A, bm, r, n, noise, work=None, select=None):
 
 
 def kept_moments(Lt, keep, h0, b, noise, J):
-    """J m (g, M) and Z^T (g, M, oN), Z = L_P^-1 J^T, at the grid points ``keep`` (g,), with m the
-    posterior mean of the weights (eq. 13) and L_P L_P^T = P their posterior precision (eq. 12):
-    J m = J P^-1 h = Z^T L_P^-1 h and J C J^T = Z^T Z with C = P^-1.
-    ``Lt`` (g, oN, oN): the transposes of the factors L of D P D, as `posteriors` returns them for
-    the same ``noise`` (upper triangles; the strict lower ones are not read). L_P = D^-1 L, so
-    L_P^-1 x = L^-1 D x: L^-T by LAPACK's triangular inversion (dtrtri, "U", of L^T), then
-    Z^T = (J D) L^-T in one batched product.
+    """J m (g, M) and Z^T (g, M, oN), Z = L^-1 J^T, at the grid points ``keep`` (g,), with m the
+    posterior mean of the weights (eq. 13) and L the Cholesky factors of their posterior
+    precisions P (eq. 12), given as their transposes Lt (g, oN, oN) (upper triangles; the strict
+    lower ones are not read), as `posteriors` returns them: J m = J P^-1 h = Z^T L^-1 h and
+    J C J^T = Z^T Z with C = P^-1.
+    L^-T by LAPACK's triangular inversion (dtrtri, "U", of L^T), then Z^T = J L^-T in one batched
+    product.
 
     h0 = Lam mu_o (oN,), b (G, o, N) of `stats_grid`, noise (o,), J (M, oN)."""
     g = keep.size
-    N = J.shape[1] // noise.shape[0]
-    dsc = np.repeat(np.sqrt(noise), N)
     h = h0 + (b[keep] / noise[None, :, None]).reshape(g, -1)  # eq. (13)
     LiT = np.empty(Lt.shape)
     for x in range(g):
@@ -209,8 +199,8 @@ def kept_moments(Lt, keep, h0, b, noise, J):
             raise np.linalg.LinAlgError(f"dtrtri failed (info {info}) on a posterior precision factor")
         LiT[x] = inv
     np.copyto(LiT, 0.0, where=_strict_lower(LiT.shape[1]))  # dtrtri left the rest of Lt there
-    Zt = np.matmul(J * dsc, LiT)  # (L_P^-1 J^T)^T
-    Lh = np.einsum("gji,gj->gi", LiT, h * dsc)  # L_P^-1 h
+    Zt = np.matmul(J, LiT)  # (L^-1 J^T)^T
+    Lh = np.einsum("gji,gj->gi", LiT, h)  # L^-1 h
     return np.einsum("gmk,gk->gm", Zt, Lh), Zt
 
 
