@@ -42,16 +42,15 @@ def _usable_cpus() -> int:
         return os.cpu_count() or 1
 
 
-# two threads: the EM's per-demo posteriors at the handover's size run 1.3x faster on an idle
-# 2-core machine (MultiPhase EM 1.4x), and about 5 % slower with another process on one core
+# two threads where two CPUs may run this process (`scripts/bench_threads.py` times both settings)
 _N_THREADS = min(2, _usable_cpus())
 _POOL = None
 _POOL_SIZE = 0
 _POOL_LOCK = threading.Lock()
 _MIN_ITEMS = 4  # fewer items run in the calling thread (a hand-off costs ~50 us)
-#: the EM's per-demo posteriors use the threads from this many weights (D N) on: below it the GIL
-#: hand-offs cost more than the factorisations save (20 demos, 30 EM iterations, an idle 2-core
-#: machine: 2.5x slower at D N = 40, 1.5x at 100, 1.08x faster at 160, 1.3x at 200)
+#: the EM's per-demo posteriors use the threads from this many weights (D N) on: below it the
+#: hand-offs between threads cost more than the factorisations save (`scripts/bench_threads.py`
+#: measures where)
 MIN_ROWS = 200
 
 

@@ -91,7 +91,8 @@ def _chol_inv(P: np.ndarray, what: str):
 
     Through `_lapack`'s pointers: the f2py wrappers' bits (the same routines on the same
     column-major layout), without the GIL, so that `e_step`'s per-demo posteriors run on threads."""
-    a = np.ascontiguousarray(P.T)[None]  # the column-major storage of P
+    a = np.empty((1,) + P.shape)
+    a[0] = P.T  # the column-major storage of P (a copy: LAPACK overwrites it)
     if potrf_lower(a)[0] != 0:
         a = np.ascontiguousarray(chol(P, what=what).T)[None]
     logdet = float(logdet_from_chol(a[0].T))  # from the factor's diagonal

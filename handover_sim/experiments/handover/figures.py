@@ -146,27 +146,28 @@ def render_fold_video(art: FoldArtifacts, path: Path, *, config: LoocvConfig | N
     fk = mujoco.MjData(scene.model)
     grasp_site = scene.site_id("grasp")
     observed: list[np.ndarray] = []
-    cache: dict[int, np.ndarray] = {}
+    cache: dict = {"plan": None, "path": None}
 
     def predicted_path() -> np.ndarray | None:
         plan = policy.plan_
         if plan is None:
             return None
-        key = id(plan)
-        if key not in cache:
-            cache.clear()
-            plan = policy.full_plan()  # continuous re-plans compute only the rows they use
-            pts = []
+        # the plan object itself is held and compared, not its id(): a new plan can reuse the id
+        # of a freed one, and the drawn path would then be a stale plan's
+        if cache["plan"] is not plan:
+            cache["plan"] = plan
+            full = policy.full_plan()  # continuous re-plans compute only the rows they use
             if model.representation == "task":  # the predicted grasp-site path itself
-                cache[key] = plan.mean[::5][:, list(POSE_POS_DIMS)].copy()
-                return cache[key]
-            for q in plan.mean[::5][:, list(ROBOT_DIMS)]:
-                fk.qpos[:] = scene.data.qpos
-                fk.qpos[scene.arm_qpos_adr] = q
-                mujoco.mj_kinematics(scene.model, fk)
-                pts.append(fk.site_xpos[grasp_site].copy())
-            cache[key] = np.array(pts)
-        return cache[key]
+                cache["path"] = full.mean[::5][:, list(POSE_POS_DIMS)].copy()
+            else:
+                pts = []
+                for q in full.mean[::5][:, list(ROBOT_DIMS)]:
+                    fk.qpos[:] = scene.data.qpos
+                    fk.qpos[scene.arm_qpos_adr] = q
+                    mujoco.mj_kinematics(scene.model, fk)
+                    pts.append(fk.site_xpos[grasp_site].copy())
+                cache["path"] = np.array(pts)
+        return cache["path"]
 
     with Renderer(scene, width=width, height=height) as r, VideoWriter(path, fps=1.0 / (scene.control_dt * every)) as vw:
         def on_step(sc, obs):

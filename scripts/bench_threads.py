@@ -1,0 +1,163 @@
+"""The EM's per-demo thread pool: does LAPACK release the GIL, and from what size do two threads pay?
+
+Usage:  python scripts/bench_threads.py [--reps 3] [--busy]
+
+Three measurements, each printed with the ratio it gives, every figure a median of ``--reps``:
+
+1. The GIL. Two Python threads each factorise and invert (dpotrf + dpotri) the same 8 matrices of
+   320 rows, against one thread doing it once: the work rate of two threads over one's, through
+   scipy's f2py wrappers (``scipy.linalg.lapack``) and through the routines' pointers that the EM
+   calls (`handover_sim.promp._lapack`). About 1 means the threads took turns.
+2. The EM, 20 synthetic demos (tests/oracle_promp.py's sampler), 30 iterations, at D N = 40 ... 320
+   weights: one per-demo thread against two (`set_threads`), the size rule `_threads.MIN_ROWS`
+   lifted so that both settings really run as asked. Where two are slower, the hand-offs between
+   threads cost more than the factorisations they share.
+3. With ``--busy``: the same EM at D N = 200 while another process spins on one core.
+
+One BLAS thread throughout (as the core runs). The machine is shared: compare within a run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import os
+import sys
+import threading
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests"))
+import oracle_promp as O  # noqa: E402
+
+from handover_sim.promp import ProMP, learn  # noqa: E402
+from handover_sim.promp._threads import get_threads, set_threads  # noqa: E402
+
+
+def _median_time(f, reps):
+    ts = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        f()
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts))
+
+
+def gil(reps):
+    from scipy.linalg import lapack
+
+    from handover_sim.promp import _lapack
+
+    rng = np.random.default_rng(0)
+    X = rng.standard_normal((8, 320, 400))
+    Ps = X @ np.swapaxes(X, 1, 2) / 400
+
+    def f2py():
+        for P in Ps:
+            c, _ = lapack.dpotrf(P, lower=1, clean=1)
+            lapack.dpotri(c, lower=1)
+
+    def pointers():
+        a = np.swapaxes(Ps, 1, 2).copy()  # column-major storage, a fresh copy each time
+        _lapack.potrf_lower(a)
+        _lapack.potri_lower(a)
+
+    def two(f):
+        ts = [threading.Thread(target=f) for _ in range(2)]
+        for t in ts:
+            t.start()
+        for t in ts:
+            t.join()
+
+    print("1. two threads each running dpotrf + dpotri on 8 matrices of 320 rows, against one thread")
+    for name, f in (("f2py wrappers", f2py), ("pointers (the EM's)", pointers)):
+        f()
+        t1 = _median_time(f, reps)
+        t2 = _median_time(lambda: two(f), reps)
+        print(f"   {name:<22s} one thread {t1 * 1e3:7.1f} ms, two doing twice the work {t2 * 1e3:7.1f} ms: "
+              f"work rate x{2 * t1 / t2:.2f}", flush=True)
+
+
+def _demos(D, N, K=20, seed=0):
+    rng = np.random.default_rng(seed)
+    mu, Sigma = O.smooth_prior(rng, D, N, n_factors=3)
+    demos, _ = O.sample_demos(rng, mu=mu, Sigma=Sigma, noise=np.full(D, 1e-5),
+                              durations=rng.uniform(2.5, 3.5, K), dt=0.01, N=N)
+    return demos
+
+
+def _em(demos, D, N):
+    ProMP(D, n_basis=N).fit(demos, 0.01, calibrate=False, max_iter=30, tol=None)
+
+
+def em_sizes(reps, sizes):
+    print("2. EM, 20 demos, 30 iterations: two per-demo threads against one (MIN_ROWS lifted)")
+    old_rule, old_n = learn.MIN_ROWS, get_threads()
+    learn.MIN_ROWS = 0
+    try:
+        for D, N in sizes:
+            demos = _demos(D, N)
+            t = {1: [], 2: []}
+            for _ in range(reps):  # alternating
+                for n in (1, 2):
+                    set_threads(n)
+                    t0 = time.perf_counter()
+                    _em(demos, D, N)
+                    t[n].append(time.perf_counter() - t0)
+            t1, t2 = float(np.median(t[1])), float(np.median(t[2]))
+            print(f"   D N = {D * N:3d}: one thread {t1:6.3f} s, two {t2:6.3f} s: two are x{t1 / t2:.2f} as fast",
+                  flush=True)
+    finally:
+        learn.MIN_ROWS = old_rule
+        set_threads(old_n)
+    print(f"   (the default uses two threads from D N = {learn.MIN_ROWS} on)")
+
+
+def _spin(seconds):
+    t0 = time.time()
+    while time.time() - t0 < seconds:
+        pass
+
+
+def busy(reps):
+    print("3. the same EM at D N = 200 with another process spinning on one core")
+    D, N = 10, 20
+    demos = _demos(D, N)
+    proc = mp.get_context("spawn").Process(target=_spin, args=(600,), daemon=True)
+    proc.start()
+    old = get_threads()
+    try:
+        time.sleep(0.5)
+        t = {1: [], 2: []}
+        for _ in range(reps):
+            for n in (1, 2):
+                set_threads(n)
+                t0 = time.perf_counter()
+                _em(demos, D, N)
+                t[n].append(time.perf_counter() - t0)
+    finally:
+        proc.terminate()
+        set_threads(old)
+    t1, t2 = float(np.median(t[1])), float(np.median(t[2]))
+    print(f"   one thread {t1:6.3f} s, two {t2:6.3f} s: two are x{t1 / t2:.2f} as fast", flush=True)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--reps", type=int, default=3, help="repetitions per figure (median)")
+    ap.add_argument("--busy", action="store_true", help="also time the EM beside a process spinning on a core")
+    args = ap.parse_args(argv)
+    from threadpoolctl import threadpool_limits
+
+    print(f"load {os.getloadavg()[0]:.1f}; default per-demo threads here: {get_threads()}", flush=True)
+    with threadpool_limits(limits=1):
+        gil(args.reps)
+        em_sizes(args.reps, [(2, 20), (5, 20), (8, 20), (10, 20), (16, 20)])
+        if args.busy:
+            busy(args.reps)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
