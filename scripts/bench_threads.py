@@ -30,18 +30,10 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests"))
 import oracle_promp as O  # noqa: E402
+from bench_promp import med  # noqa: E402  (this folder is on sys.path when run as a script)
 
 from handover_sim.promp import ProMP, learn  # noqa: E402
 from handover_sim.promp._threads import get_threads, set_threads  # noqa: E402
-
-
-def _median_time(f, reps):
-    ts = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        f()
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts))
 
 
 def gil(reps):
@@ -73,8 +65,8 @@ def gil(reps):
     print("1. two threads each running dpotrf + dpotri on 8 matrices of 320 rows, against one thread")
     for name, f in (("f2py wrappers", f2py), ("pointers (the EM's)", pointers)):
         f()
-        t1 = _median_time(f, reps)
-        t2 = _median_time(lambda: two(f), reps)
+        t1, _ = med(f, reps)
+        t2, _ = med(lambda: two(f), reps)
         print(f"   {name:<22s} one thread {t1 * 1e3:7.1f} ms, two doing twice the work {t2 * 1e3:7.1f} ms: "
               f"work rate x{2 * t1 / t2:.2f}", flush=True)
 
