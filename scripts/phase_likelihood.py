@@ -21,6 +21,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--demos", default="results/demos.npz")
     p.add_argument("--folds", type=int, nargs="*", default=None, help="default: all")
     p.add_argument("--points", type=int, default=401, help="grid points over 0.5x-1.6x the true alpha")
+    p.add_argument("--representation", default="task", help="the interaction model's (default task, as the CLI)")
     a = p.parse_args(argv)
 
     from handover_sim.demos import DemoSet
@@ -28,7 +29,7 @@ def main(argv: list[str] | None = None) -> None:
     from handover_sim.policy import WRIST_DIMS, window_length
 
     demos = DemoSet.load(a.demos)
-    cfg = LoocvConfig()
+    cfg = LoocvConfig(representation=a.representation)
     folds = range(len(demos)) if a.folds is None else a.folds
     print(f"{'fold':>4} {'T (s)':>6} {'argmax/true':>11} {'2-nat width':>11} {'drop at +-10%':>15} "
           f"{'prior mean, std (1/s)':>22}")

@@ -31,7 +31,7 @@ def extreme_folds(demos_path):
 
 # the joint representation with its corrections (the ProMP alone, and the task representation, are
 # tests/test_policy_task.py)
-CFG = LoocvConfig(methods=("online-continuous", "fixed-phase"), terminal_correction=True)
+CFG = LoocvConfig(methods=("online-continuous", "fixed-phase"), representation="joint", terminal_correction=True)
 
 
 @pytest.fixture(scope="module")
@@ -79,7 +79,8 @@ def test_a_fold_is_deterministic(extreme_folds, fold_results):
 def test_json_schema_and_worker_independence(demos_path, tmp_path):
     # workers=1 runs the folds in this process, workers=2 in two fresh worker processes: the online
     # policies (phase sampling, resampling, re-planning) must give the same records bit for bit
-    cfg = LoocvConfig(methods=("online-paper", "online-continuous", "time-aligned"), terminal_correction=True)
+    cfg = LoocvConfig(methods=("online-paper", "online-continuous", "time-aligned"), representation="joint",
+                      terminal_correction=True)
     a = run_loocv(demos_path, cfg, folds=[1, 2], workers=1, progress=False)
     b = run_loocv(demos_path, cfg, folds=[1, 2], workers=2, progress=False)
     paths = write_results(a, tmp_path)

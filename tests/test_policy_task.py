@@ -1,6 +1,7 @@
 """The task representation: names, SO(3) maps, the arm's kinematics, the executions, the learned
 grasp pose, the closed loop without the corrections, K-fold grouping and the CLI flags."""
 
+import inspect
 import warnings
 
 import numpy as np
@@ -129,7 +130,7 @@ def test_the_task_execution_follows_a_reachable_pose_and_counts_an_unreachable_o
 
 
 def test_the_task_execution_needs_a_task_model(demos):
-    _, _, joint_model, _, _ = fold_setup(demos, 0, LoocvConfig())
+    _, _, joint_model, _, _ = fold_setup(demos, 0, LoocvConfig(representation="joint"))
     pol = make_policy("online-continuous", joint_model)
     assert isinstance(pol.execution, JointExecution)
     with pytest.raises(InvalidInputError):
@@ -187,6 +188,7 @@ def test_k_fold_groups_consecutive_demos_and_loocv_holds_out_one():
 
 def test_cli_flags_reach_the_config():
     from handover_sim.cli import build_parser
+    from handover_sim.experiments.handover.loocv import run_loocv_cli
 
     a = build_parser().parse_args(["loocv", "--representation", "joint", "--terminal-correction",
                                    "--n-demos", "50"])
@@ -196,6 +198,12 @@ def test_cli_flags_reach_the_config():
     a = build_parser().parse_args(["run"])
     assert a.representation == "task" and a.baseline == "joint" and a.terminal_correction is False
     assert LoocvConfig().terminal_correction is False  # the primary results: the ProMP alone
+    # the library's defaults are the CLI's: a LoocvConfig() or run_loocv_cli() runs what
+    # `handover-sim loocv` runs (the joint default of the config was a trap: scripts built on it
+    # evaluated the baseline)
+    assert LoocvConfig().representation == build_parser().parse_args(["loocv"]).representation == "task"
+    assert inspect.signature(run_loocv_cli).parameters["representation"].default == "task"
+    assert inspect.signature(run_loocv).parameters["config"].default == LoocvConfig()
     assert build_parser().parse_args(["loocv"]).observation_model == "calibrated" == LoocvConfig().observation_model
     a = build_parser().parse_args(["loocv", "--observation-model", "hand-set"])
     assert a.observation_model == "hand-set"

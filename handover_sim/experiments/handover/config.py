@@ -69,9 +69,10 @@ class LoocvConfig:
     condition : str
         One of :data:`STRESS_CONDITIONS` ("nominal" is the plain LOOCV).
     representation : str
-        The interaction model's representation (``handover_sim.policy.REPRESENTATIONS``): "joint"
-        (the paper's: wrist -> 7 joint angles, commanded as predicted) or "task" (wrist -> joints
-        and grasp-site pose, the pose followed by differential IK).
+        The interaction model's representation (``handover_sim.policy.REPRESENTATIONS``): "task"
+        (the default, as every ``handover-sim`` command's: wrist -> joints and grasp-site pose,
+        the pose followed by differential IK) or "joint" (the paper's: wrist -> 7 joint angles,
+        commanded as predicted).
     terminal_correction : bool
         Run the policies' corrections (early alignment, terminal servo toward the observed cup,
         touch reflex, waiting for a cup out of reach); False runs the ProMP alone.
@@ -97,7 +98,7 @@ class LoocvConfig:
     phase_prior_scale: float = 1.0
     refine: int = 4
     condition: str = "nominal"
-    representation: str = "joint"
+    representation: str = "task"
     terminal_correction: bool = False
     n_folds: int | None = None
 

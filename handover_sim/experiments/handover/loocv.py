@@ -157,7 +157,7 @@ LARGE_SET_FOLDS = 10
 
 def run_loocv_cli(*, out_dir="results/loocv", demos_path=None, seed=0, workers=None, stress=False,
                   folds=None, progress=True, phase_prior_scale: float = 1.0,
-                  refine: int = 4, keep_artifacts: tuple[int, ...] = (), representation: str = "joint",
+                  refine: int = 4, keep_artifacts: tuple[int, ...] = (), representation: str = "task",
                   terminal_correction: bool = False, methods: tuple[str, ...] | None = None,
                   conditions=None, n_demos: int | None = None, n_folds: int | None = None,
                   observation_model: str = "calibrated") -> dict[str, Any]:
