@@ -82,6 +82,7 @@ def main(argv=None) -> int:
                   f"task {rec['task']['plan_error'][-1] * 100:.2f} cm, "
                   f"wrist {rec['task']['wrist_error'][-1] * 100:.2f} cm", flush=True)
 
+    print_table(rows, fracs)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     with atomic_path(out / "predicted_place.json") as tmp:
@@ -114,6 +115,20 @@ def main(argv=None) -> int:
     fig.savefig(out / "predicted_place.png", dpi=120)
     print(f"wrote {out / 'predicted_place.png'}")
     return 0
+
+
+TABLE_FRACTIONS = (0.4, 0.5, 0.6, 0.8, 1.0)
+
+
+def print_table(rows, fracs) -> None:
+    """The README's table: median over the folds of the predicted place's distance to the cup (cm)
+    at the shares of the movement observed in TABLE_FRACTIONS."""
+    cols = [int(np.argmin(np.abs(fracs - f))) for f in TABLE_FRACTIONS]
+    print(f"median over {len(rows)} folds, cm | " + " | ".join(f"{100 * f:.0f} %" for f in TABLE_FRACTIONS))
+    for rep, label in (("task", "task: predicted grasp position to cup"),
+                       ("joint", "joint: forward kinematics of the predicted joints to cup")):
+        e = 100 * np.array([r[rep]["plan_error"] for r in rows])
+        print(f"{label} | " + " | ".join(f"{np.median(e[:, c]):.2f}" for c in cols))
 
 
 if __name__ == "__main__":
