@@ -6,7 +6,7 @@ Same synthetic 3-DoF ProMP as scripts/track_pause_figure.py; test movements at a
 their own shape draw per seed. Prints, per scenario, the mean over seeds of the max and the mean
 |z_est - z_true| over the rows, and the fraction of rows with the true z inside the tracker's +-2 sd.
 
-    python scripts/track_compare.py [--seeds 1 2 3 4 5] [--particles 64]
+    python scripts/track_compare.py [--seeds 1 2 3 4 5] [--particles 64] [--trace]
 """
 
 from __future__ import annotations
@@ -46,6 +46,8 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4, 5])
     p.add_argument("--particles", type=int, default=64)
+    p.add_argument("--trace", action="store_true",
+                   help="also print the tracker's z, its sd and |error| every 5th row of the pause, first seed")
     a = p.parse_args(argv)
     g = np.random.default_rng(0)
     demos = []
@@ -62,6 +64,12 @@ def main(argv=None) -> int:
             Y = shape(zt, 1 + 0.1 * h.standard_normal(3)) + NOISE * h.standard_normal((len(zt), 3))
             tr = PhaseTracker(m, n_particles=a.particles, rng=s)
             st = [tr.update(y, DT) for y in Y]
+            if a.trace and name == "1 s pause" and s == a.seeds[0]:
+                print(f"  trace, seed {s}: row, true z, z, z sd, |error|, p(stopped)")
+                for k in range(0, len(Y), 5):
+                    x = st[k]
+                    print(f"  {k:4d} {zt[k]:.3f} {x.z_mean:.4f} {x.z_sd:.5f} {abs(x.z_mean - zt[k]):.4f} "
+                          f"{x.p_stopped:.2f}")
             z = np.array([x.z_mean for x in st])
             sd = np.array([x.z_sd for x in st])
             op = m.online(n_samples=50, rng=s)
