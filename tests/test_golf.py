@@ -123,11 +123,19 @@ TINY = G.GolfConfig(data=G.PuttingConfig(n_putters=2, strokes_per_putter=5, n_tr
                     em_max_iter=3, n_samples=10, example_test=1)
 
 
-def test_cli_quick_run_writes_valid_json_and_figure(tmp_path, monkeypatch):
-    monkeypatch.setattr(study, "quick_config", lambda: TINY)
-    assert main(["golf", "--out", str(tmp_path), "--quick", "--quiet"]) == 0
-    with open(tmp_path / "golf.json") as f:
-        j = json.load(f)
+@pytest.fixture(scope="module")
+def quick_cli_run(tmp_path_factory):
+    """``handover-sim golf --quick`` on the TINY experiment: its folder and its golf.json."""
+    out = tmp_path_factory.mktemp("golf")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(study, "quick_config", lambda: TINY)
+        assert main(["golf", "--out", str(out), "--quick", "--quiet"]) == 0
+    with open(out / "golf.json") as f:
+        return out, json.load(f)
+
+
+def test_cli_quick_run_writes_valid_json_and_figure(quick_cli_run):
+    out, j = quick_cli_run
     assert j["schema"] == "handover_sim.golf/2" and j["quick"] is True
     assert j["runs"][0]["phase"]["kind"] == "multi" and j["config"]["phase_basis"] == "t_max"
     assert j["config"]["em_max_iter"] == 3 and j["config"]["data"]["n_train"] == 6
@@ -136,15 +144,17 @@ def test_cli_quick_run_writes_valid_json_and_figure(tmp_path, monkeypatch):
     assert len(run["rms_cm"]["one"]) == len(run["rms_cm"]["two"]) == 4
     assert all(np.isfinite(run["rms_cm"][m]).all() and min(run["rms_cm"][m]) > 0 for m in ("one", "two"))
     assert all(0 <= v <= 1 for m in ("one", "two") for v in run["coverage_train_x"][m])
-    assert (tmp_path / "fig12_golf.png").stat().st_size > 10_000
-    assert not list(tmp_path.glob("*.tmp*"))  # atomic writes leave no temporary files
+    assert (out / "fig12_golf.png").stat().st_size > 10_000
+    assert not list(out.glob("*.tmp*"))  # atomic writes leave no temporary files
 
 
-def test_same_seed_same_numbers():
+def test_same_seed_same_numbers(quick_cli_run):
+    # the library call again, against the CLI's run of the same seed: the JSON keeps every float
+    # exactly (repr round-trips), so any difference of a draw or of the arithmetic shows
+    _, j = quick_cli_run
     a = study.run_golf_seed(TINY, 0)
-    b = study.run_golf_seed(TINY, 0)
-    assert np.array_equal(a["rms_cm"]["two"], b["rms_cm"]["two"])
-    assert np.array_equal(a["rms_cm"]["one"], b["rms_cm"]["one"])
+    for m in ("one", "two"):
+        assert a["rms_cm"][m].tolist() == j["runs"][0]["rms_cm"][m]
 
 
 def test_unknown_phase_basis_lists_the_valid_names():

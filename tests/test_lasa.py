@@ -1,6 +1,7 @@
 """Real recorded movements (scripts/calib_lasa.py, the LASA handwriting data of the test extra)."""
 
 import os
+import re
 import sys
 import warnings
 
@@ -73,45 +74,58 @@ def test_on_real_movements_the_calibrated_defaults_beat_the_uncalibrated_inferen
     assert abs(cov - 0.9545) < abs(cov0 - 0.9545)
 
 
-def test_the_fit_warns_when_its_weight_prior_predicts_a_spread_no_demo_showed():
-    """The README's failure mode: Sine, fold 2, the issue's 180-step gaps. Where four of the six
-    training demos' gaps overlap, the calibration's weight prior predicts about 100x the data's
-    variance (94x and 130x, far above the 10x that warns) when its choice is kept
-    (``calibrate_spread="warn"``); with 25 % gaps (Zshape, fold 0) it stays below 1x."""
+def _fit_recording(train, **kw):
+    """ProMP(2).fit(train) with ``kw``; the model and the PriorSpreadWarnings it raised
+    (CalibrationWarnings, about the search's range, are not what these tests look at)."""
     from handover_sim.promp import PriorSpreadWarning
 
+    with warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always")
+        m = ProMP(2, n_basis=cl.N_BASIS).fit(train, cl.DT, **kw)
+    return m, [w for w in rec if issubclass(w.category, PriorSpreadWarning)]
+
+
+@pytest.fixture(scope="module")
+def sine_fold2():
+    """The README's failure mode: Sine, fold 2, the issue's 180-step gaps; the fit that keeps the
+    calibration's choice (``calibrate_spread="warn"``) and its warnings."""
     demos = cl.load_shape("Sine")
-    train, _ = cl.fold(demos, 2, cl.fold_rng("Sine", 2), gap_steps=180)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", CalibrationWarning)
-        with pytest.warns(PriorSpreadWarning, match=r"of DoF 0 of .* at phase 0\.6\d, \d+x its variance.*"
-                                                    r"calibrate_spread='contain' \(the default\)"):
-            ProMP(2, n_basis=cl.N_BASIS).fit(train, cl.DT, calibrate_spread="warn")
+    train, test = cl.fold(demos, 2, cl.fold_rng("Sine", 2), gap_steps=180)
+    return train, test, *_fit_recording(train, calibrate_spread="warn")
+
+
+@pytest.fixture(scope="module")
+def zshape_fold0():
+    """Zshape, fold 0, 25 % gaps (its prior's spread stays below 1x): the "warn" fit and its warnings."""
     demos = cl.load_shape("Zshape")
-    train, _ = cl.fold(demos, 0, cl.fold_rng("Zshape", 0))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", CalibrationWarning)
-        warnings.simplefilter("error", PriorSpreadWarning)
-        ProMP(2, n_basis=cl.N_BASIS).fit(train, cl.DT, calibrate_spread="warn")
+    train, test = cl.fold(demos, 0, cl.fold_rng("Zshape", 0))
+    return train, test, *_fit_recording(train, calibrate_spread="warn")
 
 
-def test_the_default_contains_the_wide_prior_by_refitting_at_a_larger_noise():
+def test_the_fit_warns_when_its_weight_prior_predicts_a_spread_no_demo_showed(sine_fold2, zshape_fold0):
+    """Where four of Sine fold 2's six training demos' gaps overlap, the calibration's weight prior
+    predicts about 100x the data's variance (94x and 130x, far above the 10x that warns) when its
+    choice is kept; Zshape fold 0's stays below 1x and does not warn."""
+    *_, warned = sine_fold2
+    pattern = re.compile(r"of DoF 0 of .* at phase 0\.6\d, \d+x its variance.*"
+                         r"calibrate_spread='contain' \(the default\)")
+    assert any(pattern.search(str(w.message)) for w in warned), [str(w.message) for w in warned]
+    *_, warned = zshape_fold0
+    assert warned == []
+
+
+def test_the_default_contains_the_wide_prior_by_refitting_at_a_larger_noise(sine_fold2):
     """The same Sine fold under the default (``calibrate_spread="contain"``): the refit noise of
     both DoFs is raised until the prior's spread is below the 10x that warns, no warning is left,
     the noise of inference is the calibration's (the same as under "warn"), and the left-out
     demo's unobserved half is predicted far better: RMSE 0.034 against 0.59 when measured. The
     fold is seeded, so the figures are fixed; the bound (half the "warn" fit's RMSE) asks only for
     the swing to be gone, which is what the containment is for."""
-    from handover_sim.promp import PRIOR_SPREAD_WARN, PriorSpreadWarning
+    from handover_sim.promp import PRIOR_SPREAD_WARN
 
-    demos = cl.load_shape("Sine")
-    train, test = cl.fold(demos, 2, cl.fold_rng("Sine", 2), gap_steps=180)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", CalibrationWarning)
-        warnings.simplefilter("ignore", PriorSpreadWarning)
-        kept = ProMP(2, n_basis=cl.N_BASIS).fit(train, cl.DT, calibrate_spread="warn")
-        warnings.simplefilter("error", PriorSpreadWarning)
-        m = ProMP(2, n_basis=cl.N_BASIS).fit(train, cl.DT)
+    train, test, kept, _ = sine_fold2
+    m, warned = _fit_recording(train)
+    assert warned == []
     raised = m.calibration_["spread_raised"]
     assert [d for d, *_ in raised] == [0, 1]
     for d, before, after, ratio0, ratio1 in raised:
@@ -123,14 +137,10 @@ def test_the_default_contains_the_wide_prior_by_refitting_at_a_larger_noise():
     assert np.sqrt(se / n) < 0.5 * np.sqrt(se0 / n0)
 
 
-def test_the_containment_changes_nothing_when_the_prior_is_not_wide():
+def test_the_containment_changes_nothing_when_the_prior_is_not_wide(zshape_fold0):
     """Zshape fold 0 (25 % gaps, prior spread below 1x): "contain" and "warn" give the same model."""
-    demos = cl.load_shape("Zshape")
-    train, test = cl.fold(demos, 0, cl.fold_rng("Zshape", 0))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", CalibrationWarning)
-        a = ProMP(2, n_basis=cl.N_BASIS).fit(train, cl.DT)
-        b = ProMP(2, n_basis=cl.N_BASIS).fit(train, cl.DT, calibrate_spread="warn")
+    train, test, b, _ = zshape_fold0
+    a, _ = _fit_recording(train)
     assert a.calibration_["spread_raised"] == []
     np.testing.assert_array_equal(a.Sigma_w_predict_, b.Sigma_w_predict_)
     np.testing.assert_array_equal(a.mu_w_predict_, b.mu_w_predict_)
