@@ -182,7 +182,8 @@ def episode_figures(demos_path: str, folds: list[int], repeats: int, representat
 
     from handover_sim.demos import DemoSet
     from handover_sim.experiments.handover import LoocvConfig, fold_policy, fold_seed, fold_setup
-    from handover_sim.experiments.handover.folds import STREAM_EPISODE, sensor_noise
+    from handover_sim.experiments.handover.folds import STREAM_EPISODE, method_stream, sensor_noise
+    from handover_sim.policy import POLICY_NAMES
     from handover_sim.sim.episode import TaskConfig, run_episode
     from handover_sim.sim.scene import HandoverScene
 
@@ -199,7 +200,7 @@ def episode_figures(demos_path: str, folds: list[int], repeats: int, representat
             _, _, model, motion, occl = fold_setup(demos, fold, cfg, scene=scene, kinematics=kin)
             ep_cfg = TaskConfig(obs_noise_std=sensor_noise(cfg), occlusion=occl)
             for name in ("online-continuous", "online-paper", "hold"):
-                j = cfg.methods.index(name) if name in cfg.methods else len(cfg.methods)
+                j = len(POLICY_NAMES) if name == "hold" else method_stream(name)
                 for _ in range(repeats):
                     pol = _Hold() if name == "hold" else fold_policy(name, model, motion, cfg, fold,
                                                                        joint_range=scene.joint_range,
@@ -212,7 +213,7 @@ def episode_figures(demos_path: str, folds: list[int], repeats: int, representat
                     rows.setdefault(name, []).append((sim / wall, float(res.policy_ms.sum()) / 1e3 / wall,
                                                       res.outcome, sim / max(cpu, 1e-9)))
             # one more continuous episode, timed by part (not counted above)
-            j = cfg.methods.index("online-continuous")
+            j = method_stream("online-continuous")
             pol = fold_policy("online-continuous", model, motion, cfg, fold, joint_range=scene.joint_range,
                               kinematics=kin)
             parts.append(continuous_breakdown(scene, motion, pol, ep_cfg,

@@ -1,6 +1,7 @@
 """A reduced leave-one-out evaluation in physics: the online policy takes the cup, the fixed-phase
 baseline loses at the extreme speeds, a fold is deterministic, the JSON has its schema."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -70,10 +71,13 @@ def test_online_beats_fixed_phase_on_a_fast_and_a_slow_demo(fold_results):
         assert on["alpha_rel_error"] < fx["alpha_rel_error"], fold
 
 
-def test_a_fold_is_deterministic(extreme_folds, fold_results):
+def test_a_fold_is_deterministic_and_a_method_draws_alike_whatever_runs_beside_it(extreme_folds, fold_results):
+    # the methods listed the other way round: each method's seeds follow its name, not its place in
+    # the list (with seeds by place the two methods would swap streams and their records differ)
     ds, fast, _ = extreme_folds
-    again = run_fold(ds, fast, CFG)
-    _assert_same_records(again.records, fold_results[fast].records)
+    again = run_fold(ds, fast, dataclasses.replace(CFG, methods=CFG.methods[::-1]))
+    assert [r["method"] for r in again.records] == list(CFG.methods[::-1])
+    _assert_same_records(again.records[::-1], fold_results[fast].records)
 
 
 def test_json_schema_and_worker_independence(demos_path, tmp_path):

@@ -21,7 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from handover_sim.experiments.handover.config import LoocvConfig
-from handover_sim.experiments.handover.folds import STREAM_EPISODE, FoldArtifacts, fold_policy, fold_seed
+from handover_sim.experiments.handover.folds import (STREAM_EPISODE, FoldArtifacts, fold_policy, fold_seed,
+                                                     method_stream)
 from handover_sim.experiments.plots import save_figure  # also selects the Agg backend
 
 __all__ = ["plot_fig7", "plot_phase_posterior", "render_fold_video", "make_all", "choose_folds"]
@@ -140,7 +141,7 @@ def render_fold_video(art: FoldArtifacts, path: Path, *, config: LoocvConfig | N
 
     config = config or LoocvConfig()
     fold, model, motion = art.fold, art.model, art.motion
-    j = config.methods.index(method) if method in config.methods else len(config.methods)
+    j = method_stream(method)
     scene = HandoverScene()
     policy = fold_policy(method, model, motion, config, fold, joint_range=scene.joint_range)
     fk = mujoco.MjData(scene.model)

@@ -9,7 +9,10 @@ metrics (:mod:`~handover_sim.experiments.handover.metrics`).
 
 Seeds: every random stream of a fold is derived from ``config.seed`` by
 :func:`handover_sim._rng.derive_seed` with the fold index and a stream number below, so that folds
-and methods are independent of each other and of the number of worker processes.
+and methods are independent of each other and of the number of worker processes. A method's streams
+are numbered by its place in :data:`handover_sim.policy.POLICY_NAMES` (:func:`method_stream`), not by
+its place in ``config.methods``: a method draws the same phase samples and sensor noise whichever
+other methods run beside it, in whatever order.
 """
 
 from __future__ import annotations
@@ -21,19 +24,20 @@ from typing import Any
 import numpy as np
 
 from handover_sim._rng import derive_seed
-from handover_sim.errors import InvalidInputError
+from handover_sim.errors import InvalidInputError, UnknownNameError
 from handover_sim.experiments.handover.config import LoocvConfig, fold_group, sensor_noise
 from handover_sim.experiments.handover.metrics import episode_record
+from handover_sim.policy.policy import POLICY_NAMES
 
 __all__ = [
-    "STREAM_POLICY", "STREAM_EPISODE", "STREAM_RECORDING", "STREAM_MODEL", "fold_seed",
+    "STREAM_POLICY", "STREAM_EPISODE", "STREAM_RECORDING", "STREAM_MODEL", "fold_seed", "method_stream",
     "EpisodeArtifact", "FoldArtifacts", "FoldResult", "run_fold", "fold_setup", "fold_policy",
     "test_motion", "recorded_trajectories",
 ]
 
 #: stream numbers of :func:`fold_seed`: method j's policy uses ``STREAM_POLICY + j``, its episode
-#: (observation noise) ``STREAM_EPISODE + j``; the training demos' recording noise and the model's
-#: evidence calibration one stream each
+#: (observation noise) ``STREAM_EPISODE + j``, j = :func:`method_stream` of its name; the training
+#: demos' recording noise and the model's evidence calibration one stream each
 STREAM_POLICY = 0
 STREAM_EPISODE = 50
 STREAM_RECORDING = 98
@@ -43,6 +47,15 @@ STREAM_MODEL = 99
 def fold_seed(seed: int, fold: int, stream: int) -> int:
     """The seed of stream ``stream`` of fold ``fold`` under the experiment seed ``seed``."""
     return derive_seed(seed, fold, stream)
+
+
+def method_stream(name: str) -> int:
+    """The offset j of method ``name``'s policy and episode streams: its index in
+    :data:`handover_sim.policy.POLICY_NAMES`. (Before this numbering j was the method's position in
+    ``config.methods``; the four default methods, in their default order, get the same j either way.)"""
+    if name not in POLICY_NAMES:
+        raise UnknownNameError("policy", name, POLICY_NAMES)
+    return POLICY_NAMES.index(name)
 
 
 @dataclass
@@ -125,10 +138,10 @@ def _run_fold(demos, fold: int, config: LoocvConfig, *, keep_artifacts: bool, mo
         art = FoldArtifacts(fold=fold, test_demo=test, train_trajectories=recorded_trajectories(
                                 train, config, fold_group(config, len(demos), fold)),
                             model=model, motion=motion)
-    for j, name in enumerate(config.methods):
+    for name in config.methods:
         policy = fold_policy(name, model, motion, config, fold, joint_range=scene.joint_range, kinematics=kin)
         res = run_episode(scene, motion, policy, config=ep_cfg,
-                          rng=fold_seed(config.seed, fold, STREAM_EPISODE + j))
+                          rng=fold_seed(config.seed, fold, STREAM_EPISODE + method_stream(name)))
         records.append(episode_record(res, policy, test, motion, fold=fold, method=name,
                                       condition=config.condition))
         timing[name] = float(np.median(res.policy_ms)) if res.policy_ms.size else None
@@ -227,7 +240,7 @@ def fold_policy(name: str, model, motion, config: LoocvConfig, fold: int, *, joi
     representation; the corrections run if ``config.terminal_correction``."""
     from handover_sim.policy import make_policy
 
-    j = config.methods.index(name) if name in config.methods else len(config.methods)
+    j = method_stream(name)
     n_samples = {"online-continuous": config.continuous_samples,
                  "online-tracker": config.tracker_particles}.get(name, config.paper_samples)
     return make_policy(name, model, alpha_true=1.0 / motion.t_end,
