@@ -4,7 +4,8 @@ Runs LOOCV folds in the closed loop (the model learned on the other demos, the h
 under the condition, physics) and prints per fold the outcome, the phase error (mean, RMS, max),
 the share of control steps with the true phase inside the tracker's +-2 sd band, and the mean
 error over the last part of the reach (true z >= 0.7). The same configuration as
-``handover-sim loocv`` (task representation, corrections off unless asked).
+``handover-sim loocv`` (task representation, corrections off unless asked, the calibrated observation
+model unless ``--observation-model hand-set``); the same policy and episode seeds as its records.
 
     python scripts/track_phase_error.py --demos results/demos.npz --seed 0 \
         --folds 0 1 2 --conditions nominal pause
@@ -58,6 +59,7 @@ def main() -> None:
     p.add_argument("--conditions", nargs="+", default=["nominal"])
     p.add_argument("--representation", default="task")
     p.add_argument("--terminal-correction", action="store_true")
+    p.add_argument("--observation-model", choices=["calibrated", "hand-set"], default="calibrated")
     p.add_argument("--set", nargs="*", default=[], metavar="NAME=VALUE",
                    help="settings of the tracker policy (Tracking's parameters), for trying values")
     a = p.parse_args()
@@ -71,7 +73,8 @@ def main() -> None:
     folds = range(len(demos)) if a.folds is None else a.folds
     for cond in a.conditions:
         cfg = LoocvConfig(seed=a.seed, condition=cond, methods=("online-tracker",),
-                          representation=a.representation, terminal_correction=a.terminal_correction)
+                          representation=a.representation, terminal_correction=a.terminal_correction,
+                          observation_model=a.observation_model)
         n_ok, all_err, all_cov = 0, [], []
         for f in folds:
             with threadpool_limits(limits=1):

@@ -4,10 +4,11 @@ One task is one (demo-set seed, fold, condition): it learns the fold's interacti
 runs every method of the sweep on the held-out demonstration, exactly as the LOOCV's fold runner
 does (:func:`fold_records` is the one place the sweep touches the handover experiment). A task's
 randomness comes only from its coordinates: the LOOCV seed of a task is its demo-set seed, and the
-fold runner derives the fit, noise and policy seeds from (seed, fold, method index). So a task's
+fold runner derives the fit, noise and policy seeds from (seed, fold, method name). So a task's
 records do not depend on the executor, the number of workers or the order in which tasks run, and
-a sweep over demo set ``s`` with the default four methods gives the records of
-``handover-sim run --seed s`` (``LoocvConfig(seed=s)`` on the demo set made with seed ``s``).
+a sweep over demo set ``s`` gives, for each of its methods, the records of
+``handover-sim loocv`` with that method (in any list) on the demo set made with seed ``s``, and with
+the default four methods those of ``handover-sim run --seed s``.
 
 Layout of a sweep folder ``DIR``::
 
@@ -93,8 +94,9 @@ class SweepConfig:
     conditions : tuple of str
         Conditions of the LOOCV ("nominal" and the stress conditions).
     methods : tuple of str
-        Policies; kept in the LOOCV's canonical order (online-paper, online-continuous,
-        time-aligned, fixed-phase), since the fold runner seeds a method by its index.
+        Policies; kept in the canonical order of ``POLICY_NAMES`` (online-paper, online-continuous,
+        time-aligned, fixed-phase, online-tracker), the order of the records and tables (a method's
+        seeds follow its name, so the order changes no draw).
     folds : tuple of int or None
         Held-out demonstrations; None = all ``n_demos``.
     n_demos : int
