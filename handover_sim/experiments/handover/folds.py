@@ -51,8 +51,8 @@ def fold_seed(seed: int, fold: int, stream: int) -> int:
 
 def method_stream(name: str) -> int:
     """The offset j of method ``name``'s policy and episode streams: its index in
-    :data:`handover_sim.policy.POLICY_NAMES`. (Before this numbering j was the method's position in
-    ``config.methods``; the four default methods, in their default order, get the same j either way.)"""
+    :data:`handover_sim.policy.POLICY_NAMES`, so that its draws do not depend on which other methods
+    run beside it or in what order."""
     if name not in POLICY_NAMES:
         raise UnknownNameError("policy", name, POLICY_NAMES)
     return POLICY_NAMES.index(name)
