@@ -182,7 +182,7 @@ def episode_figures(demos_path: str, folds: list[int], repeats: int, representat
 
     from handover_sim.demos import DemoSet
     from handover_sim.experiments.handover import LoocvConfig, fold_policy, fold_seed, fold_setup
-    from handover_sim.experiments.handover.folds import STREAM_EPISODE, method_stream, sensor_noise
+    from handover_sim.experiments.handover.folds import STREAM_EPISODE, episode_seed, sensor_noise
     from handover_sim.policy import POLICY_NAMES
     from handover_sim.sim.episode import TaskConfig, run_episode
     from handover_sim.sim.scene import HandoverScene
@@ -200,24 +200,23 @@ def episode_figures(demos_path: str, folds: list[int], repeats: int, representat
             _, _, model, motion, occl = fold_setup(demos, fold, cfg, scene=scene, kinematics=kin)
             ep_cfg = TaskConfig(obs_noise_std=sensor_noise(cfg), occlusion=occl)
             for name in ("online-continuous", "online-paper", "hold"):
-                j = len(POLICY_NAMES) if name == "hold" else method_stream(name)
                 for _ in range(repeats):
                     pol = _Hold() if name == "hold" else fold_policy(name, model, motion, cfg, fold,
                                                                        joint_range=scene.joint_range,
                                                                        kinematics=kin)
                     t0, c0 = time.perf_counter(), time.process_time()
                     res = run_episode(scene, motion, pol, config=ep_cfg,
-                                      rng=fold_seed(cfg.seed, fold, STREAM_EPISODE + j))
+                                      rng=(fold_seed(cfg.seed, fold, STREAM_EPISODE + len(POLICY_NAMES))
+                                           if name == "hold" else episode_seed(cfg, fold, name)))
                     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
                     sim = res.t.shape[0] * res.dt
                     rows.setdefault(name, []).append((sim / wall, float(res.policy_ms.sum()) / 1e3 / wall,
                                                       res.outcome, sim / max(cpu, 1e-9)))
             # one more continuous episode, timed by part (not counted above)
-            j = method_stream("online-continuous")
             pol = fold_policy("online-continuous", model, motion, cfg, fold, joint_range=scene.joint_range,
                               kinematics=kin)
             parts.append(continuous_breakdown(scene, motion, pol, ep_cfg,
-                                              fold_seed(cfg.seed, fold, STREAM_EPISODE + j)))
+                                              episode_seed(cfg, fold, "online-continuous")))
             # bare mj_step over the same simulated time (cup in hand, arm at rest)
             n = int(round(res.t.shape[0] * res.dt / scene.model.opt.timestep))
             for _ in range(repeats):

@@ -36,8 +36,7 @@ def main() -> None:
     from handover_sim._io import atomic_path
     from handover_sim.demos import DemoSet
     from handover_sim.experiments.handover.config import LoocvConfig, sensor_noise
-    from handover_sim.experiments.handover.folds import (STREAM_EPISODE, fold_policy, fold_seed, fold_setup,
-                                                         method_stream)
+    from handover_sim.experiments.handover.folds import episode_seed, fold_policy, fold_setup
     from handover_sim.sim.episode import TaskConfig, run_episode
     from handover_sim.sim.ik import ArmKinematics
     from handover_sim.sim.scene import HandoverScene
@@ -63,7 +62,7 @@ def main() -> None:
 
     with threadpool_limits(limits=1):  # as the LOOCV runs a fold
         res = run_episode(scene, motion, pol, config=TaskConfig(obs_noise_std=sensor_noise(cfg), occlusion=occlusion),
-                          rng=fold_seed(cfg.seed, a.fold, STREAM_EPISODE + method_stream("online-tracker")))
+                          rng=episode_seed(cfg, a.fold, "online-tracker"))
     log = pol.phase.track_log
     t, z, sd, p_stop = log[:, 0], log[:, 1], log[:, 2], log[:, 3]
     z_true = motion.phase(t)

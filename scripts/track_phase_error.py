@@ -30,8 +30,7 @@ def _value(current, text: str):
 def run(demos, fold: int, cfg, settings=None):
     """One closed-loop episode of the tracker; returns (result, track log (T, 5), true z (T,))."""
     from handover_sim.experiments.handover.config import sensor_noise
-    from handover_sim.experiments.handover.folds import (STREAM_EPISODE, fold_policy, fold_seed, fold_setup,
-                                                         method_stream)
+    from handover_sim.experiments.handover.folds import episode_seed, fold_policy, fold_setup
     from handover_sim.sim.episode import TaskConfig, run_episode
     from handover_sim.sim.ik import ArmKinematics
     from handover_sim.sim.scene import HandoverScene
@@ -44,9 +43,8 @@ def run(demos, fold: int, cfg, settings=None):
         if not hasattr(pol.phase, key):
             raise SystemExit(f"online-tracker has no setting {key!r}")
         setattr(pol.phase, key, _value(getattr(pol.phase, key), value))
-    j = method_stream("online-tracker")
     res = run_episode(scene, motion, pol, config=TaskConfig(obs_noise_std=sensor_noise(cfg), occlusion=occlusion),
-                      rng=fold_seed(cfg.seed, fold, STREAM_EPISODE + j))
+                      rng=episode_seed(cfg, fold, "online-tracker"))
     log = pol.phase.track_log
     return res, log, motion.phase(log[:, 0]), pol
 

@@ -16,6 +16,7 @@ from handover_sim.experiments.handover.folds import (
     fold_policy,
     fold_seed,
     method_stream,
+    episode_seed,
     fold_setup,
     recorded_trajectories,
     run_fold,
@@ -27,7 +28,7 @@ from handover_sim.experiments.handover.report import format_table, write_results
 
 __all__ = [
     "SCHEMA", "STRESS_CONDITIONS", "LoocvConfig", "sensor_noise", "EpisodeArtifact", "FoldArtifacts",
-    "FoldResult", "fold_policy", "fold_seed", "method_stream", "fold_setup", "recorded_trajectories", "run_fold",
+    "FoldResult", "fold_policy", "fold_seed", "method_stream", "episode_seed", "fold_setup", "recorded_trajectories", "run_fold",
     "test_motion", "run_loocv", "run_loocv_cli", "run_main", "METRICS", "episode_record",
     "summarize", "format_table", "write_results",
 ]

@@ -21,8 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from handover_sim.experiments.handover.config import LoocvConfig
-from handover_sim.experiments.handover.folds import (STREAM_EPISODE, FoldArtifacts, fold_policy, fold_seed,
-                                                     method_stream)
+from handover_sim.experiments.handover.folds import FoldArtifacts, episode_seed, fold_policy
 from handover_sim.experiments.plots import save_figure  # also selects the Agg backend
 
 __all__ = ["plot_fig7", "plot_phase_posterior", "render_fold_video", "make_all", "choose_folds"]
@@ -141,7 +140,6 @@ def render_fold_video(art: FoldArtifacts, path: Path, *, config: LoocvConfig | N
 
     config = config or LoocvConfig()
     fold, model, motion = art.fold, art.model, art.motion
-    j = method_stream(method)
     scene = HandoverScene()
     policy = fold_policy(method, model, motion, config, fold, joint_range=scene.joint_range)
     fk = mujoco.MjData(scene.model)
@@ -182,7 +180,7 @@ def render_fold_video(art: FoldArtifacts, path: Path, *, config: LoocvConfig | N
             vw.write(r.render(camera=camera, overlays=overlays))
 
         res = run_episode(scene, motion, policy, config=TaskConfig(obs_noise_std=config.obs_noise_std),
-                          rng=fold_seed(config.seed, fold, STREAM_EPISODE + j), on_step=on_step)
+                          rng=episode_seed(config, fold, method), on_step=on_step)
     print(f"video fold {fold} ({method}): {res.outcome} {res.detail}")
     return Path(path)
 

@@ -30,7 +30,7 @@ from handover_sim.experiments.handover.metrics import episode_record
 from handover_sim.policy.policy import POLICY_NAMES
 
 __all__ = [
-    "STREAM_POLICY", "STREAM_EPISODE", "STREAM_RECORDING", "STREAM_MODEL", "fold_seed", "method_stream",
+    "STREAM_POLICY", "STREAM_EPISODE", "STREAM_RECORDING", "STREAM_MODEL", "fold_seed", "method_stream", "episode_seed",
     "EpisodeArtifact", "FoldArtifacts", "FoldResult", "run_fold", "fold_setup", "fold_policy",
     "test_motion", "recorded_trajectories",
 ]
@@ -56,6 +56,11 @@ def method_stream(name: str) -> int:
     if name not in POLICY_NAMES:
         raise UnknownNameError("policy", name, POLICY_NAMES)
     return POLICY_NAMES.index(name)
+
+
+def episode_seed(config: LoocvConfig, fold: int, name: str) -> int:
+    """The seed of method ``name``'s episode (sensor noise) on fold ``fold``, as the LOOCV runs it."""
+    return fold_seed(config.seed, fold, STREAM_EPISODE + method_stream(name))
 
 
 @dataclass
@@ -141,7 +146,7 @@ def _run_fold(demos, fold: int, config: LoocvConfig, *, keep_artifacts: bool, mo
     for name in config.methods:
         policy = fold_policy(name, model, motion, config, fold, joint_range=scene.joint_range, kinematics=kin)
         res = run_episode(scene, motion, policy, config=ep_cfg,
-                          rng=fold_seed(config.seed, fold, STREAM_EPISODE + method_stream(name)))
+                          rng=episode_seed(config, fold, name))
         records.append(episode_record(res, policy, test, motion, fold=fold, method=name,
                                       condition=config.condition))
         timing[name] = float(np.median(res.policy_ms)) if res.policy_ms.size else None
