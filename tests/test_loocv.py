@@ -80,6 +80,29 @@ def test_a_fold_is_deterministic_and_a_method_draws_alike_whatever_runs_beside_i
     _assert_same_records(again.records[::-1], fold_results[fast].records)
 
 
+def test_the_fit_key_tells_apart_exactly_what_changes_the_fit():
+    # the conditions of a fold share its model (loocv's and the sweep's fold-major jobs) when their
+    # keys agree: the stress conditions other than noise_1cm, the methods and their sample counts
+    # must agree; the seed, the model's settings and the sensor noise must not
+    from handover_sim.experiments.handover.folds import fit_key
+
+    for om in ("calibrated", "hand-set"):
+        base = LoocvConfig(observation_model=om)
+        alike = [dataclasses.replace(base, condition=c)
+                 for c in ("pause", "speed_change", "occlusion_30pct", "duration_outside_30pct")]
+        alike += [dataclasses.replace(base, methods=("online-tracker",), tracker_particles=16, continuous_samples=5,
+                                      paper_samples=7, terminal_correction=True)]
+        assert {fit_key(c) for c in alike} == {fit_key(base)}
+        other = [dataclasses.replace(base, **kv) for kv in (
+            {"condition": "noise_1cm"}, {"seed": 1}, {"representation": "joint"}, {"n_basis": 10}, {"refine": 0},
+            {"em_iters": 3}, {"n_folds": 5}, {"obs_noise_std": 0.002}, {"phase_prior_scale": 2.0},
+            {"observe_distance": 0.4},
+            {"observation_model": "hand-set" if om == "calibrated" else "calibrated"})]
+        if om == "hand-set":  # the calibrated model learns its prior strength
+            other.append(dataclasses.replace(base, model_cov_prior=0.5))
+        assert len({fit_key(c) for c in [base, *other]}) == len(other) + 1
+
+
 def test_json_schema_and_worker_independence(demos_path, tmp_path):
     # workers=1 runs the folds in this process, workers=2 in two fresh worker processes: the online
     # policies (phase sampling, resampling, re-planning) must give the same records bit for bit

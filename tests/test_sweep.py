@@ -117,6 +117,32 @@ def test_a_killed_sweep_resumes_to_the_same_result(reference, demo_file, tmp_pat
     assert _task_files(d) == _task_files(ref_dir)
 
 
+def test_the_conditions_of_a_fold_share_one_fit_and_give_the_records_of_separate_runs(reference, demo_file,
+                                                                                     monkeypatch):
+    # a sweep job runs a fold's conditions one after the other in one worker, through fold_records'
+    # model cache: the second condition reuses the model the first one's episodes ran with, and its
+    # records must be those of a fresh fit, bit for bit (a policy that changed the model would show)
+    import handover_sim.policy as policy
+    from handover_sim.demos import DemoSet
+    from handover_sim.experiments import sweep
+
+    fits = []
+    real = policy.fit_interaction_model
+    monkeypatch.setattr(policy, "fit_interaction_model", lambda *a, **k: fits.append(1) or real(*a, **k))
+    monkeypatch.setattr(sweep, "_FIT_CACHE", {})
+    ds = DemoSet.load(demo_file)
+    kw = dict(seed=0, methods=CFG.methods, refine=CFG.refine, phase_prior_scale=CFG.phase_prior_scale, **HS)
+    nominal, _ = fold_records(ds, 0, condition="nominal", **kw)
+    pause, _ = fold_records(ds, 0, condition="pause", **kw)
+    assert len(fits) == 1
+    ref_dir, _ = reference
+    assert nominal == json.loads((ref_dir / "tasks" / "seed0_nominal_fold00.json").read_text())["records"]
+    sweep._FIT_CACHE.clear()
+    fresh, _ = fold_records(ds, 0, condition="pause", **kw)
+    assert len(fits) == 2
+    assert pause == fresh
+
+
 def failing_runner(demos, fold, **kw):
     """The real fold runner, except that fold 1 raises (sent to the pool's workers by name)."""
     if fold == 1:

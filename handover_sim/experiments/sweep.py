@@ -1,8 +1,10 @@
 """Sweeps of the handover evaluation over a grid: demo-set seeds x conditions x methods x folds.
 
-One task is one (demo-set seed, fold, condition): it learns the fold's interaction ProMP once and
-runs every method of the sweep on the held-out demonstration, exactly as the LOOCV's fold runner
-does (:func:`fold_records` is the one place the sweep touches the handover experiment). A task's
+One task is one (demo-set seed, fold, condition): it runs every method of the sweep on the held-out
+demonstration, exactly as the LOOCV's fold runner does (:func:`fold_records` is the one place the
+sweep touches the handover experiment). The tasks of a (seed, fold) run as one job, one after the
+other in one worker, and share the fold's interaction ProMP, learned once (its fit does not depend
+on the condition, except through the sensor noise, which is part of the cache's key). A task's
 randomness comes only from its coordinates: the LOOCV seed of a task is its demo-set seed, and the
 fold runner derives the fit, noise and policy seeds from (seed, fold, method name). So a task's
 records do not depend on the executor, the number of workers or the order in which tasks run, and
@@ -19,7 +21,7 @@ Layout of a sweep folder ``DIR``::
     DIR/sweep_run.json           wall times, executor and workers (not deterministic)
 
 A rerun with the same config skips the tasks whose file says ``ok`` and retries failed ones; a
-killed run loses only the tasks in flight. Executors: ``"process"`` (a local process pool, the
+killed run loses only the jobs in flight (each the unfinished conditions of one fold). Executors: ``"process"`` (a local process pool, the
 default) or ``"ray"`` (remote tasks on the cluster at ``RAY_ADDRESS`` if set, else a local Ray);
 Ray is imported only inside the Ray executor (``pip install "handover_sim[ray]"``).
 """
@@ -80,7 +82,15 @@ def fold_records(demos, fold: int, *, seed: int, condition: str, methods: tuple[
     cfg = LoocvConfig(methods=tuple(methods), seed=int(seed), condition=condition, refine=int(refine),
                       phase_prior_scale=float(phase_prior_scale), representation=representation,
                       terminal_correction=bool(terminal_correction), observation_model=observation_model)
-    return run_fold(demos, int(fold), cfg).records, asdict(cfg)
+    if _FIT_CACHE.get("demos") is not demos:  # the cache holds the set itself, so its id is never reused
+        _FIT_CACHE.clear()
+        _FIT_CACHE.update(demos=demos, models={})
+    return run_fold(demos, int(fold), cfg, model_cache=_FIT_CACHE["models"]).records, asdict(cfg)
+
+
+# per process: the demo set of the last fold_records call and its last fitted model, so that the
+# conditions of a fold, run one after the other (one job), fit the model once
+_FIT_CACHE: dict[str, Any] = {}
 
 
 @dataclass(frozen=True)
@@ -181,6 +191,14 @@ def tasks_of(config: SweepConfig) -> list[Task]:
     return [Task(s, c, f) for s in config.seeds for c in config.conditions for f in config.fold_list]
 
 
+def _fold_groups(tasks: list[Task]) -> list[tuple[Task, ...]]:
+    """``tasks`` grouped by (seed, fold), in the order of their first task: one job per group."""
+    groups: dict[tuple[int, int], list[Task]] = {}
+    for t in tasks:
+        groups.setdefault((t.seed, t.fold), []).append(t)
+    return [tuple(g) for g in groups.values()]
+
+
 # ---------------------------------------------------------------------------------------------
 # What runs in a worker (module level, so the process pool and Ray can ship them by reference)
 
@@ -221,6 +239,14 @@ def _task_job(task: Task, demos_src, settings: dict, runner: Callable = fold_rec
         out = _failed(exc)
     out["wall_s"], out["cpu_s"] = time.perf_counter() - t0, time.process_time() - c0
     return out
+
+
+def _group_job(tasks: tuple[Task, ...], demos_src, settings: dict, runner: Callable = fold_records
+               ) -> list[dict[str, Any]]:
+    """Run the tasks of one (seed, fold), one after the other in this process (so that
+    :func:`fold_records` fits the fold's model once); their results in order. The first task's
+    times include the fit."""
+    return [_task_job(t, demos_src, settings, runner) for t in tasks]
 
 
 def _demo_job(n: int, seed: int) -> dict[str, Any]:
@@ -462,12 +488,16 @@ def run_sweep(config: SweepConfig, out_dir: str | os.PathLike, *, executor: str 
                                          fingerprint)
                     _write_json(out / "tasks" / f"{t.id}.json", results[t])
                     bar.update(False)
-            jobs = [(t, (t, sources[t.seed], _settings(config), runner)) for t in todo if t.seed in sources]
+            jobs = [(group, (group, sources[group[0].seed], _settings(config), runner))
+                    for group in _fold_groups([t for t in todo if t.seed in sources])]
             t0 = time.perf_counter()
-            for t, r in ex.imap(_task_job, jobs):
-                results[t] = _record(t, r, fingerprint)
-                _write_json(out / "tasks" / f"{t.id}.json", results[t])
-                bar.update(r["status"] == "ok")
+            for group, rs in ex.imap(_group_job, jobs):
+                if isinstance(rs, dict):  # the worker died: every task of the job failed with it
+                    rs = [rs] * len(group)
+                for t, r in zip(group, rs):
+                    results[t] = _record(t, r, fingerprint)
+                    _write_json(out / "tasks" / f"{t.id}.json", results[t])
+                    bar.update(r["status"] == "ok")
             task_wall = time.perf_counter() - t0
             bar.close()
     finally:

@@ -18,7 +18,7 @@ other methods run beside it, in whatever order.
 from __future__ import annotations
 
 import importlib
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -31,7 +31,7 @@ from handover_sim.policy.policy import POLICY_NAMES
 
 __all__ = [
     "STREAM_POLICY", "STREAM_EPISODE", "STREAM_RECORDING", "STREAM_MODEL", "fold_seed", "method_stream", "episode_seed",
-    "EpisodeArtifact", "FoldArtifacts", "FoldResult", "run_fold", "fold_setup", "fold_policy",
+    "EpisodeArtifact", "FoldArtifacts", "FoldResult", "run_fold", "fold_setup", "fold_policy", "fit_key",
     "test_motion", "recorded_trajectories",
 ]
 
@@ -112,8 +112,9 @@ def run_fold(demos, fold: int, config: LoocvConfig, *, keep_artifacts: bool = Fa
     keep_artifacts : bool
         Also return :class:`FoldArtifacts` (predictions and logs for figures).
     model_cache : dict, optional
-        Reuse the interaction model fitted for the same training set and config (K-fold mode: the
-        demos of a block share one; the fit is deterministic, so reuse changes no result).
+        Reuse the interaction model fitted on the same training set under the same :func:`fit_key`
+        (the conditions of a fold share one, and in K-fold mode the demos of a block; the fit is
+        deterministic, so reuse changes no result). One cache serves one demo set.
     """
     from threadpoolctl import threadpool_limits
 
@@ -203,7 +204,7 @@ def fold_setup(demos, fold: int, config: LoocvConfig, *, scene=None, kinematics=
     g = fold_group(config, len(demos), fold)
     train = [d for i, d in enumerate(demos) if fold_group(config, len(demos), i) != g]
     test = demos[fold]
-    key = (len(demos), g, config)
+    key = (len(demos), g, fit_key(config))
     if model_cache is not None and key in model_cache:
         model = model_cache[key]
     else:
@@ -221,10 +222,23 @@ def fold_setup(demos, fold: int, config: LoocvConfig, *, scene=None, kinematics=
             representation=config.representation, kinematics=kinematics,
         )
         if model_cache is not None:
-            model_cache.clear()  # one model at a time: consecutive test demos share a fold
+            model_cache.clear()  # one model at a time: a fold's conditions, a block's demos share it
             model_cache[key] = model
     motion, occlusion = test_motion(test, config.condition, np.array([d.duration for d in demos]), fold)
     return train, test, model, motion, occlusion
+
+
+#: the LoocvConfig fields that do not enter a fold's interaction model (the condition does, through
+#: its sensor noise alone); every other field, present or added later, is part of :func:`fit_key`
+NOT_IN_FIT = ("methods", "paper_samples", "continuous_samples", "tracker_particles", "terminal_correction",
+              "condition")
+
+
+def fit_key(config: LoocvConfig) -> tuple:
+    """What a fold's interaction model depends on in ``config``: two configs with the same key fit
+    the same model on the same training demos (so the conditions of a fold can share one)."""
+    fields = {k: v for k, v in asdict(config).items() if k not in NOT_IN_FIT}
+    return tuple(sorted(fields.items())) + (("sensor_noise", sensor_noise(config)),)
 
 
 def _observation_model(config: LoocvConfig) -> dict:

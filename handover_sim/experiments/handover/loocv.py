@@ -28,11 +28,13 @@ from handover_sim.policy.model import check_representation
 __all__ = ["run_loocv", "run_loocv_cli", "run_main"]
 
 
-_MODELS: dict = {}  # per worker process: the last fitted model (K-fold: a block's demos share it)
+_MODELS: dict = {}  # per worker process: the last fitted model (a fold's conditions share it)
 
 
 def _fold_job(args):
-    demos_path, fold, config, keep = args
+    """One fold under each of ``configs``, in order: a list of FoldResults. Configs with the same
+    :func:`~handover_sim.experiments.handover.folds.fit_key` share one fitted model."""
+    demos_path, fold, configs, keep = args
     from handover_sim.demos import DemoSet
 
     demos = DemoSet.load(demos_path)
@@ -40,7 +42,7 @@ def _fold_job(args):
     if len(_MODELS) > 1:  # another demo set: forget the old one's model
         for k in [k for k in _MODELS if k != str(demos_path)]:
             del _MODELS[k]
-    return run_fold(demos, fold, config, keep_artifacts=keep, model_cache=cache if config.n_folds else None)
+    return [run_fold(demos, fold, cfg, keep_artifacts=k, model_cache=cache) for cfg, k in zip(configs, keep)]
 
 
 def init_worker() -> None:
@@ -60,42 +62,52 @@ def _executor(workers: int):
 
 
 class _Pending:
-    """The fold jobs of one LOOCV, submitted to a pool (or run on :meth:`collect` without one)."""
+    """The fold jobs of one or more LOOCVs on one demo set (one config each, and for each the folds
+    whose artifacts to keep), submitted to a pool (or run on :meth:`collect` without one). A job is
+    one fold under every config, so that the conditions of a fold fit its model once."""
 
-    def __init__(self, demos_path, config: LoocvConfig, folds, keep_artifacts, executor=None):
+    def __init__(self, demos_path, configs, folds, keep_artifacts, executor=None):
         from handover_sim.demos import DemoSet
 
-        self.demos_path, self.config = demos_path, config
+        self.demos_path = demos_path
+        self.configs = configs = list(configs)
         self.demos = demos = DemoSet.load(demos_path)
         folds = list(range(len(demos))) if folds is None else sorted(set(int(f) for f in folds))
         for f in folds:
             if not 0 <= f < len(demos):
                 raise InvalidInputError(f"fold indices must be in [0, {len(demos)}), got {f}")
-        keep = {int(f) for f in keep_artifacts}
-        self.jobs = [(str(demos_path), f, config, f in keep) for f in folds]
+        if len(keep_artifacts) != len(configs):
+            raise InvalidInputError(f"one tuple of folds to keep per config: {len(configs)} configs, "
+                                    f"got {len(keep_artifacts)} tuples")
+        keep = [{int(f) for f in k} for k in keep_artifacts]
+        self.jobs = [(str(demos_path), f, tuple(configs), tuple(f in k for k in keep)) for f in folds]
         self.futures = None if executor is None else [executor.submit(_fold_job, j) for j in self.jobs]
 
-    def collect(self, progress: bool) -> dict[str, Any]:
-        """Wait for (or run) the folds and summarize them (see :func:`run_loocv`)."""
-        config, demos = self.config, self.demos
-        results = []
-        bar = _progress(len(self.jobs), progress, f"LOOCV {config.condition}")
+    def collect(self, progress: bool) -> list[dict[str, Any]]:
+        """Wait for (or run) the folds and summarize them: one result per config (see
+        :func:`run_loocv`)."""
+        per_fold = []
+        desc = "LOOCV " + ", ".join(c.condition for c in self.configs)
+        bar = _progress(len(self.jobs), progress, desc)
         if self.futures is None:
             for job in self.jobs:
-                results.append(_fold_job(job))
+                per_fold.append(_fold_job(job))
                 bar.update(1)
         else:
             for fut in self.futures:
-                results.append(fut.result())
+                per_fold.append(fut.result())
                 bar.update(1)
         bar.close()
-        results.sort(key=lambda r: r.fold)
+        return [self._summary(config, sorted((r[i] for r in per_fold), key=lambda r: r.fold))
+                for i, config in enumerate(self.configs)]
+
+    def _summary(self, config: LoocvConfig, results: list) -> dict[str, Any]:
         records = [rec for r in results for rec in r.records]
         timing = {m: [r.timing[m] for r in results if r.timing.get(m) is not None] for m in config.methods}
         return {
             "schema": SCHEMA,
             "config": asdict(config),
-            "demos": {"path": str(self.demos_path), "n": len(demos), "scene_version": demos.scene_version},
+            "demos": {"path": str(self.demos_path), "n": len(self.demos), "scene_version": self.demos.scene_version},
             "folds": records,
             "summary": summarize(records, config.methods),
             "timing": {m: {"policy_ms_median": float(np.median(v)) if v else None,
@@ -122,7 +134,11 @@ def run_loocv(demos_path: str | os.PathLike, config: LoocvConfig = LoocvConfig()
         "timing", "artifacts"}``. ``schema`` to ``summary`` are a deterministic function of the demo
         set and ``config``.
     """
-    pending = _Pending(demos_path, config, folds, keep_artifacts)
+    return _run_pending(_Pending(demos_path, [config], folds, [keep_artifacts]), workers, progress)[0]
+
+
+def _run_pending(pending: _Pending, workers: int | None, progress: bool) -> list[dict[str, Any]]:
+    """Run ``pending``'s jobs on ``workers`` processes (in this one if 1)."""
     workers = max(1, min(workers or os.cpu_count() or 1, len(pending.jobs)))
     if workers == 1:
         return pending.collect(progress)
@@ -191,17 +207,21 @@ def run_loocv_cli(*, out_dir="results/loocv", demos_path=None, seed=0, workers=N
     if conditions is None:
         conditions = STRESS_CONDITIONS if stress else ("nominal",)
     extra = {} if methods is None else {"methods": tuple(methods)}
+    configs = [LoocvConfig(seed=seed, condition=cond, phase_prior_scale=phase_prior_scale, refine=refine,
+                           representation=representation, terminal_correction=terminal_correction,
+                           n_folds=n_folds, observation_model=observation_model, **extra)
+               for cond in dict.fromkeys(conditions)]
+    # fold-major: a job runs one fold under every condition, fitting its model once
+    t0 = time.perf_counter()
+    keep = [tuple(keep_artifacts) if c.condition == "nominal" else () for c in configs]
+    all_res = _run_pending(_Pending(demos_path, configs, folds, keep), workers, progress)
+    wall = time.perf_counter() - t0
+    what = "" if len(configs) == 1 else f"of all {len(configs)} conditions, run together"
     results = {}
-    for cond in conditions:
-        cfg = LoocvConfig(seed=seed, condition=cond, phase_prior_scale=phase_prior_scale, refine=refine,
-                          representation=representation, terminal_correction=terminal_correction,
-                          n_folds=n_folds, observation_model=observation_model, **extra)
-        t0 = time.perf_counter()
-        res = run_loocv(demos_path, cfg, folds=folds, workers=workers, progress=progress,
-                        keep_artifacts=keep_artifacts if cond == "nominal" else ())
-        _report(res, out_dir, "loocv" if cond == "nominal" else f"stress_{cond}", time.perf_counter() - t0,
-                workers)
-        results[cond] = res
+    for cfg, res in zip(configs, all_res):
+        _report(res, out_dir, "loocv" if cfg.condition == "nominal" else f"stress_{cfg.condition}", wall,
+                workers, what=what)
+        results[cfg.condition] = res
     if stress or len(conditions) > 1:
         print(format_stress_summary(results))
         write_stress_summary(results, out_dir)
@@ -240,13 +260,13 @@ def run_main(*, out_dir="results", seed=0, workers=None, progress=True, represen
         demos_path = _ensure_demos(out / "demos.npz", seed=seed, progress=progress, executor=ex)
         shown = choose_folds(DemoSet.load(demos_path))
         tm = time.perf_counter()
-        main = _Pending(demos_path, cfg, None, tuple(shown.values()), executor=ex)
-        base = None if base_cfg is None else _Pending(demos_path, base_cfg, None, (), executor=ex)
-        nominal = main.collect(progress)
+        main = _Pending(demos_path, [cfg], None, [tuple(shown.values())], executor=ex)
+        base = None if base_cfg is None else _Pending(demos_path, [base_cfg], None, [()], executor=ex)
+        nominal = main.collect(progress)[0]
         _report(nominal, out, "loocv", time.perf_counter() - tm, workers)
         paths = make_all(nominal, out, shown=shown)  # while the pool runs the baseline's folds
         if base is not None:
-            base_res = base.collect(progress)
+            base_res = base.collect(progress)[0]
             _report(base_res, out / f"baseline_{baseline}", "loocv", time.perf_counter() - tm, workers,
                     what="since the start of both")
             text = format_comparison({representation: nominal, f"{baseline} (baseline)": base_res})
