@@ -18,6 +18,16 @@ def seed2_demos():
 
 
 @pytest.fixture(scope="session")
+def seed0_demos12():
+    """12 demonstrations of the seed-0 generator (the LOOCV's and the tracker's closed-loop tests;
+    made once per session). They span the same 2-5 s durations and handover box as the default 22
+    (Latin hypercube)."""
+    from handover_sim.demos import make_demos
+
+    return make_demos(n=12, seed=0, progress=False)
+
+
+@pytest.fixture(scope="session")
 def seed2_model(seed2_demos):
     """The hand-set interaction model on demos 1-9 of ``seed2_demos`` (demo 0 held out), 3 EM
     iterations; tests must not change it."""

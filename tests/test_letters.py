@@ -235,9 +235,14 @@ def test_run_letters_writes_summary(tmp_path, monkeypatch):
         L.PhaseEstimationConfig(data=d, percents=(5, 10, 20, 40, 60), n_samples=10),
         L.MissingDataConfig(data=d, percents=(5, 10, 20, 40, 60), em_max_iter=5, n_samples=10),
         L.PhaseParamsConfig(data=L.TwoPhaseDataConfig(letters=d), percents=(), em_max_iter=3,
-                            em_phase_samples=5, n_samples=10),
+                            em_phase_samples=5, n_samples=10, calibrate=False),
     )
     monkeypatch.setattr(suite, "quick_configs", lambda: tiny)
+    # the wiring does not depend on the observation model: uncalibrated fits keep it quick (the
+    # calibrated experiments are phase_run and params_run above; IV-C passes its own calibrate)
+    from functools import partialmethod
+    from handover_sim.promp import ProMP
+    monkeypatch.setattr(ProMP, "fit", partialmethod(ProMP.fit, calibrate=False))
     s = L.run_letters(tmp_path, quick=True, seed=5, progress=False)
     with open(tmp_path / "letters_summary.json") as f:
         j = json.load(f)

@@ -7,15 +7,13 @@ import json
 import numpy as np
 import pytest
 
-from handover_sim.demos import make_demos
 from handover_sim.experiments.handover import SCHEMA, LoocvConfig, run_fold, run_loocv, write_results
 
 
 @pytest.fixture(scope="module")
-def demos_path(tmp_path_factory):
-    # 12 demos span the same 2-5 s durations and handover box as the default 22 (Latin hypercube)
+def demos_path(tmp_path_factory, seed0_demos12):
     path = tmp_path_factory.mktemp("demos") / "demos.npz"
-    make_demos(n=12, seed=0, progress=False).save(path)
+    seed0_demos12.save(path)
     return path
 
 
@@ -32,7 +30,9 @@ def extreme_folds(demos_path):
 
 # the joint representation with its corrections (the ProMP alone, and the task representation, are
 # tests/test_policy_task.py)
-CFG = LoocvConfig(methods=("online-continuous", "fixed-phase"), representation="joint", terminal_correction=True)
+# (all four methods of the comparison: the worker test below compares each one's records)
+CFG = LoocvConfig(methods=("online-paper", "online-continuous", "time-aligned", "fixed-phase"), representation="joint",
+                  terminal_correction=True)
 
 
 @pytest.fixture(scope="module")
@@ -103,20 +103,38 @@ def test_the_fit_key_tells_apart_exactly_what_changes_the_fit():
         assert len({fit_key(c) for c in [base, *other]}) == len(other) + 1
 
 
-def test_json_schema_and_worker_independence(demos_path, tmp_path):
-    # workers=1 runs the folds in this process, workers=2 in two fresh worker processes: the online
-    # policies (phase sampling, resampling, re-planning) must give the same records bit for bit
-    cfg = LoocvConfig(methods=("online-paper", "online-continuous", "time-aligned"), representation="joint",
-                      terminal_correction=True)
-    a = run_loocv(demos_path, cfg, folds=[1, 2], workers=1, progress=False)
-    b = run_loocv(demos_path, cfg, folds=[1, 2], workers=2, progress=False)
-    paths = write_results(a, tmp_path)
-    paths_b = write_results(b, tmp_path / "b")
-    doc, doc_b = json.loads(paths["json"].read_text()), json.loads(paths_b["json"].read_text())
-    _assert_same_records(doc["folds"], doc_b["folds"])
+def test_the_model_cache_keeps_a_training_sets_models_and_forgets_the_previous_set(demos_path, monkeypatch):
+    # K-fold with the stress conditions: the demos of a block and the conditions of a demo share
+    # one model per fit key (noise_1cm its own), and the next block's first fit drops the old ones
+    import handover_sim.policy as policy
+    from handover_sim.demos import DemoSet
+    from handover_sim.experiments.handover import fold_setup
+
+    fits = []
+    monkeypatch.setattr(policy, "fit_interaction_model", lambda *a, **k: fits.append(1) or object())
+    ds = DemoSet.load(demos_path)  # 12 demos: 4 blocks of 3
+    k4 = LoocvConfig(n_folds=4)
+    configs = [k4, dataclasses.replace(k4, condition="noise_1cm"), dataclasses.replace(k4, condition="pause")]
+    cache = {}
+    models = {(fold, c.condition): fold_setup(ds, fold, c, model_cache=cache)[2] for fold in (0, 1, 2) for c in configs}
+    assert len(fits) == 2 and len(cache) == 2
+    assert models[2, "pause"] is models[0, "nominal"] and models[1, "noise_1cm"] is not models[1, "nominal"]
+    assert fold_setup(ds, 3, k4, model_cache=cache)[2] is not models[0, "nominal"]
+    assert len(fits) == 3 and len(cache) == 1
+
+
+def test_json_schema_and_worker_independence(demos_path, extreme_folds, fold_results, tmp_path):
+    # the fixture ran the folds in this process, run_loocv(workers=2) runs them in two fresh worker
+    # processes: the online policies (phase sampling, resampling, re-planning) and the model's
+    # calibration (two per-demo threads here, one in a worker) must give the same records bit for bit
+    _, fast, slow = extreme_folds
+    b = run_loocv(demos_path, CFG, folds=[fast, slow], workers=2, progress=False)
+    _assert_same_records(b["folds"], [r for f in sorted((fast, slow)) for r in fold_results[f].records])
+    paths = write_results(b, tmp_path)
+    doc = json.loads(paths["json"].read_text())
     assert doc["schema"] == SCHEMA
     assert set(doc) == {"schema", "config", "demos", "folds", "summary"}
-    assert doc["config"]["methods"] == ["online-paper", "online-continuous", "time-aligned"]
+    assert doc["config"]["methods"] == list(CFG.methods)
     assert doc["config"]["representation"] == "joint" and doc["config"]["terminal_correction"] is True
     rec = doc["folds"][0]
     for key in ("fold", "method", "outcome", "success", "joint_rms", "grasp_error", "timing_error",

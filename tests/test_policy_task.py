@@ -155,12 +155,18 @@ def test_the_learned_grasp_pose_follows_the_wrist_rigidly(demos):
     assert max(errs) < 0.01, errs
 
 
-def test_the_continuous_task_policy_takes_the_cup_without_the_corrections(demos):
+CONTINUOUS_TASK = LoocvConfig(representation="task", methods=("online-continuous",))
+
+
+@pytest.fixture(scope="module")
+def continuous_task_folds(demos):
+    return {fold: run_fold(demos, fold, CONTINUOUS_TASK).records[0] for fold in (2, 6)}
+
+
+def test_the_continuous_task_policy_takes_the_cup_without_the_corrections(continuous_task_folds):
     # the ProMP alone (no terminal correction, alignment, reflex or waiting), closed loop in physics
-    cfg = LoocvConfig(representation="task", methods=("online-continuous",))
-    assert cfg.terminal_correction is False
-    for fold in (2, 6):
-        rec = run_fold(demos, fold, cfg).records[0]
+    assert CONTINUOUS_TASK.terminal_correction is False
+    for fold, rec in continuous_task_folds.items():
         assert rec["outcome"] == "success", (fold, rec["outcome"], rec["detail"])
         # the differential IK followed the predicted pose at every step (to 5 mm)
         assert rec["ik_lag_steps"] == 0 and rec["ik_max_residual"] < 0.005
@@ -168,13 +174,11 @@ def test_the_continuous_task_policy_takes_the_cup_without_the_corrections(demos)
 
 
 @pytest.mark.slow
-def test_a_task_fold_is_the_same_in_a_worker_process(demos, tmp_path):
+def test_a_task_fold_is_the_same_in_a_worker_process(demos, continuous_task_folds, tmp_path):
     path = tmp_path / "demos.npz"
     demos.save(path)
-    cfg = LoocvConfig(representation="task", methods=("online-continuous",))
-    a = run_loocv(path, cfg, folds=[4], workers=1, progress=False)["folds"]
-    b = run_loocv(path, cfg, folds=[4, 5], workers=2, progress=False)["folds"]
-    assert a[0] == b[0]
+    b = run_loocv(path, CONTINUOUS_TASK, folds=[2, 6], workers=2, progress=False)["folds"]
+    assert b == [continuous_task_folds[2], continuous_task_folds[6]]  # every float, bit for bit
 
 
 def test_k_fold_groups_consecutive_demos_and_loocv_holds_out_one():

@@ -4,7 +4,6 @@ rows, the speed_change condition, and a closed-loop fold under a pause."""
 import numpy as np
 import pytest
 
-from handover_sim.demos import make_demos
 from handover_sim.errors import InvalidInputError, PhaseModelError, UnknownNameError
 from handover_sim.experiments.handover import LoocvConfig, run_fold
 from handover_sim.experiments.handover.folds import test_motion
@@ -176,8 +175,8 @@ def test_speed_change_motion_really_changes_speed(demos, fold):
 
 
 @pytest.fixture(scope="module")
-def demo_set12():
-    return make_demos(n=12, seed=0, progress=False)
+def demo_set12(seed0_demos12):
+    return seed0_demos12
 
 
 @pytest.mark.slow

@@ -221,8 +221,9 @@ def fold_setup(demos, fold: int, config: LoocvConfig, *, scene=None, kinematics=
             grasp_rotations=np.array([scene.site_pose_at(d.q[-1])[1] for d in train]),
             representation=config.representation, kinematics=kinematics,
         )
-        if model_cache is not None:
-            model_cache.clear()  # one model at a time: a fold's conditions, a block's demos share it
+        if model_cache is not None:  # the models of one training set at a time (one per fit_key)
+            for k in [k for k in model_cache if k[:2] != key[:2]]:
+                del model_cache[k]
             model_cache[key] = model
     motion, occlusion = test_motion(test, config.condition, np.array([d.duration for d in demos]), fold)
     return train, test, model, motion, occlusion
