@@ -21,9 +21,10 @@ Layout of a sweep folder ``DIR``::
     DIR/sweep_run.json           wall times, executor and workers (not deterministic)
 
 A rerun with the same config skips the tasks whose file says ``ok`` and retries failed ones; a
-killed run loses only the jobs in flight (each the unfinished conditions of one fold). Executors: ``"process"`` (a local process pool, the
-default) or ``"ray"`` (remote tasks on the cluster at ``RAY_ADDRESS`` if set, else a local Ray);
-Ray is imported only inside the Ray executor (``pip install "handover_sim[ray]"``).
+killed run loses only the jobs in flight (each the unfinished conditions of one fold). Executors:
+``"process"`` (a local process pool, the default) or ``"ray"`` (remote tasks on the cluster at
+``RAY_ADDRESS`` if set, else a local Ray); Ray is imported only inside the Ray executor
+(``pip install "handover_sim[ray]"``).
 """
 
 from __future__ import annotations
@@ -88,8 +89,8 @@ def fold_records(demos, fold: int, *, seed: int, condition: str, methods: tuple[
     return run_fold(demos, int(fold), cfg, model_cache=_FIT_CACHE["models"]).records, asdict(cfg)
 
 
-# per process: the demo set of the last fold_records call and its last fitted model, so that the
-# conditions of a fold, run one after the other (one job), fit the model once
+# per process: the demo set of the last fold_records call and the models of its last training set,
+# so that the conditions of a fold, run one after the other (one job), fit the model once
 _FIT_CACHE: dict[str, Any] = {}
 
 

@@ -28,7 +28,7 @@ from handover_sim.policy.model import check_representation
 __all__ = ["run_loocv", "run_loocv_cli", "run_main"]
 
 
-_MODELS: dict = {}  # per worker process: the last fitted model (a fold's conditions share it)
+_MODELS: dict = {}  # per worker process and demo set: the models of the last training set (see fold_setup)
 
 
 def _fold_job(args):
