@@ -144,6 +144,16 @@ SMALL = L.LetterDataConfig(n_trajectories=16, n_train=10)
 PCTS = (5, 10, 20, 40, 60, 100)
 
 
+def _fit_uncalibrated(mp: pytest.MonkeyPatch) -> None:
+    """``ProMP.fit`` with ``calibrate=False`` by default while ``mp`` is active (a caller that passes
+    ``calibrate`` keeps its own)."""
+    from functools import partialmethod
+
+    from handover_sim.promp import ProMP
+
+    mp.setattr(ProMP, "fit", partialmethod(ProMP.fit, calibrate=False))
+
+
 @pytest.fixture(scope="module")
 def phase_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("pe")
@@ -158,10 +168,8 @@ def missing_run(tmp_path_factory):
     # IV-B compares the learning methods (EM vs regression) under the same inference, the paper's:
     # with the calibrated defaults each method would also get its own observation model, and the
     # comparison would mix learning and calibration (the full run's calibrated figures are reported)
-    from functools import partialmethod
-    from handover_sim.promp import ProMP
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(ProMP, "fit", partialmethod(ProMP.fit, calibrate=False))
+        _fit_uncalibrated(mp)
         return out, L.run_missing_data(cfg, out, rng=0, progress=False)
 
 
@@ -240,9 +248,7 @@ def test_run_letters_writes_summary(tmp_path, monkeypatch):
     monkeypatch.setattr(suite, "quick_configs", lambda: tiny)
     # the wiring does not depend on the observation model: uncalibrated fits keep it quick (the
     # calibrated experiments are phase_run and params_run above; IV-C passes its own calibrate)
-    from functools import partialmethod
-    from handover_sim.promp import ProMP
-    monkeypatch.setattr(ProMP, "fit", partialmethod(ProMP.fit, calibrate=False))
+    _fit_uncalibrated(monkeypatch)
     s = L.run_letters(tmp_path, quick=True, seed=5, progress=False)
     with open(tmp_path / "letters_summary.json") as f:
         j = json.load(f)

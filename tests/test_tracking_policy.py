@@ -174,20 +174,15 @@ def test_speed_change_motion_really_changes_speed(demos, fold):
     assert zn == pytest.approx(0.5)
 
 
-@pytest.fixture(scope="module")
-def demo_set12(seed0_demos12):
-    return seed0_demos12
-
-
 @pytest.mark.slow
-def test_closed_loop_fold_under_a_pause_takes_the_cup_without_contact(demo_set12):
-    order = np.argsort([x.duration for x in demo_set12], kind="stable")
+def test_closed_loop_fold_under_a_pause_takes_the_cup_without_contact(seed0_demos12):
+    order = np.argsort([x.duration for x in seed0_demos12], kind="stable")
     fold = int(order[len(order) // 2])  # a median-speed fold
     # the configuration the tracker's stress figures are reported with (README): the task
     # representation, the ProMP alone (no correction toward the observed cup)
     cfg = LoocvConfig(methods=("online-tracker",), condition="pause", representation="task",
                       terminal_correction=False)
-    rec = run_fold(demo_set12, fold, cfg).records[0]
+    rec = run_fold(seed0_demos12, fold, cfg).records[0]
     assert rec["outcome"] == "success", rec  # not "human_contact", "dropped" or a timeout
 
 
