@@ -27,8 +27,10 @@ def _value(current, text: str):
     return type(current)(text)
 
 
-def run(demos, fold: int, cfg, settings=None):
-    """One closed-loop episode of the tracker; returns (result, track log (T, 5), true z (T,))."""
+def run(demos, fold: int, cfg, settings=None, model_cache=None):
+    """One closed-loop episode of the tracker; returns (result, track log (T, 5), true z (T,), policy).
+    ``model_cache``: a dict kept per fold across conditions, so that a fold's model is fitted once
+    (`fold_setup`; its conditions share the fit)."""
     from handover_sim.experiments.handover.config import sensor_noise
     from handover_sim.experiments.handover.folds import episode_seed, fold_policy, fold_setup
     from handover_sim.sim.episode import TaskConfig, run_episode
@@ -37,7 +39,7 @@ def run(demos, fold: int, cfg, settings=None):
 
     scene = HandoverScene()
     kin = ArmKinematics(scene)
-    _, _, model, motion, occlusion = fold_setup(demos, fold, cfg, scene=scene, kinematics=kin)
+    _, _, model, motion, occlusion = fold_setup(demos, fold, cfg, scene=scene, kinematics=kin, model_cache=model_cache)
     pol = fold_policy("online-tracker", model, motion, cfg, fold, joint_range=scene.joint_range, kinematics=kin)
     for key, value in (settings or {}).items():  # Tracking's settings, e.g. stop_rate=0.5
         if not hasattr(pol.phase, key):
@@ -69,6 +71,7 @@ def main() -> None:
 
     demos = DemoSet.load(a.demos)
     folds = range(len(demos)) if a.folds is None else a.folds
+    caches = {f: {} for f in folds}  # one per fold: fold_setup keeps one training set's models per dict
     for cond in a.conditions:
         cfg = LoocvConfig(seed=a.seed, condition=cond, methods=("online-tracker",),
                           representation=a.representation, terminal_correction=a.terminal_correction,
@@ -76,7 +79,7 @@ def main() -> None:
         n_ok, all_err, all_cov = 0, [], []
         for f in folds:
             with threadpool_limits(limits=1):
-                res, log, z_true, pol = run(demos, f, cfg, dict(kv.split("=", 1) for kv in a.set))
+                res, log, z_true, pol = run(demos, f, cfg, dict(kv.split("=", 1) for kv in a.set), caches[f])
             z, sd = log[:, 1], log[:, 2]
             err = z - z_true
             late = z_true >= 0.7

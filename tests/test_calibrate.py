@@ -68,6 +68,9 @@ def test_calibrate_false_is_the_uncalibrated_path_and_overrides_reach_it():
     np.testing.assert_allclose(po.var, pb.var, rtol=0, atol=1e-9)
     with pytest.raises(InvalidInputError):
         m.predict(y, DT, prior_strength=-1.0)
+    # an uncalibrated fit keeps no moment S behind Sigma(kappa): the error names that cause
+    with pytest.raises(InvalidInputError, match="calibrate=False"):
+        m0.predict(y, DT, prior_strength=1.0)
 
 
 def test_user_fixed_values_are_not_calibrated():

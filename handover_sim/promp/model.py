@@ -230,8 +230,12 @@ class ProMP:
             if not np.isfinite(k) or k < 0:
                 raise InvalidInputError(f"prior_strength must be a finite float >= 0 pseudo-demos, got {prior_strength!r}")
             if getattr(self, "weight_scatter_", None) is None:
-                raise InvalidInputError("prior_strength needs the E-step moments of fit (this model was "
-                                        "loaded from a version-1 file); refit it")
+                # only a calibrating fit keeps the moment S behind Sigma(kappa) (`observation`)
+                raise InvalidInputError("prior_strength needs the E-step moments that a calibrated fit keeps; "
+                                        "this model has none (fitted with calibrate=False, with both noise_var "
+                                        "and cov_prior fixed, with fewer than 3 demos, or loaded from a "
+                                        "version-1 file): refit it with calibrate=True, or fix cov_prior in "
+                                        "the constructor instead")
             prior_strength = k
         return noise_var, prior_strength
 
