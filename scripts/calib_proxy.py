@@ -97,6 +97,24 @@ def dataset(seed, variant="base", steps=(400, 1000)):
     return train, test
 
 
+# ``--hand-grid``: fixed noise_var x cov_prior chosen in hindsight on the test movements themselves
+# (an optimistic reference, not a method: what the best constants of the core's family reach). Wider in
+# cov_prior than calib_lasa's HAND_KAPPA: the calibration chooses kappa 3e-7..0.1 on this proxy.
+HAND_NOISE = tuple(float(x) for x in 10.0 ** np.arange(-5.0, -1.9, 0.5))
+HAND_KAPPA = (1e-3, 1e-2, 1e-1, 1.0, 10.0)
+
+
+def hand_grid(train, test):
+    """Per cell of HAND_NOISE x HAND_KAPPA: `evaluate` of ProMP(noise_var, cov_prior).fit(train), predicted
+    with the calibrated default's phase design (an evenly spaced grid of 50 phases)."""
+    out = {}
+    for nv in HAND_NOISE:
+        for k in HAND_KAPPA:
+            mk = ProMP(2, n_basis=20, noise_var=[nv, nv], cov_prior=k).fit(train, DT)
+            out[(nv, k)] = evaluate(mk, test, sampling="grid")
+    return out
+
+
 def evaluate(model, test, **kw):
     """(median alpha error, RMSE, +-2 sigma coverage) of the unobserved halves of ``test``."""
     return summary([score(model, Y, 0.5, DT, **kw) for Y in test])
@@ -130,6 +148,9 @@ def main(argv=None):
                          "overlap more (the failure mode calibrate_spread contains)")
     ap.add_argument("--spread-warn", action="store_true",
                     help="also fit with calibrate_spread='warn' (the calibration's choice kept under a wide prior)")
+    ap.add_argument("--hand-grid", action="store_true",
+                    help="also the best fixed noise_var x cov_prior of HAND_NOISE x HAND_KAPPA chosen in hindsight "
+                         "on the test movements, by RMSE and by alpha error (35 extra fits per seed)")
     ap.add_argument("--repeat", type=int, default=1,
                     help="time each fit this many times (alternating) and report the least CPU time")
     args = ap.parse_args(argv)
@@ -194,6 +215,12 @@ def main(argv=None):
             model = conds[3][1] if model is None else model
             ae, rmse, cv = evaluate(model, test, **kw)
             print(f"{seed} | {name} | {100 * ae:.2f} % | {rmse:.4f} | {cv:.3f}")
+        if args.hand_grid:
+            cells = hand_grid(train, test)
+            for what, col in (("RMSE", 1), ("alpha error", 0)):
+                (nv, k), (ae, rmse, cv) = min(cells.items(), key=lambda it: it[1][col])
+                print(f"{seed} | best fixed values in hindsight by {what} (noise {nv:.3g}, cov_prior {k:g}; "
+                      f"grid sampling) | {100 * ae:.2f} % | {rmse:.4f} | {cv:.3f}")
         print(f"{seed} | calibrated: noise_var {_fmt(m.predict_noise_var_)} "
               f"(EM residual {_fmt(m.noise_var_)}), kappa {m.prior_strength_:.3g}, "
               f"band factor {_fmt(m.predict_var_scale_)}, "
