@@ -75,8 +75,9 @@ def movement(rng, letter, T, *, warp, shape, detail):  # the departures: a VARIA
     return Y + 1e-3 * rng.standard_normal(Y.shape)
 
 
-def dataset(seed, variant="base", steps=(400, 1000)):
-    """20 training demos with a 180-step gap each and 20 test movements, of steps[0]..steps[1] rows."""
+def dataset(seed, variant="base", steps=(400, 1000), gaps=True):
+    """20 training demos with a 180-step gap each and 20 test movements, of steps[0]..steps[1] rows
+    (``gaps=False``: the same demos without their gaps)."""
     if variant not in VARIANTS:
         raise ValueError(f"proxy variant must be one of {sorted(VARIANTS)}, got {variant!r}")
     lo, hi = steps
@@ -89,8 +90,9 @@ def dataset(seed, variant="base", steps=(400, 1000)):
     for _ in range(20):
         T = int(rng.integers(lo, hi + 1))
         Y = movement(rng, letter, T, **kw)
-        g = int(rng.integers(0, T - 180))
-        Y[g:g + 180] = np.nan
+        g = int(rng.integers(0, T - 180))  # drawn either way: the same movements with or without gaps
+        if gaps:
+            Y[g:g + 180] = np.nan
         train.append(Y)
     for _ in range(20):
         test.append(movement(rng, letter, int(rng.integers(lo, hi + 1)), **kw))
@@ -151,6 +153,12 @@ def main(argv=None):
     ap.add_argument("--hand-grid", action="store_true",
                     help="also the best fixed noise_var x cov_prior of HAND_NOISE x HAND_KAPPA chosen in hindsight "
                          "on the test movements, by RMSE and by alpha error (35 extra fits per seed)")
+    ap.add_argument("--refit-multiples", type=float, nargs="+", default=[], metavar="C",
+                    help="also, per multiple C, the fit with noise_var fixed at C x the calibrated noise (the EM "
+                         "refitted there, kappa calibrated): its held-out criterion (the calibration record's "
+                         "score) and the test figures, inferred at C x the noise and at the calibrated noise")
+    ap.add_argument("--no-gaps", action="store_true",
+                    help="the training demos without their 180-step gaps (the same movements)")
     ap.add_argument("--repeat", type=int, default=1,
                     help="time each fit this many times (alternating) and report the least CPU time")
     args = ap.parse_args(argv)
@@ -158,7 +166,7 @@ def main(argv=None):
     print("seed | condition | median alpha error | RMSE unobserved half | +-2 sigma coverage")
     for seed in args.seeds:
         try:
-            train, test = dataset(seed, args.variant, tuple(args.steps))
+            train, test = dataset(seed, args.variant, tuple(args.steps), gaps=not args.no_gaps)
         except ValueError as e:
             sys.exit(str(e))
         t_fit = c_fit = t_cal = c_cal = float("inf")
@@ -221,6 +229,14 @@ def main(argv=None):
                 (nv, k), (ae, rmse, cv) = min(cells.items(), key=lambda it: it[1][col])
                 print(f"{seed} | best fixed values in hindsight by {what} (noise {nv:.3g}, cov_prior {k:g}; "
                       f"grid sampling) | {100 * ae:.2f} % | {rmse:.4f} | {cv:.3f}")
+        for mult in args.refit_multiples:
+            mr = ProMP(2, n_basis=20, noise_var=mult * m.predict_noise_var_).fit(train, DT)
+            rec = mr.calibration_
+            for at, kw in ((f"{mult:g}x", {}), ("the calibrated noise", {"noise_var": m.predict_noise_var_})):
+                ae, rmse, cv = evaluate(mr, test, **kw)
+                print(f"{seed} | refit at {mult:g}x the calibrated noise (held-out {rec['score_criterion']} criterion "
+                      f"{rec['score']:.4f}, kappa {mr.prior_strength_:.3g}), inferred at {at} | {100 * ae:.2f} % | "
+                      f"{rmse:.4f} | {cv:.3f}")
         print(f"{seed} | calibrated: noise_var {_fmt(m.predict_noise_var_)} "
               f"(EM residual {_fmt(m.noise_var_)}), kappa {m.prior_strength_:.3g}, "
               f"band factor {_fmt(m.predict_var_scale_)}, "

@@ -218,6 +218,19 @@ def test_synthetic_proxy_calibrated_defaults_estimate_the_phase():
     assert 0.85 <= cov <= 0.99
 
 
+def test_the_proxy_without_gaps_has_the_same_movements():
+    """`calib_proxy.py --no-gaps` compares the calibration with and without the training gaps: only
+    the 180 gap rows of each training demo may differ, and the test movements not at all."""
+    import calib_proxy as cp
+    train, test = cp.dataset(3)
+    full, test_full = cp.dataset(3, gaps=False)
+    for Y, F in zip(train, full):
+        gap = np.isnan(Y).any(axis=1)
+        assert gap.sum() == 180 and not np.isnan(F).any()
+        np.testing.assert_array_equal(Y[~gap], F[~gap])
+    for Y, F in zip(test, test_full):
+        np.testing.assert_array_equal(Y, F)
+
 def _overlapping_gap_demos():
     """8 short 3-DoF demos (250-320 steps) whose gaps all cover about 40-70 % of the phase: the
     weights there are seen only through basis-function tails (the failure mode of
