@@ -162,6 +162,8 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=1,
                     help="time each fit this many times (alternating) and report the least CPU time")
     args = ap.parse_args(argv)
+    if any(not (np.isfinite(c) and c > 0) for c in args.refit_multiples):
+        sys.exit(f"--refit-multiples must be finite and > 0, got {args.refit_multiples}")
     extra = list(dict.fromkeys(args.criteria + (["mean"] if args.criterion_mean else [])))
     print("seed | condition | median alpha error | RMSE unobserved half | +-2 sigma coverage")
     for seed in args.seeds:
