@@ -41,7 +41,7 @@ def test_calibrated_fit_sets_values_and_keeps_em_noise_apart():
     assert np.isfinite(m.calibration_["score"])
 
 
-def test_calibrate_false_is_the_uncalibrated_path_and_overrides_reach_it():
+def test_calibrate_false_is_the_uncalibrated_path_and_overrides_reach_it(tmp_path):
     demos = _demos(6)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", CalibrationWarning)
@@ -68,8 +68,21 @@ def test_calibrate_false_is_the_uncalibrated_path_and_overrides_reach_it():
     np.testing.assert_allclose(po.var, pb.var, rtol=0, atol=1e-9)
     with pytest.raises(InvalidInputError):
         m.predict(y, DT, prior_strength=-1.0)
-    # an uncalibrated fit keeps no moment S behind Sigma(kappa): the error names that cause
-    with pytest.raises(InvalidInputError, match="calibrate=False"):
+    # an uncalibrated fit keeps the moment S behind Sigma(kappa): at the EM's own kappa it predicts
+    # as the fit does, up to the one E-step between Sigma_w_ and S (tight here: the EM converged
+    # to its default tol, 1e-7 relative); another kappa moves the prediction
+    assert m0.converged_
+    p0h = m0.predict(y, DT, rng=3, horizon=80)
+    pk = m0.predict(y, DT, rng=3, horizon=80, prior_strength=m0.cov_prior_)
+    np.testing.assert_allclose(pk.mean, p0h.mean, rtol=0, atol=1e-4 * np.ptp(p0h.mean))
+    pk = m0.predict(y, DT, rng=3, horizon=80, prior_strength=100.0)
+    assert np.max(np.abs(pk.mean - p0h.mean)) > 1e-2 * np.ptp(p0h.mean)
+    m0.save(tmp_path / "m0.npz")  # S is saved with the model
+    pl = ProMP.load(tmp_path / "m0.npz").predict(y, DT, rng=3, horizon=80, prior_strength=100.0)
+    np.testing.assert_array_equal(pl.mean, pk.mean)
+    # a model without S (a file saved before every fit kept it) names the cause
+    m0.weight_scatter_ = None
+    with pytest.raises(InvalidInputError, match="weight_scatter_"):
         m0.predict(y, DT, prior_strength=1.0)
 
 

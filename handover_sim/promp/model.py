@@ -129,7 +129,9 @@ class ProMP:
     prior_strength_ : float or None, calibrated kappa of inference (None: Sigma_w_ as fitted)
     mu_w_predict_ : (D N,), Sigma_w_predict_ : (D N, D N) the weight mean and covariance inference
         uses (refitted under the calibrated noise, see `fit`)
-    weight_scatter_ : (D N, D N) or None, the final E-step's moment S (eq. 10) behind Sigma(kappa)
+    weight_scatter_ : (D N, D N) or None, the final E-step's moment S (eq. 10) behind Sigma(kappa) of
+        ``predict(prior_strength=kappa)``; every fit has it (one E-step on first use when the fit did
+        not calibrate); None: loaded from a file without it
     cov_prior_ : float, the kappa the EM used
     phase_sampling_ : "grid" or "prior", the default of predict / online
     calibration_ : dict or None, the calibration's record (choices, score, cost; see `calibrate`)
@@ -201,6 +203,17 @@ class ProMP:
             return float(self.phase_.t_max)
         return 2.0 * float(np.max(self.durations_))
 
+    @property
+    def weight_scatter_(self):
+        S = self.__dict__.get("_weight_scatter")
+        if callable(S):  # a fit without calibration: S computed on first use (`observation.deferred_scatter`)
+            S = self._weight_scatter = S()
+        return S
+
+    @weight_scatter_.setter
+    def weight_scatter_(self, value):
+        self._weight_scatter = value
+
     def _max_steps(self, dt: float) -> int:
         return int(np.floor(self.max_duration_ / dt + 1e-9)) + 1
 
@@ -230,12 +243,11 @@ class ProMP:
             if not np.isfinite(k) or k < 0:
                 raise InvalidInputError(f"prior_strength must be a finite float >= 0 pseudo-demos, got {prior_strength!r}")
             if getattr(self, "weight_scatter_", None) is None:
-                # only a calibrating fit keeps the moment S behind Sigma(kappa) (`observation`)
-                raise InvalidInputError("prior_strength needs the E-step moments that a calibrated fit keeps; "
-                                        "this model has none (fitted with calibrate=False, with both noise_var "
-                                        "and cov_prior fixed, with fewer than 3 demos, or loaded from a "
-                                        "version-1 file): refit it with calibrate=True, or fix cov_prior in "
-                                        "the constructor instead")
+                # every fit keeps the moment S behind Sigma(kappa) (`observation`); a file may not
+                raise InvalidInputError("prior_strength needs the E-step moment S (weight_scatter_) that every "
+                                        "fit keeps; this model has none (loaded from a version-1 file, or "
+                                        "from a file of a fit without calibration saved by an earlier "
+                                        "release): refit it, or fix cov_prior in the constructor instead")
             prior_strength = k
         return noise_var, prior_strength
 

@@ -175,6 +175,19 @@ def _contain_spread(model, Ys, dt, a_cal, stats, rec, r, r_fit, res, mus, covs, 
     return r1, res1.mu, mus1, covs1
 
 
+def deferred_scatter(model, Ys, dt, stats):
+    """The E-step moment S (eq. 10) of the fitted EM (mu_w_, Sigma_w_, noise_var_) as a function
+    called on first use: a fit that does not calibrate keeps it so that
+    ``predict(prior_strength=kappa)`` can form Sigma(kappa), without costing the fit an E-step."""
+    mu, Sig, r = model.mu_w_, model.Sigma_w_, model.noise_var_
+    if isinstance(model.phase_, LinearPhase):
+        return lambda: calib.scatter(*calib.weight_moments(stats, mu, Sig, r))
+    basis, phase, alphas, Ys = model.basis_, model.phase_, model.alphas_, list(Ys)
+    # moments at each demo's posterior-mean phase (the MultiPhase EM mixes over samples), as below
+    return lambda: calib.scatter(*calib.weight_moments(
+        [learn.demo_stats(basis(phase.z(a, Y.shape[0], dt)[0]), Y) for a, Y in zip(alphas, Ys)], mu, Sig, r))
+
+
 def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims, rounds, search, max_folds, *, floor,
                loo="shared", max_iter,
                tol, criterion="log", n_grid=calib.N_GRID, spread="contain", data_var=None) -> None:
@@ -221,6 +234,7 @@ def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims
     model.phase_sampling_ = "prior" if model.phase_sampling == "auto" else model.phase_sampling
     todo = model.noise_var is None or model.cov_prior is None
     if not on or not todo:
+        model.weight_scatter_ = deferred_scatter(model, Ys, dt, stats)
         return
     dims = None if dims is None else list(check_dims(dims, model.n_dofs, "calibrate_dims"))
     if target_dims is not None:
@@ -229,6 +243,7 @@ def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims
         warnings.warn(f"calibration needs >= 3 demos (leave-one-demo-out), got {len(Ys)}: inference "
                       "uses the EM's noise_var_ and Sigma_w_ (as calibrate=False)",
                       calib.CalibrationWarning, stacklevel=3)
+        model.weight_scatter_ = deferred_scatter(model, Ys, dt, stats)
         return
     if not isinstance(model.phase_, LinearPhase):
         # moments at each demo's posterior-mean phase (the MultiPhase EM mixes over samples)
