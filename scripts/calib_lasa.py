@@ -50,6 +50,7 @@ CONDITIONS = {
     "log": ({"calibrate_criterion": "log"}, {}),
     "exact": ({"calibrate_loo": "exact"}, {}),
     "spread warn": ({"calibrate_spread": "warn"}, {}),  # the calibration's choice kept under a wide prior
+    "refit calibrated": ({"calibrate_refit": "calibrated"}, {}),  # the default before: the refit at the noise itself
 }
 # ``--hand-grid``: fixed noise and EM prior strength set by hand, chosen in hindsight on the test
 # movements themselves (an optimistic reference, not a method: what the best constant would reach)
@@ -210,6 +211,7 @@ def main(argv=None):
     warned_of = {c: [] for c in args.conditions}  # did the fold's fit raise PriorSpreadWarning?
     contained = {c: [] for c in args.conditions}  # did the fit raise its refit noise (calibrate_spread)?
     restarted = {c: [] for c in args.conditions}  # ... and restart the wide DoFs' weights?
+    refit_mult = {c: [] for c in args.conditions}  # calibrate_refit="search": the refit multiple chosen
     print("shape | condition | median alpha error | RMSE unobserved half | +-2 sigma coverage")
     for si, name in enumerate(names):
         demos = load_shape(name)
@@ -237,6 +239,8 @@ def main(argv=None):
                 warned_of[c].append(any(issubclass(w.category, PriorSpreadWarning) for w in wl))
                 contained[c].append(bool(model.calibration_ and model.calibration_.get("spread_raised")))
                 restarted[c].append(bool(model.calibration_ and model.calibration_.get("spread_restarted")))
+                if model.calibration_ and "refit_search" in model.calibration_:
+                    refit_mult[c].append(model.calibration_["refit_search"]["chosen"])
                 if model.calibration_ is not None:
                     chosen[c].append((float(np.exp(np.mean(np.log(model.predict_noise_var_)))),
                                       float(model.prior_strength_)))
@@ -264,6 +268,10 @@ def main(argv=None):
         if raised:
             print(f"    refit noise raised for a wide prior on {len(raised)} of {len(rows[c])} folds: RMSE of those "
                   f"folds {summary(raised)[1]:.4f}; weights restarted on {sum(restarted[c])} of them")
+        if refit_mult[c]:
+            mults, counts = np.unique(refit_mult[c], return_counts=True)
+            print("    refit multiple chosen (calibrate_refit='search', the default): "
+                  + ", ".join(f"{m_:g}x on {n_}" for m_, n_ in zip(mults, counts)) + f" of {len(refit_mult[c])} folds")
         if chosen[c]:
             # within a shape, how far apart the folds' calibrated noises lie (decades, max / min)
             dec = [np.log10(max(x for x, _ in ch) / min(x for x, _ in ch))

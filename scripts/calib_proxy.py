@@ -122,6 +122,15 @@ def evaluate(model, test, **kw):
     return summary([score(model, Y, 0.5, DT, **kw) for Y in test])
 
 
+def _refit_choice(rec):
+    """The default's refit multiple (calibrate_refit="search") and the held-out scores behind it."""
+    rs = rec.get("refit_search")
+    if not rs:
+        return "none (not searched)"
+    return (f"{rs['chosen']:g}x of {rs['multiples']} (held-out {rs['criterion']} criterion on {rs['evidence']} "
+            f"evidence {', '.join(f'{v:.3f}' for v in rs['score'])})")
+
+
 def _fmt(a):
     return "[" + " ".join(f"{x:.3g}" for x in a) + "]"
 
@@ -157,6 +166,9 @@ def main(argv=None):
                     help="also, per multiple C, the fit with noise_var fixed at C x the calibrated noise (the EM "
                          "refitted there, kappa calibrated): its held-out criterion (the calibration record's "
                          "score) and the test figures, inferred at C x the noise and at the calibrated noise")
+    ap.add_argument("--refit-calibrated", action="store_true",
+                    help="also fit with calibrate_refit='calibrated' (the default before: the weights refitted at "
+                         "the calibrated noise itself, not at the multiple of it that the default's search chooses)")
     ap.add_argument("--no-gaps", action="store_true",
                     help="the training demos without their 180-step gaps (the same movements)")
     ap.add_argument("--repeat", type=int, default=1,
@@ -215,6 +227,14 @@ def main(argv=None):
                 c_ref = time.process_time() - c0
             todo = todo + [(f"calibrate_refine={args.refine}, refine={args.refine} (fit CPU {c_ref:.2f} s)", mr,
                             {"refine": args.refine})]
+        if args.refit_calibrated:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                c0 = time.process_time()
+                mc = ProMP(2, n_basis=20).fit(train, DT, calibrate_refit="calibrated")
+                c_rc = time.process_time() - c0
+            todo = todo + [(f"calibrate_refit='calibrated' (the default before; kappa {mc.prior_strength_:.3g}; "
+                            f"fit CPU {c_rc:.2f} s)", mc, {})]
         if args.loo_select:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
@@ -244,6 +264,7 @@ def main(argv=None):
               f"band factor {_fmt(m.predict_var_scale_)}, "
               f"held-out coverage {c['coverage']:.3f}, {c['n_evals']} evaluations; fit(calibrate=False) {t_fit:.2f} s, fit() {t_cal:.2f} s "
               f"(ratio {t_cal / t_fit:.2f}; CPU time {c_fit:.2f} s, {c_cal:.2f} s, ratio {c_cal / c_fit:.2f}); "
+              f"refit multiple {_refit_choice(c)}; "
               f"refit noise raised for a wide weight prior (DoF, before, after, spread before, after): "
               f"{c.get('spread_raised') or 'none'}; warnings: {[str(w.message)[:200] for w in wl]}")
         for crit, mm in others.items():

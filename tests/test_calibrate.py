@@ -7,9 +7,10 @@ import warnings
 import numpy as np
 import pytest
 
-from handover_sim.errors import FileFormatError, InvalidInputError
+from handover_sim.errors import FileFormatError, InvalidInputError, UnknownNameError
 from handover_sim.promp import ProMP
 from handover_sim.promp import calibrate as calib
+from handover_sim.promp import learn
 from handover_sim.promp.calibrate import CalibrationWarning, TooFewDemosError
 
 from synthetic_demos import DT, off_span_demos
@@ -281,3 +282,71 @@ def test_a_wide_prior_of_a_never_observed_dof_is_contained_and_saved(tmp_path):
     np.testing.assert_array_equal(m.predict_noise_var_[:2], kept.predict_noise_var_[:2])
     m.save(tmp_path / "m.npz")
     assert ProMP.load(tmp_path / "m.npz").calibration_["spread_raised"] == m.calibration_["spread_raised"]
+
+
+def _gapped(K, seed, start):
+    """`off_span_demos` with rows start(T)..start(T)+15 of each demo missing."""
+    out = []
+    for Y in _demos(K, seed):
+        Y = Y.copy()
+        g = start(Y.shape[0])
+        Y[g:g + 15] = np.nan
+        out.append(Y)
+    return out
+
+
+def test_complete_evidence_scores_only_gap_free_prefixes():
+    demos = _gapped(6, 1, lambda T: 0)  # every held-out prefix has a gap in its evidence
+    m = ProMP(2, n_basis=6).fit(demos, DT, calibrate=False)
+    stats = [learn.demo_stats(m.basis_(m.phase_.z(a, Y.shape[0], DT)[0]), Y) for a, Y in zip(m.alphas_, demos)]
+    mus, covs = calib.weight_moments(stats, m.mu_w_, m.Sigma_w_, m.noise_var_)
+    kw = dict(alpha_floor=1e-9, a_min=1.0 / m.max_duration_, noise_fixed=m.noise_var_ * 10, kappa_fixed=0.1)
+    args = (demos, DT, m.basis_, m.phase_, mus, covs, m.cov_prior_target_, m.alphas_)
+    with pytest.raises(calib.NoCompletePrefixError, match="complete evidence"):
+        calib.calibrate(*args, evidence="complete", **kw)
+    with pytest.raises(UnknownNameError, match="calibration evidence"):
+        calib.calibrate(*args, evidence="gap-free", **kw)
+    # gaps after the last fraction's evidence (0.7 T): every prefix is complete, and so the same score
+    late = _gapped(6, 1, lambda T: T - 15)
+    m = ProMP(2, n_basis=6).fit(late, DT, calibrate=False)
+    stats = [learn.demo_stats(m.basis_(m.phase_.z(a, Y.shape[0], DT)[0]), Y) for a, Y in zip(m.alphas_, late)]
+    mus, covs = calib.weight_moments(stats, m.mu_w_, m.Sigma_w_, m.noise_var_)
+    args = (late, DT, m.basis_, m.phase_, mus, covs, m.cov_prior_target_, m.alphas_)
+    s_all = calib.calibrate(*args, **kw)["score"]
+    assert calib.calibrate(*args, evidence="complete", **kw)["score"] == s_all
+    # gaps in the middle: the 0.7 prefixes (and some 0.5 ones) are left out, so the score moves
+    mid = _gapped(6, 1, lambda T: int(0.55 * T))
+    m = ProMP(2, n_basis=6).fit(mid, DT, calibrate=False)
+    stats = [learn.demo_stats(m.basis_(m.phase_.z(a, Y.shape[0], DT)[0]), Y) for a, Y in zip(m.alphas_, mid)]
+    mus, covs = calib.weight_moments(stats, m.mu_w_, m.Sigma_w_, m.noise_var_)
+    args = (mid, DT, m.basis_, m.phase_, mus, covs, m.cov_prior_target_, m.alphas_)
+    assert calib.calibrate(*args, evidence="complete", **kw)["score"] != calib.calibrate(*args, **kw)["score"]
+
+
+@pytest.mark.parametrize("seed", [2, 6])  # on this machine seed 2 keeps 1x and seed 6 chooses 10x
+def test_refit_search_chooses_a_multiple_and_keeps_the_noise_of_inference(seed):
+    demos = _gapped(8, seed, lambda T: int(0.6 * T))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CalibrationWarning)
+        m = ProMP(2, n_basis=6).fit(demos, DT, calibrate_refit="calibrated")  # the refit at the noise itself
+        ms = ProMP(2, n_basis=6).fit(demos, DT)  # the default: the search
+    rs = ms.calibration_["refit_search"]
+    assert rs["multiples"] == list(calib.REFIT_MULTIPLES) and rs["chosen"] in rs["multiples"]
+    assert rs["evidence"] == "complete" and rs["criterion"] == "mean"
+    assert rs["score"][rs["multiples"].index(rs["chosen"])] == max(rs["score"])
+    assert "refit_search" not in m.calibration_
+    # the noise of inference is the calibrated one either way (no never-observed DoF here); the
+    # model is the refit at that noise exactly when 1x is chosen
+    np.testing.assert_array_equal(ms.predict_noise_var_, m.predict_noise_var_)
+    y = demos[0][:30]
+    assert np.array_equal(ms.predict(y, DT).mean, m.predict(y, DT).mean) == (rs["chosen"] == 1.0)
+    assert np.array_equal(ms.mu_w_predict_, m.mu_w_predict_) == (rs["chosen"] == 1.0)
+    if seed != 2:
+        return
+    # a gap at the start of every demo leaves no complete prefix: all prefixes are scored
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CalibrationWarning)
+        m0 = ProMP(2, n_basis=6).fit(_gapped(6, 1, lambda T: 0), DT)
+    assert m0.calibration_["refit_search"]["evidence"] == "all"
+    with pytest.raises(UnknownNameError, match="calibrate_refit"):
+        ProMP(2, n_basis=6).fit(demos, DT, calibrate_refit="always")

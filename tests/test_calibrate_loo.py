@@ -241,13 +241,14 @@ def test_split_chooses_the_noise_as_log_does_then_kappa_for_the_mean_then_the_no
     model predicts with the third pass's noise and the fourth's kappa; the observed target DoFs'
     band gets the record's factor, applied only with the calibrated values. (Fixture seed 0: the
     noise moves in the third pass and the two criteria's kappas differ; with the 24-point grid
-    used before, seed 2 was this test's.)"""
+    used before, seed 2 was this test's.) The refit search after the four passes (step 4b, tested in
+    test_calibrate.py) is turned off so that the four are all the calls."""
     demos = _demos(12, 0)
     log_calls = _capture(monkeypatch)
-    m_log = _fit(demos, calibrate_criterion="log")
+    m_log = _fit(demos, calibrate_criterion="log", calibrate_refit="calibrated")
     monkeypatch.undo()
     split_calls = _capture(monkeypatch)
-    m = _fit(demos)
+    m = _fit(demos, calibrate_refit="calibrated")
     monkeypatch.undo()
     assert m.calibration_["criterion"] == "split" and m.calibration_["noise_moved"]
     (_, _, log1), (_, _, log2) = log_calls
@@ -363,10 +364,11 @@ def test_split_with_a_never_observed_target_profiles_its_noise_after_the_noise_m
     """Under the default with DoF 0 observed and DoF 1 a never-observed target (a robot's joint
     predicted from a person's wrist): the third pass moves the observed DoF's noise, the fourth
     pass runs at that noise and chooses the never-observed DoF's noise again on its own entries;
-    the model predicts with those two. (Fixture seed 1: the noise moves there.)"""
+    the model predicts with those two. (Fixture seed 1: the noise moves there.) The refit search after
+    the four passes is turned off (see the test above)."""
     demos = _demos(12, 1)
     calls = _capture(monkeypatch)
-    m = _fit(demos, calibrate_dims=[0], calibrate_target_dims=[0, 1])
+    m = _fit(demos, calibrate_dims=[0], calibrate_target_dims=[0, 1], calibrate_refit="calibrated")
     monkeypatch.undo()
     assert m.calibration_["noise_moved"] and m.calibration_["profiled_dims"] == [1]
     (_, _, sp1), _, (_, kw3, sp3), (_, kw4, sp4) = calls

@@ -88,10 +88,12 @@ def _fit_recording(train, **kw):
 @pytest.fixture(scope="module")
 def sine_fold2():
     """The README's failure mode: Sine, fold 2, the issue's 180-step gaps; the fit that keeps the
-    calibration's choice (``calibrate_spread="warn"``) and its warnings."""
+    calibration's choice (``calibrate_spread="warn"``) and its warnings, with the weights refitted at
+    the calibrated noise itself (``calibrate_refit="calibrated"``, where the containment was built:
+    the default's refit search avoids the wide prior here, see below)."""
     demos = cl.load_shape("Sine")
     train, test = cl.fold(demos, 2, cl.fold_rng("Sine", 2), gap_steps=180)
-    return train, test, *_fit_recording(train, calibrate_spread="warn")
+    return train, test, *_fit_recording(train, calibrate_spread="warn", calibrate_refit="calibrated")
 
 
 @pytest.fixture(scope="module")
@@ -99,7 +101,7 @@ def zshape_fold0():
     """Zshape, fold 0, 25 % gaps (its prior's spread stays below 1x): the "warn" fit and its warnings."""
     demos = cl.load_shape("Zshape")
     train, test = cl.fold(demos, 0, cl.fold_rng("Zshape", 0))
-    return train, test, *_fit_recording(train, calibrate_spread="warn")
+    return train, test, *_fit_recording(train, calibrate_spread="warn", calibrate_refit="calibrated")
 
 
 def test_the_fit_warns_when_its_weight_prior_predicts_a_spread_no_demo_showed(sine_fold2, zshape_fold0):
@@ -115,7 +117,8 @@ def test_the_fit_warns_when_its_weight_prior_predicts_a_spread_no_demo_showed(si
 
 
 def test_the_default_contains_the_wide_prior_by_refitting_at_a_larger_noise(sine_fold2):
-    """The same Sine fold under the default (``calibrate_spread="contain"``): the refit noise of
+    """The same Sine fold under ``calibrate_spread="contain"`` (the default; refit at the calibrated
+    noise, as the fixture): the refit noise of
     both DoFs is raised until the prior's spread is below the 10x that warns, no warning is left,
     the noise of inference is the calibration's (the same as under "warn"), and the left-out
     demo's unobserved half is predicted far better: RMSE 0.034 against 0.59 when measured. The
@@ -124,7 +127,7 @@ def test_the_default_contains_the_wide_prior_by_refitting_at_a_larger_noise(sine
     from handover_sim.promp import PRIOR_SPREAD_WARN
 
     train, test, kept, _ = sine_fold2
-    m, warned = _fit_recording(train)
+    m, warned = _fit_recording(train, calibrate_refit="calibrated")
     assert warned == []
     raised = m.calibration_["spread_raised"]
     assert [d for d, *_ in raised] == [0, 1]
@@ -137,10 +140,27 @@ def test_the_default_contains_the_wide_prior_by_refitting_at_a_larger_noise(sine
     assert np.sqrt(se / n) < 0.5 * np.sqrt(se0 / n0)
 
 
+def test_the_default_refit_search_avoids_the_wide_prior(sine_fold2):
+    """The same Sine fold with every default: the refit search (``calibrate_refit="search"``) scores
+    the swing on its complete-evidence prefixes and refits at a larger multiple of the calibrated
+    noise (30x when measured; the criterion there 1.67 at 1x against 3.7-3.9 above), so the prior is
+    not wide, nothing is raised and the RMSE is below half the "warn" fit's (0.030 against 0.59
+    when measured). The fold is seeded; the bounds ask for the swing to be gone, not for a figure."""
+    train, test, kept, _ = sine_fold2
+    m, warned = _fit_recording(train)
+    assert warned == [] and m.calibration_["spread_raised"] == []
+    rs = m.calibration_["refit_search"]
+    assert rs["chosen"] > 1.0 and rs["evidence"] == "complete"
+    np.testing.assert_array_equal(m.predict_noise_var_, kept.predict_noise_var_)
+    _, se, _, n = cl.score(m, test)
+    _, se0, _, n0 = cl.score(kept, test)
+    assert np.sqrt(se / n) < 0.5 * np.sqrt(se0 / n0)
+
+
 def test_the_containment_changes_nothing_when_the_prior_is_not_wide(zshape_fold0):
     """Zshape fold 0 (25 % gaps, prior spread below 1x): "contain" and "warn" give the same model."""
     train, test, b, _ = zshape_fold0
-    a, _ = _fit_recording(train)
+    a, _ = _fit_recording(train, calibrate_refit="calibrated")
     assert a.calibration_["spread_raised"] == []
     np.testing.assert_array_equal(a.Sigma_w_predict_, b.Sigma_w_predict_)
     np.testing.assert_array_equal(a.mu_w_predict_, b.mu_w_predict_)

@@ -78,6 +78,10 @@ CALIBRATION_GRID = 24
 #: the wrist-noise profile on some folds (3-6 mm where "sweep" finds 1-2 mm, 5 of 88 folds of seeds
 #: 0-3), but "sweep" costs 1.5x the evaluations and changed no closed-loop outcome at 22 demos (README)
 CALIBRATION_SEARCH = "climb"
+#: the refit of the weights at the calibrated noise itself, not the core's default search over multiples
+#: of it (`ProMP.fit(calibrate_refit=)`): the search was measured on 2-D movements (README), not on the
+#: handover, whose tables are of this refit
+CALIBRATION_REFIT = "calibrated"
 #: observed fraction of the last held-out prefix of the calibration (:func:`calibration_fractions`):
 #: the rest, the last 5 % of the approach, is where the continuous mode closes the gripper
 LAST_PREFIX = 0.95
@@ -384,7 +388,8 @@ def fit_interaction_model(
               calibrate_target_dims=list(robot_dims(representation)),
               calibrate_fractions=calibration_fractions(trajectories, observe_distance),
               calibrate_refine=refine, calibrate_search=CALIBRATION_SEARCH, calibrate_max_folds=CALIBRATION_FOLDS,
-              calibrate_criterion=CALIBRATION_CRITERION, calibrate_grid=CALIBRATION_GRID)
+              calibrate_criterion=CALIBRATION_CRITERION, calibrate_grid=CALIBRATION_GRID,
+              calibrate_refit=CALIBRATION_REFIT)
     if noise_var is None and promp.calibration_ is not None:
         w = list(WRIST_DIMS)
         promp.predict_noise_var_[w] = np.maximum(promp.predict_noise_var_[w], float(wrist_noise_floor) ** 2)

@@ -193,6 +193,22 @@ EM's noise in the refit: its calibrated noise is its prediction's spread given t
 not noise on its demonstrations. Inference uses the refitted
 mean `mu_w_predict_` and Sigma(kappa) of the refitted moments. A quantity the user
 fixed (`noise_var` or `cov_prior` given to `ProMP`) is not searched.
+The refit noise (``ProMP.fit(calibrate_refit="search")``, the default)
+----------------------------------------------------------------------
+The refit above fixes the EM's noise at the noise of inference r. A larger refit noise C r puts more
+of the demos' detail into noise and less into Sigma_w (eq. 7-10 with sigma_d^2 fixed), which
+predicts a smoother mean; inference still assumes r (eq. 20-22). With ``calibrate_refit="search"``,
+C is chosen among `REFIT_MULTIPLES` (1, 3, 10, 30; each an EM at C r warm-started at the refit at r,
+kappa searched at each) by the held-out criterion of inference at r, the mean's under "split" and
+"mean". Scored on every held-out prefix, the criterion prefers C = 1 on training demos with gaps
+where the test movements, which have none, prefer a larger C (`scripts/calib_proxy.py
+--refit-multiples`, README); the prefixes whose evidence holds a gap are the ones that disagree. So
+the search scores only the held-out prefixes whose evidence is complete (``evidence="complete"``;
+held-out demos without one are left out, and all prefixes are scored if none is left). kappa is
+then chosen again on all prefixes for the chosen moments, as in the refit above.
+``calibrate_refit="calibrated"`` keeps the refit at r (the default before; the handover's policy
+uses it, `handover_sim.policy.model.CALIBRATION_REFIT`).
+
 Fewer than 3 demos: `TooFewDemosError` (leave-one-out needs >= 2 demos for each held-out prior);
 `ProMP.fit` catches it and falls back, with a `CalibrationWarning`, to the EM's values.
 """
@@ -212,10 +228,13 @@ from handover_sim.promp.heldout import (  # the evaluation; phase_grid .. band_f
     LOG2PI, band_factor, block_idx, kept_moments, lse, phase_grid, posteriors,
     prefix_log_mse, prior_terms, scatter, shrunk, stats_grid, weight_moments)
 
-__all__ = ["CalibrationWarning", "TooFewDemosError", "phase_grid", "weight_moments", "scatter", "shrunk",
-           "prefix_log_mse", "band_factor", "calibrate", "MAX_FOLDS", "N_GRID", "CRITERIA"]
+__all__ = ["CalibrationWarning", "TooFewDemosError", "NoCompletePrefixError", "phase_grid", "weight_moments",
+           "scatter", "shrunk", "prefix_log_mse", "band_factor", "calibrate", "MAX_FOLDS", "N_GRID", "CRITERIA",
+           "EVIDENCE", "REFIT_MULTIPLES"]
 
 CRITERIA = ("log", "mean", "split")
+EVIDENCE = ("all", "complete")  # the held-out prefixes scored (`calibrate`'s ``evidence``)
+REFIT_MULTIPLES = (1.0, 3.0, 10.0, 30.0)  # refit noise / calibrated noise, ProMP.fit(calibrate_refit="search")
 BAND_COVERAGE = 0.9545  # P(|x| <= 2 sd) of a Gaussian: the +-2 sd band's nominal coverage  # what the calibration maximises (see the module docstring)
 MAX_FOLDS = 20  # held-out demos evaluated (evenly spaced) when there are more demos
 MAX_ROWS = 100  # scored rows per held-out prefix (evenly spaced over the predicted rows)
@@ -232,6 +251,10 @@ class CalibrationWarning(RuntimeWarning):
     """Calibration chose a value at the edge of its search range, or could not run."""
 
 
+class NoCompletePrefixError(InvalidInputError):
+    """``evidence="complete"`` left no held-out prefix to score."""
+
+
 class TooFewDemosError(InvalidInputError):
     """Leave-one-demo-out calibration needs at least 3 demos."""
 
@@ -241,7 +264,7 @@ def calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_f
               dims=None, target_dims=None, fractions=(0.3, 0.5, 0.7), noise_fixed=None, kappa_fixed=None,
               profile_targets: bool = False, n_grid: int = N_GRID, max_folds: int = MAX_FOLDS,
               grid_rounds: int = 0, search: str = "sweep", kappa_start=None, fold_moments=None,
-              setup=None, criterion: str = "log") -> dict:
+              setup=None, criterion: str = "log", evidence: str = "all") -> dict:
     """Choose the inference noise r (D,) and the prior strength kappa by leave-one-demo-out.
 
     Parameters
@@ -279,6 +302,10 @@ def calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_f
     setup : dict or None, a cache of the held-out demos' phase grids and grid statistics, shared
         by calls on the same demos, alphas, basis, ``dims`` and ``target_dims`` (`ProMP.fit`'s two
         passes); they depend on none of the moments
+    evidence : "all" (default) or "complete": with "complete", only the held-out prefixes whose
+        evidence (rows < m_if of the observed DoFs) has no missing entry are scored, and held-out
+        demos with none are left out (`NoCompletePrefixError` if no prefix is left); the choice of
+        the refit noise (`ProMP.fit(calibrate_refit="search")`), see "The refit noise" above
     criterion : "log" (default here), "mean" or "split": what the searched values (the observed
         DoFs' noise and kappa) maximise: the Gaussian log score of the target entries, or the log
         score of their errors from the predicted mean with one error variance per held-out prefix
@@ -305,7 +332,8 @@ def calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_f
                       a_min=a_min, dims=dims, target_dims=target_dims, fractions=fractions,
                       noise_fixed=noise_fixed, kappa_fixed=kappa_fixed, profile_targets=profile_targets,
                       n_grid=n_grid, max_folds=max_folds, grid_rounds=int(grid_rounds), search=search,
-                      kappa_start=kappa_start, fold_moments=fold_moments, setup=setup, criterion=criterion)
+                      kappa_start=kappa_start, fold_moments=fold_moments, setup=setup, criterion=criterion,
+                      evidence=evidence)
 
 
 def _fractions_of(fractions, K):
@@ -323,11 +351,13 @@ def _fractions_of(fractions, K):
 
 def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_floor, a_min, dims,
                target_dims, fractions, noise_fixed, kappa_fixed, profile_targets, n_grid, max_folds,
-               grid_rounds, search, kappa_start, fold_moments, setup, criterion) -> dict:
+               grid_rounds, search, kappa_start, fold_moments, setup, criterion, evidence="all") -> dict:
     if search not in ("sweep", "climb"):
         raise UnknownNameError("calibration search", search, ("sweep", "climb"))
     if criterion not in CRITERIA:
         raise UnknownNameError("calibration criterion", criterion, CRITERIA)
+    if evidence not in EVIDENCE:
+        raise UnknownNameError("calibration evidence", evidence, EVIDENCE)
     t0 = time.perf_counter()
     K = len(demos)
     D = demos[0].shape[1]
@@ -351,7 +381,7 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
     n_pred = 0
     for i in folds:
         rest = np.delete(np.arange(K), i)
-        skey = (int(i), n_grid, tuple(fr_of[i]))
+        skey = (int(i), n_grid, tuple(fr_of[i]), evidence)
         if setup is not None and skey in setup:  # the phase grids and statistics of an earlier call
             lw, items, extra, n_i = setup[skey]
         else:
@@ -375,7 +405,7 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
                 rows = np.flatnonzero(tgt.any(axis=1))
                 if rows.size > MAX_ROWS:
                     rows = rows[np.unique(np.round(np.linspace(0, rows.size - 1, MAX_ROWS)).astype(int))]
-                if rows.size == 0:
+                if rows.size == 0 or (evidence == "complete" and np.isnan(Y[:m, list(dims)]).any()):
                     continue
                 items.append((st, Psi[:, rows], np.where(tgt[rows], Y[rows][:, list(tdims)], 0.0), tgt[rows],
                               m, rows, {}))
@@ -383,6 +413,8 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
             extra = (a_mean, a_var, g[:, 0], Y)
             if setup is not None:
                 setup[skey] = (lw, items, extra, n_i)
+        if evidence == "complete" and not items:
+            continue  # no prefix of this held-out demo has complete evidence
         n_pred += n_i
         if fold_moments is None:
             mu_i = mus[rest].mean(axis=0)
@@ -393,6 +425,9 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
             mu_i, S_i, *tv = fold_moments(int(i), rest)
             tv_i = tv[0] if tv else target_var
         data.append((mu_i, (S_i, tv_i), lw, items, extra))
+    if not data:
+        raise NoCompletePrefixError("no held-out prefix has complete evidence (every held-out demo has a "
+                                    f"missing entry before each of its observed fractions {fractions!r})")
     prior_cache: dict = {}
 
     def priors(kappa):

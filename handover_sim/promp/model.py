@@ -290,7 +290,7 @@ class ProMP:
             calibrate_refine: int = 0, calibrate_search: str = "sweep",
             calibrate_max_folds: int = calib.MAX_FOLDS, calibrate_loo="shared",
             calibrate_criterion: str = "split", calibrate_grid: int = calib.N_GRID,
-            calibrate_spread: str = "contain") -> "ProMP":
+            calibrate_spread: str = "contain", calibrate_refit: str = "search") -> "ProMP":
         """Learn mu_w, Sigma_w, sigma_d^2 and the phase distribution from demos.
 
         Parameters
@@ -346,6 +346,14 @@ class ProMP:
             `observation.fit_observation_model`, step 5; only when neither ``noise_var`` nor
             ``cov_prior`` is fixed); "warn" keeps the calibration's choice. Either way a prior
             still that wide raises PriorSpreadWarning
+        calibrate_refit : "search" (default) or "calibrated", the noise under which the weights
+            are refitted once the noise of inference r is chosen: the best of
+            `calibrate.REFIT_MULTIPLES` x r (1, 3, 10, 30) by the held-out criterion of inference
+            at r, scored on the held-out prefixes whose evidence has no gap (the gapped ones
+            prefer the smallest refit noise where complete movements do not), recorded in
+            ``calibration_["refit_search"]``; or r itself ("calibrated", the default before, and
+            the handover's). Only when ``noise_var`` is not fixed. See
+            `observation.fit_observation_model`, step 4b
 
         Returns
         -------
@@ -360,6 +368,8 @@ class ProMP:
             raise InvalidInputError(f"tol must be None or a finite float >= 0, got {tol!r}")
         if calibrate_criterion not in calib.CRITERIA:
             raise UnknownNameError("calibration criterion", calibrate_criterion, calib.CRITERIA)
+        if calibrate_refit not in observation.REFIT_MODES:
+            raise UnknownNameError("calibrate_refit", calibrate_refit, observation.REFIT_MODES)
         if calibrate_spread not in observation.SPREAD_MODES:
             raise UnknownNameError("calibrate_spread", calibrate_spread, observation.SPREAD_MODES)
         if (not isinstance(calibrate_grid, (int, np.integer)) or isinstance(calibrate_grid, bool)
@@ -435,7 +445,7 @@ class ProMP:
             self, Ys, dt, stats, bool(calibrate), calibrate_dims, calibrate_fractions, calibrate_target_dims,
             int(calibrate_refine), calibrate_search, int(calibrate_max_folds), floor=floor, loo=calibrate_loo,
             max_iter=int(max_iter), tol=tol, criterion=calibrate_criterion, n_grid=calibrate_grid,
-            spread=calibrate_spread, data_var=data_var)
+            spread=calibrate_spread, data_var=data_var, refit=calibrate_refit)
         self._cond_cache = {}
         wide = [(d, r, z, v) for d, (r, z, v) in enumerate(prior_spread(self.basis_, self.Sigma_w_predict_, D,
                                                                           data_var)) if r > PRIOR_SPREAD_WARN]

@@ -24,6 +24,7 @@ __all__ = ["fold_moments", "fit_observation_model", "prior_spread", "PriorSpread
 # many times a DoF's variance over all demo rows: a spread no demo showed (see PriorSpreadWarning)
 PRIOR_SPREAD_WARN = 10.0
 SPREAD_MODES = ("contain", "warn")  # what fit does about a wide prior (see fit_observation_model, step 5)
+REFIT_MODES = ("calibrated", "search")  # the noise of the weights' refit (fit_observation_model, step 4b)
 SPREAD_STEP = 10.0 ** 0.5  # step 5 raises a wide DoF's noise by half a decade per refit
 
 
@@ -175,6 +176,56 @@ def _contain_spread(model, Ys, dt, a_cal, stats, rec, r, r_fit, res, mus, covs, 
     return r1, res1.mu, mus1, covs1
 
 
+def _search_refit(model, Ys, dt, a_cal, stats, rec, r, r_fit, res, mus, covs, never, loo, floor, max_iter, tol, kw,
+                  fold_fits):
+    """Step 4b of `fit_observation_model` (``refit="search"``): the noise under which the weights
+    are refitted, C r_fit on the observed DoFs for C in `calibrate.REFIT_MULTIPLES` (each an EM
+    with the noise fixed there, warm-started at step 2's), chosen by the held-out criterion of
+    inference at the calibrated noise r (kappa searched at each C) scored on the held-out prefixes
+    whose evidence is complete (all prefixes if none is). Then kappa again on all prefixes (step 3)
+    for the chosen moments. Returns (r, r_fit, res, mus, covs); records "refit_search"."""
+    obs = [d for d in range(model.n_dofs) if d not in never]
+    kw_c = dict(kw, criterion="log" if kw["criterion"] == "log" else "mean", evidence="complete")
+    tried = []
+    for C in calib.REFIT_MULTIPLES:
+        if C == 1.0:
+            cand = (r_fit, res, mus, covs)
+        else:
+            rC = r_fit.copy()
+            rC[obs] = C * r_fit[obs]
+            resC = learn.em_single(stats, res.mu, res.Sigma, rC, target_var=model.cov_prior_target_,
+                                   kappa=model.cov_prior_, noise_fixed=rC, noise_floor=floor, max_iter=max_iter,
+                                   tol=tol)
+            cand = (rC, resC, *calib.weight_moments(stats, resC.mu, resC.Sigma, rC))
+        fm = fold_moments(model, stats, cand[1].mu, cand[1].Sigma, cand[0], cand[0], loo, floor, max_iter, tol,
+                          warm=fold_fits)
+        args = (Ys, dt, model.basis_, LinearPhase(), cand[2], cand[3], model.cov_prior_target_, a_cal)
+        try:
+            recC = calib.calibrate(*args, noise_fixed=r, kappa_fixed=model.cov_prior, profile_targets=True,
+                                   fold_moments=fm, **kw_c)
+        except calib.NoCompletePrefixError:  # every held-out prefix has a gap in its evidence
+            kw_c["evidence"] = "all"
+            recC = calib.calibrate(*args, noise_fixed=r, kappa_fixed=model.cov_prior, profile_targets=True,
+                                   fold_moments=fm, **kw_c)
+        rec["n_evals"] += recC["n_evals"]
+        rec["seconds"] += recC["seconds"]
+        tried.append((float(recC["score"]), C, float(recC["prior_strength"]), cand))
+    best = max(range(len(tried)), key=lambda j: tried[j][0])  # the first (smallest C) of equal scores
+    C = tried[best][1]
+    rec["refit_search"] = {"multiples": [t[1] for t in tried], "score": [t[0] for t in tried],
+                           "prior_strength": [t[2] for t in tried], "evidence": kw_c["evidence"], "chosen": C,
+                           "criterion": kw_c["criterion"]}
+    if C == 1.0:
+        return r, r_fit, res, mus, covs
+    r_fit, res, mus, covs = tried[best][3]
+    rec["refit_iter"] = int(res.n_iter)
+    fm = fold_moments(model, stats, res.mu, res.Sigma, r_fit, r_fit, loo, floor, max_iter, tol, warm=fold_fits)
+    rec5 = calib.calibrate(Ys, dt, model.basis_, LinearPhase(), mus, covs, model.cov_prior_target_, a_cal,
+                           noise_fixed=r, kappa_fixed=model.cov_prior, profile_targets=True, fold_moments=fm, **kw)
+    r = _take_kappa_pass(rec, rec5, never, "trace_refit_search")
+    return r, r_fit, res, mus, covs
+
+
 def deferred_scatter(model, Ys, dt, stats):
     """The E-step moment S (eq. 10) of the fitted EM (mu_w_, Sigma_w_, noise_var_) as a function
     called on first use: a fit that does not calibrate keeps it so that
@@ -190,7 +241,8 @@ def deferred_scatter(model, Ys, dt, stats):
 
 def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims, rounds, search, max_folds, *, floor,
                loo="shared", max_iter,
-               tol, criterion="log", n_grid=calib.N_GRID, spread="contain", data_var=None) -> None:
+               tol, criterion="log", n_grid=calib.N_GRID, spread="contain", data_var=None,
+               refit="search") -> None:
     """Set the observation model of inference (see `fit`'s ``calibrate``). ``data_var``: each DoF's
     variance over all demo rows (computed when not given), the scale of step 5's spread check.
 
@@ -208,6 +260,8 @@ def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims
     4. under ``criterion="split"``, when both were searched: r again by the log score at that
        kappa, on the same moments; if r moved, kappa again by the mean's criterion at the new r
        (step 3 without a refit), which also sets the band factor at the final values.
+    4b. under ``refit="search"`` (`ProMP.fit`'s default): the refit's noise is chosen among C r_fit
+       (`_search_refit`), then kappa again for it (step 3 without the search).
     5. under ``spread="contain"`` (the default), when r and kappa were chosen (with the caller's
        ``cov_prior``, Sigma_w_predict_ is the EM's and no refit changes it): while the weight prior of
        inference is wide on some DoF (`prior_spread` over PRIOR_SPREAD_WARN times its variance in
@@ -305,6 +359,10 @@ def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims
                     rec["log10_s"] = rec3["log10_s"]
                     if not never:
                         rec["log10_s_dof"] = rec3["log10_s_dof"]
+        if refit == "search":  # 4b. the refit noise: multiples of r_fit, chosen on complete-evidence prefixes
+            r, r_fit, res, mus, covs = _search_refit(model, Ys, dt, a_cal, stats, rec, r, r_fit, res, mus, covs,
+                                                     never, loo, floor, max_iter, tol, kw, fold_fits)
+            mu_p = res.mu
         if spread == "contain" and model.cov_prior is None:  # 5. a prior wider than the demos: raise, refit
             r, mu_p, mus, covs = _contain_spread(model, Ys, dt, a_cal, stats, rec, r, r_fit.copy(), res, mus, covs,
                                                  never, loo, floor, max_iter, tol, kw,
