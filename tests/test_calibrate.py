@@ -1,6 +1,7 @@
 """The calibrated observation model of inference (promp/calibrate.py) and its plumbing."""
 
 import os
+import pickle
 import sys
 import warnings
 
@@ -48,6 +49,7 @@ def test_calibrate_false_is_the_uncalibrated_path_and_overrides_reach_it(tmp_pat
         warnings.simplefilter("ignore", CalibrationWarning)
         m = ProMP(2, n_basis=6).fit(demos, DT)
     m0 = ProMP(2, n_basis=6).fit(demos, DT, calibrate=False)
+    m0_copy = pickle.loads(pickle.dumps(m0))  # before its moment S is computed (on first use)
     y = demos[0][:30]
     # prior sampling draws the uncalibrated model's samples; the calibrated values passed
     # explicitly give the default prediction bit for bit; another noise changes it
@@ -78,6 +80,7 @@ def test_calibrate_false_is_the_uncalibrated_path_and_overrides_reach_it(tmp_pat
     np.testing.assert_allclose(pk.mean, p0h.mean, rtol=0, atol=1e-4 * np.ptp(p0h.mean))
     pk = m0.predict(y, DT, rng=3, horizon=80, prior_strength=100.0)
     assert np.max(np.abs(pk.mean - p0h.mean)) > 1e-2 * np.ptp(p0h.mean)
+    np.testing.assert_array_equal(m0_copy.predict(y, DT, rng=3, horizon=80, prior_strength=100.0).mean, pk.mean)
     m0.save(tmp_path / "m0.npz")  # S is saved with the model
     pl = ProMP.load(tmp_path / "m0.npz").predict(y, DT, rng=3, horizon=80, prior_strength=100.0)
     np.testing.assert_array_equal(pl.mean, pk.mean)

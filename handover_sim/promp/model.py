@@ -206,7 +206,7 @@ class ProMP:
     @property
     def weight_scatter_(self):
         S = self.__dict__.get("_weight_scatter")
-        if callable(S):  # a fit without calibration: S computed on first use (`observation.deferred_scatter`)
+        if isinstance(S, observation.DeferredScatter):  # a fit without calibration: S computed on first use
             S = self._weight_scatter = S()
         return S
 

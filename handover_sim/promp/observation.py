@@ -226,17 +226,24 @@ def _search_refit(model, Ys, dt, a_cal, stats, rec, r, r_fit, res, mus, covs, ne
     return r, r_fit, res, mus, covs
 
 
-def deferred_scatter(model, Ys, dt, stats):
-    """The E-step moment S (eq. 10) of the fitted EM (mu_w_, Sigma_w_, noise_var_) as a function
-    called on first use: a fit that does not calibrate keeps it so that
-    ``predict(prior_strength=kappa)`` can form Sigma(kappa), without costing the fit an E-step."""
-    mu, Sig, r = model.mu_w_, model.Sigma_w_, model.noise_var_
-    if isinstance(model.phase_, LinearPhase):
-        return lambda: calib.scatter(*calib.weight_moments(stats, mu, Sig, r))
-    basis, phase, alphas, Ys = model.basis_, model.phase_, model.alphas_, list(Ys)
-    # moments at each demo's posterior-mean phase (the MultiPhase EM mixes over samples), as below
-    return lambda: calib.scatter(*calib.weight_moments(
-        [learn.demo_stats(basis(phase.z(a, Y.shape[0], dt)[0]), Y) for a, Y in zip(alphas, Ys)], mu, Sig, r))
+class DeferredScatter:
+    """The E-step moment S (eq. 10) of a fitted EM (mu_w_, Sigma_w_, noise_var_), computed when
+    called: a fit that does not calibrate keeps one so that ``predict(prior_strength=kappa)`` can
+    form Sigma(kappa), without costing the fit an E-step (a plain object, so the model pickles)."""
+
+    def __init__(self, model, Ys, dt, stats):
+        self.mu, self.Sigma, self.noise = model.mu_w_, model.Sigma_w_, model.noise_var_
+        if isinstance(model.phase_, LinearPhase):
+            self.stats, self.demo_phases = stats, None
+        else:  # moments at each demo's posterior-mean phase (the MultiPhase EM mixes over samples), as below
+            self.stats, self.demo_phases = None, (model.basis_, model.phase_, model.alphas_, list(Ys), dt)
+
+    def __call__(self):
+        stats = self.stats
+        if stats is None:
+            basis, phase, alphas, Ys, dt = self.demo_phases
+            stats = [learn.demo_stats(basis(phase.z(a, Y.shape[0], dt)[0]), Y) for a, Y in zip(alphas, Ys)]
+        return calib.scatter(*calib.weight_moments(stats, self.mu, self.Sigma, self.noise))
 
 
 def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims, rounds, search, max_folds, *, floor,
@@ -288,7 +295,7 @@ def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims
     model.phase_sampling_ = "prior" if model.phase_sampling == "auto" else model.phase_sampling
     todo = model.noise_var is None or model.cov_prior is None
     if not on or not todo:
-        model.weight_scatter_ = deferred_scatter(model, Ys, dt, stats)
+        model.weight_scatter_ = DeferredScatter(model, Ys, dt, stats)
         return
     dims = None if dims is None else list(check_dims(dims, model.n_dofs, "calibrate_dims"))
     if target_dims is not None:
@@ -297,7 +304,7 @@ def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims
         warnings.warn(f"calibration needs >= 3 demos (leave-one-demo-out), got {len(Ys)}: inference "
                       "uses the EM's noise_var_ and Sigma_w_ (as calibrate=False)",
                       calib.CalibrationWarning, stacklevel=3)
-        model.weight_scatter_ = deferred_scatter(model, Ys, dt, stats)
+        model.weight_scatter_ = DeferredScatter(model, Ys, dt, stats)
         return
     if not isinstance(model.phase_, LinearPhase):
         # moments at each demo's posterior-mean phase (the MultiPhase EM mixes over samples)
