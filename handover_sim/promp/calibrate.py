@@ -193,6 +193,7 @@ EM's noise in the refit: its calibrated noise is its prediction's spread given t
 not noise on its demonstrations. Inference uses the refitted
 mean `mu_w_predict_` and Sigma(kappa) of the refitted moments. A quantity the user
 fixed (`noise_var` or `cov_prior` given to `ProMP`) is not searched.
+
 The refit noise (``ProMP.fit(calibrate_refit="search")``, the default)
 ----------------------------------------------------------------------
 The refit above fixes the EM's noise at the noise of inference r. A larger refit noise C r puts more
