@@ -199,14 +199,15 @@ def _search_refit(model, Ys, dt, a_cal, stats, rec, r, r_fit, res, mus, covs, ne
             cand = (rC, resC, *calib.weight_moments(stats, resC.mu, resC.Sigma, rC))
         fm = fold_moments(model, stats, cand[1].mu, cand[1].Sigma, cand[0], cand[0], loo, floor, max_iter, tol,
                           warm=fold_fits)
-        args = (Ys, dt, model.basis_, LinearPhase(), cand[2], cand[3], model.cov_prior_target_, a_cal)
-        try:
-            recC = calib.calibrate(*args, noise_fixed=r, kappa_fixed=model.cov_prior, profile_targets=True,
+        def score_pass():
+            return calib.calibrate(Ys, dt, model.basis_, LinearPhase(), cand[2], cand[3], model.cov_prior_target_,
+                                   a_cal, noise_fixed=r, kappa_fixed=model.cov_prior, profile_targets=True,
                                    fold_moments=fm, **kw_c)
+        try:
+            recC = score_pass()
         except calib.NoCompletePrefixError:  # every held-out prefix has a gap in its evidence
             kw_c["evidence"] = "all"
-            recC = calib.calibrate(*args, noise_fixed=r, kappa_fixed=model.cov_prior, profile_targets=True,
-                                   fold_moments=fm, **kw_c)
+            recC = score_pass()
         rec["n_evals"] += recC["n_evals"]
         rec["seconds"] += recC["seconds"]
         tried.append((float(recC["score"]), C, float(recC["prior_strength"]), cand))
@@ -226,6 +227,11 @@ def _search_refit(model, Ys, dt, a_cal, stats, rec, r, r_fit, res, mus, covs, ne
     return r, r_fit, res, mus, covs
 
 
+def _phase_stats(basis, phase, alphas, Ys, dt):
+    """Each demo's statistics at its posterior-mean phase (the MultiPhase EM mixes over samples)."""
+    return [learn.demo_stats(basis(phase.z(a, Y.shape[0], dt)[0]), Y) for a, Y in zip(alphas, Ys)]
+
+
 class DeferredScatter:
     """The E-step moment S (eq. 10) of a fitted EM (mu_w_, Sigma_w_, noise_var_), computed when
     called: a fit that does not calibrate keeps one so that ``predict(prior_strength=kappa)`` can
@@ -235,14 +241,11 @@ class DeferredScatter:
         self.mu, self.Sigma, self.noise = model.mu_w_, model.Sigma_w_, model.noise_var_
         if isinstance(model.phase_, LinearPhase):
             self.stats, self.demo_phases = stats, None
-        else:  # moments at each demo's posterior-mean phase (the MultiPhase EM mixes over samples), as below
+        else:
             self.stats, self.demo_phases = None, (model.basis_, model.phase_, model.alphas_, list(Ys), dt)
 
     def __call__(self):
-        stats = self.stats
-        if stats is None:
-            basis, phase, alphas, Ys, dt = self.demo_phases
-            stats = [learn.demo_stats(basis(phase.z(a, Y.shape[0], dt)[0]), Y) for a, Y in zip(alphas, Ys)]
+        stats = self.stats if self.stats is not None else _phase_stats(*self.demo_phases)
         return calib.scatter(*calib.weight_moments(stats, self.mu, self.Sigma, self.noise))
 
 
@@ -307,9 +310,7 @@ def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims
         model.weight_scatter_ = DeferredScatter(model, Ys, dt, stats)
         return
     if not isinstance(model.phase_, LinearPhase):
-        # moments at each demo's posterior-mean phase (the MultiPhase EM mixes over samples)
-        stats = [learn.demo_stats(model.basis_(model.phase_.z(a, Y.shape[0], dt)[0]), Y)
-                 for a, Y in zip(model.alphas_, Ys)]
+        stats = _phase_stats(model.basis_, model.phase_, model.alphas_, Ys, dt)
     mus, covs = calib.weight_moments(stats, model.mu_w_, model.Sigma_w_, model.noise_var_)
     if isinstance(model.phase_, LinearPhase):
         a_cal = model.alphas_
