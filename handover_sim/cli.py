@@ -49,7 +49,8 @@ def _cmd_loocv(a: argparse.Namespace) -> None:
                   phase_prior_scale=a.phase_prior_scale, refine=a.refine,
                   representation=a.representation, terminal_correction=a.terminal_correction,
                   methods=tuple(a.methods) if a.methods else None, conditions=a.conditions,
-                  n_demos=a.n_demos, n_folds=a.n_folds, observation_model=a.observation_model)
+                  n_demos=a.n_demos, n_folds=a.n_folds, observation_model=a.observation_model,
+                  calibrate_refit=a.calibrate_refit)
 
 
 def _cmd_run(a: argparse.Namespace) -> None:
@@ -149,6 +150,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a demo set of this many from the same generator (data/demos_n<K>_seed<S>.npz); "
                         "above 22 evaluated by 10-fold cross-validation")
     _observation_model_flag(s)
+    s.add_argument("--calibrate-refit", choices=["calibrated", "search"], default="calibrated",
+                   help="calibrated observation model: the noise under which the weights are refitted, the "
+                        "calibrated noise itself (default) or a multiple of it chosen on held-out prefixes "
+                        "(the ProMP core's default, ProMP.fit(calibrate_refit='search'))")
     s.add_argument("--n-folds", type=int, default=None,
                    help="K-fold cross-validation with this many folds (default: leave-one-out up to 22 demos)")
     s.add_argument("--quiet", action="store_true")

@@ -212,6 +212,7 @@ def main(argv=None):
     contained = {c: [] for c in args.conditions}  # did the fit raise its refit noise (calibrate_spread)?
     restarted = {c: [] for c in args.conditions}  # ... and restart the wide DoFs' weights?
     refit_mult = {c: [] for c in args.conditions}  # calibrate_refit="search": the refit multiple chosen
+    refit_top = {c: [] for c in args.conditions}  # ... at the top of its range: converged, or warned?
     print("shape | condition | median alpha error | RMSE unobserved half | +-2 sigma coverage")
     for si, name in enumerate(names):
         demos = load_shape(name)
@@ -241,6 +242,8 @@ def main(argv=None):
                 restarted[c].append(bool(model.calibration_ and model.calibration_.get("spread_restarted")))
                 if model.calibration_ and "refit_search" in model.calibration_:
                     refit_mult[c].append(model.calibration_["refit_search"]["chosen"])
+                    if "top_converged" in model.calibration_["refit_search"]:
+                        refit_top[c].append(model.calibration_["refit_search"]["top_converged"])
                 if model.calibration_ is not None:
                     chosen[c].append((float(np.exp(np.mean(np.log(model.predict_noise_var_)))),
                                       float(model.prior_strength_)))
@@ -271,7 +274,9 @@ def main(argv=None):
         if refit_mult[c]:
             mults, counts = np.unique(refit_mult[c], return_counts=True)
             print("    refit multiple chosen (calibrate_refit='search', the default): "
-                  + ", ".join(f"{m_:g}x on {n_}" for m_, n_ in zip(mults, counts)) + f" of {len(refit_mult[c])} folds")
+                  + ", ".join(f"{m_:g}x on {n_}" for m_, n_ in zip(mults, counts)) + f" of {len(refit_mult[c])} folds"
+                  + (f"; at the top of the range on {len(refit_top[c])} (converged on {sum(refit_top[c])}, "
+                     f"CalibrationWarning on the others)" if refit_top[c] else ""))
         if chosen[c]:
             # within a shape, how far apart the folds' calibrated noises lie (decades, max / min)
             dec = [np.log10(max(x for x, _ in ch) / min(x for x, _ in ch))

@@ -334,7 +334,12 @@ def test_refit_search_chooses_a_multiple_and_keeps_the_noise_of_inference(seed):
         m = ProMP(2, n_basis=6).fit(demos, DT, calibrate_refit="calibrated")  # the refit at the noise itself
         ms = ProMP(2, n_basis=6).fit(demos, DT)  # the default: the search
     rs = ms.calibration_["refit_search"]
-    assert rs["multiples"] == list(calib.REFIT_MULTIPLES) and rs["chosen"] in rs["multiples"]
+    n = len(calib.REFIT_MULTIPLES)
+    assert rs["multiples"][:n] == list(calib.REFIT_MULTIPLES) and rs["chosen"] in rs["multiples"]
+    # past the first four, one more is tried only while the largest tried is the best
+    for j in range(n, len(rs["multiples"])):
+        assert rs["multiples"][j] == calib.REFIT_EXTEND[j - n]
+        assert rs["score"][j - 1] == max(rs["score"][:j])
     assert rs["evidence"] == "complete" and rs["criterion"] == "mean"
     assert rs["score"][rs["multiples"].index(rs["chosen"])] == max(rs["score"])
     assert "refit_search" not in m.calibration_
@@ -353,3 +358,33 @@ def test_refit_search_chooses_a_multiple_and_keeps_the_noise_of_inference(seed):
     assert m0.calibration_["refit_search"]["evidence"] == "all"
     with pytest.raises(UnknownNameError, match="calibrate_refit"):
         ProMP(2, n_basis=6).fit(demos, DT, calibrate_refit="always")
+
+
+def test_refit_search_extends_past_a_best_at_its_top(monkeypatch):
+    """Seed 6 of the test above scores 1x < 3x < 10x > 30x (when measured). With the range cut to
+    (1, 3) the search goes on to 10x and stops after 30x scores lower: the same choice and the same
+    model as the full range. Cut to (1,) with only 3x and 10x beyond, it ends on 10x, the top, by
+    less than a standard error over 3x (0.009 nats when measured): converged, so no warning (the
+    warning's case is in test_lasa.py)."""
+    demos = _gapped(8, 6, lambda T: int(0.6 * T))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CalibrationWarning)
+        full = ProMP(2, n_basis=6).fit(demos, DT)
+    assert full.calibration_["refit_search"]["chosen"] == 10.0  # the premise, else the cuts below test nothing
+    monkeypatch.setattr(calib, "REFIT_MULTIPLES", (1.0, 3.0))
+    monkeypatch.setattr(calib, "REFIT_EXTEND", (10.0, 30.0, 100.0))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", CalibrationWarning)  # no edge is reached: no warning
+        cut = ProMP(2, n_basis=6).fit(demos, DT)
+    rs = cut.calibration_["refit_search"]
+    assert rs["multiples"] == [1.0, 3.0, 10.0, 30.0] and rs["chosen"] == 10.0
+    assert rs["score"] == full.calibration_["refit_search"]["score"] and "top_converged" not in rs
+    y = demos[0][:30]
+    np.testing.assert_array_equal(cut.predict(y, DT).mean, full.predict(y, DT).mean)
+    monkeypatch.setattr(calib, "REFIT_MULTIPLES", (1.0,))
+    monkeypatch.setattr(calib, "REFIT_EXTEND", (3.0, 10.0))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", CalibrationWarning)
+        top = ProMP(2, n_basis=6).fit(demos, DT)
+    rs = top.calibration_["refit_search"]
+    assert rs["multiples"] == [1.0, 3.0, 10.0] and rs["chosen"] == 10.0 and rs["top_converged"] is True

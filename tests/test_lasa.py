@@ -157,6 +157,21 @@ def test_the_default_refit_search_avoids_the_wide_prior(sine_fold2):
     assert np.sqrt(se / n) < 0.5 * np.sqrt(se0 / n0)
 
 
+def test_a_refit_search_ending_on_a_rising_score_warns(sine_fold2, monkeypatch):
+    """The same fold with the search's range cut to 1x and 3x: its complete-evidence score rises
+    from 1x to 3x by far more than a standard error (1.67 against 3.7-3.9 in the test above), so
+    ending there is an edge of the range, not a converged profile, and the fit says so."""
+    import handover_sim.promp.calibrate as calib
+
+    monkeypatch.setattr(calib, "REFIT_MULTIPLES", (1.0,))
+    monkeypatch.setattr(calib, "REFIT_EXTEND", (3.0,))
+    train = sine_fold2[0]
+    with pytest.warns(CalibrationWarning, match=r"top of its search range, where its held-out score still rose: 3x"):
+        m = ProMP(2, n_basis=cl.N_BASIS).fit(train, cl.DT)
+    rs = m.calibration_["refit_search"]
+    assert rs["multiples"] == [1.0, 3.0] and rs["chosen"] == 3.0 and rs["top_converged"] is False
+
+
 def test_the_containment_changes_nothing_when_the_prior_is_not_wide(zshape_fold0):
     """Zshape fold 0 (25 % gaps, prior spread below 1x): "contain" and "warn" give the same model."""
     train, test, b, _ = zshape_fold0

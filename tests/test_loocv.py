@@ -96,7 +96,7 @@ def test_the_fit_key_tells_apart_exactly_what_changes_the_fit():
         other = [dataclasses.replace(base, **kv) for kv in (
             {"condition": "noise_1cm"}, {"seed": 1}, {"representation": "joint"}, {"n_basis": 10}, {"refine": 0},
             {"em_iters": 3}, {"n_folds": 5}, {"obs_noise_std": 0.002}, {"phase_prior_scale": 2.0},
-            {"observe_distance": 0.4},
+            {"observe_distance": 0.4}, {"calibrate_refit": "search"},
             {"observation_model": "hand-set" if om == "calibrated" else "calibrated"})]
         if om == "hand-set":  # the calibrated model learns its prior strength
             other.append(dataclasses.replace(base, model_cov_prior=0.5))
@@ -121,6 +121,23 @@ def test_the_model_cache_keeps_a_training_sets_models_and_forgets_the_previous_s
     assert models[2, "pause"] is models[0, "nominal"] and models[1, "noise_1cm"] is not models[1, "nominal"]
     assert fold_setup(ds, 3, k4, model_cache=cache)[2] is not models[0, "nominal"]
     assert len(fits) == 3 and len(cache) == 1
+
+
+def test_the_calibration_refit_reaches_the_fit_and_a_wrong_name_is_refused(demos_path, monkeypatch):
+    import handover_sim.policy as policy
+    from handover_sim.demos import DemoSet
+    from handover_sim.errors import UnknownNameError
+    from handover_sim.experiments.handover import fold_setup
+    from handover_sim.policy.model import CALIBRATION_REFIT
+
+    seen = []
+    monkeypatch.setattr(policy, "fit_interaction_model", lambda *a, **k: seen.append(k.get("calibrate_refit")))
+    ds = DemoSet.load(demos_path)
+    for refit in ("search", "calibrated"):
+        fold_setup(ds, 0, LoocvConfig(calibrate_refit=refit))
+    assert seen == ["search", "calibrated"] and LoocvConfig().calibrate_refit == CALIBRATION_REFIT
+    with pytest.raises(UnknownNameError, match="calibration refit 'always'"):
+        LoocvConfig(calibrate_refit="always")
 
 
 def test_json_schema_and_worker_independence(demos_path, extreme_folds, fold_results, tmp_path):

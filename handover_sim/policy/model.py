@@ -286,6 +286,7 @@ def fit_interaction_model(
     box_margin: float = 0.1,
     representation: str = "joint",
     kinematics=None,
+    calibrate_refit: str = CALIBRATION_REFIT,
     **promp_kwargs,
 ) -> InteractionModel:
     """Learn the interaction ProMP from demonstrations.
@@ -342,6 +343,10 @@ def fit_interaction_model(
     grasp_rotations : ndarray, shape (K, 3, 3), optional
         Per demonstration, the grasp site's orientation at the handover (forward kinematics of the
         last taught joints); their mean rotation becomes ``InteractionModel.grasp_rotation``.
+    calibrate_refit : {"calibrated", "search"}
+        The noise under which the calibration refits the weights (``ProMP.fit(calibrate_refit=)``):
+        default :data:`CALIBRATION_REFIT`, the calibrated noise itself; "search" is the core's
+        default. Not used when the observation model is not calibrated.
     box_margin : float
         Margin (m) around the demonstrations' handover places of ``InteractionModel.cup_box``.
     representation : str
@@ -389,7 +394,7 @@ def fit_interaction_model(
               calibrate_fractions=calibration_fractions(trajectories, observe_distance),
               calibrate_refine=refine, calibrate_search=CALIBRATION_SEARCH, calibrate_max_folds=CALIBRATION_FOLDS,
               calibrate_criterion=CALIBRATION_CRITERION, calibrate_grid=CALIBRATION_GRID,
-              calibrate_refit=CALIBRATION_REFIT)
+              calibrate_refit=calibrate_refit)
     if noise_var is None and promp.calibration_ is not None:
         w = list(WRIST_DIMS)
         promp.predict_noise_var_[w] = np.maximum(promp.predict_noise_var_[w], float(wrist_noise_floor) ** 2)

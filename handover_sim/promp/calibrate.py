@@ -201,7 +201,10 @@ of the demos' detail into noise and less into Sigma_w (eq. 7-10 with sigma_d^2 f
 predicts a smoother mean; inference still assumes r (eq. 20-22). With ``calibrate_refit="search"``,
 C is chosen among `REFIT_MULTIPLES` (1, 3, 10, 30; each an EM at C r warm-started at the refit at r,
 kappa searched at each) by the held-out criterion of inference at r, the mean's under "split" and
-"mean". Scored on every held-out prefix, the criterion prefers C = 1 on training demos with gaps
+"mean"; while the best so far is the largest tried, the next of `REFIT_EXTEND` (100, 300, 1000) is
+tried too, so the search ends one multiple past the first that scores below a smaller one (on a
+score with one peak, the grid's maximum), and choosing 1000x, its top, warns (`CalibrationWarning`,
+with the scores). Its bottom, 1x, is the refit at the noise of inference itself and does not warn. Scored on every held-out prefix, the criterion prefers C = 1 on training demos with gaps
 where the test movements, which have none, prefer a larger C (`scripts/calib_proxy.py
 --refit-multiples`, README); the prefixes whose evidence holds a gap are the ones that disagree. So
 the search scores only the held-out prefixes whose evidence is complete (``evidence="complete"``;
@@ -231,11 +234,12 @@ from handover_sim.promp.heldout import (  # the evaluation; phase_grid .. band_f
 
 __all__ = ["CalibrationWarning", "TooFewDemosError", "NoCompletePrefixError", "phase_grid", "weight_moments",
            "scatter", "shrunk", "prefix_log_mse", "band_factor", "calibrate", "MAX_FOLDS", "N_GRID", "CRITERIA",
-           "EVIDENCE", "REFIT_MULTIPLES"]
+           "EVIDENCE", "REFIT_MULTIPLES", "REFIT_EXTEND"]
 
 CRITERIA = ("log", "mean", "split")
 EVIDENCE = ("all", "complete")  # the held-out prefixes scored (`calibrate`'s ``evidence``)
 REFIT_MULTIPLES = (1.0, 3.0, 10.0, 30.0)  # refit noise / calibrated noise, ProMP.fit(calibrate_refit="search")
+REFIT_EXTEND = (100.0, 300.0, 1000.0)  # tried in turn while the best multiple is the largest tried
 BAND_COVERAGE = 0.9545  # P(|x| <= 2 sd) of a Gaussian: the +-2 sd band's nominal coverage  # what the calibration maximises (see the module docstring)
 MAX_FOLDS = 20  # held-out demos evaluated (evenly spaced) when there are more demos
 MAX_ROWS = 100  # scored rows per held-out prefix (evenly spaced over the predicted rows)
@@ -806,7 +810,7 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
     col_scale[obs_cols] = scale
     band = coverage(pred, noise[list(tdims)], col_scale)
     return {"noise_var": noise, "prior_strength": kappa, "score": float(val), "log_score": log_score,
-            "score_criterion": cur, "coverage": band, "band_scale": scale,
+            "score_per_fold": [float(x) for x in folds_of[best[4]]], "score_criterion": cur, "coverage": band, "band_scale": scale,
             "band_dims": [tdims[j] for j in obs_cols] if scale != 1.0 else [],
             "criterion": criterion, "n_evals": n_evals,
             "seconds": time.perf_counter() - t0, "folds": [int(i) for i in folds],

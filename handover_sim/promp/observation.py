@@ -8,6 +8,7 @@ demos (the method is `handover_sim.promp.calibrate`'s; this module applies it to
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import numpy as np
@@ -180,14 +181,18 @@ def _search_refit(model, Ys, dt, a_cal, stats, rec, r, r_fit, res, mus, covs, ne
                   fold_fits):
     """Step 4b of `fit_observation_model` (``refit="search"``): the noise under which the weights
     are refitted, C r_fit on the observed DoFs for C in `calibrate.REFIT_MULTIPLES` (each an EM
-    with the noise fixed there, warm-started at step 2's), chosen by the held-out criterion of
+    with the noise fixed there, warm-started at step 2's), and while the best is the largest tried,
+    the next of `calibrate.REFIT_EXTEND` (a warning if its last is chosen), chosen by the held-out criterion of
     inference at the calibrated noise r (kappa searched at each C) scored on the held-out prefixes
     whose evidence is complete (all prefixes if none is). Then kappa again on all prefixes (step 3)
     for the chosen moments. Returns (r, r_fit, res, mus, covs); records "refit_search"."""
     obs = [d for d in range(model.n_dofs) if d not in never]
     kw_c = dict(kw, criterion="log" if kw["criterion"] == "log" else "mean", evidence="complete")
     tried = []
-    for C in calib.REFIT_MULTIPLES:
+    multiples = list(calib.REFIT_MULTIPLES)
+    extend = list(calib.REFIT_EXTEND)
+    while multiples:
+        C = multiples.pop(0)
         if C == 1.0:
             cand = (r_fit, res, mus, covs)
         else:
@@ -210,12 +215,28 @@ def _search_refit(model, Ys, dt, a_cal, stats, rec, r, r_fit, res, mus, covs, ne
             recC = score_pass()
         rec["n_evals"] += recC["n_evals"]
         rec["seconds"] += recC["seconds"]
-        tried.append((float(recC["score"]), C, float(recC["prior_strength"]), cand))
+        tried.append((float(recC["score"]), C, float(recC["prior_strength"]), cand,
+                      np.asarray(recC["score_per_fold"])))
+        if not multiples and extend and max(tried, key=lambda t: t[0]) is tried[-1]:
+            multiples.append(extend.pop(0))  # the best is the largest tried: one multiple further
     best = max(range(len(tried)), key=lambda j: tried[j][0])  # the first (smallest C) of equal scores
     C = tried[best][1]
     rec["refit_search"] = {"multiples": [t[1] for t in tried], "score": [t[0] for t in tried],
                            "prior_strength": [t[2] for t in tried], "evidence": kw_c["evidence"], "chosen": C,
                            "criterion": kw_c["criterion"]}
+    if calib.REFIT_EXTEND and C == calib.REFIT_EXTEND[-1]:
+        # at the top: converged (the step from the multiple below gains less than the standard error
+        # of its paired per-held-out-demo differences, a flat profile's limit as at kappa's floor),
+        # or an edge, which warns
+        d = tried[best][4] - tried[best - 1][4]
+        conv = d.size >= 2 and float(np.mean(d)) < float(np.std(d, ddof=1)) / math.sqrt(d.size)
+        rec["refit_search"]["top_converged"] = bool(conv)
+        if not conv:
+            warnings.warn(f"calibration chose the refit noise at the top of its search range, where its held-out "
+                          f"score still rose: {C:g}x the calibrated noise (multiples tried "
+                          f"{rec['refit_search']['multiples']}, held-out scores "
+                          f"{np.array2string(np.array(rec['refit_search']['score']), precision=4)})",
+                          calib.CalibrationWarning, stacklevel=5)
     if C == 1.0:
         return r, r_fit, res, mus, covs
     r_fit, res, mus, covs = tried[best][3]
@@ -306,7 +327,7 @@ def fit_observation_model(model, Ys, dt, stats, on, dims, fractions, target_dims
     if len(Ys) < 3:
         warnings.warn(f"calibration needs >= 3 demos (leave-one-demo-out), got {len(Ys)}: inference "
                       "uses the EM's noise_var_ and Sigma_w_ (as calibrate=False)",
-                      calib.CalibrationWarning, stacklevel=3)
+                      calib.CalibrationWarning, stacklevel=4)
         model.weight_scatter_ = DeferredScatter(model, Ys, dt, stats)
         return
     if not isinstance(model.phase_, LinearPhase):

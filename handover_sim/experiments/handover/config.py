@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass
 
 from handover_sim.errors import InvalidInputError, UnknownNameError
-from handover_sim.policy.model import HAND_SET_COV_PRIOR, check_representation
+from handover_sim.policy.model import CALIBRATION_REFIT, HAND_SET_COV_PRIOR, check_representation
 from handover_sim.policy.phase import Continuous, PlanOnce
 from handover_sim.policy.policy import POLICY_NAMES
 from handover_sim.policy.tracking import Tracking
@@ -15,6 +15,7 @@ __all__ = ["SCHEMA", "STRESS_CONDITIONS", "LoocvConfig", "sensor_noise", "fold_g
 
 SCHEMA = "handover_sim.loocv/1"
 OBSERVATION_MODELS = ("calibrated", "hand-set")
+CALIBRATION_REFITS = ("calibrated", "search")  # ProMP.fit(calibrate_refit=) of a calibrated fold
 STRESS_CONDITIONS = ("nominal", "noise_1cm", "occlusion_30pct", "duration_outside_30pct", "pause",
                      "speed_change")
 
@@ -60,6 +61,11 @@ class LoocvConfig:
         training demos, the sensor noise as the wrist noise's floor) or "hand-set" (wrist
         ``model_wrist_noise``, joints 3 mrad, ``model_cov_prior``: by default the values chosen by
         hand before the calibration).
+    calibrate_refit : str
+        With ``observation_model="calibrated"``: the noise under which the calibration refits the
+        weights, "calibrated" (the default, the calibrated noise itself,
+        ``handover_sim.policy.model.CALIBRATION_REFIT``) or "search" (the ProMP core's default, a
+        multiple of it chosen on held-out prefixes; ``ProMP.fit(calibrate_refit=)``).
     phase_prior_scale : float
         Factor on the phase prior's std before sampling (see ``fit_interaction_model``).
     refine : int
@@ -95,6 +101,7 @@ class LoocvConfig:
     model_wrist_noise: float = 0.003
     model_cov_prior: float = HAND_SET_COV_PRIOR
     observation_model: str = "calibrated"
+    calibrate_refit: str = CALIBRATION_REFIT
     phase_prior_scale: float = 1.0
     refine: int = 4
     condition: str = "nominal"
@@ -111,6 +118,8 @@ class LoocvConfig:
         check_representation(self.representation)  # a wrong name fails here, not in a worker
         if self.observation_model not in OBSERVATION_MODELS:
             raise UnknownNameError("observation model", self.observation_model, OBSERVATION_MODELS)
+        if self.calibrate_refit not in CALIBRATION_REFITS:
+            raise UnknownNameError("calibration refit", self.calibrate_refit, CALIBRATION_REFITS)
         for name in ("model_wrist_noise", "model_cov_prior"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:

@@ -249,7 +249,8 @@ def _observation_model(config: LoocvConfig) -> dict:
     if config.observation_model == "hand-set":
         return {"noise_std": (max(config.model_wrist_noise, sensor_noise(config)), HAND_SET_NOISE_STD[1]),
                 "cov_prior": config.model_cov_prior}
-    return {"noise_std": None, "cov_prior": None, "wrist_noise_floor": sensor_noise(config)}
+    return {"noise_std": None, "cov_prior": None, "wrist_noise_floor": sensor_noise(config),
+            "calibrate_refit": config.calibrate_refit}
 
 
 def fold_policy(name: str, model, motion, config: LoocvConfig, fold: int, *, joint_range=None,

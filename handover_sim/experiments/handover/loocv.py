@@ -23,7 +23,7 @@ from handover_sim.experiments.handover.folds import run_fold
 from handover_sim.experiments.handover.metrics import summarize
 from handover_sim.experiments.handover.report import format_comparison, format_stress_summary, format_table, \
     write_results, write_stress_summary, write_text
-from handover_sim.policy.model import check_representation
+from handover_sim.policy.model import CALIBRATION_REFIT, check_representation
 
 __all__ = ["run_loocv", "run_loocv_cli", "run_main"]
 
@@ -176,13 +176,15 @@ def run_loocv_cli(*, out_dir="results/loocv", demos_path=None, seed=0, workers=N
                   refine: int = 4, keep_artifacts: tuple[int, ...] = (), representation: str = "task",
                   terminal_correction: bool = False, methods: tuple[str, ...] | None = None,
                   conditions=None, n_demos: int | None = None, n_folds: int | None = None,
-                  observation_model: str = "calibrated") -> dict[str, Any]:
+                  observation_model: str = "calibrated",
+                  calibrate_refit: str = CALIBRATION_REFIT) -> dict[str, Any]:
     """``handover-sim loocv``: nominal LOOCV (and the stress conditions), tables printed and written.
 
     ``keep_artifacts``: folds of the nominal condition whose artifacts to keep (see :func:`run_loocv`).
     ``methods``: policy names (default the config's); ``conditions``: stress conditions to run
     (default all with ``stress``, else nominal only).
-    ``observation_model``: "calibrated" or "hand-set" (see :class:`LoocvConfig`).
+    ``observation_model``: "calibrated" or "hand-set"; ``calibrate_refit``: "calibrated" or
+    "search" (see :class:`LoocvConfig`).
     ``n_demos``: a demo set of that many from the same generator (``data/demos_n<K>_seed<S>.npz``,
     made or reused; default ``data/demos.npz`` of 22); sets above :data:`LOOCV_MAX_DEMOS` are
     evaluated by :data:`LARGE_SET_FOLDS`-fold cross-validation unless ``n_folds`` says otherwise.
@@ -209,7 +211,8 @@ def run_loocv_cli(*, out_dir="results/loocv", demos_path=None, seed=0, workers=N
     extra = {} if methods is None else {"methods": tuple(methods)}
     configs = [LoocvConfig(seed=seed, condition=cond, phase_prior_scale=phase_prior_scale, refine=refine,
                            representation=representation, terminal_correction=terminal_correction,
-                           n_folds=n_folds, observation_model=observation_model, **extra)
+                           n_folds=n_folds, observation_model=observation_model,
+                           calibrate_refit=calibrate_refit, **extra)
                for cond in dict.fromkeys(conditions)]
     # fold-major: a job runs one fold under every condition, fitting its model once
     t0 = time.perf_counter()
