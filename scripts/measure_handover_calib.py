@@ -4,7 +4,9 @@ calibration's cost and choices per fold.
 Two parts:
 
 ``compare``: read LOOCV results directories written by ``handover-sim loocv`` (``loocv.json``), or
-``handover-sim sweep`` folders, in pairs (hand-set, calibrated) and print, per pair, over the folds both ran: successes, median grasp
+``handover-sim sweep`` folders, in pairs (hand-set, calibrated; or any two observation models, e.g. the
+calibrated one and ``--calibrate-refit search``, each column named by its run's config) and print, per
+pair, over the folds both ran: successes, median grasp
 error (episodes in which the gripper closed), joint RMS (mean +- sd), median alpha error at the
 decision (50 cm of wrist motion), mean +-2 sigma coverage, per method::
 
@@ -75,15 +77,28 @@ def _summary(recs):
             "coverage": f"{np.mean(cv):.2f}" if cv else "-"}
 
 
+def _label(config):
+    """The observation model a results directory was run with: "hand-set", "calibrated" or
+    "calibrated, refit search" (``--calibrate-refit search``)."""
+    om = config.get("observation_model", "hand-set")
+    if om == "calibrated" and config.get("calibrate_refit", "calibrated") != "calibrated":
+        return f"calibrated, refit {config['calibrate_refit']}"
+    return om
+
+
 def compare(dirs):
     if len(dirs) % 2:
-        raise SystemExit("compare needs pairs of results directories (hand-set, calibrated)")
-    print("| demo set | method | hand-set: success / grasp med cm / joint RMS rad / alpha err % / coverage "
-          "| calibrated: the same |")
-    print("|---|---|---|---|")
+        raise SystemExit("compare needs pairs of results directories (e.g. hand-set, calibrated)")
+    header = False
     for a, b in zip(dirs[::2], dirs[1::2]):
         ca, ra = _records(a)
         cb, rb = _records(b)
+        la, lb = _label(ca), _label(cb)
+        if not header:
+            print(f"| demo set | method | {la}: success / grasp med cm / joint RMS rad / alpha err % / coverage "
+                  f"| {lb}: the same |")
+            print("|---|---|---|---|")
+            header = True
         folds = sorted({r["fold"] for r in ra} & {r["fold"] for r in rb})
         if folds and isinstance(folds[0], tuple):  # sweep folders: the demo sets both ran
             ca = dict(ca, seed="s " + ",".join(str(x) for x in sorted({f[0] for f in folds})))
@@ -95,7 +110,7 @@ def compare(dirs):
         for m in ca["methods"]:
             d, se, n = _paired_rms(ra, rb, m, folds)
             if n:
-                print(f"  seed {ca['seed']} {m}: joint RMS calibrated - hand-set {d:+.4f} +- {se:.4f} rad ({n} folds)")
+                print(f"  seed {ca['seed']} {m}: joint RMS {lb} - {la} {d:+.4f} +- {se:.4f} rad ({n} folds)")
 
 
 def _paired_rms(ra, rb, method, folds):
