@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from handover_sim.promp import ProMP
-from handover_sim.promp.calibrate import CalibrationWarning
+from handover_sim.promp.calibrate import REFIT_MULTIPLES, CalibrationWarning
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "scripts"))
 import calib_lasa as cl  # noqa: E402
@@ -191,11 +191,13 @@ def test_an_unknown_spread_mode_is_a_named_error():
 
 
 def test_a_prior_still_wide_at_the_top_of_the_noise_restarts_its_weights():
-    """Line, fold 4, 180-step gaps: warm-started refits leave the prior about 18 000x the data's
-    variance even with the noise at the top of its range, and that prediction is off by an RMSE of
-    about 10 (measured); restarted at the prior scale, the spread is contained at a small noise and
-    the RMSE is 0.23. The bound (1.0, a tenth of the stuck fit's) asks only that the divergence is
-    gone."""
+    """Line, fold 4, 180-step gaps: warm-started refits leave the prior wide even with the noise at the
+    top of its range, and the containment restarts both DoFs' weights at the prior scale (when it was
+    written, the stuck fit's RMSE was about 10 and the restarted one's 0.23). Every held-out prefix
+    of this fold has a gap in its evidence, so the refit search scores gapped prefixes and stays
+    within REFIT_MULTIPLES: extended, their score rises to 300x while this RMSE reaches 12 (0.29 at
+    30x, measured). The bound (1.0, a tenth of the diverged fits') asks only that no divergence is
+    left."""
     from handover_sim.promp import PRIOR_SPREAD_WARN, PriorSpreadWarning
 
     demos = cl.load_shape("Line")
@@ -206,5 +208,7 @@ def test_a_prior_still_wide_at_the_top_of_the_noise_restarts_its_weights():
         m = ProMP(2, n_basis=cl.N_BASIS).fit(train, cl.DT)
     assert m.calibration_["spread_restarted"] == [0, 1]
     assert all(ratio1 <= PRIOR_SPREAD_WARN for *_, ratio1 in m.calibration_["spread_raised"])
+    rs = m.calibration_["refit_search"]
+    assert rs["evidence"] == "all" and rs["multiples"] == list(REFIT_MULTIPLES)
     _, se, _, n = cl.score(m, test)
     assert np.sqrt(se / n) < 1.0

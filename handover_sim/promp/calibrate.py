@@ -208,7 +208,10 @@ with the scores). Its bottom, 1x, is the refit at the noise of inference itself 
 where the test movements, which have none, prefer a larger C (`scripts/calib_proxy.py
 --refit-multiples`, README); the prefixes whose evidence holds a gap are the ones that disagree. So
 the search scores only the held-out prefixes whose evidence is complete (``evidence="complete"``;
-held-out demos without one are left out, and all prefixes are scored if none is left). kappa is
+held-out demos without one are left out, and all prefixes are scored if none is left; in that
+fallback the search stays within `REFIT_MULTIPLES`: on LASA's Line with 180-step gaps, fold 4,
+where every held-out prefix is gapped, the gapped score rises to 300x while the held-out
+movement's RMSE goes from 0.29 at 30x to 12, `tests/test_lasa.py`). kappa is
 then chosen again on all prefixes for the chosen moments, as in the refit above.
 ``calibrate_refit="calibrated"`` keeps the refit at r (the default before; the handover's policy
 uses it, `handover_sim.policy.model.CALIBRATION_REFIT`).

@@ -181,8 +181,9 @@ def _search_refit(model, Ys, dt, a_cal, stats, rec, r, r_fit, res, mus, covs, ne
                   fold_fits):
     """Step 4b of `fit_observation_model` (``refit="search"``): the noise under which the weights
     are refitted, C r_fit on the observed DoFs for C in `calibrate.REFIT_MULTIPLES` (each an EM
-    with the noise fixed there, warm-started at step 2's), and while the best is the largest tried,
-    the next of `calibrate.REFIT_EXTEND` (a warning if its last is chosen), chosen by the held-out criterion of
+    with the noise fixed there, warm-started at step 2's), and while the best is the largest tried
+    and the evidence is complete, the next of `calibrate.REFIT_EXTEND` (a warning if its last is
+    chosen), chosen by the held-out criterion of
     inference at the calibrated noise r (kappa searched at each C) scored on the held-out prefixes
     whose evidence is complete (all prefixes if none is). Then kappa again on all prefixes (step 3)
     for the chosen moments. Returns (r, r_fit, res, mus, covs); records "refit_search"."""
@@ -217,8 +218,11 @@ def _search_refit(model, Ys, dt, a_cal, stats, rec, r, r_fit, res, mus, covs, ne
         rec["seconds"] += recC["seconds"]
         tried.append((float(recC["score"]), C, float(recC["prior_strength"]), cand,
                       np.asarray(recC["score_per_fold"])))
-        if not multiples and extend and max(tried, key=lambda t: t[0]) is tried[-1]:
-            multiples.append(extend.pop(0))  # the best is the largest tried: one multiple further
+        if (not multiples and extend and kw_c["evidence"] == "complete"
+                and max(tried, key=lambda t: t[0]) is tried[-1]):
+            # the best is the largest tried: one multiple further, on complete evidence only (scored
+            # on gapped prefixes, the score can rise past 30x where the test's error diverges)
+            multiples.append(extend.pop(0))
     best = max(range(len(tried)), key=lambda j: tried[j][0])  # the first (smallest C) of equal scores
     C = tried[best][1]
     rec["refit_search"] = {"multiples": [t[1] for t in tried], "score": [t[0] for t in tried],
