@@ -50,7 +50,8 @@ def _records(path):
     path = Path(path)
     if (path / "loocv.json").exists() or not (path / "tasks").is_dir():
         d = json.loads((path / "loocv.json").read_text())
-        return d["config"], d["folds"]
+        # the demo set by its file name: the config's seed is the LOOCV's, not the demo set's
+        return dict(d["config"], demos=Path(d.get("demos", {}).get("path") or "?").name), d["folds"]
     recs, cfg, seeds = [], None, set()
     for f in sorted((path / "tasks").glob("seed*.json")):
         t = json.loads(f.read_text())
@@ -61,7 +62,7 @@ def _records(path):
         recs += [dict(r, fold=(t["task"]["seed"], r["fold"])) for r in t["records"]]
     if cfg is None:
         raise SystemExit(f"{path}: no finished nominal sweep task")
-    return dict(cfg, seed="s " + ",".join(str(x) for x in sorted(seeds))), recs
+    return dict(cfg, seed="s " + ",".join(str(x) for x in sorted(seeds)), demos="sweep"), recs
 
 
 def _summary(recs):
@@ -106,11 +107,13 @@ def compare(dirs):
             s = [_summary([r for r in rr if r["method"] == m and r["fold"] in folds]) for rr in (ra, rb)]
             cells = [" / ".join(x[k] for k in ("success", "grasp_cm", "joint_rms", "alpha_pct", "coverage"))
                      for x in s]
-            print(f"| seed {ca['seed']} {ca['representation']} ({len(folds)} folds) | {m} | {cells[0]} | {cells[1]} |")
+            print(f"| {ca['demos']} seed {ca['seed']} {ca['representation']} ({len(folds)} folds) | {m} | {cells[0]} "
+                  f"| {cells[1]} |")
         for m in ca["methods"]:
             d, se, n = _paired_rms(ra, rb, m, folds)
             if n:
-                print(f"  seed {ca['seed']} {m}: joint RMS {lb} - {la} {d:+.4f} +- {se:.4f} rad ({n} folds)")
+                print(f"  {ca['demos']} seed {ca['seed']} {m}: joint RMS {lb} - {la} {d:+.4f} +- {se:.4f} rad "
+                      f"({n} folds)")
 
 
 def _paired_rms(ra, rb, method, folds):
