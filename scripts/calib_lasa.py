@@ -23,6 +23,7 @@ that a change chosen on one half can be reported on the other.
 
     python scripts/calib_lasa.py --half dev --conditions default uncalibrated log --hand-grid
     python scripts/calib_lasa.py --shapes GShape Sine --conditions default uncalibrated
+    python scripts/calib_lasa.py --shapes Line --gap-steps 180 --folds 5 --per-fold [--refit-multiples 300]
 """
 
 from __future__ import annotations
@@ -177,7 +178,19 @@ def main(argv=None):
     ap.add_argument("--gap-steps", type=int, default=None,
                     help="hide this many rows of each training demo instead of 25 %% (the issue's 180 steps is a "
                          "stress here: it hides most of LASA's short demos)")
+    ap.add_argument("--per-fold", action="store_true",
+                    help="also print each fold: alpha error, RMSE, coverage and the refit search's record")
+    ap.add_argument("--refit-multiples", type=float, nargs="+", metavar="C",
+                    help="a diagnostic: the refit search tries exactly these multiples of the calibrated noise "
+                         "(calibrate.REFIT_MULTIPLES, no extension past them), e.g. one multiple to see its model")
     args = ap.parse_args(argv)
+    if args.refit_multiples is not None:
+        if not all(np.isfinite(c) and c > 0 for c in args.refit_multiples):
+            sys.exit(f"--refit-multiples must be positive, got {args.refit_multiples}")
+        import handover_sim.promp.calibrate as calib
+
+        calib.REFIT_MULTIPLES = tuple(args.refit_multiples)
+        calib.REFIT_EXTEND = ()
     if args.gap_steps is not None and args.gap_steps < 1:
         sys.exit(f"--gap-steps must be >= 1, got {args.gap_steps}")
     if not 1 <= args.folds <= 7:
@@ -237,6 +250,13 @@ def main(argv=None):
                     model = ProMP(2, n_basis=N_BASIS, **ctor).fit(train, DT, **fit_kw)
                 cpu[c] += time.process_time() - c0
                 per[c].append(score(model, test, args.observe, **pred_kw))
+                if args.per_fold:
+                    ae, se, cv, n = per[c][-1]
+                    rs = (model.calibration_ or {}).get("refit_search")
+                    print(f"  {name} fold {i} | {c} | {100 * ae:.2f} % | {np.sqrt(se / n):.4f} | {cv / n:.3f}"
+                          + (f" | refit search on {rs['evidence']} evidence: multiples {rs['multiples']}, scores "
+                             f"{np.array2string(np.array(rs['score']), precision=3)}, chosen {rs['chosen']:g}x"
+                             if rs else ""), flush=True)
                 warned_of[c].append(any(issubclass(w.category, PriorSpreadWarning) for w in wl))
                 contained[c].append(bool(model.calibration_ and model.calibration_.get("spread_raised")))
                 restarted[c].append(bool(model.calibration_ and model.calibration_.get("spread_restarted")))
