@@ -212,3 +212,13 @@ def test_a_prior_still_wide_at_the_top_of_the_noise_restarts_its_weights():
     assert rs["evidence"] == "all" and rs["multiples"] == list(REFIT_MULTIPLES)
     _, se, _, n = cl.score(m, test)
     assert np.sqrt(se / n) < 1.0
+
+
+def test_the_diagnostic_refit_multiples_refuse_a_non_positive_value():
+    """Refused before the core's search constants are touched (nothing is fitted)."""
+    import handover_sim.promp.calibrate as calib
+
+    before = (calib.REFIT_MULTIPLES, calib.REFIT_EXTEND)
+    with pytest.raises(SystemExit, match="--refit-multiples must be positive"):
+        cl.main(["--shapes", "Line", "--refit-multiples", "30", "0"])
+    assert (calib.REFIT_MULTIPLES, calib.REFIT_EXTEND) == before
