@@ -204,8 +204,9 @@ kappa searched at each) by the held-out criterion of inference at r, the mean's 
 "mean"; while the best so far is the largest tried, the next of `REFIT_EXTEND` (100, 300, 1000) is
 tried too, so the search ends one multiple past the first that scores below a smaller one (on a
 score with one peak, the grid's maximum), and choosing 1000x, its top, warns (`CalibrationWarning`,
-with the scores). Its bottom, 1x, is the refit at the noise of inference itself and does not warn. Scored on every held-out prefix, the criterion prefers C = 1 on training demos with gaps
-where the test movements, which have none, prefer a larger C (`scripts/calib_proxy.py
+with the scores). Its bottom, 1x, is the refit at the noise of inference itself and does not warn.
+Scored on every held-out prefix, the criterion prefers C = 1 on training demos with gaps where the
+test movements, which have none, prefer a larger C (`scripts/calib_proxy.py
 --refit-multiples`, README); the prefixes whose evidence holds a gap are the ones that disagree. So
 the search scores only the held-out prefixes whose evidence is complete (``evidence="complete"``;
 held-out demos without one are left out, and all prefixes are scored if none is left; in that
@@ -813,7 +814,8 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
     col_scale[obs_cols] = scale
     band = coverage(pred, noise[list(tdims)], col_scale)
     return {"noise_var": noise, "prior_strength": kappa, "score": float(val), "log_score": log_score,
-            "score_per_fold": [float(x) for x in folds_of[best[4]]], "score_criterion": cur, "coverage": band, "band_scale": scale,
+            "score_per_fold": [float(x) for x in folds_of[best[4]]], "score_criterion": cur, "coverage": band,
+            "band_scale": scale,
             "band_dims": [tdims[j] for j in obs_cols] if scale != 1.0 else [],
             "criterion": criterion, "n_evals": n_evals,
             "seconds": time.perf_counter() - t0, "folds": [int(i) for i in folds],

@@ -349,8 +349,9 @@ class ProMP:
         calibrate_refit : "search" (default) or "calibrated", the noise under which the weights
             are refitted once the noise of inference r is chosen: the best of
             `calibrate.REFIT_MULTIPLES` x r (1, 3, 10, 30, and 100, 300, 1000 in turn while the
-            largest tried is the best; 1000 chosen warns) by the held-out criterion of inference
-            at r, scored on the held-out prefixes whose evidence has no gap (the gapped ones
+            largest tried is the best and some held-out prefix is gap-free; 1000 chosen warns) by
+            the held-out criterion of inference at r, scored on the held-out prefixes whose
+            evidence has no gap (the gapped ones
             prefer the smallest refit noise where complete movements do not), recorded in
             ``calibration_["refit_search"]``; or r itself ("calibrated", the default before, and
             the handover's). Only when ``noise_var`` is not fixed. See
