@@ -10,7 +10,7 @@ import pytest
 from handover_sim.errors import InvalidInputError, UnknownNameError
 from handover_sim.promp import ProMP, learn, observation
 from handover_sim.promp import calibrate as calib
-from handover_sim.promp import heldout
+from handover_sim.promp import heldout, scorer
 from handover_sim.promp.calibrate import CalibrationWarning
 from handover_sim.promp.phase import LinearPhase
 
@@ -117,7 +117,7 @@ def test_shared_setup_and_refined_grid_cache_change_nothing(monkeypatch):
     a, kw, rec = calls[0]
     a2, kw2, rec2 = calls[1]
     assert kw["setup"] is kw2["setup"] and kw["setup"]  # the second pass reused the first's grids
-    monkeypatch.setattr(calib, "REFINE_CACHE", 0)
+    monkeypatch.setattr(scorer, "REFINE_CACHE", 0)  # where the held-out predictions read it
     fresh = calib.calibrate(*a2, **dict(kw2, setup=None))
     assert fresh["prior_strength"] == rec2["prior_strength"]
     np.testing.assert_allclose(fresh["noise_var"], rec2["noise_var"], rtol=0)

@@ -518,19 +518,19 @@ def test_phase_grid_rows_evaluated_on_demand_equal_one_pass():
     """The basis rows of the phase grid are evaluated in pieces as they are read; every row equals
     the one-pass evaluation exactly (and the basis its closed form), whatever the reading order."""
     from handover_sim.promp import GaussianBasis
-    from handover_sim.promp.infer import _Grid
+    from handover_sim.promp.posterior import PhaseGrid
 
     basis = GaussianBasis(20)
     phase = LinearPhase()
     alphas = np.array([[0.1], [0.25], [0.31], [0.5], [1.7]])  # 1/s: the slowest never reaches z = 1
     n_max = 900
-    ref = _Grid(phase, basis, alphas, 0.01, n_max).Psi  # all rows at once
+    ref = PhaseGrid(phase, basis, alphas, 0.01, n_max).Psi  # all rows at once
     Z = phase.z(alphas, n_max, 0.01)
     assert ref.shape == (5, 900, 20)
     c = np.linspace(0.0, 1.0, 20)
     b = np.exp(-0.5 * ((Z[:, :, None] - c) * 19.0) ** 2)
     np.testing.assert_allclose(ref, b / b.sum(axis=-1, keepdims=True), rtol=1e-12, atol=0)
-    g = _Grid(phase, basis, alphas, 0.01, n_max)
+    g = PhaseGrid(phase, basis, alphas, 0.01, n_max)
     for r in (1, 3, 70, 71, 64 * 3 + 5, 400):
         P = g.psi(r)
         assert np.array_equal(P[:, :r], ref[:, :r])

@@ -56,7 +56,7 @@ from handover_sim.policy.model import WRIST_DIMS, InteractionModel
 from handover_sim.policy.phase import Continuous, PhaseUpdate, check_int, GatedEstimator, evidence_per_coord
 from handover_sim.policy.wrist import MotionStart, WristHistory
 from handover_sim.promp.gaussian import mvn_logpdf, sample_mvn
-from handover_sim.promp.infer import Prediction
+from handover_sim.promp.posterior import Prediction
 from handover_sim.promp.phase import AcceleratingPhase
 from handover_sim.policy.corrections import in_box
 from handover_sim.promp.track import PhaseTracker, TrackPrediction, check_rate

@@ -9,9 +9,10 @@ through speed changes and stops (track.py).
 from handover_sim.promp.basis import GaussianBasis
 from handover_sim.promp.calibrate import CalibrationWarning, TooFewDemosError
 from handover_sim.promp.gaussian import JitterWarning
-from handover_sim.promp.infer import OnlinePredictor, Prediction
+from handover_sim.promp.infer import OnlinePredictor
 from handover_sim.promp.model import PRIOR_SPREAD_WARN, PriorSpreadWarning, ProMP
 from handover_sim.promp.phase import AcceleratingPhase, LinearPhase, MultiPhase
+from handover_sim.promp.posterior import Prediction
 from handover_sim.promp.track import PhaseTracker, TrackPrediction, TrackState
 
 __all__ = ["ProMP", "LinearPhase", "MultiPhase", "AcceleratingPhase", "GaussianBasis", "Prediction", "OnlinePredictor",

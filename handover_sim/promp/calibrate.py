@@ -231,37 +231,28 @@ import numpy as np
 
 from handover_sim.errors import InvalidInputError, UnknownNameError
 from handover_sim.promp._threads import single_blas_thread
-from handover_sim.promp.gaussian import chol, inv_from_chol, logdet_from_chol, symmetrize
-from handover_sim.promp.heldout import (  # the evaluation; phase_grid .. band_factor re-exported
-    LOG2PI, band_factor, block_idx, kept_moments, lse, phase_grid, posteriors,
-    prefix_log_mse, prior_terms, scatter, shrunk, stats_grid, weight_moments)
+from handover_sim.promp.heldout import (  # the evaluation's numerics, re-exported
+    band_factor, phase_grid, prefix_log_mse, scatter, shrunk, weight_moments)
+from handover_sim.promp.scorer import (  # the held-out score of a candidate; constants re-exported
+    BAND_COVERAGE, MAX_ROWS, PRED_CACHE, PROFILE_DECADES, PRUNE, REFINE_CACHE, HeldOutScorer, NoCompletePrefixError)
 
 __all__ = ["CalibrationWarning", "TooFewDemosError", "NoCompletePrefixError", "phase_grid", "weight_moments",
            "scatter", "shrunk", "prefix_log_mse", "band_factor", "calibrate", "MAX_FOLDS", "N_GRID", "CRITERIA",
-           "EVIDENCE", "REFIT_MULTIPLES", "REFIT_EXTEND"]
+           "EVIDENCE", "REFIT_MULTIPLES", "REFIT_EXTEND", "BAND_COVERAGE", "MAX_ROWS", "PROFILE_DECADES", "PRUNE",
+           "REFINE_CACHE", "PRED_CACHE"]
 
 CRITERIA = ("log", "mean", "split")
 EVIDENCE = ("all", "complete")  # the held-out prefixes scored (`calibrate`'s ``evidence``)
 REFIT_MULTIPLES = (1.0, 3.0, 10.0, 30.0)  # refit noise / calibrated noise, ProMP.fit(calibrate_refit="search")
 REFIT_EXTEND = (100.0, 300.0, 1000.0)  # tried in turn while the best multiple is the largest tried
-BAND_COVERAGE = 0.9545  # P(|x| <= 2 sd) of a Gaussian: the +-2 sd band's nominal coverage  # what the calibration maximises (see the module docstring)
 MAX_FOLDS = 20  # held-out demos evaluated (evenly spaced) when there are more demos
-MAX_ROWS = 100  # scored rows per held-out prefix (evenly spaced over the predicted rows)
 N_GRID = 50  # phase grid points per held-out demo: `ProMP.predict`'s default n_samples (its grid design)
 S_DECADES = np.arange(-7.0, 0.5, 1.0)  # log10 s, noise in units of v_d
 KAPPA_DECADES = np.arange(-6.0, 2.5, 1.0)  # log10 kappa, pseudo-demos
-PROFILE_DECADES = np.arange(-8.0, 4.01, 0.25)  # log10 s of a never-observed target DoF
-PRUNE = 1e-10  # posterior mass of the phase grid left out of the predictive moments
-REFINE_CACHE = 6  # refined phase grids (with their statistics) kept per held-out prefix
-PRED_CACHE = 64  # predictions kept per search, so that a revisited candidate is not recomputed (each is small)
 
 
 class CalibrationWarning(RuntimeWarning):
     """Calibration chose a value at the edge of its search range, or could not run."""
-
-
-class NoCompletePrefixError(InvalidInputError):
-    """``evidence="complete"`` left no held-out prefix to score."""
 
 
 class TooFewDemosError(InvalidInputError):
@@ -370,252 +361,18 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
     t0 = time.perf_counter()
     K = len(demos)
     D = demos[0].shape[1]
-    N = basis.n_basis
     dims = tuple(range(D)) if dims is None else tuple(int(d) for d in dims)
     tdims = tuple(range(D)) if target_dims is None else tuple(sorted({int(d) for d in target_dims}))
     if not tdims or any(not 0 <= d < D for d in tdims):
         raise InvalidInputError(f"calibration target_dims must be DoFs in [0, {D}), got {target_dims!r}")
     # target DoFs never observed: their noise only adds to their predicted variance (eq. 26)
     prof = tuple(d for d in tdims if d not in dims) if (noise_fixed is None or profile_targets) else ()
-    prof_col = [tdims.index(d) for d in prof]
     fr_of = _fractions_of(fractions, K)
-    folds = np.arange(K) if K <= max_folds else np.unique(np.round(np.linspace(0, K - 1, max_folds)).astype(int))
-    oi = block_idx(dims, N)
-    ti = block_idx(tdims, N)
-    nT = len(tdims)
-    obs_cols = [j for j, d in enumerate(tdims) if d in dims]
-    a = alphas[:, 0]
-    sumC = covs.sum(axis=0)
-    data = []
-    n_pred = 0
-    for i in folds:
-        rest = np.delete(np.arange(K), i)
-        skey = (int(i), n_grid, tuple(fr_of[i]), evidence)
-        if setup is not None and skey in setup:  # the phase grids and statistics of an earlier call
-            lw, items, extra, n_i = setup[skey]
-        else:
-            ar = a[rest]
-            a_mean, a_var = float(ar.mean()), float(np.var(ar, ddof=1)) + alpha_floor
-            g, lw = phase_grid(a_mean, a_var, n_grid, a_min=a_min, span=(float(ar.min()), float(ar.max())))
-            lw = lw - lse(lw)  # normalised quadrature weights of p(alpha_j)
-            Y = demos[i]
-            T = Y.shape[0]
-            Psi = basis(phase.z(g, T, dt))  # (G, T, N)
-            items = []
-            n_i = 0
-            for f in fr_of[i]:
-                m = max(1, int(round(f * T)))
-                st = stats_grid(Psi[:, :m], Y[:m, list(dims)])
-                # targets: every observed entry of the target DoFs that is not evidence (rows >= m
-                # of the observed DoFs, all rows of the others), scored on at most MAX_ROWS evenly
-                # spaced rows
-                tgt = ~np.isnan(Y[:, list(tdims)])
-                tgt[:m, obs_cols] = False
-                rows = np.flatnonzero(tgt.any(axis=1))
-                if rows.size > MAX_ROWS:
-                    rows = rows[np.unique(np.round(np.linspace(0, rows.size - 1, MAX_ROWS)).astype(int))]
-                if rows.size == 0 or (evidence == "complete" and np.isnan(Y[:m, list(dims)]).any()):
-                    continue
-                items.append((st, Psi[:, rows], np.where(tgt[rows], Y[rows][:, list(tdims)], 0.0), tgt[rows],
-                              m, rows, {}))
-                n_i += int(tgt[rows].sum())
-            extra = (a_mean, a_var, g[:, 0], Y)
-            if setup is not None:
-                setup[skey] = (lw, items, extra, n_i)
-        if evidence == "complete" and not items:
-            continue  # no prefix of this held-out demo has complete evidence
-        n_pred += n_i
-        if fold_moments is None:
-            mu_i = mus[rest].mean(axis=0)
-            E = mus[rest] - mu_i
-            S_i = symmetrize((E.T @ E + sumC - covs[i]) / (K - 1))
-            tv_i = target_var
-        else:
-            mu_i, S_i, *tv = fold_moments(int(i), rest)
-            tv_i = tv[0] if tv else target_var
-        data.append((mu_i, (S_i, tv_i), lw, items, extra))
-    if not data:
-        raise NoCompletePrefixError("no held-out prefix has complete evidence (every held-out demo has a "
-                                    f"missing entry before each of its observed fractions {fractions!r})")
-    prior_cache: dict = {}
-
-    def priors(kappa):
-        """Per held-out demo under Sigma(kappa): the observed block's precision Lam_o and its
-        covariance's log-determinant, the regression J of the targets' weights on the observed ones,
-        the targets' conditional covariance blocks Sc (nT, N, N), Lam_o mu_o and mu_t - J mu_o."""
-        if kappa not in prior_cache:
-            out = []
-            for mu_i, (S_i, tv_i), *_ in data:
-                Sig = shrunk(S_i, tv_i, K - 1, kappa)
-                Sig_o = Sig[oi]  # the observed rows (oN, D N)
-                Lo = chol(Sig_o[:, oi], what="leave-one-out Sigma_w (observed block)")
-                Lam_o = inv_from_chol(Lo)
-                J = Sig_o[:, ti].T @ Lam_o  # w_t = mu_t + J (w_o - mu_o) + eps (Gaussian conditioning)
-                # the diagonal blocks of the targets' conditional covariance Sig_tt - J Sig_ot
-                blocks = np.stack([Sig[d * N:(d + 1) * N, d * N:(d + 1) * N]
-                                   - J[j * N:(j + 1) * N] @ Sig_o[:, d * N:(d + 1) * N] for j, d in enumerate(tdims)])
-                out.append((Lam_o, float(logdet_from_chol(Lo)), J, symmetrize(blocks), Lam_o @ mu_i[oi],
-                            mu_i[ti] - J @ mu_i[oi]))
-            Lams = np.stack([x[0] for x in out])
-            lds = np.array([x[1] for x in out])
-            prior_cache.clear()  # one kappa at a time in the loops below: keep memory flat
-            prior_cache[kappa] = (out, Lams, lds)
-        return prior_cache[kappa]
-
-    # every held-out prefix (fold, item) in one flat list: their posteriors are factorised in batches
-    flat = [(f_i, j) for f_i, d in enumerate(data) for j in range(len(d[3]))]
-    flat_fold = np.array([f_i for f_i, _ in flat], dtype=int)
-    base = [prior_terms(data[f_i][3][j][0], data[f_i][0][oi]) for f_i, j in flat]
-    base_stack = tuple(np.stack([b[k] for b in base]) for k in range(4)) if base else None  # A, b - A m, r, n
-    refined: list = [{} for _ in flat]  # per prefix: path -> prior_terms of that refined grid
-
-    n_evals = 0
-    pred_cache: dict = {}
-    work: dict = {}  # scratch arrays of the batched factorisations, kept across evaluations
-
-    def predictions(no, kappa):
-        """Per held-out demo and prefix: squared errors e2 and predicted variances A without the
-        target DoFs' noise, (R, nT) each, under the observed DoFs' noise ``no`` and ``kappa``
-        (eq. 19-26). Phase grid points outside 1 - PRUNE of the posterior mass are dropped."""
-        nonlocal n_evals
-        key = (float(kappa), no.tobytes())
-        if key in pred_cache:
-            return pred_cache[key]
-        n_evals += 1
-        pri, Lams, lds = priors(kappa)
-        # round 0 of every prefix on its base grid in one batch, then the prefixes whose posterior
-        # is not resolved again on a finer grid, in one batch per round
-        state = [None] * len(flat)  # (keep, w, L^T at keep, terms, Pr) of the final round
-        active = list(range(len(flat)))
-        grids = [(data[f_i][4][2], data[f_i][2], (), data[f_i][3][j][0], data[f_i][3][j][1], base[q])
-                 for q, (f_i, j) in enumerate(flat)]
-        for rnd in range(grid_rounds + 1):
-            if not active:
-                break
-            if rnd == 0:
-                A_, bm_, r_, n_ = base_stack
-            else:
-                A_, bm_, r_, n_ = (np.stack([grids[q][5][k] for q in active]) for k in range(4))
-            fa = flat_fold[active]
-            kept = {}
-
-            def select(row, ll_row):
-                """The prefix's posterior weights and kept grid points (eq. 19); the factors at
-                those points if this is its final round."""
-                lw = grids[active[row]][1]
-                lwp = ll_row + lw
-                w = np.exp(lwp - lse(lwp))  # eq. (19)
-                order = np.argsort(-w, kind="stable")
-                keep = order[:int(np.searchsorted(np.cumsum(w[order]), 1.0 - PRUNE)) + 1]
-                kept[row] = (w, keep)
-                return keep if rnd == grid_rounds or keep.size >= 3 else None
-
-            _, L = posteriors(Lams[fa], lds[fa], A_, bm_, r_, n_, no, work, select=select)
-            nxt = []
-            for row, q in enumerate(active):
-                f_i, j = flat[q]
-                grid, lw, path, st, Pr, terms = grids[q]
-                w, keep = kept[row]
-                if L[row] is not None:  # the final round of this prefix
-                    state[q] = (keep, w, L[row], terms, Pr)
-                    continue
-                # the posterior is not resolved: integrate again, finer. The new grid depends
-                # only on the kept points' index range, so its statistics are cached by that path
-                a_mean, a_var, _, Y = data[f_i][4]
-                m, rows, rcache = data[f_i][3][j][4], data[f_i][3][j][5], data[f_i][3][j][6]
-                path = path + ((int(keep.min()), int(keep.max())),)
-                entry = rcache.get(path)
-                if entry is None:
-                    h = grid[1] - grid[0]
-                    lo = max(float(grid[keep].min() - h), a_min)
-                    hi = max(float(grid[keep].max() + h), lo * (1 + 1e-9))
-                    gr = np.linspace(lo, hi, n_grid)
-                    lwr = -0.5 * (gr - a_mean) ** 2 / a_var
-                    z = phase.z(gr[:, None], Y.shape[0], dt)
-                    entry = (gr, lwr - lse(lwr), stats_grid(basis(z[:, :m]), Y[:m, list(dims)]),
-                             basis(z[:, rows]))
-                    if REFINE_CACHE > 0:
-                        while len(rcache) >= REFINE_CACHE:
-                            rcache.pop(next(iter(rcache)))
-                        rcache[path] = entry
-                rc = refined[q]
-                terms = rc.get(path)
-                if terms is None:
-                    terms = prior_terms(entry[2], data[f_i][0][oi])
-                    while REFINE_CACHE > 0 and len(rc) >= REFINE_CACHE:
-                        rc.pop(next(iter(rc)))
-                    rc[path] = terms
-                grids[q] = (entry[0], entry[1], path, entry[2], entry[3], terms)
-                nxt.append(q)
-            active = nxt
-        out = [[] for _ in data]
-        for q, (f_i, j) in enumerate(flat):
-            keep, w, L, terms, P = state[q]
-            _, J, Sc, h0, mt = pri[f_i][1:]
-            Yr, tg = data[f_i][3][j][2], data[f_i][3][j][3]
-            wk = w[keep] / w[keep].sum()
-            P = P[keep]  # (g, R, N)
-            g = keep.size
-            # J m and J C J^T at the kept grid points, with m the posterior mean of the weights (eq.
-            # 13) and C = P^-1 their posterior covariance (eq. 12), P = L L^T: with Z = L^-1 J^T,
-            # J m = J P^-1 h = Z^T L^-1 h and J C J^T = Z^T Z
-            Jm, Z = kept_moments(L, keep, h0, terms[4], no, J)  # L: the factors' transposes at keep
-            mw = (mt + Jm).reshape(g, nT, N)  # conditional mean of the targets' weights
-            means = np.matmul(P, np.swapaxes(mw, 1, 2))  # (g, R, nT), eq. (25)
-            Zd = Z.reshape(g, nT, N, -1)  # (g, nT, N, oN): the rows of Z^T per target DoF
-            Cd = np.matmul(Zd, np.swapaxes(Zd, 2, 3)) + Sc  # J C J^T per target DoF (g, nT, N, N)
-            var0 = np.einsum("grn,gdrn->grd", P, np.matmul(P[:, None], Cd))  # eq. (26)
-            mean = np.einsum("g,grd->rd", wk, means)  # eq. (23)
-            A = np.einsum("g,grd->rd", wk, np.maximum(var0, 0.0) + (means - mean) ** 2)  # eq. (24)
-            out[f_i].append(((Yr - mean) ** 2, A, tg))
-        if len(pred_cache) >= PRED_CACHE:
-            pred_cache.pop(next(iter(pred_cache)))
-        pred_cache[key] = out
-        return out
-
-    def per_fold(pred, nt):
-        """Gaussian log score of the held-out entries per held-out demo, target noise nt (nT,)."""
-        tot = np.zeros(len(data))
-        for f_i, res in enumerate(pred):
-            for e2, A, tg in res:
-                v = A + nt
-                tot[f_i] += float(np.sum(np.where(tg, -0.5 * (LOG2PI + np.log(v) + e2 / v), 0.0)))
-        return tot / max(n_pred, 1) * len(data)  # mean over folds = the score per predicted value
-
-    v_t = np.asarray(target_var, dtype=float)[list(tdims)]
-
-    def per_fold_mean(pred):
-        return prefix_log_mse(pred, v_t, n_pred)
-
-    v = np.asarray(target_var, dtype=float)
-    prof_ls = {}
-
-    def profile(pred):
-        """log10 s_d of each never-observed target DoF, on its own entries: the best of
-        PROFILE_DECADES by the log score; under ``criterion="mean"`` the smallest whose +-2 sd band
-        holds at least BAND_COVERAGE of them."""
-        out = {}
-        flat_pred = [x for res in pred for x in res]
-        for d, j in zip(prof, prof_col):
-            nc = v[d] * 10.0 ** PROFILE_DECADES
-            # the DoF's scored entries of every held-out prefix, in one array
-            a = np.concatenate([A[:, j][tg[:, j]] for _, A, tg in flat_pred])
-            e = np.concatenate([e2[:, j][tg[:, j]] for e2, _, tg in flat_pred])
-            vv = a[None, :] + nc[:, None]
-            if criterion == "mean":
-                held = np.mean(e[None, :] <= 4.0 * vv, axis=1)  # rises with the noise
-                ok = np.flatnonzero(held >= BAND_COVERAGE)
-                out[d] = float(PROFILE_DECADES[int(ok[0]) if ok.size else -1])
-                continue
-            tot = -0.5 * np.sum(np.log(vv) + e[None, :] / vv, axis=1)
-            out[d] = float(PROFILE_DECADES[int(np.argmax(tot))])
-        return out
-
-    def coverage(pred, nt, scale=1.0):
-        """Share of the held-out target entries inside the predicted +-2 sd band, target noise nt,
-        predicted variance times ``scale`` (nT,)."""
-        inside = sum(float(np.sum((e2 <= 4.0 * scale * (A + nt)) & tg)) for res in pred for e2, A, tg in res)
-        return inside / max(n_pred, 1)
+    scorer = HeldOutScorer(demos, dt, basis, phase, mus, covs, target_var, alphas, alpha_floor=alpha_floor,
+                           a_min=a_min, dims=dims, tdims=tdims, fr_of=fr_of, prof=prof, n_grid=n_grid,
+                           max_folds=max_folds, grid_rounds=grid_rounds, fold_moments=fold_moments, setup=setup,
+                           evidence=evidence, fractions=fractions, criterion=criterion)
+    obs_cols, nT, v = scorer.obs_cols, scorer.nT, scorer.v
 
     def band_scale(pred, nt):
         """`band_factor` of the observed target DoFs; 1 when no searched value was chosen by the
@@ -627,22 +384,6 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
     def noise_of(ls, fac):
         noise = noise_fixed.copy() if noise_fixed is not None else v * 10.0 ** (ls + fac)
         return noise
-
-    def score(noise, kappa, crit):
-        """Per held-out demo, the criterion ``crit`` ("log": the Gaussian log score of the held-out
-        entries under the predictions, eq. 19-26; "mean": `prefix_log_mse`); the never-observed
-        target DoFs' noise is profiled (returned in prof_ls)."""
-        no = np.ascontiguousarray(noise[list(dims)])
-        pred = predictions(no, kappa)
-        noise = noise.copy()
-        if prof:
-            pl = profile(pred)
-            for d, l in pl.items():
-                noise[d] = v[d] * 10.0 ** l
-            prof_ls[(float(kappa), no.tobytes())] = pl
-        if crit == "mean":
-            return per_fold_mean(pred), noise
-        return per_fold(pred, noise[list(tdims)]), noise
 
     best = None
     results = {}
@@ -680,7 +421,7 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
                 best = (val, ls, lk, fac.copy(), key, best_noise[key])
             return val
         kappa = kappa_fixed if kappa_fixed is not None else 10.0 ** lk
-        per, noise = score(noise_of(ls, fac), kappa, cur)
+        per, noise = scorer.score(noise_of(ls, fac), kappa, cur)
         val = float(np.mean(per))
         if not np.isfinite(val):
             val = -np.inf
@@ -807,18 +548,18 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
         warnings.warn("calibration chose a value at the edge of its search range: " + "; ".join(edge)
                       + f" (noise_var {np.array2string(noise, precision=3)}, kappa {kappa:.3g})",
                       CalibrationWarning, stacklevel=3)
-    pred = predictions(np.ascontiguousarray(noise[list(dims)]), kappa)
-    log_score = float(val) if cur == "log" else float(np.mean(per_fold(pred, noise[list(tdims)])))
+    pred = scorer.predictions(np.ascontiguousarray(noise[list(dims)]), kappa)
+    log_score = float(val) if cur == "log" else float(np.mean(scorer.per_fold(pred, noise[list(tdims)])))
     scale = band_scale(pred, noise[list(tdims)])
     col_scale = np.ones(nT)
     col_scale[obs_cols] = scale
-    band = coverage(pred, noise[list(tdims)], col_scale)
+    band = scorer.coverage(pred, noise[list(tdims)], col_scale)
     return {"noise_var": noise, "prior_strength": kappa, "score": float(val), "log_score": log_score,
             "score_per_fold": [float(x) for x in folds_of[best[4]]], "score_criterion": cur, "coverage": band,
             "band_scale": scale,
             "band_dims": [tdims[j] for j in obs_cols] if scale != 1.0 else [],
-            "criterion": criterion, "n_evals": n_evals,
-            "seconds": time.perf_counter() - t0, "folds": [int(i) for i in folds],
+            "criterion": criterion, "n_evals": scorer.n_evals,
+            "seconds": time.perf_counter() - t0, "folds": [int(i) for i in scorer.folds],
             "fractions": [list(f) for f in fr_of] if len(set(fr_of)) > 1 else list(fr_of[0]),
             "dims": list(dims), "target_dims": list(tdims), "profiled_dims": list(prof),
             "log10_s": float(ls) if search_s else None,

@@ -2,9 +2,9 @@
 quadrature, the sufficient statistics of held-out prefixes, the factorised phase posteriors and
 predictive moments of eq. (19)-(26), and the scores of held-out predictions.
 
-`calibrate` searches the observation model of inference (noise, prior strength); everything it
-evaluates for one candidate lives here. Numbers and equations: the module docstring of
-`handover_sim.promp.calibrate`.
+`calibrate` searches the observation model of inference (noise, prior strength); `scorer.HeldOutScorer`
+holds the held-out demos and scores a candidate with the numerics here. Numbers and equations: the
+module docstring of `handover_sim.promp.calibrate`.
 """
 
 from __future__ import annotations

@@ -32,8 +32,9 @@ from handover_sim.promp.gaussian import (
     as_rng, chol, inv_from_chol, logdet_from_chol, logsumexp, symmetrize)
 
 __all__ = ["DemoStats", "demo_stats", "fit_lstsq", "init_from_lstsq", "em_single", "em_multi",
-           "e_step", "EMResult"]
+           "e_step", "EMResult", "EM_KAPPA"]
 
+EM_KAPPA = 1.0  # the EM's prior strength kappa when the model's cov_prior is not given
 LOG2PI = float(np.log(2.0 * np.pi))
 
 

@@ -2,33 +2,28 @@
 
 from __future__ import annotations
 
-import json
-import os
 import warnings
-import zipfile
 
 import numpy as np
 
-from handover_sim._io import atomic_path
 from handover_sim.errors import (
-    FileFormatError, InvalidInputError, NotFittedError, PhaseModelError, ShapeError, UnknownNameError)
+    InvalidInputError, NotFittedError, PhaseModelError, ShapeError, UnknownNameError)
 from handover_sim.promp import calibrate as calib
-from handover_sim.promp import learn, observation
+from handover_sim.promp import learn, observation, store
 from handover_sim.promp._threads import single_blas_thread
 from handover_sim.promp.basis import GaussianBasis
 from handover_sim.promp.gaussian import as_rng, mvn_logpdf, sample_mvn, symmetrize
-from handover_sim.promp.infer import Conditioner, OnlinePredictor, Prediction, check_dims
+from handover_sim.promp.infer import OnlinePredictor
 from handover_sim.promp.observation import PRIOR_SPREAD_WARN, PriorSpreadWarning, prior_spread
-from handover_sim.promp.phase import LinearPhase, MultiPhase, phase_from_dict
+from handover_sim.promp.phase import LinearPhase, MultiPhase
+from handover_sim.promp.posterior import Conditioner, Prediction, check_dims
+from handover_sim.promp.store import FILE_FORMAT, FILE_VERSION
 
 __all__ = ["ProMP", "FILE_FORMAT", "FILE_VERSION", "PriorSpreadWarning", "PRIOR_SPREAD_WARN"]
 
-FILE_FORMAT = "handover_sim.promp.ProMP"
-FILE_VERSION = 2  # 2: the calibrated observation model of inference; version 1 files still load
 _METHODS = ("em", "lstsq")
 _PROPOSALS = ("constrained", "posterior", "prior")
 _SAMPLINGS = ("auto", "grid", "prior")
-_EM_KAPPA = 1.0  # the EM's prior strength when cov_prior is not given
 def _check_noise_var(noise_var, n_dofs: int) -> np.ndarray:
     """Per-DoF noise variances as a new (D,) array (a scalar is broadcast); finite and > 0."""
     nv = np.asarray(noise_var, dtype=float)
@@ -163,7 +158,7 @@ class ProMP:
         if noise_var is not None:
             noise_var = _check_noise_var(noise_var, self.n_dofs)
         self.noise_var = noise_var
-        for name, v in (("cov_prior", _EM_KAPPA if cov_prior is None else cov_prior),
+        for name, v in (("cov_prior", learn.EM_KAPPA if cov_prior is None else cov_prior),
                         ("noise_floor", noise_floor), ("ridge", ridge),
                         ("alpha_init_spread", alpha_init_spread)):
             if not isinstance(v, (int, float, np.integer, np.floating)) or not np.isfinite(v) or v < 0:
@@ -402,7 +397,7 @@ class ProMP:
             W = learn.fit_lstsq(stats, ridge=self.ridge)
         else:
             W = learn.init_from_lstsq(stats, ridge=self.ridge)
-        kappa_em = _EM_KAPPA if self.cov_prior is None else self.cov_prior
+        kappa_em = learn.EM_KAPPA if self.cov_prior is None else self.cov_prior
         mu0, Sigma0, target = learn.gaussian_from_weights(W, D, kappa=kappa_em)
         if kappa_em == 0:
             target = np.maximum(np.diag(Sigma0).reshape(D, N).mean(axis=1), 1e-12)
@@ -667,115 +662,14 @@ class ProMP:
                           return_var=return_var, steps=steps)
 
     # ------------------------------------------------------------------------------------------
-    _ARRAYS = ("mu_w_", "Sigma_w_", "noise_var_", "mu_alpha_", "Sigma_alpha_", "alphas_", "durations_",
-               "cov_prior_target_")
-    _ARRAYS_V2 = ("predict_noise_var_", "Sigma_w_predict_", "mu_w_predict_")
-
     def save(self, path) -> None:
-        """Write the model to an .npz file (atomic: temporary name, then rename)."""
-        self._require_fitted()
-        config = {
-            "n_dofs": self.n_dofs, "n_basis": self.n_basis, "basis_width": self.basis_width,
-            "phase": self.phase_.to_dict(),
-            "noise_var": None if self.noise_var is None else [float(v) for v in self.noise_var],
-            "cov_prior": self.cov_prior, "noise_floor": self.noise_floor, "ridge": self.ridge,
-            "n_phase_samples": self.n_phase_samples, "alpha_init_spread": self.alpha_init_spread,
-            "phase_proposal": self.phase_proposal, "phase_proposal_scale": self.phase_proposal_scale,
-            "phase_sampling": self.phase_sampling,
-        }
-        fitted = {"log_likelihood_history_": self.log_likelihood_history_,
-                  "data_log_likelihood_history_": self.data_log_likelihood_history_,
-                  "n_iter_": self.n_iter_, "converged_": self.converged_, "dt_": self.dt_,
-                  "method_": self.method_, "cov_prior_": self.cov_prior_,
-                  "prior_strength_": self.prior_strength_, "phase_sampling_": self.phase_sampling_,
-                  "calibration_": self.calibration_}
-        arrays = {k: getattr(self, k) for k in self._ARRAYS + self._ARRAYS_V2}
-        arrays["predict_var_scale_"] = self.predict_var_scale_
-        if self.weight_scatter_ is not None:
-            arrays["weight_scatter_"] = self.weight_scatter_
-        with atomic_path(path) as tmp, open(tmp, "wb") as f:
-            np.savez(f, format=np.array(FILE_FORMAT), version=np.array(FILE_VERSION),
-                     config=np.array(json.dumps(config)), fitted=np.array(json.dumps(fitted)),
-                     **arrays)
+        """Write the model to an .npz file (atomic: temporary name, then rename); `promp.store`."""
+        store.save(self, path)
 
     @classmethod
     def load(cls, path) -> "ProMP":
         """Read a model written by `save`; a corrupt or foreign file raises FileFormatError."""
-        path = os.fspath(path)
-        if not os.path.isfile(path):
-            raise FileFormatError(f"no ProMP file at {path!r}")
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                data = {k: z[k] for k in z.files}
-        except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as e:
-            raise FileFormatError(f"{path!r} is not a readable .npz file ({e})") from None
-        if "format" not in data or str(data["format"]) != FILE_FORMAT:
-            raise FileFormatError(f"{path!r} is not a ProMP file (expected format {FILE_FORMAT!r}, "
-                                  f"got {str(data['format']) if 'format' in data else 'none'!r})")
-        version = int(data["version"]) if "version" in data else -1
-        if version not in (1, FILE_VERSION):
-            raise FileFormatError(f"{path!r} has ProMP file version {version}; this code reads 1 and {FILE_VERSION}")
-        need = cls._ARRAYS + (cls._ARRAYS_V2[:2] if version >= 2 else ())
-        missing = [k for k in ("config", "fitted", *need) if k not in data]
-        if missing:
-            raise FileFormatError(f"{path!r} lacks entries {missing}")
-        try:
-            cfg = json.loads(str(data["config"]))
-            fit = json.loads(str(data["fitted"]))
-            m = cls(cfg["n_dofs"], n_basis=cfg["n_basis"], phase=phase_from_dict(cfg["phase"]),
-                    basis_width=cfg["basis_width"], noise_var=cfg["noise_var"],
-                    cov_prior=cfg["cov_prior"], noise_floor=cfg["noise_floor"], ridge=cfg["ridge"],
-                    n_phase_samples=cfg["n_phase_samples"], alpha_init_spread=cfg["alpha_init_spread"],
-                    phase_proposal=cfg["phase_proposal"], phase_proposal_scale=cfg["phase_proposal_scale"],
-                    phase_sampling=cfg.get("phase_sampling", "auto"))
-            D, N = m.n_dofs, m.n_basis
-            P = m.phase_.n_params
-            shapes = {"mu_w_": (D * N,), "Sigma_w_": (D * N, D * N), "noise_var_": (D,),
-                      "mu_alpha_": (P,), "Sigma_alpha_": (P, P), "cov_prior_target_": (D,),
-                      "predict_noise_var_": (D,), "Sigma_w_predict_": (D * N, D * N),
-                      "weight_scatter_": (D * N, D * N), "mu_w_predict_": (D * N,), "predict_var_scale_": (D,)}
-            opt = tuple(k for k in ("weight_scatter_", "mu_w_predict_", "predict_var_scale_")
-                        if version >= 2 and k in data)
-            for k in need + opt:
-                a = np.asarray(data[k], dtype=float)
-                if k in shapes and a.shape != shapes[k]:
-                    raise FileFormatError(f"{path!r}: {k} has shape {a.shape}, expected {shapes[k]}")
-                if not np.all(np.isfinite(a)):
-                    raise FileFormatError(f"{path!r}: {k} has non-finite entries")
-                setattr(m, k, a)
-            m.log_likelihood_history_ = [float(v) for v in fit["log_likelihood_history_"]]
-            m.data_log_likelihood_history_ = [float(v) for v in fit["data_log_likelihood_history_"]]
-            m.n_iter_ = int(fit["n_iter_"])
-            m.converged_ = bool(fit["converged_"])
-            m.dt_ = float(fit["dt_"])
-            m.method_ = str(fit["method_"])
-            if version == 1:  # written before calibration: inference used the EM's values
-                m.predict_noise_var_ = m.noise_var_.copy()
-                m.Sigma_w_predict_ = m.Sigma_w_
-                m.cov_prior_ = _EM_KAPPA if m.cov_prior is None else m.cov_prior
-                m.prior_strength_ = None
-                m.phase_sampling_ = "prior" if m.phase_sampling == "auto" else m.phase_sampling
-                m.calibration_ = None
-            else:
-                m.cov_prior_ = float(fit["cov_prior_"])
-                m.prior_strength_ = None if fit["prior_strength_"] is None else float(fit["prior_strength_"])
-                m.phase_sampling_ = str(fit["phase_sampling_"])
-                if m.phase_sampling_ not in ("grid", "prior"):
-                    raise FileFormatError(f"{path!r}: phase_sampling_ {m.phase_sampling_!r} is not grid or prior")
-                m.calibration_ = fit["calibration_"]
-            if "weight_scatter_" not in opt:
-                m.weight_scatter_ = None
-            if "mu_w_predict_" not in opt:  # version 1, or 2 before the refit under the calibrated noise
-                m.mu_w_predict_ = m.mu_w_
-            if "predict_var_scale_" not in opt:  # written before the band's calibration existed
-                m.predict_var_scale_ = np.ones(D)
-            elif np.any(m.predict_var_scale_ <= 0):
-                raise FileFormatError(f"{path!r}: predict_var_scale_ must be > 0, got {m.predict_var_scale_}")
-        except FileFormatError:
-            raise
-        except (KeyError, TypeError, ValueError, json.JSONDecodeError) as e:
-            raise FileFormatError(f"{path!r} has a malformed ProMP record ({type(e).__name__}: {e})") from None
-        return m
+        return store.load(cls, path)
 
     def __repr__(self) -> str:
         state = "fitted" if self.is_fitted else "unfitted"

@@ -15,7 +15,7 @@ import numpy as np
 
 from handover_sim.promp import calibrate as calib
 from handover_sim.promp import learn
-from handover_sim.promp.infer import check_dims
+from handover_sim.promp.posterior import check_dims
 from handover_sim.promp.phase import LinearPhase
 
 __all__ = ["fold_moments", "fit_observation_model", "prior_spread", "PriorSpreadWarning", "PRIOR_SPREAD_WARN",
