@@ -23,6 +23,7 @@ __all__ = [
     "PhysicsError",
     "UnreachableError",
     "PhaseModelError",
+    "ModelElementError",
 ]
 
 
@@ -87,3 +88,22 @@ class UnreachableError(HandoverSimError, ValueError):
 
 class PhaseModelError(InvalidInputError):
     """A phase model cannot be integrated (non-finite or unusable phase parameters)."""
+
+
+class ModelElementError(HandoverSimError, KeyError):
+    """The MJCF lacks an element the scene needs (or has it in an unusable form); raised by `handover_sim.sim`.
+
+    Attributes
+    ----------
+    kind : str
+        The element's kind ("joint", "body", "frame", ...).
+    name : str
+        The element's name.
+    """
+
+    def __init__(self, kind: str, name: str, problem: str = "is missing"):
+        super().__init__(kind, name, problem)
+        self.kind, self.name, self.problem = kind, name, problem
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return f"MJCF {self.kind} {self.name!r} {self.problem}"

@@ -9,7 +9,7 @@ import numpy as np
 from handover_sim.errors import (
     InvalidInputError, NotFittedError, PhaseModelError, ShapeError, UnknownNameError)
 from handover_sim.promp import calibrate as calib
-from handover_sim.promp import learn, observation, store
+from handover_sim.promp import learn, learn_phase, observation, store
 from handover_sim.promp._threads import single_blas_thread
 from handover_sim.promp.basis import GaussianBasis
 from handover_sim.promp.gaussian import as_rng, mvn_logpdf, sample_mvn, symmetrize
@@ -98,9 +98,9 @@ class ProMP:
         MultiPhase EM with the "posterior" or "prior" proposal: initial Sigma_alpha = sample
         covariance of the demos' constant rates plus (alpha_init_spread * mean rate)^2 I (default
         0.3), so that the samples explore. Not used by "constrained", which starts from
-        registered phases (`learn.register_phases`) and their sample covariance.
+        registered phases (`learn_phase.register_phases`) and their sample covariance.
     phase_proposal : "constrained", "posterior" or "prior"
-        MultiPhase EM sampling (see `learn.em_multi`): "prior" is the paper's (every demo weighs the
+        MultiPhase EM sampling (see `learn_phase.em_multi`): "prior" is the paper's (every demo weighs the
         same S draws from N(mu_alpha, Sigma_alpha)); "posterior" draws each demo's samples around
         its current E[alpha | D_i] and importance-weights them; "constrained" (default) starts
         from phases registered to the mean shape, keeps every demo's alpha on its end hyperplane
@@ -385,7 +385,7 @@ class ProMP:
         registered = (method == "em" and isinstance(phase, MultiPhase)
                       and self.phase_proposal == "constrained")
         if registered:  # start the MultiPhase EM from phases registered to the mean shape
-            alphas = learn.register_phases(Ys, dt, self.basis_, phase, alphas, ridge=self.ridge)
+            alphas = learn_phase.register_phases(Ys, dt, self.basis_, phase, alphas, ridge=self.ridge)
         stats = [learn.demo_stats(self.basis_(phase.z(a, Y.shape[0], dt)[0]), Y)
                  for a, Y in zip(alphas, Ys)]
         allv = np.concatenate([Y for Y in Ys])
@@ -417,7 +417,7 @@ class ProMP:
         else:
             spread = 0.0 if registered else self.alpha_init_spread  # registered alphas carry their spread
             Sigma_a0 = Sigma_a + (spread * np.mean(np.abs(mu_a))) ** 2 * np.eye(mu_a.shape[0])
-            res = learn.em_multi(Ys, dt, self.basis_, phase, mu0, Sigma0, noise0, mu_a, Sigma_a0,
+            res = learn_phase.em_multi(Ys, dt, self.basis_, phase, mu0, Sigma0, noise0, mu_a, Sigma_a0,
                                  target_var=target, kappa=kappa_em, noise_fixed=fixed,
                                  noise_floor=floor, max_iter=int(max_iter), tol=tol,
                                  n_phase_samples=self.n_phase_samples, rng=rng, alpha_var_floor=a_floor,

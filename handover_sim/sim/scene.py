@@ -18,19 +18,20 @@ Physics: ``timestep`` 0.002 s, ``implicitfast`` integrator, elliptic friction co
 from __future__ import annotations
 
 import math
-import xml.etree.ElementTree as ET
 from pathlib import Path
-from typing import NamedTuple
 
 import mujoco
 import numpy as np
-from dm_control import mjcf
 
 from handover_sim._fast import as_slice as _as_slice
 from handover_sim._fast import clip
-from handover_sim.errors import HandoverSimError, InvalidInputError, PhysicsError, UnknownNameError
+from handover_sim.errors import InvalidInputError, ModelElementError, PhysicsError, UnknownNameError
 from handover_sim.geometry import check_vector
+from handover_sim.sim.body import WRIST_START, HumanPose, human_pose
+from handover_sim.sim.compose import build_model_xml, cached_model_xml
 from handover_sim.sim.human import HANDOVER_BOX
+from handover_sim.sim.layout import (  # the scene's numbers, re-exported
+    ARM_JOINTS, ASSETS_DIR, CONTROL_DT, CUP_OFFSET_IN_WRIST, GRASP_SEED_Q, HOME_Q, ROBOT_BASE_WORLD, Pose)
 
 __all__ = [
     "ASSETS_DIR",
@@ -50,45 +51,6 @@ __all__ = [
     "HandoverScene",
 ]
 
-#: Directory of the MJCF files.
-ASSETS_DIR = Path(__file__).resolve().parent / "assets"
-
-#: Arm joint names as in ``assets/iiwa14.xml`` (compiled names carry the prefix ``iiwa14/``).
-ARM_JOINTS: tuple[str, ...] = tuple(f"joint{i}" for i in range(1, 8))
-
-#: The ``home`` configuration (rad), from ``specs/arm.md``.
-HOME_Q = np.array([0.0, 0.785398, 0.0, -1.5708, 0.0, 0.0, 0.0])
-HOME_Q.setflags(write=False)
-
-#: A configuration with the grasp site in the grasp orientation (approach +x, jaws along y),
-#: at about (0.82, 0, 1.12) world: a good IK seed for handover places.
-GRASP_SEED_Q = np.array([0.0, 0.785398, 0.0, -1.5708, 0.0, -0.785398, 0.0])
-GRASP_SEED_Q.setflags(write=False)
-
-#: Robot base frame in the world (m).
-ROBOT_BASE_WORLD = np.array([0.0, 0.0, 0.75])
-ROBOT_BASE_WORLD.setflags(write=False)
-
-
-
-class ModelElementError(HandoverSimError, KeyError):
-    """The MJCF lacks an element the scene needs (or has it in an unusable form).
-
-    Attributes
-    ----------
-    kind : str
-        The element's kind ("joint", "body", "frame", ...).
-    name : str
-        The element's name.
-    """
-
-    def __init__(self, kind: str, name: str, problem: str = "is missing"):
-        super().__init__(kind, name, problem)
-        self.kind, self.name, self.problem = kind, name, problem
-
-    def __str__(self) -> str:  # KeyError would quote the message
-        return f"MJCF {self.kind} {self.name!r} {self.problem}"
-
 
 def _finite_vector(x, n: int, name: str) -> np.ndarray:
     """:func:`check_vector` (a float copy of shape (n,), finite), with one finiteness test for
@@ -99,47 +61,6 @@ def _finite_vector(x, n: int, name: str) -> np.ndarray:
     return check_vector(x, n, name)
 
 
-def _human_body(name: str) -> ET.Element:
-    body = ET.parse(ASSETS_DIR / "human.xml").getroot().find(f".//body[@name='{name}']")
-    if body is None:
-        raise ModelElementError("body", f"human/{name}")
-    return body
-
-
-def _capsule_length(body: str) -> float:
-    """Length (m) between the end points of the first capsule of a body of human.xml."""
-    geom = _human_body(body).find("geom[@type='capsule']")
-    if geom is None or geom.get("fromto") is None:
-        raise ModelElementError("geom", f"human/{body} capsule", "is missing or has no fromto")
-    a = np.array(geom.get("fromto").split(), dtype=float)
-    return float(np.linalg.norm(a[3:] - a[:3]))
-
-
-#: The human's wrist at reset (world, m): the wrist body's position in human.xml. (Scripted
-#: motions start elsewhere, :data:`handover_sim.sim.human.DEFAULT_START`; an episode moves the wrist
-#: to its motion's start.)
-WRIST_START = np.array(_human_body("wrist").get("pos").split(), dtype=float)
-WRIST_START.setflags(write=False)
-
-#: Control period (s).
-CONTROL_DT = 0.01
-
-# Offset of the cup's centre (and of its grasp site) from the wrist, in the wrist frame (which is
-# aligned with the world): the hand grips the cup on its +x side, the robot comes from -x.
-_CUP_POS_IN_WRIST = np.array([-0.105, 0.0, 0.0])
-# cup_grasp frame in the cup frame: x = down, y = +y (finger travel), z = +x (approach), see cup.xml.
-_CUP_GRASP_MAT_IN_CUP = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]]).T
-
-# The human (human.xml): right shoulder in the torso frame, limb lengths, reach policy.
-_SHOULDER_IN_TORSO = np.array([0.0, 0.2, 1.40])
-_UPPER_ARM = _capsule_length("upper_arm")  # m, from human.xml
-_FOREARM = _capsule_length("forearm")
-_TORSO_Y_OFFSET = -0.25  # torso y = wrist y - 0.25 (shoulder 5 cm inside the wrist)
-_REACH_TARGET = 0.50  # preferred shoulder-wrist distance (m); the torso steps to keep it
-_REACH_MAX = 0.55  # beyond this the person crouches (torso lowered)
-_TORSO_MIN_AHEAD = 0.25  # the torso stays at least this far behind the wrist in x (m)
-_ELBOW_POLE = np.array([0.0, 0.4, -1.0]) / np.linalg.norm([0.0, 0.4, -1.0])  # elbow down and out
-
 _SITE_ALIASES = {
     "flange": "iiwa14/flange",
     "grasp": "iiwa14/gripper/grasp",
@@ -147,208 +68,6 @@ _SITE_ALIASES = {
     "cup": "cup/cup",
     "wrist": "human/wrist",
 }
-
-
-class Pose(NamedTuple):
-    """A rigid pose: position (3,) in m and rotation matrix (3, 3) (columns = frame axes)."""
-
-    pos: np.ndarray
-    mat: np.ndarray
-
-    @property
-    def quat(self) -> np.ndarray:
-        """(4,) unit quaternion w, x, y, z of :attr:`mat`."""
-        q = np.zeros(4)
-        mujoco.mju_mat2Quat(q, np.ascontiguousarray(self.mat).ravel())
-        return q
-
-    def apply(self, p: np.ndarray) -> np.ndarray:
-        """Transform points (..., 3) from this frame to the parent frame."""
-        return np.asarray(p) @ self.mat.T + self.pos
-
-
-def _frozen(a: np.ndarray) -> np.ndarray:
-    a = np.array(a, dtype=float)
-    a.setflags(write=False)
-    return a
-
-
-#: Pose of ``cup_grasp`` (and of the cup's centre) in the wrist frame while the hand holds the cup.
-CUP_OFFSET_IN_WRIST = Pose(_frozen(_CUP_POS_IN_WRIST), _frozen(_CUP_GRASP_MAT_IN_CUP))
-
-
-class HumanPose(NamedTuple):
-    """Positions (world, m) and quaternions (w x y z) of the human's mocap bodies for one wrist point."""
-
-    torso_pos: np.ndarray
-    shoulder: np.ndarray
-    elbow: np.ndarray
-    wrist: np.ndarray
-    upper_arm_pos: np.ndarray
-    upper_arm_quat: np.ndarray
-    forearm_pos: np.ndarray
-    forearm_quat: np.ndarray
-
-
-def _quat_z_to(v: np.ndarray) -> np.ndarray:
-    q = np.zeros(4)
-    mujoco.mju_quatZ2Vec(q, np.asarray(v, dtype=float))
-    return q
-
-
-def human_pose(p_wrist_world: np.ndarray) -> HumanPose:
-    """Place the person for a wrist position: torso steps, then a 2-link arm solution.
-
-    The torso keeps its y at ``wrist_y - 0.25`` and stands behind the wrist (+x) so that the
-    shoulder-wrist distance is 0.50 m where possible (at least 0.25 m ahead in x); if that is
-    still too far (a low wrist) the torso is lowered. The elbow is solved by the law of cosines
-    (upper arm 0.30 m, forearm 0.27 m) in the plane that contains the pole direction (down and
-    to the person's right).
-
-    Parameters
-    ----------
-    p_wrist_world : array (3,)
-        Wrist position (world, m).
-
-    Returns
-    -------
-    HumanPose
-    """
-    w = check_vector(p_wrist_world, 3, "p_wrist_world")
-    sh_h = _SHOULDER_IN_TORSO[2]
-    dy = -_TORSO_Y_OFFSET - _SHOULDER_IN_TORSO[1]  # wrist y - shoulder y
-    dz = sh_h - w[2]
-    h2 = _REACH_TARGET**2 - dz**2 - dy**2
-    h = max(np.sqrt(h2) if h2 > 0 else 0.0, _TORSO_MIN_AHEAD)
-    # crouch if the shoulder is still out of comfortable reach
-    drop = 0.0
-    v2 = _REACH_MAX**2 - h**2 - dy**2
-    if dz > 0 and dz**2 > v2:
-        drop = dz - np.sqrt(max(v2, 0.0))
-    torso = np.array([w[0] + h, w[1] + _TORSO_Y_OFFSET, -drop])
-    s = torso + _SHOULDER_IN_TORSO
-    sw = w - s
-    d = float(np.linalg.norm(sw))
-    u = sw / d
-    a, b = _UPPER_ARM, _FOREARM
-    d_c = min(max(d, abs(a - b) + 1e-6), a + b - 1e-6)
-    x = (a * a - b * b + d_c * d_c) / (2.0 * d_c)
-    r = np.sqrt(max(a * a - x * x, 0.0))
-    n = _ELBOW_POLE - (_ELBOW_POLE @ u) * u
-    n /= np.linalg.norm(n)
-    e = s + x * u + r * n
-    # the forearm ends at the wrist even if clamping above moved the elbow
-    return HumanPose(
-        torso_pos=torso,
-        shoulder=s,
-        elbow=e,
-        wrist=w,
-        upper_arm_pos=0.5 * (s + e),
-        upper_arm_quat=_quat_z_to(e - s),
-        forearm_pos=0.5 * (e + w),
-        forearm_quat=_quat_z_to(w - e),
-    )
-
-
-def _hoist_frame(root: ET.Element, frame_name: str) -> None:
-    """Replace the identity attachment frame ``frame_name`` under worldbody by its children."""
-    wb = root.find("worldbody")
-    for i, el in enumerate(list(wb)):
-        if el.tag == "body" and el.get("name") == frame_name:
-            for attr in ("pos", "quat", "euler", "axisangle", "xyaxes", "zaxis"):
-                if attr in el.attrib:
-                    raise ModelElementError("attachment frame", frame_name, f"has a pose ({attr}); cannot hoist")
-            wb.remove(el)
-            for j, child in enumerate(list(el)):
-                wb.insert(i + j, child)
-            return
-    raise ModelElementError("attachment frame", frame_name)
-
-
-def build_model_xml(*, assets_dir: Path | str | None = None) -> str:
-    """Compose the full scene by dm_control.mjcf and return the MJCF string (with the ``home`` key).
-
-    Parameters
-    ----------
-    assets_dir : path, optional
-        Folder with scene.xml, iiwa14.xml, gripper.xml, human.xml, cup.xml (default: ``assets/``).
-
-    Returns
-    -------
-    str
-        Flattened MJCF of the whole scene.
-    """
-    d = Path(assets_dir) if assets_dir is not None else ASSETS_DIR
-    scene = mjcf.from_path(str(d / "scene.xml"))
-    arm = mjcf.from_path(str(d / "iiwa14.xml"))
-    gripper = mjcf.from_path(str(d / "gripper.xml"))
-    human = mjcf.from_path(str(d / "human.xml"))
-    cup = mjcf.from_path(str(d / "cup.xml"))
-
-    # the sub-models' own keyframes do not fit the composed state vector; the scene has its own
-    for model in (arm, gripper, human, cup):
-        for key in list(model.keyframe.key):
-            key.remove()
-    # the scene file owns the physics options
-    arm.option.integrator = None
-    arm.option.timestep = None
-
-    arm.find("site", "flange").attach(gripper)
-    mount = scene.worldbody.add("site", name="robot_mount", pos=ROBOT_BASE_WORLD.tolist(), group=4)
-    mount.attach(arm)
-
-    cup_start = WRIST_START + _CUP_POS_IN_WRIST
-    cup_frame = scene.attach(cup)
-    cup_frame.pos = cup_start.tolist()
-    cup_frame.add("freejoint", name="cup_free")
-
-    scene.attach(human)
-    wrist_body = human.find("body", "wrist")
-    cup_body = cup.find("body", "cup")
-    scene.equality.add(
-        "weld",
-        name="cup_weld",
-        body1=wrist_body,
-        body2=cup_body,
-        relpose=np.r_[_CUP_POS_IN_WRIST, 1.0, 0.0, 0.0, 0.0].tolist(),
-        solref=[0.004, 1.0],  # stiffest advisable (2 timesteps): the cup lags a moving hand less
-        solimp=[0.95, 0.99, 0.001, 0.5, 2.0],
-    )
-
-    # home key: arm at HOME_Q, fingers open, cup at the start pose, human at the start pose
-    hp = human_pose(WRIST_START)
-    scene.keyframe.add(
-        "key",
-        name="home",
-        qpos=np.r_[HOME_Q, 0.0, 0.0, cup_start, 1.0, 0.0, 0.0, 0.0].tolist(),
-        ctrl=np.r_[HOME_Q, 0.0].tolist(),
-        mpos=np.r_[hp.torso_pos, hp.upper_arm_pos, hp.forearm_pos, hp.wrist].tolist(),
-        mquat=np.r_[[1.0, 0, 0, 0], hp.upper_arm_quat, hp.forearm_quat, [1.0, 0, 0, 0]].tolist(),
-    )
-
-    root = ET.fromstring(scene.to_xml_string())
-    _hoist_frame(root, "human/")  # mocap bodies must be direct children of the world
-    return ET.tostring(root, encoding="unicode")
-
-
-_XML_CACHE: dict = {}
-
-
-def _cached_model_xml(assets_dir) -> str:
-    """`build_model_xml` of ``assets_dir``, composed once per process for the same MJCF files
-    (their paths, sizes and modification times): composing takes ~0.15 s, and every LOOCV fold
-    builds scenes."""
-    d = Path(assets_dir) if assets_dir is not None else ASSETS_DIR
-    files = ("scene.xml", "iiwa14.xml", "gripper.xml", "human.xml", "cup.xml")
-    try:
-        key = (str(d.resolve()),) + tuple(
-            (st.st_size, st.st_mtime_ns) for st in ((d / f).stat() for f in files))
-    except OSError:  # a file is missing: build_model_xml says which
-        return build_model_xml(assets_dir=assets_dir)
-    xml = _XML_CACHE.get(key)
-    if xml is None:
-        xml = _XML_CACHE[key] = build_model_xml(assets_dir=assets_dir)
-    return xml
 
 
 class HandoverScene:
@@ -377,7 +96,7 @@ class HandoverScene:
     """
 
     def __init__(self, *, assets_dir: Path | str | None = None):
-        self.xml = _cached_model_xml(assets_dir)
+        self.xml = cached_model_xml(assets_dir)
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(self.model)
         m = self.model
@@ -509,7 +228,7 @@ class HandoverScene:
         """
         adr = self.model.jnt_qposadr[self.cup_joint_id]
         vadr = self.model.jnt_dofadr[self.cup_joint_id]
-        self.data.qpos[adr : adr + 3] = self.data.mocap_pos[self.wrist_mocap] + _CUP_POS_IN_WRIST
+        self.data.qpos[adr : adr + 3] = self.data.mocap_pos[self.wrist_mocap] + CUP_OFFSET_IN_WRIST.pos
         self.data.qpos[adr + 3 : adr + 7] = [1.0, 0.0, 0.0, 0.0]
         self.data.qvel[vadr : vadr + 6] = 0.0
         mujoco.mj_forward(self.model, self.data)

@@ -11,7 +11,7 @@ figures do not depend on the calibration):
 * the one-parameter model's RMS (cm) with its estimated phase and with the true duration given
   (``alpha = 1 / T``), and its mean absolute duration error;
 * the spread of the phase at the top of the backswing over the training strokes (z_top sd) under
-  the linear phase, after the two-parameter EM's registration (`promp.learn.register_phases`) and
+  the linear phase, after the two-parameter EM's registration (`promp.learn_phase.register_phases`) and
   after its EM, for both time bases, with the fitted alpha sd / mean and the EM's iterations.
 """
 
@@ -30,7 +30,7 @@ def diagnose_seed(seed: int) -> dict:
     from handover_sim.experiments.golf.study import GolfConfig, alignment, multi_phase, observed_rows
     from handover_sim.experiments.letters.common import seeds
     from handover_sim.experiments.letters.evaluate import prediction_band, rms_error
-    from handover_sim.promp import ProMP, learn
+    from handover_sim.promp import ProMP, learn_phase
 
     cfg = GolfConfig(calibrate=False)
     s_data, s_one, s_two, s_pred = seeds(int(seed), 4)
@@ -64,7 +64,7 @@ def diagnose_seed(seed: int) -> dict:
         ph = multi_phase(c2, dur)
         two = ProMP(3, n_basis=cfg.n_basis, phase=ph)
         a0 = np.stack([ph.alpha_from_demo(len(y), dt) for y in train])
-        reg = learn.register_phases(train, dt, two.basis_, ph, a0, ridge=two.ridge)
+        reg = learn_phase.register_phases(train, dt, two.basis_, ph, a0, ridge=two.ridge)
         z_reg = [ph.z(a, int(d.lengths[i]), dt)[0, d.top_row[i]] for a, i in zip(reg, tr)]
         two.fit(train, dt, max_iter=cfg.em_max_iter, rng=s_two, calibrate=False)
         out["z_top_sd"][basis] = {"registered": float(np.std(z_reg)), "em": alignment(two, d)["z_top_sd"],
