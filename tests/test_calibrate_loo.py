@@ -378,3 +378,36 @@ def test_split_with_a_never_observed_target_profiles_its_noise_after_the_noise_m
     np.testing.assert_array_equal(m.predict_noise_var_, sp4["noise_var"])
     assert m.predict_noise_var_[0] == sp3["noise_var"][0]
     assert m.calibration_["log10_s_dof"][1] == pytest.approx(np.log10(sp4["noise_var"][1] / m.cov_prior_target_[1]))
+
+
+def test_the_scorer_scores_the_chosen_values_as_the_search_did_and_caches_revisits(monkeypatch):
+    """`scorer.HeldOutScorer` built on a calibration's own inputs gives, for the values that
+    calibration chose, its recorded per-held-out-demo scores (the same computation, so to rounding:
+    1e-12 relative), and scoring them again makes no new prediction."""
+    demos = _demos(6)
+    calls = _capture(monkeypatch)
+    _fit(demos)
+    a, kw, rec = calls[0]  # the first pass: noise and kappa searched by the log score
+    assert rec["score_criterion"] == "log" and not rec["profiled_dims"]
+    demos_, dt, basis, phase, mus, covs, target_var, alphas = a
+    K = len(demos_)
+    fr = kw["fractions"]
+    fr_of = list(fr) if np.ndim(fr[0]) == 1 else [tuple(fr)] * K
+    dims = tuple(kw["dims"]) if kw.get("dims") is not None else tuple(range(2))
+    sc = scorer.HeldOutScorer(demos_, dt, basis, phase, mus, covs, target_var, alphas,
+                              alpha_floor=kw["alpha_floor"], a_min=kw["a_min"], dims=dims, tdims=(0, 1),
+                              fr_of=fr_of, prof=(), n_grid=kw.get("n_grid", calib.N_GRID),
+                              max_folds=kw.get("max_folds", calib.MAX_FOLDS),
+                              grid_rounds=kw.get("grid_rounds", 0), fold_moments=kw.get("fold_moments"),
+                              setup=None, evidence=kw.get("evidence", "all"), fractions=fr,
+                              criterion=kw["criterion"])
+    assert list(sc.folds) == rec["folds"]
+    per, noise = sc.score(np.asarray(rec["noise_var"]), rec["prior_strength"], "log")
+    np.testing.assert_allclose(per, rec["score_per_fold"], rtol=1e-12)
+    np.testing.assert_allclose(noise, rec["noise_var"], rtol=0)
+    assert sc.n_evals == 1
+    again, _ = sc.score(np.asarray(rec["noise_var"]), rec["prior_strength"], "log")
+    assert sc.n_evals == 1 and np.array_equal(again, per)
+    # another candidate is a new prediction, and scores lower than the chosen one
+    other, _ = sc.score(np.asarray(rec["noise_var"]) * 100.0, rec["prior_strength"], "log")
+    assert sc.n_evals == 2 and float(np.mean(other)) < float(np.mean(per))
