@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from handover_sim.experiments.handover import SCHEMA, LoocvConfig, run_fold, run_loocv, write_results
+from handover_sim.experiments.handover.report import rounded
 
 
 @pytest.fixture(scope="module")
@@ -150,7 +151,13 @@ def test_json_schema_and_worker_independence(demos_path, extreme_folds, fold_res
     paths = write_results(b, tmp_path)
     doc = json.loads(paths["json"].read_text())
     assert doc["schema"] == SCHEMA
-    assert set(doc) == {"schema", "config", "demos", "folds", "summary"}
+    assert set(doc) == {"schema", "config", "demos", "folds", "models", "summary"}
+    # one observation-model record per fold, the fold's own model's (calibrated, the default here)
+    assert [m["fold"] for m in doc["models"]] == sorted((fast, slow))
+    for m in doc["models"]:  # the workers' models are this process's (rounded as the file rounds)
+        assert m == rounded(fold_results[m["fold"]].model)
+        assert m["calibrated"] and len(m["wrist_noise_mm"]) == 3
+        assert min(m["wrist_noise_mm"]) >= 1000 * CFG.obs_noise_std * (1 - 1e-6)  # the sensor's floor
     assert doc["config"]["methods"] == list(CFG.methods)
     assert doc["config"]["representation"] == "joint" and doc["config"]["terminal_correction"] is True
     rec = doc["folds"][0]
@@ -171,3 +178,19 @@ def test_posterior_snapshot_pairs_each_update_with_its_own_samples():
     assert np.array_equal(a, [0.25, 0.26, 0.27]) and np.array_equal(w, [0.1, 0.3, 0.6])
     a, w = posterior_snapshot(hist, 0.1)
     assert np.array_equal(a, [0.1, 0.2, 0.3]) and np.array_equal(w, [0.2, 0.3, 0.5])
+
+
+def test_a_hand_set_folds_model_record_gives_the_values_set_by_hand(demos_path):
+    # loocv.json's "models" entry of a hand-set fold: the wrist noise and prior strength it was
+    # given (3 mm, cov_prior 1e-3), no calibration record
+    from handover_sim.demos import DemoSet
+    from handover_sim.experiments.handover import fold_setup
+    from handover_sim.experiments.handover.folds import model_record
+
+    cfg = LoocvConfig(observation_model="hand-set")
+    model = fold_setup(DemoSet.load(demos_path), 0, cfg)[2]
+    rec = model_record(model, 0)
+    assert rec["fold"] == 0 and rec["calibrated"] is False
+    np.testing.assert_allclose(rec["wrist_noise_mm"], [1000 * cfg.model_wrist_noise] * 3, rtol=1e-12)
+    assert rec["prior_strength"] == cfg.model_cov_prior
+    assert rec["calibration_edge"] == [] and rec["spread_raised"] == []

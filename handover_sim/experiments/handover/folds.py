@@ -86,13 +86,31 @@ class FoldArtifacts:
 
 @dataclass
 class FoldResult:
-    """One fold's records (JSON-ready dicts, one per method), median policy ms per method, and
-    the artifacts if asked for."""
+    """One fold's records (JSON-ready dicts, one per method), median policy ms per method, the
+    observation model its interaction model inferred with (:func:`model_record`), and the
+    artifacts if asked for."""
 
     fold: int
     records: list
     timing: dict
     artifacts: FoldArtifacts | None = None
+    model: dict | None = None
+
+
+def model_record(model, fold: int) -> dict[str, Any]:
+    """The observation model of a fold's interaction model, JSON-ready: the wrist noise inference
+    assumes (mm, the sensor's floor applied), the prior strength kappa of its weight prior, and
+    for a calibrated model where its search ended at the edge of a range (``edge``, the messages
+    its CalibrationWarning carries; a worker process prints each warning once, so the file is
+    where every fold's is kept) and which DoFs' refit noise was raised for a wide prior."""
+    p = model.promp
+    cal = p.calibration_
+    kappa = p.prior_strength_ if p.prior_strength_ is not None else p.cov_prior_
+    return {"fold": int(fold), "calibrated": cal is not None,
+            "wrist_noise_mm": [float(1000.0 * np.sqrt(v)) for v in p.predict_noise_var_[:3]],
+            "prior_strength": float(kappa),
+            "calibration_edge": list(cal.get("edge", [])) if cal is not None else [],
+            "spread_raised": [int(r[0]) for r in cal.get("spread_raised") or []] if cal is not None else []}
 
 
 def run_fold(demos, fold: int, config: LoocvConfig, *, keep_artifacts: bool = False,
@@ -153,7 +171,7 @@ def _run_fold(demos, fold: int, config: LoocvConfig, *, keep_artifacts: bool, mo
         timing[name] = float(np.median(res.policy_ms)) if res.policy_ms.size else None
         if art is not None:
             art.episodes[name] = EpisodeArtifact(result=res, decision=policy.decision, history=policy.history_)
-    return FoldResult(fold=fold, records=records, timing=timing, artifacts=art)
+    return FoldResult(fold=fold, records=records, timing=timing, artifacts=art, model=model_record(model, fold))
 
 
 def test_motion(demo, condition: str, durations: np.ndarray, fold: int):

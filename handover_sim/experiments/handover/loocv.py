@@ -109,6 +109,7 @@ class _Pending:
             "config": asdict(config),
             "demos": {"path": str(self.demos_path), "n": len(self.demos), "scene_version": self.demos.scene_version},
             "folds": records,
+            "models": [r.model for r in results],
             "summary": summarize(records, config.methods),
             "timing": {m: {"policy_ms_median": float(np.median(v)) if v else None,
                            "per_fold": v} for m, v in timing.items()},
@@ -130,9 +131,10 @@ def run_loocv(demos_path: str | os.PathLike, config: LoocvConfig = LoocvConfig()
     Returns
     -------
     dict
-        ``{"schema", "config", "demos", "folds": [records sorted by fold, method], "summary",
-        "timing", "artifacts"}``. ``schema`` to ``summary`` are a deterministic function of the demo
-        set and ``config``.
+        ``{"schema", "config", "demos", "folds": [records sorted by fold, method], "models": [the
+        observation model of each fold's interaction model, sorted by fold], "summary", "timing",
+        "artifacts"}``. ``schema`` to ``summary`` are a deterministic function of the demo set and
+        ``config``.
     """
     return _run_pending(_Pending(demos_path, [config], folds, [keep_artifacts]), workers, progress)[0]
 

@@ -18,7 +18,7 @@ __all__ = ["RESULT_KEYS", "format_table", "write_results", "format_stress_summar
            "format_comparison", "write_text", "rounded"]
 
 #: the keys of a LOOCV result written to ``<stem>.json`` (``timing`` goes to its own file)
-RESULT_KEYS = ("schema", "config", "demos", "folds", "summary")
+RESULT_KEYS = ("schema", "config", "demos", "folds", "models", "summary")
 
 
 def format_table(result: dict[str, Any]) -> str:
@@ -52,6 +52,17 @@ def format_table(result: dict[str, Any]) -> str:
             lines.append(f"{'':<18} IK: {st['ik_lag_steps']['sum']:.0f} steps > 5 mm behind the predicted pose, "
                          f"{st['ik_limit_steps']['sum']:.0f} at a joint range, largest lag "
                          f"{_cm(st['ik_max_residual']['max'])} cm")
+    models = [m for m in result.get("models") or [] if m is not None]
+    if models:
+        w = np.array([m["wrist_noise_mm"] for m in models])
+        k = np.array([m["prior_strength"] for m in models])
+        edge = sum(bool(m["calibration_edge"]) for m in models)
+        raised = sum(bool(m["spread_raised"]) for m in models)
+        kind = "calibrated" if all(m["calibrated"] for m in models) else (
+            "hand-set" if not any(m["calibrated"] for m in models) else "mixed")
+        lines.append(f"observation model ({kind}, {len(models)} folds): wrist noise {w.min():.2f}-{w.max():.2f} mm, "
+                     f"prior strength {k.min():.3g}-{k.max():.3g}; a search at the edge of its range on {edge} "
+                     f"fold(s), refit noise raised for a wide prior on {raised} (loocv.json, \"models\")")
     return "\n".join(lines)
 
 
@@ -107,7 +118,8 @@ def write_results(result: dict[str, Any], out_dir: str | os.PathLike, *, stem: s
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    det = {k: (rounded(result[k]) if k in ("folds", "summary") else result[k]) for k in RESULT_KEYS}
+    det = {k: (rounded(result[k]) if k in ("folds", "models", "summary") else result[k]) for k in RESULT_KEYS
+           if k in result}
     paths = {"json": out / f"{stem}.json", "timing": out / f"{stem}_timing.json",
              "csv": out / f"{stem}.csv", "table": out / f"{stem}.txt"}
     _atomic_write(paths["json"], json.dumps(det, indent=1, sort_keys=True))
