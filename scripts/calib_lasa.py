@@ -52,6 +52,8 @@ CONDITIONS = {
     "exact": ({"calibrate_loo": "exact"}, {}),
     "spread warn": ({"calibrate_spread": "warn"}, {}),  # the calibration's choice kept under a wide prior
     "refit calibrated": ({"calibrate_refit": "calibrated"}, {}),  # the default before: the refit at the noise itself
+    "climb": ({"calibrate_search": "climb"}, {}),  # decade steps while the held-out score rises: cheaper
+    "climb, refit calibrated": ({"calibrate_search": "climb", "calibrate_refit": "calibrated"}, {}),
 }
 # ``--hand-grid``: fixed noise and EM prior strength set by hand, chosen in hindsight on the test
 # movements themselves (an optimistic reference, not a method: what the best constant would reach)

@@ -169,6 +169,10 @@ def main(argv=None):
     ap.add_argument("--refit-calibrated", action="store_true",
                     help="also fit with calibrate_refit='calibrated' (the default before: the weights refitted at "
                          "the calibrated noise itself, not at the multiple of it that the default's search chooses)")
+    ap.add_argument("--climb", action="store_true",
+                    help="also the cheaper searches: calibrate_search='climb' (decade steps while the held-out "
+                         "score rises, instead of every decade) and climb with calibrate_refit='calibrated'; "
+                         "each with its fit CPU time and its ratio to fit(calibrate=False)")
     ap.add_argument("--no-gaps", action="store_true",
                     help="the training demos without their 180-step gaps (the same movements)")
     ap.add_argument("--repeat", type=int, default=1,
@@ -235,6 +239,17 @@ def main(argv=None):
                 c_rc = time.process_time() - c0
             todo = todo + [(f"calibrate_refit='calibrated' (the default before; kappa {mc.prior_strength_:.3g}; "
                             f"fit CPU {c_rc:.2f} s)", mc, {})]
+        if args.climb:
+            for label, kw in (("calibrate_search='climb'", {"calibrate_search": "climb"}),
+                              ("calibrate_search='climb', calibrate_refit='calibrated'",
+                               {"calibrate_search": "climb", "calibrate_refit": "calibrated"})):
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    c0 = time.process_time()
+                    mk = ProMP(2, n_basis=20).fit(train, DT, **kw)
+                    c_k = time.process_time() - c0
+                todo = todo + [(f"{label} ({mk.calibration_['n_evals']} held-out evaluations; fit CPU "
+                                f"{c_k:.2f} s, {c_k / c_fit:.1f}x fit(calibrate=False))", mk, {})]
         if args.loo_select:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")

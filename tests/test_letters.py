@@ -132,6 +132,11 @@ def test_unknown_method_lists_valid_names():
         L.PhaseEstimationConfig(method="dtw")
 
 
+def test_unknown_calibration_search_lists_valid_names():
+    with pytest.raises(UnknownNameError, match="climb"):
+        L.PhaseEstimationConfig(calibrate_search="grid")
+
+
 def test_bad_rng_raises():
     with pytest.raises(InvalidInputError):
         L.make_letters(rng="seven")

@@ -37,6 +37,8 @@ class PhaseEstimationConfig:
     prediction_percents : observed parts shown in Fig. 4.
     summary_percents : observed parts whose RMS is listed in ``summary`` of the JSON.
     example_test : which test trajectory (index into the test set) Fig. 3 and 4 show.
+    calibrate_search : the calibration's search of the fit (`ProMP.fit`'s ``calibrate_search``):
+        "sweep" (the default, every decade) or "climb" (cheaper; see the README's "A cheaper search").
     """
 
     data: LetterDataConfig = field(default_factory=LetterDataConfig)
@@ -48,11 +50,14 @@ class PhaseEstimationConfig:
     prediction_percents: tuple[float, ...] = (5, 40)
     summary_percents: tuple[float, ...] = (5, 10, 20, 40, 60)
     example_test: int = 0
+    calibrate_search: str = "sweep"
 
     def __post_init__(self) -> None:
         check_common(self)
         if self.method not in ("lstsq", "em"):
             raise UnknownNameError("training method", self.method, ("lstsq", "em"))
+        if self.calibrate_search not in ("sweep", "climb"):
+            raise UnknownNameError("calibration search", self.calibrate_search, ("sweep", "climb"))
         for name in ("posterior_percents", "prediction_percents", "summary_percents"):
             check_subset(self, name)
 
@@ -92,7 +97,7 @@ def run_phase_estimation(config: PhaseEstimationConfig | None = None, out_dir: s
     s_data, s_fit, s_pred = seeds(rng, 3)
     data = make_letters(cfg.data, rng=s_data)
     model = ProMP(2, n_basis=cfg.n_basis)
-    model.fit(data.train(), data.dt, method=cfg.method, rng=s_fit)
+    model.fit(data.train(), data.dt, method=cfg.method, rng=s_fit, calibrate_search=cfg.calibrate_search)
     test_obs, test_true = data.test(), [data.truth[i] for i in data.test_idx]
     a_true = data.alphas[data.test_idx, 0]
     P, n_test = len(cfg.percents), len(test_obs)
