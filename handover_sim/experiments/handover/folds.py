@@ -27,6 +27,7 @@ from handover_sim._rng import derive_seed
 from handover_sim.errors import InvalidInputError, UnknownNameError
 from handover_sim.experiments.handover.config import LoocvConfig, fold_group, sensor_noise
 from handover_sim.experiments.handover.metrics import episode_record
+from handover_sim.policy.model import WRIST_DIMS
 from handover_sim.policy.policy import POLICY_NAMES
 
 __all__ = [
@@ -107,7 +108,7 @@ def model_record(model, fold: int) -> dict[str, Any]:
     cal = p.calibration_
     kappa = p.prior_strength_ if p.prior_strength_ is not None else p.cov_prior_
     return {"fold": int(fold), "calibrated": cal is not None,
-            "wrist_noise_mm": [float(1000.0 * np.sqrt(v)) for v in p.predict_noise_var_[:3]],
+            "wrist_noise_mm": [float(1000.0 * np.sqrt(p.predict_noise_var_[d])) for d in WRIST_DIMS],
             "prior_strength": float(kappa),
             "calibration_edge": list(cal.get("edge", [])) if cal is not None else [],
             "spread_raised": [int(r[0]) for r in cal.get("spread_raised") or []] if cal is not None else []}
