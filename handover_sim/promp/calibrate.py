@@ -9,8 +9,9 @@ one of the training demos departs from the span of Sigma_w by far more than that
 EM's values p(D | alpha) is far too sharp and the posterior falls on whichever phase fits the wrong
 details. What inference needs is the *predictive* observation model of a new movement; this module
 learns it from the training demos by cross-validation. The search is here; what it evaluates
-for one candidate (the phase grid, the held-out posteriors and predictive moments, the scores) is
-in `handover_sim.promp.heldout`.
+for one candidate (the held-out demos and prefixes, their predictions and the scores) is
+`handover_sim.promp.scorer.HeldOutScorer`, on the numerics of `handover_sim.promp.heldout` (the
+phase grid, the factorised held-out posteriors and predictive moments).
 
 The family (two kinds of parameters)
 ------------------------------------
