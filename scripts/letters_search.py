@@ -2,7 +2,7 @@
 every decade) and "climb" (decade steps while the held-out score rises, cheaper), on the data and
 seeds of `handover-sim letters --seed S`. Prints the RMS
 (mean over the 20 test letters) and the mean relative alpha error at the study's summary percents,
-and the fit's calibrated noise and prior strength.
+and the warnings the fit raised.
 
     python scripts/letters_search.py [--searches sweep climb] [--seed 0 | --study-rng N]
 """
@@ -36,10 +36,8 @@ def main(argv=None) -> int:
         err = np.asarray(r["alpha_rel_error_mean"])
         cells = [f"{p:g} %: RMS {r['rms_mean'][pct.index(p)]:.3f}, alpha {100 * err[pct.index(p)]:.1f} %"
                  for p in cfg.summary_percents]
-        m = r["model"]
         print(f"IV-A.1, calibrate_search={search!r}: " + "; ".join(cells))
-        print(f"  fit: {m if not isinstance(m, dict) else {k: m[k] for k in m if k in ('noise_var', 'prior_strength', 'predict_noise_var')}}; "
-              f"warnings: {sorted({str(w.message)[:160] for w in wl})}")
+        print(f"  warnings: {sorted({str(w.message)[:160] for w in wl})}")
     return 0
 
 
