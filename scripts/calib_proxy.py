@@ -182,6 +182,7 @@ def main(argv=None):
         sys.exit(f"--refit-multiples must be finite and > 0, got {args.refit_multiples}")
     extra = list(dict.fromkeys(args.criteria + (["mean"] if args.criterion_mean else [])))
     print("seed | condition | median alpha error | RMSE unobserved half | +-2 sigma coverage")
+    per_condition: dict = {}  # condition (without its per-seed details in parentheses) -> [(ae, rmse, cv)]
     for seed in args.seeds:
         try:
             train, test = dataset(seed, args.variant, tuple(args.steps), gaps=not args.no_gaps)
@@ -260,6 +261,7 @@ def main(argv=None):
             model = conds[3][1] if model is None else model
             ae, rmse, cv = evaluate(model, test, **kw)
             print(f"{seed} | {name} | {100 * ae:.2f} % | {rmse:.4f} | {cv:.3f}")
+            per_condition.setdefault(name.split(" (")[0], []).append((ae, rmse, cv))
         if args.hand_grid:
             cells = hand_grid(train, test)
             for what, col in (("RMSE", 1), ("alpha error", 0)):
@@ -285,6 +287,14 @@ def main(argv=None):
         for crit, mm in others.items():
             print(f"{seed} | criterion '{crit}': noise_var {_fmt(mm.predict_noise_var_)}, kappa "
                   f"{mm.prior_strength_:.3g}, band factor {_fmt(mm.predict_var_scale_)}")
+    if len(args.seeds) > 1:
+        print(f"over seeds {' '.join(map(str, args.seeds))}: condition | median alpha error (range) | median RMSE "
+              f"(range) | coverage range")
+        for name, v in per_condition.items():
+            a = np.array(v)
+            print(f"  {name} | {100 * np.median(a[:, 0]):.2f} % ({100 * a[:, 0].min():.2f}-{100 * a[:, 0].max():.2f}) | "
+                  f"{np.median(a[:, 1]):.3f} ({a[:, 1].min():.3f}-{a[:, 1].max():.3f}) | "
+                  f"{a[:, 2].min():.3f}-{a[:, 2].max():.3f}")
 
 
 if __name__ == "__main__":
