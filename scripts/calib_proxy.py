@@ -173,11 +173,16 @@ def main(argv=None):
                     help="also the cheaper searches: calibrate_search='climb' (decade steps while the held-out "
                          "score rises, instead of every decade) and climb with calibrate_refit='calibrated'; "
                          "each with its fit CPU time and its ratio to fit(calibrate=False)")
+    ap.add_argument("--max-folds", type=int, nargs="+", default=[], metavar="M",
+                    help="also fit with calibrate_max_folds=M (M of the 20 training demos held out, evenly spaced, "
+                         "instead of all 20: a cheaper calibration), each with its evaluations and fit CPU time")
     ap.add_argument("--no-gaps", action="store_true",
                     help="the training demos without their 180-step gaps (the same movements)")
     ap.add_argument("--repeat", type=int, default=1,
                     help="time each fit this many times (alternating) and report the least CPU time")
     args = ap.parse_args(argv)
+    if any(m < 3 for m in args.max_folds):
+        sys.exit(f"--max-folds must be >= 3 (the calibration's least number of held-out demos), got {args.max_folds}")
     if any(not (np.isfinite(c) and c > 0) for c in args.refit_multiples):
         sys.exit(f"--refit-multiples must be finite and > 0, got {args.refit_multiples}")
     extra = list(dict.fromkeys(args.criteria + (["mean"] if args.criterion_mean else [])))
@@ -251,6 +256,15 @@ def main(argv=None):
                     c_k = time.process_time() - c0
                 todo = todo + [(f"{label} ({mk.calibration_['n_evals']} held-out evaluations; fit CPU "
                                 f"{c_k:.2f} s, {c_k / c_fit:.1f}x fit(calibrate=False))", mk, {})]
+        for mf in args.max_folds:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                c0 = time.process_time()
+                mk = ProMP(2, n_basis=20).fit(train, DT, calibrate_max_folds=mf)
+                c_k = time.process_time() - c0
+            todo = todo + [(f"calibrate_max_folds={mf} ({mk.calibration_['n_evals']} held-out evaluations; fit CPU "
+                            f"{c_k:.2f} s, {c_k / c_fit:.1f}x fit(calibrate=False); kappa {mk.prior_strength_:.3g}, "
+                            f"refit {_refit_choice(mk.calibration_).split(' ')[0]})", mk, {})]
         if args.loo_select:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")

@@ -162,6 +162,7 @@ def cost(demos_path, folds, representation, repeat=1, seed=0):
 
     from handover_sim.demos import DemoSet
     from handover_sim.experiments.handover import LoocvConfig, fold_setup
+    from handover_sim.experiments.handover.folds import model_record
     from handover_sim.sim.ik import ArmKinematics
     from handover_sim.sim.scene import HandoverScene
 
@@ -189,15 +190,14 @@ def cost(demos_path, folds, representation, repeat=1, seed=0):
                 p = model.promp
                 rec = {"cpu_s": round(min(cpu[om]), 2), "cpu_s_median": round(float(np.median(cpu[om])), 2),
                        "threshold": round(model.evidence_threshold, 2)}
+                # the observation model as loocv.json's "models" records it, and what only this report shows
+                rec.update({k: v for k, v in model_record(model, fold).items() if k != "fold"})
                 if p.calibration_:
                     c = p.calibration_
                     rec.update(calibration_s=round(c["seconds"], 2), evaluations=c["n_evals"],
-                               kappa=p.prior_strength_,
-                               wrist_noise_mm=np.round(1000 * np.sqrt(p.predict_noise_var_[:3]), 2).tolist(),
                                wrist_noise_chosen_mm=np.round(  # before the sensor's floor
-                                   1000 * np.sqrt(np.asarray(p.calibration_["noise_var"][:3])), 2).tolist(),
-                               robot_noise_none=c.get("noise_at_floor"), edge=c["edge"],
-                               spread_raised=c.get("spread_raised"))
+                                   1000 * np.sqrt(np.asarray(c["noise_var"][:3])), 2).tolist(),
+                               robot_noise_none=c.get("noise_at_floor"), spread_raised_rows=c.get("spread_raised"))
                 out[om] = rec
             ratios.append(out["calibrated"]["cpu_s"] / out["hand-set"]["cpu_s"])
             print(json.dumps(out), flush=True)

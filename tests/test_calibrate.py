@@ -138,6 +138,21 @@ def test_the_calibration_grid_is_checked_and_sets_the_held_out_grid(monkeypatch)
     assert len(seen) >= 2 and set(seen) == {7}
 
 
+def test_the_held_out_demo_count_is_checked_and_caps_the_held_out_demos():
+    """calibrate_max_folds: an int >= 3 (the held-out scheme's least, as fit's 3 demos), else a named
+    error before any work (0 used to fail as "no held-out prefix has complete evidence", a
+    negative value inside numpy); a cap below K holds out that many demos, evenly spaced."""
+    demos = _demos(6)
+    for bad in (2, 0, -3, 4.0, True, "5"):
+        with pytest.raises(InvalidInputError, match="calibrate_max_folds must be an int >= 3"):
+            ProMP(2, n_basis=6).fit(demos, DT, calibrate_max_folds=bad)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CalibrationWarning)
+        m = ProMP(2, n_basis=6).fit(demos, DT, calibrate_max_folds=3)
+        full = ProMP(2, n_basis=6).fit(demos, DT)
+    assert m.calibration_["folds"] == [0, 2, 5] and full.calibration_["folds"] == list(range(6))
+
+
 def test_edge_of_range_warns_with_the_values(monkeypatch):
     # the demos' out-of-span detail needs a noise far above 1e-6 v_d: a range that stops there
     # makes the choice sit on its upper edge

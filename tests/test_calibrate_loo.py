@@ -411,3 +411,50 @@ def test_the_scorer_scores_the_chosen_values_as_the_search_did_and_caches_revisi
     # another candidate is a new prediction, and scores lower than the chosen one
     other, _ = sc.score(np.asarray(rec["noise_var"]) * 100.0, rec["prior_strength"], "log")
     assert sc.n_evals == 2 and float(np.mean(other)) < float(np.mean(per))
+
+
+def test_a_score_of_the_mean_predicts_the_mean_alone_and_matches_the_full_prediction(monkeypatch):
+    """Under the mean's criterion the scorer predicts the mean alone (`heldout.kept_mean`: two
+    triangular solves per grid point instead of the variance's L^-1 J^T): its squared errors equal
+    the full prediction's to rounding, the criterion too, and the candidate counts as one
+    evaluation whichever of its predictions is made first. Tolerance: both compute the same
+    P^-1 h by backward-stable routes (triangular inverse and products, triangular solves) on
+    posterior precisions whose condition numbers here stay below ~1e6, so they agree to ~1e-10
+    relative; 1e-8 leaves room and still fails on any real difference (a wrong solve is O(1))."""
+    demos = _demos(6)
+    calls = _capture(monkeypatch)
+    _fit(demos)
+    a, kw, rec = calls[0]
+    demos_, dt, basis, phase, mus, covs, target_var, alphas = a
+    K = len(demos_)
+    fr = kw["fractions"]
+    fr_of = list(fr) if np.ndim(fr[0]) == 1 else [tuple(fr)] * K
+    dims = tuple(kw["dims"]) if kw.get("dims") is not None else tuple(range(2))
+    sc = scorer.HeldOutScorer(demos_, dt, basis, phase, mus, covs, target_var, alphas,
+                              alpha_floor=kw["alpha_floor"], a_min=kw["a_min"], dims=(0,), tdims=(0, 1),
+                              fr_of=fr_of, prof=(1,), n_grid=kw.get("n_grid", calib.N_GRID),
+                              max_folds=kw.get("max_folds", calib.MAX_FOLDS), grid_rounds=0,
+                              fold_moments=kw.get("fold_moments"), setup=None, evidence="all", fractions=fr,
+                              criterion="mean")
+    noise = np.asarray(rec["noise_var"], dtype=float)
+    no = np.ascontiguousarray(noise[[0]])
+    kappa = rec["prior_strength"]
+    per, out_noise = sc.score(noise, kappa, "mean")
+    assert sc.n_evals == 1
+    np.testing.assert_array_equal(out_noise, noise)  # no profile from a prediction of the mean alone
+    mean_only = sc.predictions(no, kappa, need_var=False)
+    full = sc.predictions(no, kappa)
+    assert sc.n_evals == 1  # the same candidate
+    n = 0
+    for res_m, res_f in zip(mean_only, full):
+        for (e2m, Am, tgm), (e2f, Af, tgf) in zip(res_m, res_f):
+            assert Am is None and Af.shape == e2f.shape and np.array_equal(tgm, tgf)
+            np.testing.assert_allclose(e2m, e2f, rtol=1e-8, atol=1e-14)
+            n += 1
+    assert n == sum(len(r) for r in full) > 0
+    np.testing.assert_allclose(per, sc.per_fold_mean(full), rtol=1e-8)
+    # the profile of the never-observed DoF comes from the full prediction, as under "log"
+    prof_noise = sc.with_profile(noise, full)
+    assert prof_noise[0] == noise[0] and prof_noise[1] != noise[1]
+    _, log_noise = sc.score(noise, kappa, "log")
+    np.testing.assert_array_equal(prof_noise, log_noise)

@@ -156,9 +156,13 @@ mean only once per pass. An evaluation factorises the weights' posterior precisi
 prefix at every grid point (eq. 12), built in chunks: the Cholesky factor of the precision bordered by
 the data vector gives the log-determinant and the quadratic form of eq. (22) at once
 (`heldout.posteriors`); the target moments (eq. 23-26) need the factors' triangular inverses at the kept
-grid points only (`heldout.kept_moments`). What remains is that factorisation (prefixes x grid points
-small Cholesky factorisations per evaluation) and, when many DoFs are predicted, the target
-moments at the kept points. An eigendecomposition per kappa, which would give the evidence for
+grid points only (`heldout.kept_moments`). A candidate scored by the mean's criterion needs the
+predicted mean alone: two triangular solves per kept point (`heldout.kept_mean`), without the
+variance's L^-1 J^T, which with many predicted DoFs is most of an evaluation (a handover fold, 13
+DoFs predicted from 3: its calibration's evaluations about halve); the chosen candidate's variance
+is computed once, for its never-observed DoFs' noise, band factor and coverage. What remains is
+that factorisation (prefixes x grid points small Cholesky factorisations per evaluation) and,
+under the log score with many DoFs predicted, the target moments at the kept points. An eigendecomposition per kappa, which would give the evidence for
 every noise factor of a sweep at that kappa, costs more than the factorisations it saves at these
 sizes (numpy's eigh is some 15-25x its Cholesky on 40-60 rows), and most evaluations are at a new
 kappa or a new per-DoF noise.
@@ -538,6 +542,9 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
                 break
     val, ls, lk, fac, _, noise = best
     kappa = float(kappa_fixed) if kappa_fixed is not None else float(10.0 ** lk)
+    pred = scorer.predictions(np.ascontiguousarray(noise[list(dims)]), kappa)  # with the variance
+    if cur == "mean":  # scored by its mean alone: the never-observed DoFs' noise from the full prediction
+        noise = scorer.with_profile(noise, pred)
     ls_dof = np.log10(noise / v)
     # a never-observed DoF's noise at the grid's floor: its predicted band needs no noise at all
     floor = [d for d in prof if ls_dof[d] <= PROFILE_DECADES[0] + 1e-9]
@@ -549,7 +556,6 @@ def _calibrate(demos, dt, basis, phase, mus, covs, target_var, alphas, *, alpha_
         warnings.warn("calibration chose a value at the edge of its search range: " + "; ".join(edge)
                       + f" (noise_var {np.array2string(noise, precision=3)}, kappa {kappa:.3g})",
                       CalibrationWarning, stacklevel=3)
-    pred = scorer.predictions(np.ascontiguousarray(noise[list(dims)]), kappa)
     log_score = float(val) if cur == "log" else float(np.mean(scorer.per_fold(pred, noise[list(tdims)])))
     scale = band_scale(pred, noise[list(tdims)])
     col_scale = np.ones(nT)

@@ -13,14 +13,14 @@ import functools
 import math
 
 import numpy as np
-from scipy.linalg import lapack, solve_triangular
+from scipy.linalg import blas, lapack, solve_triangular
 
 from handover_sim.promp import learn
 from handover_sim.promp._lapack import potrf_lower
 from handover_sim.promp.gaussian import chol, logdet_from_chol, symmetrize
 
 __all__ = ["phase_grid", "weight_moments", "scatter", "shrunk", "stats_grid", "prior_terms", "posteriors",
-           "kept_moments", "lse", "prefix_log_mse", "band_factor", "block_idx"]
+           "kept_moments", "kept_mean", "lse", "prefix_log_mse", "band_factor", "block_idx"]
 
 LOG2PI = float(np.log(2.0 * np.pi))
 GRID_SPAN = 3.0  # the phase grid covers mean +- GRID_SPAN std of the phase prior (and the demos)
@@ -202,6 +202,21 @@ def kept_moments(Lt, keep, h0, b, noise, J):
     Zt = np.matmul(J, LiT)  # (L^-1 J^T)^T
     Lh = np.einsum("gji,gj->gi", LiT, h)  # L^-1 h
     return np.einsum("gmk,gk->gm", Zt, Lh), Zt
+
+
+def kept_mean(Lt, keep, h0, b, noise, J):
+    """J m (g, M) alone at the grid points ``keep``, m = P^-1 h the posterior mean of the weights
+    (eq. 13), by two triangular solves per point with the factors of `posteriors` (L y = h, then
+    L^T m = y; BLAS dtrsv on the upper triangles of ``Lt``, which hold L^T): what a score of the
+    predicted mean alone needs, without the L^-1 J^T of `kept_moments` (the predicted variance's,
+    most of its cost). Arguments as `kept_moments`; equal to its J m up to rounding."""
+    g = keep.size
+    h = h0 + (b[keep] / noise[None, :, None]).reshape(g, -1)  # eq. (13)
+    m = np.empty_like(h)
+    for x in range(g):
+        y = blas.dtrsv(Lt[x], h[x], lower=0, trans=1)  # (L^T)^T y = h
+        m[x] = blas.dtrsv(Lt[x], y, lower=0, trans=0)  # L^T m = y
+    return m @ J.T
 
 
 @functools.lru_cache(maxsize=8)

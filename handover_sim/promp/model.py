@@ -314,7 +314,7 @@ class ProMP:
             ``predict(refine=0)``); an application that predicts with ``refine=R`` passes R
         calibrate_search : "sweep" (default, every decade) or "climb" (fewer evaluations, may stop at a
             local optimum; see `calibrate.calibrate`)
-        calibrate_max_folds : int, held-out demos scored at most (evenly spaced over the demos)
+        calibrate_max_folds : int >= 3, held-out demos scored at most (evenly spaced over the demos)
         calibrate_loo : "shared" (default), "exact" or int n, the moments behind the held-out demos'
             priors: those of the EM on all demos (the held-out demo's own removed), of the fit
             repeated on the other K - 1 demos (K more EMs), or of n EM iterations on them
@@ -372,6 +372,10 @@ class ProMP:
         if (not isinstance(calibrate_grid, (int, np.integer)) or isinstance(calibrate_grid, bool)
                 or calibrate_grid < 2):
             raise InvalidInputError(f"calibrate_grid must be an int >= 2 (phase grid points), got {calibrate_grid!r}")
+        if (not isinstance(calibrate_max_folds, (int, np.integer)) or isinstance(calibrate_max_folds, bool)
+                or calibrate_max_folds < 3):
+            raise InvalidInputError(f"calibrate_max_folds must be an int >= 3 (held-out demos scored; the "
+                                    f"held-out scheme needs 3, as fit needs 3 demos), got {calibrate_max_folds!r}")
         if not (calibrate_loo in ("shared", "exact") or (isinstance(calibrate_loo, (int, np.integer))
                                                           and not isinstance(calibrate_loo, bool)
                                                           and calibrate_loo >= 0)):

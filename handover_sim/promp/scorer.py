@@ -15,7 +15,7 @@ import numpy as np
 from handover_sim.errors import InvalidInputError
 from handover_sim.promp.gaussian import chol, inv_from_chol, logdet_from_chol, symmetrize
 from handover_sim.promp.heldout import (
-    LOG2PI, block_idx, kept_moments, lse, phase_grid, posteriors, prefix_log_mse, prior_terms, shrunk, stats_grid)
+    LOG2PI, block_idx, kept_mean, kept_moments, lse, phase_grid, posteriors, prefix_log_mse, prior_terms, shrunk, stats_grid)
 
 __all__ = ["HeldOutScorer", "NoCompletePrefixError", "BAND_COVERAGE", "MAX_ROWS", "PROFILE_DECADES", "PRUNE",
            "REFINE_CACHE", "PRED_CACHE"]
@@ -132,6 +132,7 @@ class HeldOutScorer:
         self._base_stack = tuple(np.stack([b[k] for b in base]) for k in range(4)) if base else None
         self._refined: list = [{} for _ in flat]  # per prefix: path -> prior_terms of that refined grid
         self.n_evals = 0
+        self._predicted: set = set()  # candidates (kappa, noise) predicted so far
         self._pred_cache: dict = {}
         self._work: dict = {}  # scratch arrays of the batched factorisations, kept across evaluations
 
@@ -161,14 +162,20 @@ class HeldOutScorer:
             prior_cache[kappa] = (out, Lams, lds)
         return prior_cache[kappa]
 
-    def predictions(self, no, kappa):
+    def predictions(self, no, kappa, need_var=True):
         """Per held-out demo and prefix: squared errors e2 and predicted variances A without the
         target DoFs' noise, (R, nT) each, under the observed DoFs' noise ``no`` and ``kappa``
-        (eq. 19-26). Phase grid points outside 1 - PRUNE of the posterior mass are dropped."""
-        key = (float(kappa), no.tobytes())
+        (eq. 19-26). Phase grid points outside 1 - PRUNE of the posterior mass are dropped.
+        ``need_var=False``: the predicted mean alone (A is None), for a score of the mean: most of
+        a prediction's cost is its variance. ``n_evals`` counts the candidates predicted (one whose
+        mean was predicted and then its variance counts once)."""
+        cand = (float(kappa), no.tobytes())
+        key = cand + (bool(need_var),)
         if key in self._pred_cache:
             return self._pred_cache[key]
-        self.n_evals += 1
+        if cand not in self._predicted:
+            self._predicted.add(cand)
+            self.n_evals += 1
         data, flat, base = self.data, self._flat, self._base
         N, nT, n_grid, grid_rounds = self.N, self.nT, self.n_grid, self.grid_rounds
         pri, Lams, lds = self.priors(kappa)
@@ -248,6 +255,11 @@ class HeldOutScorer:
             # J m and J C J^T at the kept grid points, with m the posterior mean of the weights (eq.
             # 13) and C = P^-1 their posterior covariance (eq. 12), P = L L^T: with Z = L^-1 J^T,
             # J m = J P^-1 h = Z^T L^-1 h and J C J^T = Z^T Z
+            if not need_var:
+                mw = (mt + kept_mean(L, keep, h0, terms[4], no, J)).reshape(g, nT, N)
+                mean = np.einsum("g,grd->rd", wk, np.matmul(P, np.swapaxes(mw, 1, 2)))  # eq. (25), (23)
+                out[f_i].append(((Yr - mean) ** 2, None, tg))
+                continue
             Jm, Z = kept_moments(L, keep, h0, terms[4], no, J)  # L: the factors' transposes at keep
             mw = (mt + Jm).reshape(g, nT, N)  # conditional mean of the targets' weights
             means = np.matmul(P, np.swapaxes(mw, 1, 2))  # (g, R, nT), eq. (25)
@@ -306,13 +318,19 @@ class HeldOutScorer:
     def score(self, noise, kappa, crit):
         """Per held-out demo, the criterion ``crit`` ("log": the Gaussian log score of the held-out
         entries under the predictions, eq. 19-26; "mean": `prefix_log_mse`) under the noise (D,)
-        and ``kappa``, and the noise with the never-observed target DoFs' profiled in."""
+        and ``kappa``, and the noise with the never-observed target DoFs' profiled in (under
+        "mean", which predicts the mean alone, the noise as given: `with_profile` adds it)."""
         no = np.ascontiguousarray(noise[list(self.dims)])
-        pred = self.predictions(no, kappa)
-        noise = noise.copy()
-        if self.prof:
-            for d, ls in self.profile(pred).items():
-                noise[d] = self.v[d] * 10.0 ** ls
         if crit == "mean":
-            return self.per_fold_mean(pred), noise
+            return self.per_fold_mean(self.predictions(no, kappa, need_var=False)), noise.copy()
+        pred = self.predictions(no, kappa)
+        noise = self.with_profile(noise, pred)
         return self.per_fold(pred, noise[list(self.tdims)]), noise
+
+    def with_profile(self, noise, pred):
+        """The noise (D,) with the never-observed target DoFs' profiled in from the full
+        predictions ``pred`` of that noise (`profile`), as `score` gives it under "log"."""
+        noise = noise.copy()
+        for d, ls in self.profile(pred).items():
+            noise[d] = self.v[d] * 10.0 ** ls
+        return noise
