@@ -159,7 +159,7 @@ the data vector gives the log-determinant and the quadratic form of eq. (22) at 
 grid points only (`heldout.kept_moments`). A candidate scored by the mean's criterion needs the
 predicted mean alone: two triangular solves per kept point (`heldout.kept_mean`), without the
 variance's L^-1 J^T, which with many predicted DoFs is most of an evaluation (a handover fold, 13
-DoFs predicted from 3: its calibration's evaluations about halve); the chosen candidate's variance
+DoFs predicted from 3: its calibration takes about half the time); the chosen candidate's variance
 is computed once, for its never-observed DoFs' noise, band factor and coverage. What remains is
 that factorisation (prefixes x grid points small Cholesky factorisations per evaluation) and,
 under the log score with many DoFs predicted, the target moments at the kept points. An eigendecomposition per kappa, which would give the evidence for
