@@ -380,6 +380,22 @@ def test_split_with_a_never_observed_target_profiles_its_noise_after_the_noise_m
     assert m.calibration_["log10_s_dof"][1] == pytest.approx(np.log10(sp4["noise_var"][1] / m.cov_prior_target_[1]))
 
 
+def _scorer_of(a, kw, **over):
+    """`scorer.HeldOutScorer` on a captured calibration's inputs (``a``, ``kw``), with ``over``
+    replacing its keyword arguments (default: the calibration's own, no profiled DoFs)."""
+    demos_, dt, basis, phase, mus, covs, target_var, alphas = a
+    fr = kw["fractions"]
+    fr_of = list(fr) if np.ndim(fr[0]) == 1 else [tuple(fr)] * len(demos_)
+    args = dict(alpha_floor=kw["alpha_floor"], a_min=kw["a_min"],
+                dims=tuple(kw["dims"]) if kw.get("dims") is not None else tuple(range(2)), tdims=(0, 1),
+                fr_of=fr_of, prof=(), n_grid=kw.get("n_grid", calib.N_GRID),
+                max_folds=kw.get("max_folds", calib.MAX_FOLDS), grid_rounds=kw.get("grid_rounds", 0),
+                fold_moments=kw.get("fold_moments"), setup=None, evidence=kw.get("evidence", "all"), fractions=fr,
+                criterion=kw["criterion"])
+    args.update(over)
+    return scorer.HeldOutScorer(demos_, dt, basis, phase, mus, covs, target_var, alphas, **args)
+
+
 def test_the_scorer_scores_the_chosen_values_as_the_search_did_and_caches_revisits(monkeypatch):
     """`scorer.HeldOutScorer` built on a calibration's own inputs gives, for the values that
     calibration chose, its recorded per-held-out-demo scores (the same computation, so to rounding:
@@ -389,18 +405,7 @@ def test_the_scorer_scores_the_chosen_values_as_the_search_did_and_caches_revisi
     _fit(demos)
     a, kw, rec = calls[0]  # the first pass: noise and kappa searched by the log score
     assert rec["score_criterion"] == "log" and not rec["profiled_dims"]
-    demos_, dt, basis, phase, mus, covs, target_var, alphas = a
-    K = len(demos_)
-    fr = kw["fractions"]
-    fr_of = list(fr) if np.ndim(fr[0]) == 1 else [tuple(fr)] * K
-    dims = tuple(kw["dims"]) if kw.get("dims") is not None else tuple(range(2))
-    sc = scorer.HeldOutScorer(demos_, dt, basis, phase, mus, covs, target_var, alphas,
-                              alpha_floor=kw["alpha_floor"], a_min=kw["a_min"], dims=dims, tdims=(0, 1),
-                              fr_of=fr_of, prof=(), n_grid=kw.get("n_grid", calib.N_GRID),
-                              max_folds=kw.get("max_folds", calib.MAX_FOLDS),
-                              grid_rounds=kw.get("grid_rounds", 0), fold_moments=kw.get("fold_moments"),
-                              setup=None, evidence=kw.get("evidence", "all"), fractions=fr,
-                              criterion=kw["criterion"])
+    sc = _scorer_of(a, kw)
     assert list(sc.folds) == rec["folds"]
     per, noise = sc.score(np.asarray(rec["noise_var"]), rec["prior_strength"], "log")
     np.testing.assert_allclose(per, rec["score_per_fold"], rtol=1e-12)
@@ -425,17 +430,7 @@ def test_a_score_of_the_mean_predicts_the_mean_alone_and_matches_the_full_predic
     calls = _capture(monkeypatch)
     _fit(demos)
     a, kw, rec = calls[0]
-    demos_, dt, basis, phase, mus, covs, target_var, alphas = a
-    K = len(demos_)
-    fr = kw["fractions"]
-    fr_of = list(fr) if np.ndim(fr[0]) == 1 else [tuple(fr)] * K
-    dims = tuple(kw["dims"]) if kw.get("dims") is not None else tuple(range(2))
-    sc = scorer.HeldOutScorer(demos_, dt, basis, phase, mus, covs, target_var, alphas,
-                              alpha_floor=kw["alpha_floor"], a_min=kw["a_min"], dims=(0,), tdims=(0, 1),
-                              fr_of=fr_of, prof=(1,), n_grid=kw.get("n_grid", calib.N_GRID),
-                              max_folds=kw.get("max_folds", calib.MAX_FOLDS), grid_rounds=0,
-                              fold_moments=kw.get("fold_moments"), setup=None, evidence="all", fractions=fr,
-                              criterion="mean")
+    sc = _scorer_of(a, kw, dims=(0,), prof=(1,), grid_rounds=0, evidence="all", criterion="mean")
     noise = np.asarray(rec["noise_var"], dtype=float)
     no = np.ascontiguousarray(noise[[0]])
     kappa = rec["prior_strength"]
