@@ -2,8 +2,9 @@
 
 `HeldOutScorer` holds a calibration's held-out demos, each with its prior from the other demos
 (leave-one-demo-out) and its observed prefixes; `predictions(noise, kappa)` predicts the unobserved
-rest of every prefix under the candidate (eq. 19-26, with `heldout`'s factorised posteriors), and
-the criteria (`per_fold`, `per_fold_mean`, `profile`, `coverage`) score those predictions.
+rest of every prefix under the candidate (eq. 19-26, with `heldout`'s factorised posteriors; with
+``need_var=False`` the mean alone, which the mean's criterion needs), and the criteria (`per_fold`,
+`per_fold_mean`, `profile`, `coverage`) score those predictions.
 `calibrate` decides which candidates to score. Numbers and equations: the module docstring of
 `handover_sim.promp.calibrate`.
 """
