@@ -424,8 +424,10 @@ def test_a_score_of_the_mean_predicts_the_mean_alone_and_matches_the_full_predic
     the full prediction's to rounding, the criterion too, and the candidate counts as one
     evaluation whichever of its predictions is made first. Tolerance: both compute the same
     P^-1 h by backward-stable routes (triangular inverse and products, triangular solves) on
-    posterior precisions whose condition numbers here stay below ~1e6, so they agree to ~1e-10
-    relative; 1e-8 leaves room and still fails on any real difference (a wrong solve is O(1))."""
+    posterior precisions whose condition numbers here are at most ~1.3e3 (measured), and J m
+    agreed to 2e-14 relative; a squared error (y - mean)^2 amplifies that where the error is
+    small, hence 1e-8 relative with 1e-14 absolute, which still fails on any real difference (a
+    wrong solve is O(1))."""
     demos = _demos(6)
     calls = _capture(monkeypatch)
     _fit(demos)
