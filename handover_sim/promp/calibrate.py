@@ -162,10 +162,10 @@ variance's L^-1 J^T, which with many predicted DoFs is most of an evaluation (a 
 DoFs predicted from 3: its calibration takes about half the time); the chosen candidate's variance
 is computed once, for its never-observed DoFs' noise, band factor and coverage. What remains is
 that factorisation (prefixes x grid points small Cholesky factorisations per evaluation) and,
-under the log score with many DoFs predicted, the target moments at the kept points. An eigendecomposition per kappa, which would give the evidence for
-every noise factor of a sweep at that kappa, costs more than the factorisations it saves at these
-sizes (numpy's eigh is some 15-25x its Cholesky on 40-60 rows), and most evaluations are at a new
-kappa or a new per-DoF noise.
+under the log score with many DoFs predicted, the target moments at the kept points. An
+eigendecomposition per kappa, which would give the evidence for every noise factor of a sweep at
+that kappa, costs more than the factorisations it saves at these sizes (numpy's eigh is some 15-25x
+its Cholesky on 40-60 rows), and most evaluations are at a new kappa or a new per-DoF noise.
 
 Search
 ------

@@ -16,7 +16,8 @@ import numpy as np
 from handover_sim.errors import InvalidInputError
 from handover_sim.promp.gaussian import chol, inv_from_chol, logdet_from_chol, symmetrize
 from handover_sim.promp.heldout import (
-    LOG2PI, block_idx, kept_mean, kept_moments, lse, phase_grid, posteriors, prefix_log_mse, prior_terms, shrunk, stats_grid)
+    LOG2PI, block_idx, kept_mean, kept_moments, lse, phase_grid, posteriors, prefix_log_mse, prior_terms, shrunk,
+    stats_grid)
 
 __all__ = ["HeldOutScorer", "NoCompletePrefixError", "BAND_COVERAGE", "MAX_ROWS", "PROFILE_DECADES", "PRUNE",
            "REFINE_CACHE", "PRED_CACHE"]
@@ -253,14 +254,14 @@ class HeldOutScorer:
             wk = w[keep] / w[keep].sum()
             P = P[keep]  # (g, R, N)
             g = keep.size
-            # J m and J C J^T at the kept grid points, with m the posterior mean of the weights (eq.
-            # 13) and C = P^-1 their posterior covariance (eq. 12), P = L L^T: with Z = L^-1 J^T,
-            # J m = J P^-1 h = Z^T L^-1 h and J C J^T = Z^T Z
-            if not need_var:
+            if not need_var:  # the mean alone: J m by triangular solves (`heldout.kept_mean`)
                 mw = (mt + kept_mean(L, keep, h0, terms[4], no, J)).reshape(g, nT, N)
                 mean = np.einsum("g,grd->rd", wk, np.matmul(P, np.swapaxes(mw, 1, 2)))  # eq. (25), (23)
                 out[f_i].append(((Yr - mean) ** 2, None, tg))
                 continue
+            # J m and J C J^T at the kept grid points, with m the posterior mean of the weights (eq.
+            # 13) and C = P^-1 their posterior covariance (eq. 12), P = L L^T: with Z = L^-1 J^T,
+            # J m = J P^-1 h = Z^T L^-1 h and J C J^T = Z^T Z
             Jm, Z = kept_moments(L, keep, h0, terms[4], no, J)  # L: the factors' transposes at keep
             mw = (mt + Jm).reshape(g, nT, N)  # conditional mean of the targets' weights
             means = np.matmul(P, np.swapaxes(mw, 1, 2))  # (g, R, nT), eq. (25)
