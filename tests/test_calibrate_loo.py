@@ -455,3 +455,30 @@ def test_a_score_of_the_mean_predicts_the_mean_alone_and_matches_the_full_predic
     assert prof_noise[0] == noise[0] and prof_noise[1] != noise[1]
     _, log_noise = sc.score(noise, kappa, "log")
     np.testing.assert_array_equal(prof_noise, log_noise)
+
+
+def test_complete_evidence_takes_its_prefixes_from_the_all_evidence_setup_exactly(monkeypatch):
+    """A scorer on complete evidence (the refit search's) built from a setup that already holds the
+    all-evidence entries of the same held-out demos keeps those prefixes without a gap in their
+    evidence: the same held-out set and the same scores, bit for bit, as a scorer built from
+    nothing (it only skips recomputing the phase grids' basis and statistics)."""
+    gapped = []
+    for k, Y in enumerate(_demos(6)):
+        Y = Y.copy()
+        T = Y.shape[0]
+        g0 = int((0.1 + 0.12 * k) * T)  # early gaps spoil every prefix, late ones only the longer
+        Y[g0:g0 + T // 8] = np.nan
+        gapped.append(Y)
+    calls = _capture(monkeypatch)
+    _fit(gapped)
+    a, kw, rec = calls[0]
+    setup = {}
+    every = _scorer_of(a, kw, setup=setup, evidence="all")
+    reused = _scorer_of(a, kw, setup=setup, evidence="complete")
+    fresh = _scorer_of(a, kw, setup={}, evidence="complete")
+    assert every.n_pred > reused.n_pred == fresh.n_pred > 0
+    assert list(reused.folds) == list(fresh.folds) and len(reused.data) == len(fresh.data) <= len(every.data)
+    noise, kappa = np.asarray(rec["noise_var"], dtype=float), rec["prior_strength"]
+    for crit in ("log", "mean"):
+        got, want = reused.score(noise, kappa, crit), fresh.score(noise, kappa, crit)
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])

@@ -77,8 +77,16 @@ class HeldOutScorer:
         for i in folds:
             rest = np.delete(np.arange(K), i)
             skey = (int(i), n_grid, tuple(fr_of[i]), evidence)
+            akey = skey[:3] + ("all",)
             if setup is not None and skey in setup:  # the phase grids and statistics of an earlier call
                 lw, items, extra, n_i = setup[skey]
+            elif setup is not None and evidence == "complete" and akey in setup:
+                # the prefixes of an earlier call on all evidence, those without a gap in their evidence
+                lw, items, extra, _ = setup[akey]
+                Y = demos[i]
+                items = [it for it in items if not np.isnan(Y[:it[4], list(dims)]).any()]
+                n_i = sum(int(it[3].sum()) for it in items)
+                setup[skey] = (lw, items, extra, n_i)
             else:
                 ar = a[rest]
                 a_mean, a_var = float(ar.mean()), float(np.var(ar, ddof=1)) + alpha_floor
