@@ -99,7 +99,6 @@ class HeldOutScorer:
                 n_i = 0
                 for f in fr_of[i]:
                     m = max(1, int(round(f * T)))
-                    st = stats_grid(Psi[:, :m], Y[:m, list(dims)])
                     # targets: every observed entry of the target DoFs that is not evidence (rows >= m
                     # of the observed DoFs, all rows of the others), scored on at most MAX_ROWS evenly
                     # spaced rows
@@ -109,7 +108,8 @@ class HeldOutScorer:
                     if rows.size > MAX_ROWS:
                         rows = rows[np.unique(np.round(np.linspace(0, rows.size - 1, MAX_ROWS)).astype(int))]
                     if rows.size == 0 or (evidence == "complete" and np.isnan(Y[:m, list(dims)]).any()):
-                        continue
+                        continue  # (before the statistics: a skipped prefix needs none)
+                    st = stats_grid(Psi[:, :m], Y[:m, list(dims)])
                     items.append((st, Psi[:, rows], np.where(tgt[rows], Y[rows][:, list(tdims)], 0.0), tgt[rows],
                                   m, rows, {}))
                     n_i += int(tgt[rows].sum())
