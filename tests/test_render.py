@@ -51,6 +51,26 @@ def test_overlay_draws_spheres(scene, renderer):
     assert red.sum() > 100
 
 
+def test_overlay_path_draws_a_tube_like_touching_spheres(renderer):
+    """A path through every 40th point covers what touching spheres on every point cover (the video
+    draws its paths so, with fewer geoms): the capsules fill the gaps between the sparse points.
+    The same sparse points as separate spheres (``path=False``) leave gaps (here 15 % of the dense
+    line's pixels; the tube differs from it by 1 pixel of ~500), so the test fails if the capsules
+    are not drawn; 2 % allows for antialiasing at the tube's rim."""
+    s = np.linspace(0.0, 1.0, 401)
+    pts = np.c_[np.full(s.size, 1.2), 0.3 * np.sin(3 * s), 0.9 + 0.6 * s]
+    red = lambda img: (img[..., 0].astype(int) - img[..., 1] > 80)  # noqa: E731
+    dense = red(renderer.render("side", overlays=[Overlay(pts, (1.0, 0.0, 0.0, 1.0), 0.02)]))
+    tube = red(renderer.render("side", overlays=[Overlay(pts[::40], (1.0, 0.0, 0.0, 1.0), 0.02, path=True)]))
+    dots = red(renderer.render("side", overlays=[Overlay(pts[::40], (1.0, 0.0, 0.0, 1.0), 0.02)]))
+    assert dense.sum() > 300
+    assert np.sum(dense != tube) < 0.02 * dense.sum()
+    assert np.sum(dense & ~dots) > 0.08 * dense.sum()
+    # coincident consecutive points and a single point draw a sphere, not a degenerate capsule
+    for p in (np.repeat(pts[200:201], 3, axis=0), pts[200:201]):
+        assert red(renderer.render("side", overlays=[Overlay(p, (1.0, 0.0, 0.0, 1.0), 0.03, path=True)])).sum() > 20
+
+
 def test_overlay_validation():
     with pytest.raises(ShapeError):
         Overlay(np.zeros((4, 2)))
@@ -58,6 +78,8 @@ def test_overlay_validation():
         Overlay(np.zeros((4, 3)), rgba=(1, 0, 0))
     with pytest.raises(InvalidInputError):
         Overlay(np.zeros((4, 3)), radius=-1)
+    with pytest.raises(InvalidInputError, match="path"):
+        Overlay(np.zeros((4, 3)), path="yes")
 
 
 def test_unknown_camera_lists_cameras(renderer):

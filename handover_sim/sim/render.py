@@ -58,7 +58,7 @@ def _backend_in_use() -> str:
 
 @dataclass(frozen=True)
 class Overlay:
-    """Points drawn as small spheres in the rendered scene.
+    """Points drawn as small spheres in the rendered scene, or a path drawn as a tube through them.
 
     Parameters
     ----------
@@ -67,12 +67,18 @@ class Overlay:
     rgba : sequence of 4 floats in [0, 1]
         Colour and opacity.
     radius : float
-        Sphere radius (m), > 0.
+        Sphere (tube) radius (m), > 0.
+    path : bool
+        Draw a tube through the points in their order (a capsule from each point to the next; a
+        single point is a sphere) instead of one sphere per point. A path needs far fewer points
+        than a row of touching spheres for the same look, and with Mesa's software renderer every
+        geom costs about 0.2 ms of a 640x480 frame (about 30 ms without overlays).
     """
 
     points: np.ndarray
     rgba: tuple[float, float, float, float] = (0.1, 0.9, 0.1, 0.8)
     radius: float = 0.01
+    path: bool = False
     _pts: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -91,6 +97,9 @@ class Overlay:
         object.__setattr__(self, "_pts", p[np.all(np.isfinite(p), axis=1)])
         object.__setattr__(self, "rgba", tuple(float(v) for v in rgba))
         object.__setattr__(self, "radius", r)
+        if not isinstance(self.path, (bool, np.bool_)):
+            raise InvalidInputError(f"Overlay path: expected a bool, got {self.path!r}")
+        object.__setattr__(self, "path", bool(self.path))
 
 
 class Renderer:
@@ -154,7 +163,7 @@ class Renderer:
         camera : str or int
             Camera name (``overview``, ``side``, ``handover``, ``robot_view``), index, or ``"free"``.
         overlays : list of Overlay, optional
-            Spheres added to the scene (not physical).
+            Spheres or tubes added to the scene (not physical).
 
         Returns
         -------
@@ -171,11 +180,17 @@ class Renderer:
                     raise InvalidInputError(f"overlays: expected Overlay objects, got {type(ov).__name__}")
                 size = np.array([ov.radius, 0.0, 0.0])
                 rgba = np.array(ov.rgba, dtype=np.float32)
-                for p in ov._pts:
-                    if sc.ngeom >= sc.maxgeom:
-                        raise RenderError(f"too many overlay spheres: the scene holds {sc.maxgeom} geoms "
-                                          "(raise Renderer(max_geom=...))")
-                    mujoco.mjv_initGeom(sc.geoms[sc.ngeom], int(mujoco.mjtGeom.mjGEOM_SPHERE), size, p, eye, rgba)
+                pts = ov._pts
+                tube = ov.path and len(pts) > 1
+                n = len(pts) - 1 if tube else len(pts)
+                if sc.ngeom + n > sc.maxgeom:
+                    raise RenderError(f"too many overlay geoms: the scene holds {sc.maxgeom} geoms, {sc.ngeom} are "
+                                      f"used and this overlay needs {n} more (raise Renderer(max_geom=...))")
+                for k in range(n):
+                    g = sc.geoms[sc.ngeom]
+                    mujoco.mjv_initGeom(g, int(mujoco.mjtGeom.mjGEOM_SPHERE), size, pts[k], eye, rgba)
+                    if tube and np.any(pts[k + 1] != pts[k]):  # the capsule from point k to k + 1 (coincident: the sphere)
+                        mujoco.mjv_connector(g, int(mujoco.mjtGeom.mjGEOM_CAPSULE), ov.radius, pts[k], pts[k + 1])
                     sc.ngeom += 1
         return r.render()
 

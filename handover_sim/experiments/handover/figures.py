@@ -45,6 +45,7 @@ def choose_folds(demos) -> dict[str, int]:
 def plot_fig7(art: FoldArtifacts, path: Path, *, methods=("time-aligned", "online-paper")) -> Path:
     """The paper's Fig. 7 for one fold."""
     plt = _plt()
+    from matplotlib.collections import LineCollection
     test = art.test_demo
     truth = test.trajectory()
     train = art.train_trajectories
@@ -62,8 +63,9 @@ def plot_fig7(art: FoldArtifacts, path: Path, *, methods=("time-aligned", "onlin
         axes[0, c].set_title(title, fontsize=9)
         for r, d in enumerate(dims):
             ax = axes[r, c]
-            for x in train:
-                ax.plot(np.arange(x.shape[0]) * test.dt, x[:, d], color="0.8", lw=0.6)
+            # the training demos as one artist per axes (drawn as 21 lines were, at a fraction of the cost)
+            ax.add_collection(LineCollection([np.column_stack([np.arange(x.shape[0]) * test.dt, x[:, d]])
+                                              for x in train], colors="0.8", linewidths=0.6))
             ax.plot(test.t, truth[:, d], "k--", lw=1.2, label="ground truth")
             if dec is not None:
                 pred = dec["prediction"]
@@ -173,10 +175,13 @@ def render_fold_video(art: FoldArtifacts, path: Path, *, config: LoocvConfig | N
             observed.append(obs.wrist)
             if obs.step % every:
                 return
-            overlays = [Overlay(np.array(observed), rgba=(0.1, 0.4, 1.0, 0.9), radius=0.008)]
+            # both paths as tubes: the observed one through every ``every``-th row and the last (one
+            # capsule per frame interval looks as the sphere per row did, at a quarter of the geoms)
+            seen = np.array(observed[::every] + ([observed[-1]] if (len(observed) - 1) % every else []))
+            overlays = [Overlay(seen, rgba=(0.1, 0.4, 1.0, 0.9), radius=0.008, path=True)]
             p = predicted_path()
             if p is not None:
-                overlays.append(Overlay(p, rgba=(1.0, 0.2, 0.1, 0.8), radius=0.008))
+                overlays.append(Overlay(p, rgba=(1.0, 0.2, 0.1, 0.8), radius=0.008, path=True))
             vw.write(r.render(camera=camera, overlays=overlays))
 
         res = run_episode(scene, motion, policy, config=TaskConfig(obs_noise_std=config.obs_noise_std),
