@@ -2,6 +2,7 @@
 
     python scripts/bench_sim.py [--repeats 5] [--physics] [--episodes DEMOS.npz] [--folds 0,7,14]
                                 [--representation joint|task]
+    python scripts/bench_sim.py --figures DEMOS.npz [--repeats 3]
 
 With ``--episodes DEMOS.npz`` (a DemoSet, e.g. run/demos.npz of ``handover-sim run``) it prints the
 episode loop's real-time factor (simulated seconds per wall second, one core: one BLAS thread, as
@@ -11,6 +12,10 @@ for the continuous and the paper-mode policy and for a policy that only holds th
 time; and the policy's share of the wall time. Each real-time factor is printed also per CPU second
 of the process (``time.process_time``), which a shared machine's load disturbs much less.
 
+With ``--figures DEMOS.npz`` it prints only the CPU time of what ``handover-sim run`` makes in its
+own process after the LOOCV (the Fig. 7 analogs, the phase-posterior figure, the video), on the
+artifacts of the folds it shows, run first.
+
 With ``--physics`` it also prints the physics figures of issue 3: flange drift at home over 5 s,
 0.2 rad joint-step tracking errors after 1 s, grasp slip at three handover places, and the
 warnings of 10 s under random bounded control.
@@ -18,7 +23,8 @@ warnings of 10 s under random bounded control.
 Prints medians over repeats of (a) the full scene stepped under a servo hold with the cup welded
 to the hand (physics only; real-time factor = simulated seconds per wall second), (b) the same
 while holding the cup in the closed gripper, and (c) offscreen frames per second at 640x480 from
-the overview camera (update_scene + render + read-back; default Renderer: no shadows, no MSAA). Figures only; nothing is asserted.
+the overview camera (update_scene + render + read-back; default Renderer: no shadows, no MSAA), and (d) the CPU per frame
+with the video's overlays, a 600-row path as spheres and as a tube. Figures only; nothing is asserted.
 """
 
 from __future__ import annotations
@@ -177,7 +183,6 @@ def continuous_breakdown(scene, motion, policy, ep_cfg, rng) -> dict:
 
 def episode_figures(demos_path: str, folds: list[int], repeats: int, representation: str = "joint") -> None:
     """Real-time factor of whole episodes (policy included) beside bare mj_step, per fold."""
-    import mujoco
     from threadpoolctl import threadpool_limits
 
     from handover_sim.demos import DemoSet
@@ -186,6 +191,8 @@ def episode_figures(demos_path: str, folds: list[int], repeats: int, representat
     from handover_sim.policy import POLICY_NAMES
     from handover_sim.sim.episode import TaskConfig, run_episode
     from handover_sim.sim.scene import HandoverScene
+
+    import mujoco  # after handover_sim.sim, which selects MUJOCO_GL=egl when unset
 
     demos = DemoSet.load(demos_path)
     from handover_sim.sim.ik import ArmKinematics
@@ -245,10 +252,49 @@ def episode_figures(demos_path: str, folds: list[int], repeats: int, representat
     per_step = {k: float(np.median([p[k] / p["steps"] for p in parts])) * 1e3 for k in keys}
     calls = float(np.median([p["resampling calls"] for p in parts]))
     per_call = float(np.median([p["resampling"] / max(p["resampling calls"], 1) for p in parts])) * 1e3
-    print(f"  online-continuous, CPU ms per control step by part (median over the folds): "
+    print("  online-continuous, CPU ms per control step by part (median over the folds): "
           + ", ".join(f"{k} {v:.3f}" for k, v in per_step.items())
           + f"; total {sum(per_step.values()):.3f} ms (resampling: {calls:.0f} rounds of {per_call:.2f} ms "
           f"per episode)")
+
+
+def figure_figures(demos_path: str, repeats: int) -> None:
+    """CPU of `handover-sim run`'s own work after its LOOCV: the Fig. 7 analogs of the three shown
+    folds, the phase-posterior figure and the video (ffmpeg's CPU included), on artifacts of those
+    folds run here first (task representation, the defaults)."""
+    import resource
+    import tempfile
+    from pathlib import Path
+
+    from handover_sim.demos import DemoSet
+    from handover_sim.experiments.handover import LoocvConfig, run_fold
+    from handover_sim.experiments.handover.figures import (choose_folds, plot_fig7, plot_phase_posterior,
+                                                           render_fold_video)
+
+    def cpu():  # this process and its finished children (the video's ffmpeg)
+        ch = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return time.process_time() + ch.ru_utime + ch.ru_stime
+
+    demos = DemoSet.load(demos_path)
+    cfg = LoocvConfig()
+    shown = choose_folds(demos)
+    arts = {f: run_fold(demos, f, cfg, keep_artifacts=True).artifacts for f in sorted(set(shown.values()))}
+    rows = {"fig7 x3": [], "phase posterior": [], "video": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp)
+        for _ in range(repeats):
+            c = cpu()
+            for label, f in shown.items():
+                plot_fig7(arts[f], out / f"fig7_{label}.png")
+            c1 = cpu()
+            plot_phase_posterior(arts[shown["median"]], out / "posterior.png")
+            c2 = cpu()
+            render_fold_video(arts[shown["median"]], out / "video.mp4", config=cfg)
+            c3 = cpu()
+            for k, v in zip(rows, (c1 - c, c2 - c1, c3 - c2)):
+                rows[k].append(v)
+    print(f"handover-sim run's figures and video, folds {shown} of {demos_path}, CPU s (median of {repeats}): "
+          + ", ".join(f"{k} {np.median(v):.2f} (min {min(v):.2f}, max {max(v):.2f})" for k, v in rows.items()))
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -262,7 +308,12 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--folds", default="0,7,14", help="folds of --episodes (comma-separated)")
     p.add_argument("--representation", default="joint", help="interaction model of --episodes: joint or task")
     p.add_argument("--episodes-only", action="store_true", help="only the episode figures")
+    p.add_argument("--figures", default=None, metavar="DEMOS.npz",
+                   help="only the CPU of handover-sim run's figures and video on these demos' shown folds")
     a = p.parse_args(argv)
+    if a.figures:
+        figure_figures(a.figures, a.repeats)
+        return
     if a.episodes:
         episode_figures(a.episodes, [int(f) for f in a.folds.split(",")], max(1, min(a.repeats, 3)),
                         a.representation)
@@ -271,10 +322,11 @@ def main(argv: list[str] | None = None) -> None:
     if a.physics:
         physics_figures()
 
-    import mujoco
-
-    from handover_sim.sim.render import Renderer
+    # handover_sim.sim first: it selects MUJOCO_GL=egl when unset, which only counts before mujoco's import
+    from handover_sim.sim.render import Overlay, Renderer
     from handover_sim.sim.scene import CUP_OFFSET_IN_WRIST, HandoverScene
+
+    import mujoco
 
     scene = HandoverScene()
     rtf_free = []
@@ -309,6 +361,20 @@ def main(argv: list[str] | None = None) -> None:
                 r.render("overview")
                 wall += time.perf_counter() - t0
             fps.append(a.frames / wall)
+        # the video's overlays: a 600-row wrist path as a sphere per row (as the video drew it before)
+        # and as a tube through every 4th row (a capsule per frame interval, as it draws it now)
+        u = np.linspace(0.0, 1.0, 600)
+        path = np.c_[0.65 + 0.3 * u, 0.15 * np.sin(3 * u), 1.0 + 0.2 * u]
+        overlay_ms = {}
+        for label, ov in (("none", None), ("600 spheres", [Overlay(path, radius=0.008)]),
+                          ("tube of 150 capsules", [Overlay(path[::4], radius=0.008, path=True)])):
+            cpu = []
+            for _ in range(a.repeats):
+                c0 = time.process_time()  # the software renderer's own threads included
+                for _ in range(max(1, a.frames // 4)):
+                    r.render("overview", overlays=ov)
+                cpu.append((time.process_time() - c0) / max(1, a.frames // 4) * 1e3)
+            overlay_ms[label] = float(np.median(cpu))
     print(f"model: nq={scene.model.nq} nv={scene.model.nv} ngeom={scene.model.ngeom} "
           f"timestep={scene.model.opt.timestep} s, {scene.n_substeps} substeps per 0.01 s control step")
     print(f"physics real-time factor (cup in hand, arm holding home): median {np.median(rtf_free):.0f}x "
@@ -317,6 +383,8 @@ def main(argv: list[str] | None = None) -> None:
           f"(min {min(rtf_grasp):.0f}, max {max(rtf_grasp):.0f}; cup still in gripper: {held})")
     print(f"render 640x480 overview (update_scene + render + read-back): median {np.median(fps):.1f} fps "
           f"(min {min(fps):.1f}, max {max(fps):.1f}, {a.repeats} x {a.frames} frames)")
+    print("render 640x480 overview with overlays, CPU ms per frame of this process (median of repeats): "
+          + ", ".join(f"{k} {v:.1f}" for k, v in overlay_ms.items()))
     print(f"warnings: {scene.warnings() or 'none'}")
 
 

@@ -194,3 +194,29 @@ def test_a_hand_set_folds_model_record_gives_the_values_set_by_hand(demos_path):
     np.testing.assert_allclose(rec["wrist_noise_mm"], [1000 * cfg.model_wrist_noise] * 3, rtol=1e-12)
     assert rec["prior_strength"] == cfg.model_cov_prior
     assert rec["calibration_edge"] == [] and rec["spread_raised"] == []
+
+
+def test_the_figures_and_the_video_of_a_fold_replay_its_episode(extreme_folds, fold_results, tmp_path, capsys):
+    # `handover-sim run`'s figures and video (joint representation: the video's predicted path
+    # through forward kinematics). The video runs the fold's continuous episode again, rendering
+    # it: drawing the plan's path must not disturb the policy, so the episode ends as the LOOCV's did.
+    import imageio.v2 as iio
+
+    from handover_sim.experiments.handover.figures import plot_fig7, plot_phase_posterior, render_fold_video
+
+    ds, _, slow = extreme_folds
+    res = run_fold(ds, slow, CFG, keep_artifacts=True)
+    _assert_same_records(res.records, fold_results[slow].records)  # keeping the artifacts changes nothing
+    art = res.artifacts
+    for p in (plot_fig7(art, tmp_path / "fig7.png"), plot_phase_posterior(art, tmp_path / "post.png")):
+        assert p.stat().st_size > 10_000 and iio.imread(p).ndim == 3
+    capsys.readouterr()
+    every = 20
+    path = render_fold_video(art, tmp_path / "v.mp4", config=CFG, width=160, height=128, every=every)
+    out = capsys.readouterr().out
+    rec = _rec(res, "online-continuous")
+    assert out.startswith(f"video fold {slow} (online-continuous): {rec['outcome']}")
+    frames = iio.mimread(path)
+    steps = art.episodes["online-continuous"].result.t.shape[0]
+    assert len(frames) == -(-steps // every) and frames[0].shape == (128, 160, 3)
+    assert not list(tmp_path.glob(".*tmp*"))  # written under a temporary name, then renamed

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from handover_sim.errors import FrameSizeError, GLUnavailableError, InvalidInputError, ShapeError, UnknownNameError
-from handover_sim.sim.render import Overlay, Renderer, VideoWriter, render_scene_image
+from handover_sim.sim.render import Overlay, Renderer, VideoWriter, render_scene_image, thin_path
 from handover_sim.sim.scene import HandoverScene
 
 
@@ -69,6 +69,22 @@ def test_overlay_path_draws_a_tube_like_touching_spheres(renderer):
     # coincident consecutive points and a single point draw a sphere, not a degenerate capsule
     for p in (np.repeat(pts[200:201], 3, axis=0), pts[200:201]):
         assert red(renderer.render("side", overlays=[Overlay(p, (1.0, 0.0, 0.0, 1.0), 0.03, path=True)])).sum() > 20
+
+
+def test_thin_path_keeps_points_spacing_apart_and_both_ends():
+    s = np.linspace(0.0, 1.0, 1001)
+    pts = np.c_[s, np.zeros_like(s), np.zeros_like(s)]  # 1 mm apart
+    pts[500] = np.nan
+    out = thin_path(pts, 0.02)
+    np.testing.assert_array_equal(out[0], pts[0])
+    np.testing.assert_array_equal(out[-1], pts[-1])
+    gaps = np.diff(out[:, 0])
+    assert np.all(gaps[:-1] >= 0.02 - 1e-12) and np.all(gaps <= 0.021 + 1e-12) and len(out) in (50, 51)
+    assert thin_path(pts[:2], 0.5).shape == (2, 3) and thin_path(pts[:0], 0.5).shape == (0, 3)
+    with pytest.raises(ShapeError):
+        thin_path(np.zeros((4, 2)), 0.02)
+    with pytest.raises(InvalidInputError, match="spacing"):
+        thin_path(pts, 0.0)
 
 
 def test_overlay_validation():

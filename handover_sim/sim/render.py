@@ -33,7 +33,7 @@ from handover_sim.errors import (
     UnknownNameError,
 )
 
-__all__ = ["Overlay", "Renderer", "VideoWriter", "render_scene_image"]
+__all__ = ["Overlay", "Renderer", "VideoWriter", "render_scene_image", "thin_path"]
 
 _GL_HINT = (
     "set MUJOCO_GL=egl (headless; on Debian install libegl1, libegl-mesa0 and libgl1-mesa-dri) or "
@@ -71,8 +71,9 @@ class Overlay:
     path : bool
         Draw a tube through the points in their order (a capsule from each point to the next; a
         single point is a sphere) instead of one sphere per point. A path needs far fewer points
-        than a row of touching spheres for the same look, and with Mesa's software renderer every
-        geom costs about 0.2 ms of a 640x480 frame (about 30 ms without overlays).
+        than a row of touching spheres for the same look (`thin_path`), and with Mesa's software
+        renderer every geom adds to the frame's cost (640x480: about 30 ms of CPU without
+        overlays, 130 ms with 600 spheres; ``scripts/bench_sim.py`` prints it).
     """
 
     points: np.ndarray
@@ -100,6 +101,28 @@ class Overlay:
         if not isinstance(self.path, (bool, np.bool_)):
             raise InvalidInputError(f"Overlay path: expected a bool, got {self.path!r}")
         object.__setattr__(self, "path", bool(self.path))
+
+
+def thin_path(points, spacing: float) -> np.ndarray:
+    """The points of a path (n, 3) kept at least ``spacing`` (m) apart along it: the first, each
+    next one at least ``spacing`` from the last kept, and the last; rows with NaN are dropped.
+    A tube (``Overlay(path=True)``) through them looks as one through every point wherever the
+    path bends on a radius much larger than ``spacing`` (a chord of length c departs from an arc
+    of radius R by c^2 / 8R: 0.1 mm at c = 2 cm, R = 0.5 m), with fewer geoms to render."""
+    p = np.asarray(points, dtype=float)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ShapeError(f"thin_path points: expected shape (n, 3), got {p.shape}")
+    if not (np.isfinite(spacing) and spacing > 0):
+        raise InvalidInputError(f"thin_path spacing: expected a positive finite float (m), got {spacing!r}")
+    p = p[np.all(np.isfinite(p), axis=1)]
+    if len(p) < 3:
+        return p
+    keep = [0]
+    for k in range(1, len(p) - 1):
+        if np.sum((p[k] - p[keep[-1]]) ** 2) >= spacing * spacing:
+            keep.append(k)
+    keep.append(len(p) - 1)
+    return p[keep]
 
 
 class Renderer:

@@ -27,6 +27,7 @@ from handover_sim.experiments.plots import save_figure  # also selects the Agg b
 __all__ = ["plot_fig7", "plot_phase_posterior", "render_fold_video", "make_all", "choose_folds"]
 
 JOINTS_SHOWN = (0, 1, 3, 5)  # q1, q2, q4, q6
+PATH_SPACING = 0.02  # m between the points of the video's path tubes
 
 
 def _plt():
@@ -137,7 +138,7 @@ def render_fold_video(art: FoldArtifacts, path: Path, *, config: LoocvConfig | N
 
     from handover_sim.policy import POSE_POS_DIMS, ROBOT_DIMS
     from handover_sim.sim.episode import TaskConfig, run_episode
-    from handover_sim.sim.render import Overlay, Renderer, VideoWriter
+    from handover_sim.sim.render import Overlay, Renderer, VideoWriter, thin_path
     from handover_sim.sim.scene import HandoverScene
 
     config = config or LoocvConfig()
@@ -159,7 +160,7 @@ def render_fold_video(art: FoldArtifacts, path: Path, *, config: LoocvConfig | N
             cache["plan"] = plan
             full = policy.full_plan()  # continuous re-plans compute only the rows they use
             if model.representation == "task":  # the predicted grasp-site path itself
-                cache["path"] = full.mean[::5][:, list(POSE_POS_DIMS)].copy()
+                cache["path"] = thin_path(full.mean[:, list(POSE_POS_DIMS)], PATH_SPACING)
             else:
                 pts = []
                 for q in full.mean[::5][:, list(ROBOT_DIMS)]:
@@ -167,7 +168,7 @@ def render_fold_video(art: FoldArtifacts, path: Path, *, config: LoocvConfig | N
                     fk.qpos[scene.arm_qpos_adr] = q
                     mujoco.mj_kinematics(scene.model, fk)
                     pts.append(fk.site_xpos[grasp_site].copy())
-                cache["path"] = np.array(pts)
+                cache["path"] = thin_path(np.array(pts), PATH_SPACING)
         return cache["path"]
 
     with Renderer(scene, width=width, height=height) as r, VideoWriter(path, fps=1.0 / (scene.control_dt * every)) as vw:
@@ -175,10 +176,10 @@ def render_fold_video(art: FoldArtifacts, path: Path, *, config: LoocvConfig | N
             observed.append(obs.wrist)
             if obs.step % every:
                 return
-            # both paths as tubes: the observed one through every ``every``-th row and the last (one
-            # capsule per frame interval looks as the sphere per row did, at a quarter of the geoms)
-            seen = np.array(observed[::every] + ([observed[-1]] if (len(observed) - 1) % every else []))
-            overlays = [Overlay(seen, rgba=(0.1, 0.4, 1.0, 0.9), radius=0.008, path=True)]
+            # both paths as tubes through points 2 cm apart (`thin_path`): they look as the sphere
+            # per row did, with a fraction of the geoms (each costs render time)
+            overlays = [Overlay(thin_path(np.array(observed), PATH_SPACING), rgba=(0.1, 0.4, 1.0, 0.9), radius=0.008,
+                                path=True)]
             p = predicted_path()
             if p is not None:
                 overlays.append(Overlay(p, rgba=(1.0, 0.2, 0.1, 0.8), radius=0.008, path=True))
