@@ -14,6 +14,7 @@ Prints, per seed and condition: median relative alpha error, RMSE of the unobser
 of the unobserved entries by mean +- 2 std, and the fit / calibration times of that run.
 
     python scripts/calib_proxy.py --seeds 0 1 2 3 4
+    python scripts/calib_proxy.py --quick --dofs 7 --climb --seeds 0   # 7-DoF movements, the cost there
 """
 
 from __future__ import annotations
@@ -53,14 +54,23 @@ def make_letter(rng):
     return amp, ph
 
 
-def movement(rng, letter, T, *, warp, shape, detail):  # the departures: a VARIANTS entry
-    amp, ph = letter
-    k = np.arange(1, 4)
+def movement(rng, letter, T, *, warp, shape, detail, extra=()):  # the departures: a VARIANTS entry
+    """One movement (T, 2) of ``letter``; with ``extra`` letters, (T, 2 + 2 len(extra)): each
+    further pair of DoFs another letter, written with the same time warp (one movement of a
+    many-DoF system), its own shape variation, affine map and detail drawn after the first pair's."""
     t = np.linspace(0.0, 1.0, T)
     # smooth speed variation: u(t) = t + sum_j c_j sin(pi j t) / (pi j), j = 2..4, |du/dt - 1| <= warp
     c = rng.uniform(-1, 1, 3)
     c *= warp / max(np.sum(np.abs(c)), 1e-9)
     u = t + sum(c[i] * np.sin(np.pi * j * t) / (np.pi * j) for i, j in enumerate((2, 3, 4)))
+    Y = np.concatenate([_written(rng, lt, u, shape, detail) for lt in (letter,) + tuple(extra)], axis=1)
+    return Y + 1e-3 * rng.standard_normal(Y.shape)
+
+
+def _written(rng, letter, u, shape, detail):
+    """The two DoFs of ``letter`` along the warped time u, without the sensor noise."""
+    amp, ph = letter
+    k = np.arange(1, 4)
     a = amp * (1 + shape * rng.standard_normal(amp.shape))  # local shape variation
     p = ph + shape * rng.standard_normal(ph.shape)
     Y = np.einsum("dk,tdk->td", a, np.sin(2 * np.pi * k[None, None, :] * u[:, None, None] + p[None]))
@@ -72,30 +82,35 @@ def movement(rng, letter, T, *, warp, shape, detail):  # the departures: a VARIA
     for d in range(2):
         for kh in rng.integers(5, 10, 2):
             Y[:, d] += detail * np.sin(2 * np.pi * kh * u + rng.uniform(0, 2 * np.pi))
-    return Y + 1e-3 * rng.standard_normal(Y.shape)
+    return Y
 
 
-def dataset(seed, variant="base", steps=(400, 1000), gaps=True):
+def dataset(seed, variant="base", steps=(400, 1000), gaps=True, dofs=2):
     """20 training demos with a 180-step gap each and 20 test movements, of steps[0]..steps[1] rows
-    (``gaps=False``: the same demos without their gaps)."""
+    (``gaps=False``: the same demos without their gaps). ``dofs`` > 2: the first ``dofs`` DoFs of
+    movements of ceil(dofs / 2) letters written together (`movement`); the letters past the first
+    and their draws come after all of dofs = 2's, so its first two DoFs differ from dofs = 2's."""
     if variant not in VARIANTS:
         raise ValueError(f"proxy variant must be one of {sorted(VARIANTS)}, got {variant!r}")
     lo, hi = steps
     if not 182 <= lo <= hi:
         raise ValueError(f"steps must be LO <= HI with LO >= 182 (a 180-step gap leaves 2 rows), got {steps}")
+    if not (isinstance(dofs, int) and dofs >= 2):
+        raise ValueError(f"dofs must be an int >= 2, got {dofs!r}")
     kw = VARIANTS[variant]
     rng = np.random.default_rng(seed)
     letter = make_letter(rng)
+    extra = tuple(make_letter(rng) for _ in range((dofs - 1) // 2))
     train, test = [], []
     for _ in range(20):
         T = int(rng.integers(lo, hi + 1))
-        Y = movement(rng, letter, T, **kw)
+        Y = movement(rng, letter, T, **kw, extra=extra)[:, :dofs]
         g = int(rng.integers(0, T - 180))  # drawn either way: the same movements with or without gaps
         if gaps:
             Y[g:g + 180] = np.nan
         train.append(Y)
     for _ in range(20):
-        test.append(movement(rng, letter, int(rng.integers(lo, hi + 1)), **kw))
+        test.append(movement(rng, letter, int(rng.integers(lo, hi + 1)), **kw, extra=extra)[:, :dofs])
     return train, test
 
 
@@ -178,6 +193,8 @@ def main(argv=None):
                          "instead of all 20: a cheaper calibration), each with its evaluations and fit CPU time")
     ap.add_argument("--no-gaps", action="store_true",
                     help="the training demos without their 180-step gaps (the same movements)")
+    ap.add_argument("--dofs", type=int, default=2,
+                    help="DoFs of the movements (default 2; more: several letters written together, `dataset`)")
     ap.add_argument("--repeat", type=int, default=1,
                     help="time each fit this many times (alternating) and report the least CPU time")
     args = ap.parse_args(argv)
@@ -185,30 +202,33 @@ def main(argv=None):
         sys.exit(f"--max-folds must be >= 3 (the calibration's least number of held-out demos), got {args.max_folds}")
     if any(not (np.isfinite(c) and c > 0) for c in args.refit_multiples):
         sys.exit(f"--refit-multiples must be finite and > 0, got {args.refit_multiples}")
+    D = args.dofs
+    if (args.loo_select or args.hand_grid) and D != 2:
+        sys.exit("--loo-select and --hand-grid fit 2-DoF models only (use --dofs 2)")
     extra = list(dict.fromkeys(args.criteria + (["mean"] if args.criterion_mean else [])))
     print("seed | condition | median alpha error | RMSE unobserved half | +-2 sigma coverage")
     per_condition: dict = {}  # condition (without its per-seed details in parentheses) -> [(ae, rmse, cv)]
     for seed in args.seeds:
         try:
-            train, test = dataset(seed, args.variant, tuple(args.steps), gaps=not args.no_gaps)
+            train, test = dataset(seed, args.variant, tuple(args.steps), gaps=not args.no_gaps, dofs=args.dofs)
         except ValueError as e:
             sys.exit(str(e))
         t_fit = c_fit = t_cal = c_cal = float("inf")
         for _ in range(max(1, args.repeat)):  # the least of repeated timings: the machine is shared
             t0, c0 = time.perf_counter(), time.process_time()
-            m0 = ProMP(2, n_basis=20).fit(train, DT, calibrate=False)
+            m0 = ProMP(D, n_basis=20).fit(train, DT, calibrate=False)
             t_fit, c_fit = min(t_fit, time.perf_counter() - t0), min(c_fit, time.process_time() - c0)
             with warnings.catch_warnings(record=True) as wl:
                 warnings.simplefilter("always")
                 t0, c0 = time.perf_counter(), time.process_time()
-                m = ProMP(2, n_basis=20).fit(train, DT)
+                m = ProMP(D, n_basis=20).fit(train, DT)
                 t_cal, c_cal = min(t_cal, time.perf_counter() - t0), min(c_cal, time.process_time() - c0)
         c = m.calibration_
         conds = [
             ("defaults (calibrated)", m, {}),
             ("defaults, refine=2", m, {"refine": 2}),
             ("uncalibrated (calibrate=False)", m0, {}),
-            ("uncalibrated, noise_var=1e-4 by hand", ProMP(2, n_basis=20, noise_var=[1e-4, 1e-4]).fit(
+            ("uncalibrated, noise_var=1e-4 by hand", ProMP(D, n_basis=20, noise_var=[1e-4] * D).fit(
                 train, DT, calibrate=False), {}),
             ("uncalibrated, noise 1e-4, refine=4", None, {"refine": 4}),
         ]
@@ -217,23 +237,23 @@ def main(argv=None):
         for crit in extra:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                others[crit] = ProMP(2, n_basis=20).fit(train, DT, calibrate_criterion=crit)
+                others[crit] = ProMP(D, n_basis=20).fit(train, DT, calibrate_criterion=crit)
             todo = todo + [(f"calibrate_criterion='{crit}'", others[crit], {})]
         if args.spread_warn:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                mw = ProMP(2, n_basis=20).fit(train, DT, calibrate_spread="warn")
+                mw = ProMP(D, n_basis=20).fit(train, DT, calibrate_spread="warn")
             todo = todo + [("calibrate_spread='warn'", mw, {})]
         for g in args.grid:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                mg = ProMP(2, n_basis=20).fit(train, DT, calibrate_grid=g)
+                mg = ProMP(D, n_basis=20).fit(train, DT, calibrate_grid=g)
             todo = todo + [(f"calibrate_grid={g}", mg, {})]
         if args.refine > 0:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 c0 = time.process_time()
-                mr = ProMP(2, n_basis=20).fit(train, DT, calibrate_refine=args.refine)
+                mr = ProMP(D, n_basis=20).fit(train, DT, calibrate_refine=args.refine)
                 c_ref = time.process_time() - c0
             todo = todo + [(f"calibrate_refine={args.refine}, refine={args.refine} (fit CPU {c_ref:.2f} s)", mr,
                             {"refine": args.refine})]
@@ -241,7 +261,7 @@ def main(argv=None):
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 c0 = time.process_time()
-                mc = ProMP(2, n_basis=20).fit(train, DT, calibrate_refit="calibrated")
+                mc = ProMP(D, n_basis=20).fit(train, DT, calibrate_refit="calibrated")
                 c_rc = time.process_time() - c0
             todo = todo + [(f"calibrate_refit='calibrated' (the default before; kappa {mc.prior_strength_:.3g}; "
                             f"fit CPU {c_rc:.2f} s)", mc, {})]
@@ -252,7 +272,7 @@ def main(argv=None):
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
                     c0 = time.process_time()
-                    mk = ProMP(2, n_basis=20).fit(train, DT, **kw)
+                    mk = ProMP(D, n_basis=20).fit(train, DT, **kw)
                     c_k = time.process_time() - c0
                 todo = todo + [(f"{label} ({mk.calibration_['n_evals']} held-out evaluations; fit CPU "
                                 f"{c_k:.2f} s, {c_k / c_fit:.1f}x fit(calibrate=False))", mk, {})]
@@ -260,7 +280,7 @@ def main(argv=None):
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 c0 = time.process_time()
-                mk = ProMP(2, n_basis=20).fit(train, DT, calibrate_max_folds=mf)
+                mk = ProMP(D, n_basis=20).fit(train, DT, calibrate_max_folds=mf)
                 c_k = time.process_time() - c0
             todo = todo + [(f"calibrate_max_folds={mf} ({mk.calibration_['n_evals']} held-out evaluations; fit CPU "
                             f"{c_k:.2f} s, {c_k / c_fit:.1f}x fit(calibrate=False); kappa {mk.prior_strength_:.3g}, "
@@ -269,7 +289,7 @@ def main(argv=None):
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 nv, k = loo_select(train)
-                ml = ProMP(2, n_basis=20, noise_var=[nv, nv], cov_prior=k).fit(train, DT, calibrate=False)
+                ml = ProMP(D, n_basis=20, noise_var=[nv] * D, cov_prior=k).fit(train, DT, calibrate=False)
             todo = todo + [(f"fixed values by exact leave-one-out (noise {nv:g}, cov_prior {k:g})", ml, {})]
         for name, model, kw in todo:
             model = conds[3][1] if model is None else model
@@ -283,7 +303,7 @@ def main(argv=None):
                 print(f"{seed} | best fixed values in hindsight by {what} (noise {nv:.3g}, cov_prior {k:g}; "
                       f"grid sampling) | {100 * ae:.2f} % | {rmse:.4f} | {cv:.3f}")
         for mult in args.refit_multiples:
-            mr = ProMP(2, n_basis=20, noise_var=mult * m.predict_noise_var_).fit(train, DT)
+            mr = ProMP(D, n_basis=20, noise_var=mult * m.predict_noise_var_).fit(train, DT)
             rec = mr.calibration_
             for at, kw in ((f"{mult:g}x", {}), ("the calibrated noise", {"noise_var": m.predict_noise_var_})):
                 ae, rmse, cv = evaluate(mr, test, **kw)

@@ -83,8 +83,9 @@ def test_thin_path_keeps_points_spacing_apart_and_both_ends():
     assert thin_path(pts[:2], 0.5).shape == (2, 3) and thin_path(pts[:0], 0.5).shape == (0, 3)
     with pytest.raises(ShapeError):
         thin_path(np.zeros((4, 2)), 0.02)
-    with pytest.raises(InvalidInputError, match="spacing"):
-        thin_path(pts, 0.0)
+    for bad in (0.0, float("nan"), "2 cm"):
+        with pytest.raises(InvalidInputError, match="spacing"):
+            thin_path(pts, bad)
 
 
 def test_overlay_validation():

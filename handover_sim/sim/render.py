@@ -112,7 +112,11 @@ def thin_path(points, spacing: float) -> np.ndarray:
     p = np.asarray(points, dtype=float)
     if p.ndim != 2 or p.shape[1] != 3:
         raise ShapeError(f"thin_path points: expected shape (n, 3), got {p.shape}")
-    if not (np.isfinite(spacing) and spacing > 0):
+    try:
+        ok = bool(np.isfinite(spacing) and spacing > 0)
+    except TypeError:
+        ok = False
+    if not ok:
         raise InvalidInputError(f"thin_path spacing: expected a positive finite float (m), got {spacing!r}")
     p = p[np.all(np.isfinite(p), axis=1)]
     if len(p) < 3:
