@@ -68,6 +68,12 @@ def test_sweep_task_equals_the_loocv_fold(reference, demo_file, tmp_path):
     loocv = run_loocv(demo_file, cfg, folds=[0], workers=1, progress=False)
     assert task["records"] == loocv["folds"]  # every float, bit for bit
     assert task["loocv_config"] == json.loads(json.dumps(loocv["config"]))
+    assert task["model"] == loocv["models"][0] and task["model"]["fold"] == 0  # loocv.json's "models" entry
+    # the summary gives the folds' observation models per condition, from the task files
+    m = summary["models"]["nominal"]
+    assert (m["n_folds"], m["calibrated"]) == (2, 0)  # the hand-set model of CFG
+    assert m["wrist_noise_mm"] == [1000 * LoocvConfig().model_wrist_noise] * 2
+    assert "nominal: observation model (hand-set, 2 folds)" in (d / "summary.txt").read_text()
     paths = write_results(loocv, tmp_path)
     assert json.loads(paths["json"].read_text())["folds"] == sweep_report._rounded(task["records"])
 
@@ -132,15 +138,16 @@ def test_the_conditions_of_a_fold_share_one_fit_and_give_the_records_of_separate
     monkeypatch.setattr(sweep, "_FIT_CACHE", {})
     ds = DemoSet.load(demo_file)
     kw = dict(seed=0, methods=CFG.methods, refine=CFG.refine, phase_prior_scale=CFG.phase_prior_scale, **HS)
-    nominal, _ = fold_records(ds, 0, condition="nominal", **kw)
-    pause, _ = fold_records(ds, 0, condition="pause", **kw)
+    nominal, _, m_nominal = fold_records(ds, 0, condition="nominal", **kw)
+    pause, _, m_pause = fold_records(ds, 0, condition="pause", **kw)
     assert len(fits) == 1
     ref_dir, _ = reference
     assert nominal == json.loads((ref_dir / "tasks" / "seed0_nominal_fold00.json").read_text())["records"]
     sweep._FIT_CACHE.clear()
-    fresh, _ = fold_records(ds, 0, condition="pause", **kw)
+    fresh, _, m_fresh = fold_records(ds, 0, condition="pause", **kw)
     assert len(fits) == 2
     assert pause == fresh
+    assert m_nominal == m_pause == m_fresh  # one model, recorded with each condition
 
 
 def failing_runner(demos, fold, **kw):
@@ -158,7 +165,7 @@ def test_a_failing_task_is_recorded_and_the_others_finish(reference, demo_file, 
     assert s["failed_tasks"] == [{"id": "seed0_nominal_fold01", "error_type": "RuntimeError",
                                   "message": "injected failure in fold 1"}]
     rec = json.loads((d / "tasks" / "seed0_nominal_fold01.json").read_text())
-    assert rec["status"] == "failed" and "injected failure" in rec["error"]["traceback"]
+    assert rec["status"] == "failed" and "injected failure" in rec["error"]["traceback"] and rec["model"] is None
     ok = json.loads((d / "tasks" / "seed0_nominal_fold00.json").read_text())
     assert ok["status"] == "ok" and len(ok["records"]) == 2
     assert all(c["n_episodes"] == 1 for c in s["cells"])  # fold 0 only
@@ -167,6 +174,21 @@ def test_a_failing_task_is_recorded_and_the_others_finish(reference, demo_file, 
     run_sweep(CFG, d, executor="process", workers=1, progress=False)
     assert json.loads((d / "sweep_run.json").read_text())["tasks_run"] == 1
     assert (d / "summary.json").read_bytes() == (ref_dir / "summary.json").read_bytes()
+
+
+def records_only_runner(demos, fold, **kw):
+    """A runner of the earlier signature: (records, config) without the model record."""
+    return fold_records(demos, fold, **kw)[:2]
+
+
+def test_a_runner_without_the_model_record_still_runs(reference, demo_file, tmp_path):
+    # its task files say "model": null and the summary has no model ranges; the records are the same
+    d = _new_sweep_dir(tmp_path, "no_model", demo_file)
+    s = run_sweep(CFG, d, executor="process", workers=1, progress=False, runner=records_only_runner)
+    assert s["n_failed_tasks"] == 0 and s["models"] == {}
+    assert s["cells"] == reference[1]["cells"]
+    assert all(rec["model"] is None for rec in _task_files(d).values())
+    assert "observation model" not in (d / "summary.txt").read_text()
 
 
 def test_ray_is_not_imported_by_the_core():

@@ -68,7 +68,7 @@ class SweepConfigMismatchError(HandoverSimError, ValueError):
 def fold_records(demos, fold: int, *, seed: int, condition: str, methods: tuple[str, ...],
                  refine: int, phase_prior_scale: float, representation: str = "task",
                  terminal_correction: bool = False, observation_model: str = "calibrated"
-                 ) -> tuple[list[dict], dict]:
+                 ) -> tuple[list[dict], dict, dict]:
     """The handover experiment's fold runner, as the sweep uses it (the one adapter to port).
 
     Returns
@@ -77,6 +77,10 @@ def fold_records(demos, fold: int, *, seed: int, condition: str, methods: tuple[
         One JSON-ready record per method (the LOOCV's records, unrounded).
     config : dict
         The LOOCV config the fold ran with.
+    model : dict
+        The observation model of the fold's interaction model (``folds.model_record``, as
+        ``loocv.json``'s "models" entry). A runner may return (records, config) alone: the task
+        file's "model" is then null.
     """
     from handover_sim.experiments.handover import LoocvConfig, run_fold
 
@@ -86,7 +90,8 @@ def fold_records(demos, fold: int, *, seed: int, condition: str, methods: tuple[
     if _FIT_CACHE.get("demos") is not demos:  # the cache holds the set itself, so its id is never reused
         _FIT_CACHE.clear()
         _FIT_CACHE.update(demos=demos, models={})
-    return run_fold(demos, int(fold), cfg, model_cache=_FIT_CACHE["models"]).records, asdict(cfg)
+    res = run_fold(demos, int(fold), cfg, model_cache=_FIT_CACHE["models"])
+    return res.records, asdict(cfg), res.model
 
 
 # per process: the demo set of the last fold_records call and the models of its last training set,
@@ -225,7 +230,7 @@ def _error_dict(exc: BaseException) -> dict[str, str]:
 
 
 def _failed(exc: BaseException) -> dict[str, Any]:
-    return {"status": "failed", "records": [], "loocv_config": None, "bytes": None,
+    return {"status": "failed", "records": [], "loocv_config": None, "model": None, "bytes": None,
             "error": _error_dict(exc), "wall_s": 0.0}
 
 
@@ -234,8 +239,9 @@ def _task_job(task: Task, demos_src, settings: dict, runner: Callable = fold_rec
     t0, c0 = time.perf_counter(), time.process_time()
     try:
         demos = _load_demos(demos_src)
-        records, loocv_cfg = runner(demos, task.fold, seed=task.seed, condition=task.condition, **settings)
-        out = {"status": "ok", "records": records, "loocv_config": loocv_cfg, "error": None}
+        records, loocv_cfg, *model = runner(demos, task.fold, seed=task.seed, condition=task.condition, **settings)
+        out = {"status": "ok", "records": records, "loocv_config": loocv_cfg, "model": model[0] if model else None,
+               "error": None}
     except Exception as exc:  # recorded, and the sweep goes on
         out = _failed(exc)
     out["wall_s"], out["cpu_s"] = time.perf_counter() - t0, time.process_time() - c0

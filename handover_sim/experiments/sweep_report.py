@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from handover_sim._io import atomic_path
+from handover_sim.experiments.handover.report import format_models, summarize_models
 
 __all__ = ["SCHEMA", "BOOTSTRAP_B", "BOOTSTRAP_SEED", "summarize", "write_summary", "format_table",
            "wilson_interval", "cluster_bootstrap"]
@@ -160,8 +161,14 @@ def summarize(config, task_results: list[dict]) -> dict[str, Any]:
                 "mcnemar_p": _mcnemar_p(a_only, b_only) if n_pairs else None,
             })
 
+    # the folds' observation models per condition (a fold's conditions share its model, but for a
+    # condition that changes what the model is fitted from, as noise_1cm does; task files made
+    # before the record was kept have none)
+    models = {c: [t["model"] for t in ok if t["task"]["condition"] == c and t.get("model")]
+              for c in config.conditions}
     return _rounded({
         "schema": SCHEMA,
+        "models": {c: summarize_models(ms) for c, ms in models.items() if ms},
         "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(config).items()},
         "loocv_config": ok[0]["loocv_config"] if ok else None,
         "interval": {"primary": "cluster percentile bootstrap over demo sets", "B": BOOTSTRAP_B,
@@ -196,6 +203,8 @@ def format_table(summary: dict) -> str:
             lines.append(f"{p['condition']:<24} {p['a']} - {p['b']}: {md} "
                          f"{_ci(p['ci95_bootstrap_sets'])} (a only {p['a_only']}, b only {p['b_only']}, "
                          f"n {p['n_pairs']}, McNemar p {pv})")
+    for c, m in (summary.get("models") or {}).items():
+        lines.append(f"{c}: " + format_models(m, where='tasks/*.json, "model"'))
     if summary["n_failed_tasks"]:
         lines += ["", f"{summary['n_failed_tasks']} failed task(s):"]
         lines += [f"  {f['id']}: {f['error_type']}: {f['message']}" for f in summary["failed_tasks"]]

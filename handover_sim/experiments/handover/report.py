@@ -14,7 +14,7 @@ import numpy as np
 from handover_sim._io import atomic_path
 from handover_sim.experiments.handover.metrics import METRICS
 
-__all__ = ["RESULT_KEYS", "format_table", "write_results", "format_stress_summary", "write_stress_summary",
+__all__ = ["RESULT_KEYS", "format_table", "format_models", "summarize_models", "write_results", "format_stress_summary", "write_stress_summary",
            "format_comparison", "write_text", "rounded"]
 
 #: the keys of a LOOCV result written to ``<stem>.json`` (``timing`` goes to its own file)
@@ -52,18 +52,38 @@ def format_table(result: dict[str, Any]) -> str:
             lines.append(f"{'':<18} IK: {st['ik_lag_steps']['sum']:.0f} steps > 5 mm behind the predicted pose, "
                          f"{st['ik_limit_steps']['sum']:.0f} at a joint range, largest lag "
                          f"{_cm(st['ik_max_residual']['max'])} cm")
-    models = [m for m in result.get("models") or [] if m is not None]
-    if models:
-        w = np.array([m["wrist_noise_mm"] for m in models])
-        k = np.array([m["prior_strength"] for m in models])
-        edge = sum(bool(m["calibration_edge"]) for m in models)
-        raised = sum(bool(m["spread_raised"]) for m in models)
-        kind = "calibrated" if all(m["calibrated"] for m in models) else (
-            "hand-set" if not any(m["calibrated"] for m in models) else "mixed")
-        lines.append(f"observation model ({kind}, {len(models)} folds): wrist noise {w.min():.2f}-{w.max():.2f} mm, "
-                     f"prior strength {k.min():.3g}-{k.max():.3g}; a search at the edge of its range on {edge} "
-                     f"fold(s), refit noise raised for a wide prior on {raised} (loocv.json, \"models\")")
+    line = format_models(summarize_models(result.get("models")), where='loocv.json, "models"')
+    if line:
+        lines.append(line)
     return "\n".join(lines)
+
+
+def summarize_models(models) -> dict[str, Any] | None:
+    """The ranges of the folds' observation models (`folds.model_record` dicts; None entries are
+    skipped): how many folds and how many calibrated, the wrist noise (mm) and prior strength
+    ranges, and how many folds' searches ended at a range's edge or raised a refit noise. None
+    without records."""
+    models = [m for m in models or [] if m is not None]
+    if not models:
+        return None
+    w = np.array([m["wrist_noise_mm"] for m in models])
+    k = np.array([m["prior_strength"] for m in models])
+    return {"n_folds": len(models), "calibrated": int(sum(bool(m["calibrated"]) for m in models)),
+            "wrist_noise_mm": [float(w.min()), float(w.max())], "prior_strength": [float(k.min()), float(k.max())],
+            "calibration_edge": int(sum(bool(m["calibration_edge"]) for m in models)),
+            "spread_raised": int(sum(bool(m["spread_raised"]) for m in models))}
+
+
+def format_models(summary: dict[str, Any] | None, *, where: str) -> str | None:
+    """`summarize_models`' ranges as one line; ``where`` names the file that holds the records."""
+    if not summary:
+        return None
+    n, cal = summary["n_folds"], summary["calibrated"]
+    kind = "calibrated" if cal == n else "hand-set" if not cal else "mixed"
+    (w0, w1), (k0, k1) = summary["wrist_noise_mm"], summary["prior_strength"]
+    return (f"observation model ({kind}, {n} folds): wrist noise {w0:.2f}-{w1:.2f} mm, prior strength "
+            f"{k0:.3g}-{k1:.3g}; a search at the edge of its range on {summary['calibration_edge']} fold(s), "
+            f"refit noise raised for a wide prior on {summary['spread_raised']} ({where})")
 
 
 def _cm(x) -> str:
