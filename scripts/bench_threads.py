@@ -1,6 +1,6 @@
 """The EM's per-demo thread pool: does LAPACK release the GIL, and from what size do two threads pay?
 
-Usage:  python scripts/bench_threads.py [--reps 3] [--busy]
+Usage:  python scripts/bench_threads.py [--reps 3] [--busy] [--calibration 2 4 7]
 
 Three measurements, each printed with the ratio it gives, every figure a median of ``--reps``:
 
@@ -13,6 +13,10 @@ Three measurements, each printed with the ratio it gives, every figure a median 
    lifted so that both settings really run as asked. Where two are slower, the hand-offs between
    threads cost more than the factorisations they share.
 3. With ``--busy``: the same EM at D N = 200 while another process spins on one core.
+4. With ``--calibration D [D ...]``: a calibrated fit (every default) of the synthetic proxy of
+   ``scripts/calib_proxy.py`` (seed 0, ``--dofs D``), its held-out posteriors' chunks
+   (`heldout.posteriors`) on one thread against two, wall and CPU time, and whether the two fits
+   are equal (the calibration record but its timings, and the moments of inference).
 
 One BLAS thread throughout (as the core runs). The machine is shared: compare within a run.
 """
@@ -135,15 +139,58 @@ def busy(reps):
     print(f"   one thread {t1:6.3f} s, two {t2:6.3f} s: two are x{t1 / t2:.2f} as fast", flush=True)
 
 
+def calibration(reps, dofs):
+    import warnings
+
+    from calib_proxy import DT, dataset  # noqa: E402  (this folder is on sys.path when run as a script)
+
+    print("4. a calibrated fit of the proxy (seed 0): the held-out posteriors on one thread against two")
+    old_n = get_threads()
+    try:
+        for D in dofs:
+            train, _ = dataset(0, dofs=D)
+            t = {1: [], 2: []}
+            fits = {}
+            for _ in range(reps):  # alternating
+                for n in (1, 2):
+                    set_threads(n)
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore")
+                        w0, c0 = time.perf_counter(), time.process_time()
+                        fits[n] = ProMP(D, n_basis=20).fit(train, DT)
+                        t[n].append((time.perf_counter() - w0, time.process_time() - c0))
+            (w1, c1), (w2, c2) = (np.median(np.array(t[n]), axis=0) for n in (1, 2))
+
+            def record(m):
+                def strip(x):
+                    if isinstance(x, dict):
+                        return {k: strip(v) for k, v in x.items() if k != "seconds"}
+                    return [strip(v) for v in x] if isinstance(x, list) else x
+                return strip(m.calibration_), [np.asarray(getattr(m, a)).tobytes() for a in
+                                               ("predict_noise_var_", "Sigma_w_predict_", "mu_w_predict_")]
+
+            same = record(fits[1]) == record(fits[2])
+            print(f"   D = {D} (bordered precisions of {20 * D + 1} rows): one thread {w1:6.2f} s wall, {c1:6.2f} s CPU; "
+                  f"two {w2:6.2f} s wall, {c2:6.2f} s CPU: x{w1 / w2:.2f} the wall rate, x{c2 / c1:.2f} the CPU; "
+                  f"equal fits: {same}", flush=True)
+    finally:
+        set_threads(old_n)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--reps", type=int, default=3, help="repetitions per figure (median)")
     ap.add_argument("--busy", action="store_true", help="also time the EM beside a process spinning on a core")
+    ap.add_argument("--calibration", type=int, nargs="+", default=[], metavar="D",
+                    help="only the calibration's threads, on the proxy with these DoF counts")
     args = ap.parse_args(argv)
     from threadpoolctl import threadpool_limits
 
     print(f"load {os.getloadavg()[0]:.1f}; default per-demo threads here: {get_threads()}", flush=True)
     with threadpool_limits(limits=1):
+        if args.calibration:
+            calibration(args.reps, args.calibration)
+            return 0
         gil(args.reps)
         em_sizes(args.reps, [(2, 20), (5, 20), (8, 20), (10, 20), (16, 20)])
         if args.busy:

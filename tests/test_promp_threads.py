@@ -54,6 +54,43 @@ def test_em_with_two_threads_is_bit_identical(monkeypatch):
     assert len(seen) == 2  # the two-thread fit did run posteriors on a second thread
 
 
+def test_the_calibration_with_two_threads_is_bit_identical(monkeypatch):
+    """The held-out posteriors' chunks on two threads (`heldout.posteriors`): the calibration's
+    choices, its whole record but its timings, and the moments of inference are the plain loop's."""
+    from handover_sim.promp import heldout
+
+    seen = set()
+    real = heldout.per_item
+
+    def item(fn, i):
+        seen.add(threading.get_ident())
+        if i == 0:
+            time.sleep(0.005)  # whoever takes the first chunk leaves the others to the second thread
+        fn(i)
+
+    monkeypatch.setattr(heldout, "per_item", lambda fn, n, parallel=True: real(lambda i: item(fn, i), n, parallel))
+    demos = _demos()
+
+    def no_times(x):
+        if isinstance(x, dict):
+            return {k: no_times(v) for k, v in x.items() if k != "seconds"}
+        return [no_times(v) for v in x] if isinstance(x, list) else x
+
+    kw = dict(max_iter=5, calibrate_search="climb", calibrate_refit="calibrated")  # fewer candidates, the same code
+    old = set_threads(1)
+    try:
+        a = ProMP(3, n_basis=8).fit(demos, 0.01, **kw)
+        assert len(seen) == 1
+        set_threads(2)
+        b = ProMP(3, n_basis=8).fit(demos, 0.01, **kw)
+    finally:
+        set_threads(old)
+    assert a.calibration_ is not None and no_times(a.calibration_) == no_times(b.calibration_)
+    for name in ("predict_noise_var_", "Sigma_w_predict_", "mu_w_predict_", "predict_var_scale_"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert len(seen) == 2  # the two-thread fit did factorise chunks on a second thread
+
+
 def test_small_posteriors_stay_in_the_calling_thread(monkeypatch):
     """Below `MIN_ROWS` weights the E-step's items run in the caller's thread, whatever the setting."""
     from handover_sim.promp import learn

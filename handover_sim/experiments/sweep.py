@@ -305,6 +305,15 @@ class _ProcessExecutor:
         self._pool.shutdown(wait=True, cancel_futures=True)
 
 
+def _one_cpu_job(fn, *args):
+    """``fn(*args)`` in a Ray worker, which holds one CPU: the ProMP core's threads off first, as
+    the process pool's initializer does (`loocv.init_worker`; the results are the same either way)."""
+    from handover_sim.experiments.handover.loocv import init_worker
+
+    init_worker()
+    return fn(*args)
+
+
 class _RayExecutor:
     name = "ray"
 
@@ -331,10 +340,10 @@ class _RayExecutor:
 
     def imap(self, fn, jobs: list[tuple[Any, tuple]]) -> Iterator[tuple[Any, Any]]:
         ray = self._ray
-        if fn not in self._remote:
-            self._remote[fn] = ray.remote(num_cpus=1, max_retries=0)(fn)
-        rf = self._remote[fn]
-        pending = {rf.remote(*args): key for key, args in jobs}
+        if "job" not in self._remote:
+            self._remote["job"] = ray.remote(num_cpus=1, max_retries=0)(_one_cpu_job)
+        rf = self._remote["job"]
+        pending = {rf.remote(fn, *args): key for key, args in jobs}
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1)
             for ref in done:

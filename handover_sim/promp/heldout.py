@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 
 import numpy as np
 from scipy.linalg import blas, lapack, solve_triangular
 
 from handover_sim.promp import learn
 from handover_sim.promp._lapack import potrf_lower
+from handover_sim.promp._threads import per_item
 from handover_sim.promp.gaussian import chol, logdet_from_chol, symmetrize
 
 __all__ = ["phase_grid", "weight_moments", "scatter", "shrunk", "stats_grid", "prior_terms", "posteriors",
@@ -140,17 +142,28 @@ def posteriors(Lam, logdet_S, A, bm, r, n, noise, work=None, select=None):
     B, G, o, N = bm.shape
     oN = o * N
     ll = np.empty((B, G))
-    Ls = []
+    Ls = [None] * B
     step = max(1, CHUNK // G)
     work = {} if work is None else work
     shape = (min(step, B), G, oN + 1, oN + 1)
-    if work.get("F") is None or work["F"].shape[1:] != shape[1:] or work["F"].shape[0] < shape[0]:
-        work["F"] = np.empty(shape)
-        work["tmp"] = np.empty(shape[:2] + (N, N))
-    for c0 in range(0, B, step):  # in chunks that stay in cache
+    starts = list(range(0, B, step))
+
+    def scratch():
+        """This thread's scratch arrays (one pair per thread: the chunks may run on two)."""
+        key = threading.get_ident()
+        F = work.get(("F", key))
+        if F is None or F.shape[1:] != shape[1:] or F.shape[0] < shape[0]:
+            work[("F", key)] = F = np.empty(shape)
+            work[("tmp", key)] = np.empty(shape[:2] + (N, N))
+        return F, work[("tmp", key)]
+
+    def chunk(ci):
+        """The prefixes c0..c1-1: their bordered matrices built, factorised, their ll and factors."""
+        c0 = starts[ci]
         c1 = min(B, c0 + step)
-        tmp = work["tmp"][:c1 - c0]
-        F = work["F"][:c1 - c0]  # F[i, g] = the bordered matrix transposed (its column-major storage)
+        F_all, tmp_all = scratch()
+        tmp = tmp_all[:c1 - c0]
+        F = F_all[:c1 - c0]  # F[i, g] = the bordered matrix transposed (its column-major storage)
         P = np.swapaxes(F, 2, 3)  # the bordered matrices, written through their transposes
         P[:, :, :oN, :oN] = Lam[c0:c1, None]
         for k in range(o):
@@ -176,7 +189,13 @@ def posteriors(Lam, logdet_S, A, bm, r, n, noise, work=None, select=None):
         ll[c0:c1] = -0.5 * (np.sum(n[c0:c1], axis=1)[:, None] * LOG2PI + logdet + quad)  # eq. (21)-(22)
         for i in range(c1 - c0):
             pts = np.arange(G) if select is None else select(c0 + i, ll[c0 + i])
-            Ls.append(None if pts is None else F[i, pts, :oN, :oN])  # fancy indexing: a copy
+            Ls[c0 + i] = None if pts is None else F[i, pts, :oN, :oN]  # fancy indexing: a copy
+
+    # the chunks on the threads of `_threads.per_item` (dpotrf runs without the GIL), each in
+    # cache-sized scratch of its own; every chunk writes its own rows, so the results are the
+    # plain loop's bit for bit. Two threads gave x1.11-1.35 the wall rate of one for 1.02-1.23x
+    # the CPU on fits of 2-7 DoFs (`python scripts/bench_threads.py --calibration 2 3 4 7`)
+    per_item(chunk, len(starts))
     return ll, Ls
 
 
