@@ -27,20 +27,27 @@ def _demos():
     return demos
 
 
-def test_em_with_two_threads_is_bit_identical(monkeypatch):
-    from handover_sim.promp import learn
-
-    monkeypatch.setattr(learn, "MIN_ROWS", 0)  # these 24 weights would run in the calling thread
+def _threads_seen(monkeypatch, module) -> set:
+    """The threads that run ``module.per_item``'s items from now on (the set fills as they run).
+    The first item sleeps a little, so that whoever takes it leaves the others to a second thread."""
     seen = set()
-    real = learn.per_item
+    real = module.per_item
 
     def item(fn, i):
         seen.add(threading.get_ident())
         if i == 0:
-            time.sleep(0.005)  # whoever takes the first item leaves the others to the second thread
+            time.sleep(0.005)
         fn(i)
 
-    monkeypatch.setattr(learn, "per_item", lambda fn, n, parallel=True: real(lambda i: item(fn, i), n, parallel))
+    monkeypatch.setattr(module, "per_item", lambda fn, n, parallel=True: real(lambda i: item(fn, i), n, parallel))
+    return seen
+
+
+def test_em_with_two_threads_is_bit_identical(monkeypatch):
+    from handover_sim.promp import learn
+
+    monkeypatch.setattr(learn, "MIN_ROWS", 0)  # these 24 weights would run in the calling thread
+    seen = _threads_seen(monkeypatch, learn)
     demos = _demos()
     old = set_threads(1)
     try:
@@ -59,16 +66,7 @@ def test_the_calibration_with_two_threads_is_bit_identical(monkeypatch):
     choices, its whole record but its timings, and the moments of inference are the plain loop's."""
     from handover_sim.promp import heldout
 
-    seen = set()
-    real = heldout.per_item
-
-    def item(fn, i):
-        seen.add(threading.get_ident())
-        if i == 0:
-            time.sleep(0.005)  # whoever takes the first chunk leaves the others to the second thread
-        fn(i)
-
-    monkeypatch.setattr(heldout, "per_item", lambda fn, n, parallel=True: real(lambda i: item(fn, i), n, parallel))
+    seen = _threads_seen(monkeypatch, heldout)
     demos = _demos()
 
     def no_times(x):
