@@ -28,11 +28,14 @@ def check_random_state(rng: int | np.integer | np.random.Generator | None) -> np
     Raises
     ------
     InvalidInputError
-        For anything else (a float, a bool, a legacy ``RandomState``).
+        For a negative seed (numpy's generators take seeds >= 0) and anything else (a float, a
+        bool, a legacy ``RandomState``).
     """
     if isinstance(rng, np.random.Generator):
         return rng
     if rng is None or (isinstance(rng, (int, np.integer)) and not isinstance(rng, bool)):
+        if rng is not None and rng < 0:
+            raise InvalidInputError(f"rng seed must be an int >= 0, got {int(rng)}")
         return np.random.default_rng(rng)
     raise InvalidInputError(f"rng must be an int seed or a numpy.random.Generator, got {type(rng).__name__}")
 
@@ -41,6 +44,8 @@ def derive_seed(seed: int, *stream: int) -> int:
     """A 32-bit seed for the stream ``stream`` (a path of ints) of the experiment seed ``seed``.
 
     ``derive_seed(s, a, b)`` is ``SeedSequence([s, a, b]).generate_state(1)[0]``: distinct paths give
-    independent streams.
+    independent streams. Every entry must be an int >= 0 (InvalidInputError otherwise).
     """
+    if any(int(v) < 0 for v in (seed, *stream)):
+        raise InvalidInputError(f"seeds must be ints >= 0, got the stream {[int(seed), *(int(v) for v in stream)]}")
     return int(np.random.SeedSequence([int(seed), *(int(s) for s in stream)]).generate_state(1)[0])

@@ -89,14 +89,31 @@ def _cmd_sweep(a: argparse.Namespace) -> None:
               file=sys.stderr)
 
 
+def _int_at_least(lo: int, what: str):
+    """An argparse type: an int >= ``lo`` (argparse names the option and prints the message)."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer {what}, got {text!r}") from None
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"expected an integer {what}, got {v}")
+        return v
+    return parse
+
+
+_SEED = _int_at_least(0, ">= 0 (a seed)")
+_WORKERS = _int_at_least(1, ">= 1 (processes)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="handover-sim", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("run", help="the main job: demos, LOOCV of all policies, figures, video")
     s.add_argument("--out", default="results")
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--workers", type=int, default=None, help="processes (default: CPU count)")
+    s.add_argument("--seed", type=_SEED, default=0)
+    s.add_argument("--workers", type=_WORKERS, default=None, help="processes (default: CPU count)")
     _model_flags(s, default="task")
     s.add_argument("--baseline", default="joint",
                    help="representation also evaluated, side by side (results in OUT/baseline_<name>); none: skip")
@@ -112,14 +129,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("demos", help="generate and validate handover demonstrations")
     s.add_argument("--n", type=int, default=22)
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--seed", type=_SEED, default=0)
     s.add_argument("--out", default="data/demos.npz")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=_cmd_demos)
 
     s = sub.add_parser("letters", help="the paper's letter experiments (Sec. IV-A.1, IV-B, IV-C)")
     s.add_argument("--out", default="results/letters")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--seed", type=_SEED, default=0)
     s.add_argument("--quick", action="store_true", help="fewer trajectories, for a smoke run")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(func=_cmd_letters)
@@ -133,8 +150,8 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("loocv", help="leave-one-out closed-loop evaluation against baselines")
     s.add_argument("--out", default="results/loocv")
     s.add_argument("--demos", default=None, help="demo set .npz (default: make or reuse data/demos.npz)")
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--workers", type=int, default=None)
+    s.add_argument("--seed", type=_SEED, default=0)
+    s.add_argument("--workers", type=_WORKERS, default=None)
     s.add_argument("--folds", type=int, nargs="*", default=None, help="only these fold indices")
     s.add_argument("--stress", action="store_true", help="also run the stress conditions")
     s.add_argument("--phase-prior-scale", type=float, default=1.0,
@@ -160,7 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_loocv)
 
     s = sub.add_parser("sweep", help="LOOCV over a grid of demo sets x conditions x methods (process pool or Ray)")
-    s.add_argument("--seeds", type=int, nargs="+", default=[0], help="demo-set seeds (each also the LOOCV seed)")
+    s.add_argument("--seeds", type=_SEED, nargs="+", default=[0], help="demo-set seeds (each also the LOOCV seed)")
     s.add_argument("--conditions", nargs="+", default=["nominal"],
                    help="nominal and the stress conditions (handover_sim.experiments.handover.STRESS_CONDITIONS)")
     s.add_argument("--methods", nargs="+",
@@ -169,7 +186,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--n-demos", type=int, default=22, help="demonstrations per demo set")
     s.add_argument("--executor", choices=["process", "ray"], default="process",
                    help='local process pool, or Ray (RAY_ADDRESS if set, else local; pip install "handover_sim[ray]")')
-    s.add_argument("--workers", type=int, default=None, help="processes / local Ray CPUs (default: CPU count)")
+    s.add_argument("--workers", type=_WORKERS, default=None, help="processes / local Ray CPUs (default: CPU count)")
     s.add_argument("--refine", type=int, default=4, help="rounds of importance resampling of the phase")
     s.add_argument("--phase-prior-scale", type=float, default=1.0)
     _model_flags(s, default="task")

@@ -124,8 +124,8 @@ def make_demos(
 
     if isinstance(n, bool) or int(n) != n or n < 1:
         raise InvalidInputError(f"n must be an integer >= 1, got {n!r}")
-    if isinstance(seed, bool) or int(seed) != seed:
-        raise InvalidInputError(f"seed must be an integer, got {seed!r}")
+    if isinstance(seed, bool) or int(seed) != seed or seed < 0:
+        raise InvalidInputError(f"seed must be an integer >= 0, got {seed!r}")
     n, seed = int(n), int(seed)
     if profile not in _PROFILE_CHOICES:
         raise UnknownNameError("speed profile", profile, _PROFILE_CHOICES)

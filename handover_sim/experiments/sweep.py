@@ -144,8 +144,8 @@ class SweepConfig:
         def ints(name, vals):
             out = []
             for v in vals:
-                if isinstance(v, bool) or int(v) != v:
-                    raise InvalidInputError(f"{name} must be integers, got {v!r}")
+                if isinstance(v, bool) or int(v) != v or v < 0:
+                    raise InvalidInputError(f"{name} must be integers >= 0, got {v!r}")
                 out.append(int(v))
             if not out:
                 raise InvalidInputError(f"{name} must not be empty")

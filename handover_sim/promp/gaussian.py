@@ -36,6 +36,8 @@ def as_rng(rng) -> np.random.Generator:
     if isinstance(rng, np.random.Generator):
         return rng
     if rng is None or isinstance(rng, (int, np.integer)):
+        if rng is not None and rng < 0:
+            raise InvalidInputError(f"rng seed must be an int >= 0, got {int(rng)}")
         return np.random.default_rng(rng)
     raise InvalidInputError(f"rng must be None, an int seed or a numpy Generator, got {type(rng).__name__}")
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 
 from handover_sim.errors import InvalidInputError, UnknownNameError
@@ -116,6 +117,8 @@ class LoocvConfig:
             if m not in POLICY_NAMES:
                 raise UnknownNameError("policy", m, POLICY_NAMES)
         check_representation(self.representation)  # a wrong name fails here, not in a worker
+        if isinstance(self.seed, bool) or not isinstance(self.seed, numbers.Integral) or self.seed < 0:
+            raise InvalidInputError(f"seed must be an int >= 0, got {self.seed!r}")
         if self.observation_model not in OBSERVATION_MODELS:
             raise UnknownNameError("observation model", self.observation_model, OBSERVATION_MODELS)
         if self.calibrate_refit not in CALIBRATION_REFITS:

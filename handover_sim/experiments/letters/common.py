@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from handover_sim._io import atomic_path
+from handover_sim._rng import check_random_state
 from handover_sim.errors import InvalidInputError
 
 __all__ = ["SCHEMA_VERSION", "RMS_DEFINITION", "ALL_PERCENTS", "as_rng", "seeds", "check_percents",
@@ -28,12 +29,9 @@ SCHEMA_VERSION = 1
 
 
 def as_rng(rng: int | np.random.Generator | None) -> np.random.Generator:
-    """A Generator from an int seed, None (fresh entropy) or a Generator (returned as is)."""
-    if isinstance(rng, np.random.Generator):
-        return rng
-    if rng is None or isinstance(rng, (int, np.integer)):
-        return np.random.default_rng(rng)
-    raise InvalidInputError(f"rng must be an int seed or a numpy.random.Generator, got {type(rng).__name__}")
+    """A Generator from an int seed >= 0, None (fresh entropy) or a Generator (returned as is):
+    `handover_sim._rng.check_random_state`."""
+    return check_random_state(rng)
 
 
 class TrainTestSplit:
@@ -96,6 +94,8 @@ def seeds(rng: int | np.random.Generator | None, n: int) -> list[int]:
         return [int(s) for s in rng.integers(0, 2**63 - 1, size=n)]
     if rng is not None and not isinstance(rng, (int, np.integer)):
         raise InvalidInputError(f"rng must be an int seed or a numpy.random.Generator, got {type(rng).__name__}")
+    if rng is not None and rng < 0:
+        raise InvalidInputError(f"rng seed must be an int >= 0, got {int(rng)}")
     return [int(s) for s in np.random.SeedSequence(rng).generate_state(n, dtype=np.uint64) >> np.uint64(1)]
 
 
