@@ -149,6 +149,9 @@ def test_render_scene_image(tmp_path):
     out = render_scene_image(tmp_path / "scene.png", camera="side", width=640, height=480)
     img = imageio.imread(out)
     assert img.shape[:2] == (480, 640) and img.std() > 10
+    with pytest.raises(InvalidInputError, match=r"must end in \.png, got .*scene\.jpg"):
+        render_scene_image(tmp_path / "scene.jpg")  # a PNG under another name: refused before rendering
+    assert not (tmp_path / "scene.jpg").exists()
 
 
 def test_no_gl_gives_named_error():

@@ -323,10 +323,12 @@ def render_scene_image(out: str | Path, *, camera: str = "overview", width: int 
 
     from handover_sim.sim.scene import HandoverScene
 
+    out = Path(out)
+    if out.suffix.lower() != ".png":  # before the render: the file is a PNG whatever its name says
+        raise InvalidInputError(f"render_scene_image writes a PNG: the output path must end in .png, got {str(out)!r}")
     scene = HandoverScene()
     with Renderer(scene, width=width, height=height, shadows=shadows, reflections=shadows) as r:
         img = r.render(camera)
-    out = Path(out)
     with atomic_path(out, suffix=".png") as tmp:
         imageio.imwrite(tmp, img, format="png")
     return out
