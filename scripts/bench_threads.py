@@ -1,8 +1,9 @@
-"""The EM's per-demo thread pool: does LAPACK release the GIL, and from what size do two threads pay?
+"""The core's thread pool: does LAPACK release the GIL, and from what size do two threads pay (EM, calibration)?
 
 Usage:  python scripts/bench_threads.py [--reps 3] [--busy] [--calibration 2 4 7]
 
-Three measurements, each printed with the ratio it gives, every figure a median of ``--reps``:
+The measurements, each printed with the ratio it gives, every figure a median of ``--reps``
+(1 and 2 by default, 1-3 with ``--busy``, 4 alone with ``--calibration``):
 
 1. The GIL. Two Python threads each factorise and invert (dpotrf + dpotri) the same 8 matrices of
    320 rows, against one thread doing it once: the work rate of two threads over one's, through
