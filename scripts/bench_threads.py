@@ -16,8 +16,9 @@ The measurements, each printed with the ratio it gives, every figure a median of
 3. With ``--busy``: the same EM at D N = 200 while another process spins on one core.
 4. With ``--calibration D [D ...]``: a calibrated fit (every default) of the synthetic proxy of
    ``scripts/calib_proxy.py`` (seed 0, ``--dofs D``), its held-out posteriors' chunks
-   (`heldout.posteriors`) on one thread against two, wall and CPU time, and whether the two fits
-   are equal (the calibration record but its timings, and the moments of inference).
+   (`heldout.posteriors`) on one thread against two (`heldout.MIN_PARALLEL_ROWS` lifted), wall and CPU
+   time, and whether the two fits are equal (the calibration record but its timings, and the moments
+   of inference).
 
 One BLAS thread throughout (as the core runs). The machine is shared: compare within a run.
 """
@@ -145,8 +146,12 @@ def calibration(reps, dofs):
 
     from calib_proxy import DT, dataset  # noqa: E402  (this folder is on sys.path when run as a script)
 
-    print("4. a calibrated fit of the proxy (seed 0): the held-out posteriors on one thread against two")
-    old_n = get_threads()
+    from handover_sim.promp import heldout
+
+    print("4. a calibrated fit of the proxy (seed 0): the held-out posteriors on one thread against two "
+          "(MIN_PARALLEL_ROWS lifted)")
+    old_rule, old_n = heldout.MIN_PARALLEL_ROWS, get_threads()
+    heldout.MIN_PARALLEL_ROWS = 0
     try:
         for D in dofs:
             train, _ = dataset(0, dofs=D)
@@ -175,7 +180,9 @@ def calibration(reps, dofs):
                   f"two {w2:6.2f} s wall, {c2:6.2f} s CPU: x{w1 / w2:.2f} the wall rate, x{c2 / c1:.2f} the CPU; "
                   f"equal fits: {same}", flush=True)
     finally:
+        heldout.MIN_PARALLEL_ROWS = old_rule
         set_threads(old_n)
+    print(f"   (the default uses two threads from {heldout.MIN_PARALLEL_ROWS} rows on)")
 
 
 def main(argv=None):

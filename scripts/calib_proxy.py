@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from handover_sim.promp import ProMP
+from handover_sim.promp._threads import set_threads
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from calib_lasa import loo_select, score, summary  # noqa: E402  (the same per-movement scores as on LASA)
@@ -202,6 +203,9 @@ def main(argv=None):
         sys.exit(f"--max-folds must be >= 3 (the calibration's least number of held-out demos), got {args.max_folds}")
     if any(not (np.isfinite(c) and c > 0) for c in args.refit_multiples):
         sys.exit(f"--refit-multiples must be finite and > 0, got {args.refit_multiples}")
+    # the fits' CPU times are the plain loop's: the core's threads (`promp._threads`, two where two
+    # CPUs may run the process) add CPU for wall time (scripts/bench_threads.py measures them)
+    set_threads(1)
     D = args.dofs
     if (args.loo_select or args.hand_grid) and D != 2:
         sys.exit("--loo-select and --hand-grid fit 2-DoF models only (use --dofs 2)")

@@ -168,10 +168,13 @@ def cost(demos_path, folds, representation, repeat=1, seed=0):
 
     import scipy.linalg  # noqa: F401  (scipy's OpenBLAS loaded before the thread limit, as run_fold)
 
+    from handover_sim.promp._threads import set_threads
+
     ds = DemoSet.load(demos_path)
     scene = HandoverScene()
     kin = ArmKinematics(scene)
     ratios = []
+    set_threads(1)  # the CPU of the plain loop, as a LOOCV worker fits (the core's threads add CPU for wall time)
     with threadpool_limits(limits=1):
         for fold in folds:
             out = {"fold": fold}

@@ -67,6 +67,7 @@ def test_the_calibration_with_two_threads_is_bit_identical(monkeypatch):
     from handover_sim.promp import heldout
 
     seen = _threads_seen(monkeypatch, heldout)
+    monkeypatch.setattr(heldout, "MIN_PARALLEL_ROWS", 0)  # these 25-row precisions would run in the calling thread
     demos = _demos()
 
     def no_times(x):

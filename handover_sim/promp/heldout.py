@@ -28,6 +28,12 @@ LOG2PI = float(np.log(2.0 * np.pi))
 GRID_SPAN = 3.0  # the phase grid covers mean +- GRID_SPAN std of the phase prior (and the demos)
 MSE_FLOOR = 1e-12  # (units of v_d) a prefix predicted exactly does not score +inf
 CHUNK = 48  # posterior precisions built per chunk (small enough to stay in cache)
+#: bordered precisions of at least this many rows are factorised on the threads of `_threads.per_item`.
+#: `python scripts/bench_threads.py --calibration 2 3 4 7` (one and two threads in turn, the proxy
+#: with D DoFs, 20 D + 1 rows): two threads gave x1.14-1.35 the wall rate of one from 61 rows (D = 3)
+#: on, but at 41 rows (D = 2) x1.11-1.18 in some runs and x0.87-0.93 (slower, for ~1.4x the CPU) in
+#: others (the shared machine's load varied between those runs)
+MIN_PARALLEL_ROWS = 61
 _potrf = potrf_lower  # LAPACK dpotrf "L" in place on a column-major stack (info per matrix)
 
 
@@ -193,9 +199,9 @@ def posteriors(Lam, logdet_S, A, bm, r, n, noise, work=None, select=None):
 
     # the chunks on the threads of `_threads.per_item` (dpotrf runs without the GIL), each in
     # cache-sized scratch of its own; every chunk writes its own rows, so the results are the
-    # plain loop's bit for bit. Two threads gave x1.11-1.35 the wall rate of one for 1.02-1.23x
-    # the CPU on fits of 2-7 DoFs (`python scripts/bench_threads.py --calibration 2 3 4 7`)
-    per_item(chunk, len(starts))
+    # plain loop's bit for bit. Only from MIN_PARALLEL_ROWS rows on: smaller factorisations are
+    # too short beside the numpy work around them, which holds the GIL
+    per_item(chunk, len(starts), parallel=oN + 1 >= MIN_PARALLEL_ROWS)
     return ll, Ls
 
 
