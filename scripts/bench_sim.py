@@ -23,8 +23,9 @@ warnings of 10 s under random bounded control.
 Prints medians over repeats of (a) the full scene stepped under a servo hold with the cup welded
 to the hand (physics only; real-time factor = simulated seconds per wall second), (b) the same
 while holding the cup in the closed gripper, and (c) offscreen frames per second at 640x480 from
-the overview camera (update_scene + render + read-back; default Renderer: no shadows, no MSAA), and (d) the CPU per frame
-with the video's overlays, a 600-row path as spheres and as a tube. Figures only; nothing is asserted.
+the overview camera (update_scene + render + read-back; default Renderer: no shadows, no MSAA), and
+(d) the CPU per frame with the video's overlays, a 600-row path as spheres and as a tube. Figures
+only; nothing is asserted.
 """
 
 from __future__ import annotations

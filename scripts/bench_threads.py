@@ -176,7 +176,8 @@ def calibration(reps, dofs):
                                                ("predict_noise_var_", "Sigma_w_predict_", "mu_w_predict_")]
 
             same = record(fits[1]) == record(fits[2])
-            print(f"   D = {D} (bordered precisions of {20 * D + 1} rows): one thread {w1:6.2f} s wall, {c1:6.2f} s CPU; "
+            print(f"   D = {D} (bordered precisions of {20 * D + 1} rows): one thread {w1:6.2f} s wall, "
+                  f"{c1:6.2f} s CPU; "
                   f"two {w2:6.2f} s wall, {c2:6.2f} s CPU: x{w1 / w2:.2f} the wall rate, x{c2 / c1:.2f} the CPU; "
                   f"equal fits: {same}", flush=True)
     finally:

@@ -331,7 +331,7 @@ class _RayExecutor:
             else:
                 ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
         self.workers = int(ray.cluster_resources().get("CPU", workers))
-        self._remote: dict[Any, Any] = {}
+        self._job = None  # the remote function that runs every job (`_one_cpu_job`), made on first use
 
     def demo_source(self, path: Path):
         from handover_sim.demos import DemoSet
@@ -340,10 +340,9 @@ class _RayExecutor:
 
     def imap(self, fn, jobs: list[tuple[Any, tuple]]) -> Iterator[tuple[Any, Any]]:
         ray = self._ray
-        if "job" not in self._remote:
-            self._remote["job"] = ray.remote(num_cpus=1, max_retries=0)(_one_cpu_job)
-        rf = self._remote["job"]
-        pending = {rf.remote(fn, *args): key for key, args in jobs}
+        if self._job is None:
+            self._job = ray.remote(num_cpus=1, max_retries=0)(_one_cpu_job)
+        pending = {self._job.remote(fn, *args): key for key, args in jobs}
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1)
             for ref in done:

@@ -216,7 +216,8 @@ class Renderer:
                 for k in range(n):
                     g = sc.geoms[sc.ngeom]
                     mujoco.mjv_initGeom(g, int(mujoco.mjtGeom.mjGEOM_SPHERE), size, pts[k], eye, rgba)
-                    if tube and np.any(pts[k + 1] != pts[k]):  # the capsule from point k to k + 1 (coincident: the sphere)
+                    # the capsule from point k to k + 1 (two coincident points: the sphere)
+                    if tube and np.any(pts[k + 1] != pts[k]):
                         mujoco.mjv_connector(g, int(mujoco.mjtGeom.mjGEOM_CAPSULE), ov.radius, pts[k], pts[k + 1])
                     sc.ngeom += 1
         return r.render()

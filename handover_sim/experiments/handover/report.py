@@ -14,8 +14,8 @@ import numpy as np
 from handover_sim._io import atomic_path
 from handover_sim.experiments.handover.metrics import METRICS
 
-__all__ = ["RESULT_KEYS", "format_table", "format_models", "summarize_models", "write_results", "format_stress_summary", "write_stress_summary",
-           "format_comparison", "write_text", "rounded"]
+__all__ = ["RESULT_KEYS", "format_table", "format_models", "summarize_models", "write_results",
+           "format_stress_summary", "write_stress_summary", "format_comparison", "write_text", "rounded"]
 
 #: the keys of a LOOCV result written to ``<stem>.json`` (``timing`` goes to its own file)
 RESULT_KEYS = ("schema", "config", "demos", "folds", "models", "summary")
